@@ -1,0 +1,1 @@
+"""scancell.models: cell geometry numbers, URDF models and the plant loader."""

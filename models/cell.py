@@ -1,0 +1,117 @@
+"""The scan cell's numbers: arm DH table, joint limits, cell layout.  Written once.
+
+Pure Python + numpy (no Drake): the kinematics (``scancell.planning.kinematics``),
+the URDF generator (``scancell.models.generate``) and the loader all read these, so
+a DH number, a frame offset or a limit means one thing everywhere.  Angles are
+radians, lengths metres.  Sources: ``shared/spec/robot.md`` (Adept Viper s650 class
+arm, public ViSP / robot-description numbers).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# -- Arm: standard DH, A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i) ---------------------
+# theta_i = q_i + DH_THETA_OFFSET[i]; q are the controller's joint angles, which are
+# also the URDF joint positions (same zero pose, same signs).
+DH_A = np.array([0.075, 0.270, 0.090, 0.0, 0.0, 0.0])
+DH_D = np.array([0.335, 0.0, 0.0, 0.295, 0.0, 0.0])
+DH_ALPHA = np.array([-np.pi / 2, 0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, 0.0])
+DH_THETA_OFFSET = np.array([0.0, 0.0, -np.pi, 0.0, 0.0, -np.pi])
+D6_FLANGE = 0.080  # wrist centre -> flange along joint 6's axis
+
+# Where the URDF places joints 1 and 4 along their axes (free choices of the chain;
+# robot.md): J1 at 0.203 above the base, J4 0.108 along the forearm from J3.
+URDF_J1_HEIGHT = 0.203
+URDF_J4_OFFSET = 0.108
+
+JOINT_NAMES = tuple(f"joint{i}" for i in range(1, 7))
+JOINT_LOWER = np.deg2rad([-170.0, -190.0, -29.0, -190.0, -120.0, -360.0])
+JOINT_UPPER = np.deg2rad([170.0, 45.0, 256.0, 190.0, 120.0, 360.0])
+JOINT_MAX_SPEED = np.deg2rad([328.0, 300.0, 375.0, 375.0, 375.0, 600.0])
+# Peak joint torques (N m) for the URDF effort limits: Viper s650 class estimates.
+JOINT_MAX_EFFORT = np.array([150.0, 150.0, 60.0, 20.0, 20.0, 10.0])
+# Rough link masses (kg), Viper s650 is ~28 kg in all (base included).
+LINK_MASS = np.array([7.0, 5.5, 3.0, 1.5, 0.7, 0.2])
+
+# Derived facts (robot.md "Checks")
+REACH = DH_A[0] + DH_A[1] + np.hypot(DH_A[2], DH_D[3])  # J1 axis -> wrist centre, 0.6534 m
+ELBOW_SINGULAR_Q3 = np.pi / 2 + np.arctan2(DH_A[2], DH_D[3])  # stretched elbow
+
+
+# -- Rotary table -------------------------------------------------------------------
+TABLE_GEAR_RATIO = 480.0  # spur-gear chain motor:table (SYSTEM.md)
+TABLE_ROTOR_INERTIA = 1.2e-6  # kg m^2, a small 12 V DC gearmotor's rotor
+TABLE_DISC_THICKNESS = 0.03
+TABLE_DISC_MASS = 2.0
+
+
+@dataclass(frozen=True)
+class CellLayout:
+    """Where things stand in the cell (world W = arm base frame, z up).
+
+    Defaults from robot.md; scenario files may change them.
+
+    - ``table_xy``: the table axis (vertical) position in W.
+    - ``table_top_z``: height of the table top (the ``table_top`` frame T) in W.
+    - ``table_radius``: the disc radius.
+    - ``probe_standoff``: the probe measuring point P along the flange z axis
+      (the middle of the 100-200 mm range).
+    - ``probe_box``: the probe body (x, y, z size) for collision, its base on the flange.
+    """
+
+    table_xy: tuple = (0.45, 0.0)
+    table_top_z: float = 0.10
+    table_radius: float = 0.15
+    probe_standoff: float = 0.150
+    probe_box: tuple = (0.06, 0.05, 0.09)
+
+    def __post_init__(self):
+        if len(self.table_xy) != 2 or not np.all(np.isfinite(self.table_xy)):
+            raise ValueError(f"table_xy must be two finite numbers, got {self.table_xy!r}")
+        for name in ("table_top_z", "table_radius", "probe_standoff"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or (name != "table_top_z" and v <= 0):
+                raise ValueError(f"cell layout {name} must be finite{' and > 0' if name != 'table_top_z' else ''}, got {v!r}")
+        if self.table_top_z <= TABLE_DISC_THICKNESS:
+            raise ValueError(f"table_top_z must exceed the disc thickness {TABLE_DISC_THICKNESS} m")
+        if self.probe_box[2] >= self.probe_standoff:
+            raise ValueError("the probe body must end before the measuring point (probe_box z < probe_standoff)")
+
+
+DEFAULT_LAYOUT = CellLayout()
+
+
+# -- Workpieces (placed on table_top, their frame origin at the table top centre) -----
+@dataclass(frozen=True)
+class Workpiece:
+    """A workpiece class and size.  ``kind`` in {cylinder, sphere, mold, box}."""
+
+    name: str
+    kind: str
+    size: tuple  # cylinder: (radius, height); sphere: (radius,); mold: (x, y, z, wall, floor); box: (x, y, z)
+
+    @property
+    def height(self) -> float:
+        if self.kind == "sphere":
+            return 2.0 * self.size[0]
+        return float(self.size[1] if self.kind == "cylinder" else self.size[2])
+
+
+WORKPIECES = {
+    "cylinder": Workpiece("cylinder", "cylinder", (0.06, 0.15)),
+    "sphere": Workpiece("sphere", "sphere", (0.07,)),
+    # A block with an open rectangular cavity: outer 0.16 x 0.12 x 0.08, walls 0.015,
+    # floor 0.02 thick (cavity 0.13 x 0.09, 0.06 deep).
+    "mold": Workpiece("mold", "mold", (0.16, 0.12, 0.08, 0.015, 0.02)),
+    "block": Workpiece("block", "box", (0.12, 0.12, 0.06)),
+}
+
+
+def workpiece(name: str) -> Workpiece:
+    try:
+        return WORKPIECES[name]
+    except KeyError:
+        raise ValueError(f"unknown workpiece {name!r}; choose one of {sorted(WORKPIECES)}") from None

@@ -1,0 +1,260 @@
+"""Writes the cell's URDF files from the numbers in ``scancell.models.cell``.
+
+The committed ``scan_cell.urdf`` and ``workpieces/*.urdf`` are this module's output
+for the default layout (a test checks they are in sync); a non-default
+``CellLayout`` (from a scenario) gets its URDF text from ``cell_urdf(layout)``.
+
+    python -m scancell.models.generate      # rewrite the committed files
+
+Geometry is primitives shaped and sized like a Viper s650 class arm (no meshes).
+Joint origins follow robot.md's URDF chain, derived from the DH numbers so that URDF
+joint positions are the controller's joint angles q.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from scancell.models import cell as C
+
+MODELS_DIR = Path(__file__).resolve().parent
+
+_GREY = "0.85 0.85 0.88 1"
+_DARK = "0.25 0.25 0.28 1"
+_ORANGE = "0.95 0.55 0.1 1"
+_BLUE = "0.3 0.45 0.8 1"
+_WP = "0.75 0.7 0.55 1"
+
+
+def _f(x) -> str:
+    return " ".join(f"{v:.9g}" for v in np.atleast_1d(x))
+
+
+def _box_inertia(m, size):
+    x, y, z = size
+    return m / 12.0 * np.array([y * y + z * z, x * x + z * z, x * x + y * y])
+
+
+def _inertial(mass, com, size):
+    ixx, iyy, izz = _box_inertia(mass, size)
+    return (
+        f'    <inertial><origin xyz="{_f(com)}"/><mass value="{mass:.6g}"/>'
+        f'<inertia ixx="{ixx:.6g}" ixy="0" ixz="0" iyy="{iyy:.6g}" iyz="0" izz="{izz:.6g}"/></inertial>\n'
+    )
+
+
+def _shape(kind, dims) -> str:
+    if kind == "box":
+        return f'<box size="{_f(dims)}"/>'
+    if kind == "cylinder":
+        return f'<cylinder radius="{dims[0]:.9g}" length="{dims[1]:.9g}"/>'
+    if kind == "sphere":
+        return f'<sphere radius="{dims[0]:.9g}"/>'
+    raise ValueError(kind)
+
+
+def _geom(name, kind, dims, xyz=(0, 0, 0), rpy=(0, 0, 0), rgba=_GREY, collision=True) -> str:
+    origin = f'<origin xyz="{_f(xyz)}" rpy="{_f(rpy)}"/>'
+    s = _shape(kind, dims)
+    out = f'    <visual name="{name}">{origin}<geometry>{s}</geometry><material><color rgba="{rgba}"/></material></visual>\n'
+    if collision:
+        out += f'    <collision name="{name}">{origin}<geometry>{s}</geometry></collision>\n'
+    return out
+
+
+_ALONG_Y = (np.pi / 2, 0, 0)  # a cylinder's axis (z) turned onto y
+_ALONG_X = (0, np.pi / 2, 0)
+
+
+def _arm_links() -> dict:
+    """Per link: (mass, com, inertia box, geometry xml)."""
+    a1, a2, a3 = C.DH_A[:3]
+    d1, d4 = C.DH_D[0], C.DH_D[3]
+    h1 = d1 - C.URDF_J1_HEIGHT  # J1 -> J2 height
+    f4 = d4 - C.URDF_J4_OFFSET  # J4 -> J5 along the forearm
+    links = {}
+    links["base"] = (
+        8.0, (0, 0, C.URDF_J1_HEIGHT / 2), (0.2, 0.2, C.URDF_J1_HEIGHT),
+        _geom("base", "cylinder", (0.09, C.URDF_J1_HEIGHT), (0, 0, C.URDF_J1_HEIGHT / 2), rgba=_DARK),
+    )
+    links["link1"] = (
+        C.LINK_MASS[0], (0.03, 0, h1 / 2), (0.2, 0.16, h1 + 0.05),
+        _geom("column", "cylinder", (0.08, h1), (0, 0, h1 / 2))
+        + _geom("shoulder", "cylinder", (0.075, 0.17), (a1, 0, h1), _ALONG_Y),
+    )
+    links["link2"] = (
+        C.LINK_MASS[1], (a2 / 2, 0, 0), (a2, 0.08, 0.1),
+        _geom("upper_arm", "box", (a2, 0.07, 0.09), (a2 / 2, 0, 0))
+        + _geom("elbow", "cylinder", (0.06, 0.13), (a2, 0, 0), _ALONG_Y),
+    )
+    links["link3"] = (
+        C.LINK_MASS[2], (-a3 / 2, 0, C.URDF_J4_OFFSET / 2), (0.12, 0.1, 0.15),
+        _geom("elbow_housing", "box", (0.08, 0.09, 0.08), (-a3 / 2 - 0.01, 0, 0.02))
+        + _geom("forearm_base", "cylinder", (0.05, 0.07), (-a3, 0, C.URDF_J4_OFFSET - 0.035)),
+    )
+    links["link4"] = (
+        C.LINK_MASS[3], (0, 0, f4 / 2), (0.08, 0.08, f4),
+        _geom("forearm", "cylinder", (0.042, f4 - 0.045), (0, 0, (f4 - 0.045) / 2)),
+    )
+    links["link5"] = (
+        C.LINK_MASS[4], (0, 0, 0.02), (0.07, 0.09, 0.07),
+        _geom("wrist", "cylinder", (0.038, 0.09), (0, 0, 0), _ALONG_Y)
+        + _geom("wrist_tube", "cylinder", (0.032, C.D6_FLANGE - 0.012), (0, 0, (C.D6_FLANGE - 0.012) / 2)),
+    )
+    links["link6"] = (
+        C.LINK_MASS[5], (0, 0, -0.005), (0.06, 0.06, 0.01),
+        _geom("flange", "cylinder", (0.032, 0.01), (0, 0, -0.005), rgba=_DARK),
+    )
+    return links
+
+
+def _joint_origins() -> list:
+    a1, a2, a3 = C.DH_A[:3]
+    d1, d4 = C.DH_D[0], C.DH_D[3]
+    return [
+        ((0, 0, C.URDF_J1_HEIGHT), (0, 0, 1)),
+        ((a1, 0, d1 - C.URDF_J1_HEIGHT), (0, 1, 0)),
+        ((a2, 0, 0), (0, 1, 0)),
+        ((-a3, 0, C.URDF_J4_OFFSET), (0, 0, 1)),
+        ((0, 0, d4 - C.URDF_J4_OFFSET), (0, 1, 0)),
+        ((0, 0, C.D6_FLANGE), (0, 0, 1)),
+    ]
+
+
+def _transmission(joint, actuator, extra="") -> str:
+    return (
+        f'  <transmission name="{joint}_transmission">\n'
+        "    <type>transmission_interface/SimpleTransmission</type>\n"
+        f'    <joint name="{joint}"><hardwareInterface>hardware_interface/EffortJointInterface</hardwareInterface></joint>\n'
+        f'    <actuator name="{actuator}">{extra}<mechanicalReduction>1</mechanicalReduction></actuator>\n'
+        "  </transmission>\n"
+    )
+
+
+def cell_urdf(layout: C.CellLayout = C.DEFAULT_LAYOUT) -> str:
+    """The whole cell (arm + probe + rotary table) as URDF text."""
+    out = ['<?xml version="1.0"?>\n<!-- Generated by scancell.models.generate from scancell/models/cell.py: do not edit. -->\n',
+           '<robot name="scan_cell" xmlns:drake="http://drake.mit.edu">\n']
+    links = _arm_links()
+    names = ["base", "link1", "link2", "link3", "link4", "link5", "link6"]
+    for name in names:
+        mass, com, box, geom = links[name]
+        out.append(f'  <link name="{name}">\n' + _inertial(mass, com, box) + geom + "  </link>\n")
+    out.append('  <joint name="base_weld" type="fixed"><parent link="world"/><child link="base"/></joint>\n')
+    for i, (xyz, axis) in enumerate(_joint_origins()):
+        out.append(
+            f'  <joint name="{C.JOINT_NAMES[i]}" type="revolute"><parent link="{names[i]}"/><child link="{names[i + 1]}"/>'
+            f'<origin xyz="{_f(xyz)}"/><axis xyz="{_f(axis)}"/>'
+            f'<limit lower="{C.JOINT_LOWER[i]:.17g}" upper="{C.JOINT_UPPER[i]:.17g}" effort="{C.JOINT_MAX_EFFORT[i]:.6g}" velocity="{C.JOINT_MAX_SPEED[i]:.17g}"/></joint>\n'
+        )
+    out.append('  <frame name="flange" link="link6" xyz="0 0 0" rpy="0 0 0"/>\n')
+
+    # Probe: a box on the flange; its measuring point P at the stand-off along z_F.
+    bx, by, bz = layout.probe_box
+    out.append(
+        '  <link name="probe_body">\n' + _inertial(0.4, (0, 0, bz / 2), layout.probe_box)
+        + _geom("probe_housing", "box", layout.probe_box, (0, 0, bz / 2), rgba=_ORANGE)
+        + _geom("probe_window", "box", (bx * 0.6, by * 0.6, 0.004), (0, 0, bz + 0.002), rgba=_BLUE, collision=False)
+        + "  </link>\n"
+    )
+    out.append('  <joint name="probe_mount" type="fixed"><parent link="link6"/><child link="probe_body"/></joint>\n')
+    out.append(f'  <frame name="probe" link="probe_body" xyz="0 0 {layout.probe_standoff:.9g}" rpy="0 0 0"/>\n')
+
+    # Rotary table: a fixed housing and a disc turning on a vertical axis.  The disc's
+    # link frame is the table_top frame T (centre of the top surface).
+    tx, ty = layout.table_xy
+    zt, th, r = layout.table_top_z, C.TABLE_DISC_THICKNESS, layout.table_radius
+    hz = zt - th
+    out.append(
+        '  <link name="table_base">\n' + _inertial(10.0, (0, 0, hz / 2), (2 * r, 2 * r, hz))
+        + _geom("table_housing", "cylinder", (r * 1.05, hz), (0, 0, hz / 2), rgba=_DARK) + "  </link>\n"
+    )
+    out.append(f'  <joint name="table_weld" type="fixed"><parent link="world"/><child link="table_base"/><origin xyz="{_f((tx, ty, 0))}"/></joint>\n')
+    izz = 0.5 * C.TABLE_DISC_MASS * r * r
+    ixx = C.TABLE_DISC_MASS * (3 * r * r + th * th) / 12
+    out.append(
+        '  <link name="table_disc">\n'
+        f'    <inertial><origin xyz="0 0 {-th / 2:.9g}"/><mass value="{C.TABLE_DISC_MASS:.6g}"/>'
+        f'<inertia ixx="{ixx:.6g}" ixy="0" ixz="0" iyy="{ixx:.6g}" iyz="0" izz="{izz:.6g}"/></inertial>\n'
+        + _geom("table_disc", "cylinder", (r, th), (0, 0, -th / 2), rgba=_GREY)
+        + _geom("table_mark", "box", (r * 0.9, 0.01, 0.002), (r * 0.45, 0, 0.001), rgba=_ORANGE, collision=False)
+        + "  </link>\n"
+    )
+    out.append(
+        f'  <joint name="table_joint" type="continuous"><parent link="table_base"/><child link="table_disc"/>'
+        f'<origin xyz="0 0 {hz + th:.9g}"/><axis xyz="0 0 1"/><limit effort="30" velocity="1.0"/></joint>\n'
+    )
+    out.append('  <frame name="table_top" link="table_disc" xyz="0 0 0" rpy="0 0 0"/>\n')
+
+    for j in C.JOINT_NAMES:
+        out.append(_transmission(j, f"{j}_motor"))
+    out.append(_transmission(
+        "table_joint", "table_motor",
+        f'<drake:gear_ratio value="{C.TABLE_GEAR_RATIO:.9g}"/><drake:rotor_inertia value="{C.TABLE_ROTOR_INERTIA:.9g}"/>',
+    ))
+    # The wrist's small bodies touch at their joints by design; real arm-to-cell and
+    # arm-to-itself contacts (upper arm vs forearm, probe vs base ...) stay checked.
+    out.append(
+        '  <drake:collision_filter_group name="wrist">\n'
+        + "".join(f'    <drake:member link="{n}"/>\n' for n in ("link4", "link5", "link6", "probe_body"))
+        + '    <drake:ignored_collision_filter_group name="wrist"/>\n  </drake:collision_filter_group>\n'
+    )
+    out.append("</robot>\n")
+    return "".join(out)
+
+
+def workpiece_urdf(wp: C.Workpiece) -> str:
+    """A workpiece as URDF; its link frame is its bottom centre (welded on table_top)."""
+    geoms = ""
+    if wp.kind == "cylinder":
+        r, h = wp.size
+        geoms = _geom("body", "cylinder", (r, h), (0, 0, h / 2), rgba=_WP)
+        com, box = (0, 0, h / 2), (2 * r, 2 * r, h)
+    elif wp.kind == "sphere":
+        (r,) = wp.size
+        geoms = _geom("body", "sphere", (r,), (0, 0, r), rgba=_WP)
+        com, box = (0, 0, r), (2 * r,) * 3
+    elif wp.kind == "box":
+        x, y, z = wp.size
+        geoms = _geom("body", "box", (x, y, z), (0, 0, z / 2), rgba=_WP)
+        com, box = (0, 0, z / 2), (x, y, z)
+    elif wp.kind == "mold":
+        x, y, z, w, fl = wp.size
+        geoms = _geom("floor", "box", (x, y, fl), (0, 0, fl / 2), rgba=_WP)
+        hw = z - fl
+        for name, dims, xyz in (
+            ("wall_px", (w, y, hw), (x / 2 - w / 2, 0, fl + hw / 2)),
+            ("wall_nx", (w, y, hw), (-x / 2 + w / 2, 0, fl + hw / 2)),
+            ("wall_py", (x - 2 * w, w, hw), (0, y / 2 - w / 2, fl + hw / 2)),
+            ("wall_ny", (x - 2 * w, w, hw), (0, -y / 2 + w / 2, fl + hw / 2)),
+        ):
+            geoms += _geom(name, "box", dims, xyz, rgba=_WP)
+        com, box = (0, 0, z / 2), (x, y, z)
+    else:
+        raise ValueError(f"unknown workpiece kind {wp.kind!r}")
+    return (
+        '<?xml version="1.0"?>\n<!-- Generated by scancell.models.generate from scancell/models/cell.py: do not edit. -->\n'
+        f'<robot name="workpiece_{wp.name}">\n  <link name="workpiece">\n' + _inertial(0.5, com, box) + geoms
+        + "  </link>\n</robot>\n"
+    )
+
+
+def generated_files() -> dict:
+    """{path: text} of every generated model file for the default layout."""
+    files = {MODELS_DIR / "scan_cell.urdf": cell_urdf()}
+    for wp in C.WORKPIECES.values():
+        files[MODELS_DIR / "workpieces" / f"{wp.name}.urdf"] = workpiece_urdf(wp)
+    return files
+
+
+def main() -> None:
+    for path, text in generated_files().items():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""Adds the scan cell (arm, probe, rotary table) and a workpiece to a MultibodyPlant.
+
+Every module that needs the cell in Drake calls ``add_scan_cell``; nothing else
+parses the models.  Files are found through the ``scancell`` package
+(``models/package.xml``), so ``package://scancell/...`` URIs work.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.tree import ModelInstanceIndex
+
+from scancell.models import cell as C
+from scancell.models.generate import cell_urdf
+
+MODELS_DIR = Path(__file__).resolve().parent
+PACKAGE_XML = MODELS_DIR / "package.xml"
+CELL_URL = "package://scancell/scan_cell.urdf"
+
+
+def workpiece_url(name: str) -> str:
+    C.workpiece(name)  # validates the name
+    return f"package://scancell/workpieces/{name}.urdf"
+
+
+@dataclass
+class CellInstances:
+    cell: ModelInstanceIndex
+    workpiece: ModelInstanceIndex | None
+
+
+def make_parser(plant) -> Parser:
+    parser = Parser(plant)
+    parser.package_map().AddPackageXml(str(PACKAGE_XML))
+    parser.SetAutoRenaming(True)
+    return parser
+
+
+def add_scan_cell(plant, workpiece: str | None = "cylinder", layout: C.CellLayout = C.DEFAULT_LAYOUT,
+                  parser: Parser | None = None) -> CellInstances:
+    """Adds the cell and (unless ``workpiece`` is None) a workpiece welded to table_top.
+
+    A non-default ``layout`` (from a scenario) is parsed from generated URDF text.
+    The plant is not finalized.
+    """
+    parser = parser or make_parser(plant)
+    if layout == C.DEFAULT_LAYOUT:
+        (cell,) = parser.AddModels(url=CELL_URL)
+    else:
+        (cell,) = parser.AddModelsFromString(cell_urdf(layout), "urdf")
+    wp = None
+    if workpiece is not None:
+        (wp,) = parser.AddModels(url=workpiece_url(workpiece))
+        plant.WeldFrames(plant.GetFrameByName("table_top", cell), plant.GetFrameByName("workpiece", wp))
+    return CellInstances(cell=cell, workpiece=wp)
+
+
+def make_cell_plant(workpiece: str | None = "cylinder", layout: C.CellLayout = C.DEFAULT_LAYOUT, time_step: float = 0.0):
+    """A finalized (plant, scene_graph, diagram, instances) for queries (FK, distances)."""
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=time_step)
+    instances = add_scan_cell(plant, workpiece=workpiece, layout=layout)
+    plant.Finalize()
+    diagram = builder.Build()
+    return plant, scene_graph, diagram, instances
