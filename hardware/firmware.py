@@ -1,0 +1,342 @@
+"""The table firmware: trapezoid profile, velocity PID, encoder decoding, latch,
+command handling; and :class:`TableSim`, the firmware stepped against the physics.
+
+The controller is a pure function of (params, state, input): :class:`TableController`
+holds only constants, all that changes lives in a :class:`ControllerState` (plain
+fields, ``copy()`` is a full copy).  One tick::
+
+    duty = controller.step(state, encoder_counts)   # every 1/loop_hz s
+
+``duty`` in [-1, 1] (quantized to the 8-bit PWM) times the supply voltage is the motor
+voltage.  Commands go through ``controller.command(state, cmd, counts)``, the probe's
+sync trigger through ``controller.latch(state, counts)``.  The emulator (plant.py
+physics) and the Drake firmware system (a MultibodyPlant joint) both drive this.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+from . import protocol as pr
+from .plant import TablePlant
+from .table_params import TableParams
+
+# A profile is a tuple of segments (t_start, x, v, a): from t_start the reference is
+# x + v*tau + a*tau^2/2.  The last segment is (t_end, target, 0, 0).
+Segment = tuple[float, float, float, float]
+
+
+def plan_trapezoid(x0: float, v0: float, target: float, vmax: float, amax: float) -> tuple[Segment, ...]:
+    """Time-optimal trapezoid from (x0, v0) to rest at ``target``, |v| <= vmax
+    (or slowing to it at amax when |v0| > vmax), |a| = amax or 0; speed continuous."""
+    segs: list[Segment] = []
+    t, x, v = 0.0, x0, v0
+    d = target - x
+    stop = v * abs(v) / (2.0 * amax)  # signed distance to brake to rest
+    if v != 0.0 and (v * d < 0.0 or abs(stop) > abs(d)):
+        # Moving away from the target, or too fast to stop before it: brake to rest
+        # first; the profile then comes back (composite profile, SYSTEM.md §2).
+        segs.append((t, x, v, -amax if v > 0.0 else amax))
+        t += abs(v) / amax
+        x += stop
+        v = 0.0
+        d = target - x
+    if d != 0.0:
+        s = 1.0 if d > 0.0 else -1.0
+        dist, u = abs(d), s * v  # u >= 0: speed toward the target
+        if u > vmax:
+            # Slower top speed than the current one: decelerate to it.
+            segs.append((t, x, v, -s * amax))
+            t += (u - vmax) / amax
+            x += s * (u * u - vmax * vmax) / (2.0 * amax)
+            dist -= (u * u - vmax * vmax) / (2.0 * amax)
+            u = vmax
+        vp = min(math.sqrt(max(amax * dist + 0.5 * u * u, 0.0)), vmax)
+        vp = max(vp, u)
+        if vp > u:
+            segs.append((t, x, s * u, s * amax))
+            t += (vp - u) / amax
+            x += s * (vp * vp - u * u) / (2.0 * amax)
+        cruise = dist - (vp * vp - u * u) / (2.0 * amax) - vp * vp / (2.0 * amax)
+        if cruise > 0.0 and vp > 0.0:
+            segs.append((t, x, s * vp, 0.0))
+            t += cruise / vp
+            x += s * cruise
+        if vp > 0.0:
+            segs.append((t, x, s * vp, -s * amax))
+            t += vp / amax
+    segs.append((t, target, 0.0, 0.0))
+    return tuple(segs)
+
+
+def eval_profile(segs: tuple[Segment, ...], tau: float) -> tuple[float, float, float]:
+    """(x, v, a) of a profile at time ``tau`` (for plots and tests)."""
+    i = 0
+    while i + 1 < len(segs) and tau >= segs[i + 1][0]:
+        i += 1
+    t0, x, v, a = segs[i]
+    dtau = tau - t0
+    return x + v * dtau + 0.5 * a * dtau * dtau, v + a * dtau, a
+
+
+@dataclass
+class ControllerState:
+    """Everything the firmware remembers between ticks; SI, table side."""
+
+    counts: int = 0  # last encoder reading
+    speed: float = 0.0  # filtered encoder speed, rad/s
+    moving: bool = False
+    target: float = 0.0  # rad, last P/R target (R adds to it)
+    profile: tuple = ((0.0, 0.0, 0.0, 0.0),)
+    segment: int = 0  # current profile segment
+    profile_tick: int = 0  # ticks since the profile started
+    x_ref: float = 0.0
+    v_ref: float = 0.0
+    a_ref: float = 0.0
+    speed_limit: float = 0.0  # S for the next motion, rad/s
+    accel_limit: float = 0.0  # A for the next motion, rad/s^2
+    motion_speed: float = 0.0  # S and A of the motion in progress
+    motion_accel: float = 0.0
+    i_term: float = 0.0  # integral contribution, duty units (bumpless gain switch)
+    d_filt: float = 0.0
+    e_prev: float = 0.0
+    settle_ticks: int = 0
+    duty: float = 0.0  # last output
+    latched_counts: int = 0
+    ticks: int = 0  # ticks since power-up
+    triggers: int = 0  # latch events since power-up
+
+    def copy(self) -> "ControllerState":
+        return copy.copy(self)  # every field is immutable
+
+
+class TableController:
+    """The firmware's control law and command handling; stateless (see module doc)."""
+
+    def __init__(self, params: TableParams | None = None):
+        self.params = p = params or TableParams()
+        c, m = p.controller, p.motor
+        self.dt = c.dt
+        self._hz = c.loop_hz
+        self.rad_per_count = p.mechanics.rad_per_count
+        self._alpha_v = 1.0 - math.exp(-2.0 * math.pi * c.speed_filter_hz * self.dt)
+        self._alpha_d = 1.0 - math.exp(-2.0 * math.pi * c.derivative_filter_hz * self.dt)
+        self._ramp = c.ramp_gains
+        self._cruise = c.cruise_gains
+        self._kpos = c.position_gain
+        self._ilim = c.integrator_limit
+        self._pwm = c.pwm_steps
+        self._win = c.stop_window
+        self._vstop = c.stop_speed
+        self._settle_max = round(c.settle_timeout_s * c.loop_hz)
+        n, vs = p.gear_ratio, m.supply_voltage
+        if c.feedforward:
+            # Duty per table rad/s (back-EMF), per unit sign (friction), per rad/s^2.
+            self._ff_v = m.back_emf_constant * n / vs
+            self._ff_c = p.motor_coulomb_friction * m.resistance / (m.torque_constant * vs)
+            self._ff_a = p.total_motor_inertia * n * m.resistance / (m.torque_constant * vs)
+        else:
+            self._ff_v = self._ff_c = self._ff_a = 0.0
+
+    def initial_state(self, counts: int = 0) -> ControllerState:
+        c = self.params.controller
+        x = counts * self.rad_per_count
+        return ControllerState(
+            counts=counts, target=x, x_ref=x, profile=((0.0, x, 0.0, 0.0),),
+            speed_limit=c.default_speed, accel_limit=c.default_accel,
+            latched_counts=counts)
+
+    # ------------------------------------------------------------ the loop
+
+    def step(self, s: ControllerState, counts: int) -> float:
+        """One control tick: read the encoder, return the PWM duty in [-1, 1]."""
+        rpc = self.rad_per_count
+        s.speed += self._alpha_v * ((counts - s.counts) * rpc * self._hz - s.speed)
+        s.counts = counts
+        s.ticks += 1
+        if not s.moving:
+            s.duty = 0.0
+            return 0.0
+        # Reference from the profile.
+        s.profile_tick += 1
+        tau = s.profile_tick * self.dt
+        segs = s.profile
+        i = s.segment
+        last = len(segs) - 1
+        while i < last and tau >= segs[i + 1][0]:
+            i += 1
+        s.segment = i
+        t0, xr, vr, ar = segs[i]
+        dtau = tau - t0
+        xr += vr * dtau + 0.5 * ar * dtau * dtau
+        vr += ar * dtau
+        s.x_ref, s.v_ref, s.a_ref = xr, vr, ar
+        x = counts * rpc
+        if i == last:
+            # Profile done: stop once on target and still (or after the timeout).
+            if (abs(x - s.target) <= self._win and abs(s.speed) <= self._vstop) or s.settle_ticks >= self._settle_max:
+                self._stop(s)
+                return 0.0
+            s.settle_ticks += 1
+        g = self._ramp if ar != 0.0 else self._cruise
+        e = vr + self._kpos * (xr - x) - s.speed
+        s.d_filt += self._alpha_d * ((e - s.e_prev) * self._hz - s.d_filt)
+        s.e_prev = e
+        u = g.kp * e + g.kd * s.d_filt
+        if vr != 0.0:
+            u += self._ff_v * vr + (self._ff_c if vr > 0.0 else -self._ff_c) + self._ff_a * ar
+        i_new = s.i_term + g.ki * e * self.dt
+        if i_new > self._ilim:
+            i_new = self._ilim
+        elif i_new < -self._ilim:
+            i_new = -self._ilim
+        # Anti-windup: integrate only while unsaturated or when it unwinds.
+        un = u + i_new
+        if -1.0 <= un <= 1.0 or (un > 1.0 and e < 0.0) or (un < -1.0 and e > 0.0):
+            s.i_term = i_new
+        u += s.i_term
+        if u > 1.0:
+            u = 1.0
+        elif u < -1.0:
+            u = -1.0
+        u = round(u * self._pwm) / self._pwm
+        s.duty = u
+        return u
+
+    def _stop(self, s: ControllerState) -> None:
+        s.moving = False
+        s.duty = 0.0
+        s.i_term = s.d_filt = s.e_prev = 0.0
+        s.v_ref = s.a_ref = 0.0
+        s.x_ref = s.counts * self.rad_per_count
+
+    # ----------------------------------------------------- inputs besides PWM
+
+    def latch(self, s: ControllerState, counts: int) -> None:
+        """The probe's sync trigger: capture the encoder counter (hardware capture)."""
+        s.latched_counts = counts
+        s.triggers += 1
+
+    def position(self, s: ControllerState, counts: int | None = None) -> float:
+        """Table angle (rad, multi-turn) of ``counts`` (default: the last reading)."""
+        return (s.counts if counts is None else counts) * self.rad_per_count
+
+    def latched_position(self, s: ControllerState) -> float:
+        return s.latched_counts * self.rad_per_count
+
+    def command(self, s: ControllerState, cmd: pr.Command, counts: int | None = None) -> pr.Reply:
+        """Execute one protocol command; ``counts`` = the encoder now (for H)."""
+        c = self.params.controller
+        op, v = cmd.op, cmd.value
+        if op == pr.READ_POSITION:
+            return pr.PositionReply(self.position(s, counts))
+        if op == pr.READ_LATCHED:
+            return pr.PositionReply(self.latched_position(s))
+        if v is None or not math.isfinite(v):
+            return pr.ErrorReply(pr.ErrorCode.BAD_NUMBER)
+        tol = 1e-12  # limits and values both went through deg_to_rad
+        if op == pr.SET_SPEED:
+            if not 0.0 < v <= c.max_speed + tol:
+                return pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE)
+            s.speed_limit = v
+            return pr.ACK
+        if op == pr.SET_ACCEL:
+            if not 0.0 < v <= c.max_accel + tol:
+                return pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE)
+            s.accel_limit = v
+            return pr.ACK
+        if op == pr.MOVE_TO:
+            target = v
+        elif op == pr.MOVE_BY:
+            target = s.target + v  # relative to the last target: R steps do not drift
+        else:
+            return pr.ErrorReply(pr.ErrorCode.UNKNOWN_COMMAND)
+        if abs(target) > c.max_position + tol:
+            return pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE)
+        self.start_motion(s, target, counts)
+        return pr.ACK
+
+    def start_motion(self, s: ControllerState, target: float, counts: int | None = None) -> None:
+        """New profile to ``target`` with the pending S and A, from the current
+        reference (moving: continuous speed) or the measured position (at rest)."""
+        if s.moving:
+            x0, v0 = s.x_ref, s.v_ref
+        else:
+            x0, v0 = self.position(s, counts), 0.0
+            s.i_term = s.d_filt = s.e_prev = 0.0
+        s.profile = plan_trapezoid(x0, v0, target, s.speed_limit, s.accel_limit)
+        s.motion_speed, s.motion_accel = s.speed_limit, s.accel_limit
+        s.target = target
+        s.segment = 0
+        s.profile_tick = 0
+        s.settle_ticks = 0
+        s.x_ref, s.v_ref = x0, v0
+        s.moving = True
+
+
+class TableSim:
+    """Firmware + physics in lockstep: the emulator's core, deterministic.
+
+    Tick k: the plant runs one period at the held duty, then the controller reads
+    the counter and sets the duty for the next period.  Between ticks the plant's
+    state is known exactly (constant voltage), which gives exact latches and reads.
+    """
+
+    def __init__(self, params: TableParams | None = None, substeps: int = 2):
+        self.params = params or TableParams()
+        self.controller = TableController(self.params)
+        self.plant = TablePlant(self.params, substeps=substeps)
+        self.state = self.controller.initial_state(self.plant.counts)
+        self.dt = self.controller.dt
+        self.tick = 0
+        self._vs = self.params.motor.supply_voltage
+
+    @property
+    def time(self) -> float:
+        return self.tick * self.dt
+
+    def step(self, n: int = 1) -> None:
+        plant, ctrl, s, vs = self.plant, self.controller, self.state, self._vs
+        plant_step, ctrl_step = plant.step, ctrl.step
+        mpc = plant._cpt
+        floor = math.floor
+        for _ in range(n):
+            plant_step(s.duty * vs)
+            ctrl_step(s, floor(plant.motor_angle * mpc))
+        self.tick += n
+
+    def run(self, seconds: float) -> None:
+        self.step(round(seconds / self.dt))
+
+    def advance_to(self, t: float) -> None:
+        """Step whole ticks up to time ``t`` (no-op if already there)."""
+        n = math.floor((t - self.time) / self.dt + 1e-9)
+        if n > 0:
+            self.step(n)
+
+    def counts_at(self, t: float | None = None) -> int:
+        """Encoder counter at ``t`` (>= the last tick, < the next), default: now."""
+        if t is None or t <= self.time:
+            return self.plant.counts
+        return self.plant.counts_after(self.state.duty * self._vs, t - self.time)
+
+    def angle_at(self, t: float | None = None) -> float:
+        """True table angle at ``t`` (between ticks as in :meth:`counts_at`)."""
+        if t is None or t <= self.time:
+            return self.plant.angle
+        return self.plant.angle_after(self.state.duty * self._vs, t - self.time)
+
+    def command(self, cmd: pr.Command, t: float | None = None) -> pr.Reply:
+        """Handle one command arriving at time ``t`` (after :meth:`advance_to`)."""
+        return self.controller.command(self.state, cmd, self.counts_at(t))
+
+    def trigger(self, t: float | None = None) -> None:
+        """Sync trigger at time ``t``: latch the counter at that instant."""
+        self.controller.latch(self.state, self.counts_at(t))
+
+    @property
+    def position(self) -> float:
+        """What H would report now (rad), from the encoder."""
+        return self.controller.position(self.state, self.plant.counts)
