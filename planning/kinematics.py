@@ -42,6 +42,7 @@ _A1, _A2, _A3 = (float(v) for v in C.DH_A[:3])
 _D1, _D4 = float(C.DH_D[0]), float(C.DH_D[3])
 _D6 = float(C.D6_FLANGE)
 _PHI3 = float(np.arctan2(_A3, _D4))
+_COS_PHI3, _SIN_PHI3 = float(np.cos(_PHI3)), float(np.sin(_PHI3))
 _R3 = float(np.hypot(_A3, _D4))
 _LO = C.JOINT_LOWER.astype(float)
 _HI = C.JOINT_UPPER.astype(float)
@@ -167,8 +168,8 @@ def wrist_bend(q) -> np.ndarray:
 # -- inverse kinematics (one numba kernel, scalar per pose) --------------------------------
 @numba.njit(cache=True, fastmath=False)
 def _shift_into_limits(v, lo, hi):
-    """Wraps v to (-pi, pi], then tries +-2 pi to fit [lo, hi]; returns (v, ok)."""
-    v = np.arctan2(np.sin(v), np.cos(v))
+    """Wraps v to [-pi, pi), then tries +-2 pi to fit [lo, hi]; returns (v, ok)."""
+    v = v - 2.0 * np.pi * np.floor((v + np.pi) / (2.0 * np.pi))  # [-pi, pi), no trig
     if lo - _LIMIT_SLACK <= v <= hi + _LIMIT_SLACK:
         return v, True
     for k in (-1.0, 1.0):
@@ -200,13 +201,22 @@ def _ik_one(X, q4_prev, lo, hi, q_out, valid_out):
             # ABOVE <=> s * v > 0 with v = -cos(q3 - phi3) * R3 (module docstring).
             cq = -s * sq if el == 0 else s * sq
             q3 = _PHI3 + np.arctan2(K, cq)
-            c3, s3 = np.cos(q3), np.sin(q3)
-            u = _D4 * s3 - _A3 * c3
-            v = -_A3 * s3 - _D4 * c3
-            q2 = np.arctan2(y1, x1) - np.arctan2(v, _A2 + u)
+            # sin/cos of q3 - phi3 are K/R3 and cq/R3: u = K, v = -cq (no trig needed).
+            u, v = K, -cq
+            # q2 turns (a2 + u, v) onto (x1, y1); both have the same length rho.
+            rho2 = x1 * x1 + y1 * y1
+            if rho2 > 0.0:
+                c2 = (x1 * (_A2 + u) + y1 * v) / rho2
+                s2 = (y1 * (_A2 + u) - x1 * v) / rho2
+            else:
+                c2, s2 = 1.0, 0.0
+            q2 = np.arctan2(s2, c2)
+            sp, cp = K / _R3, cq / _R3  # sin, cos of q3 - phi3
+            c3 = cp * _COS_PHI3 - sp * _SIN_PHI3
+            s3 = sp * _COS_PHI3 + cp * _SIN_PHI3
             # R_W3 = Rz(q1) Rx(-pi/2) Rz(th) Rx(-pi/2) with th = q2 + q3 - pi, so
             # M = Rx(-pi/2) Rz(th) Rx(-pi/2) = [[cth, 0, -sth], [0, -1, 0], [-sth, 0, -cth]].
-            cth, sth = -np.cos(q2 + q3), -np.sin(q2 + q3)
+            cth, sth = -(c2 * c3 - s2 * s3), -(s2 * c3 + c2 * s3)
             m00, m01, m02 = cth, 0.0, -sth
             m10, m11, m12 = 0.0, -1.0, 0.0
             m20, m21, m22 = -sth, 0.0, -cth
@@ -227,14 +237,16 @@ def _ik_one(X, q4_prev, lo, hi, q_out, valid_out):
             r20 = w02 * X[0, 0] + w12 * X[1, 0] + w22 * X[2, 0]
             s5 = np.sqrt(r02 * r02 + r12 * r12)
             q5 = np.arctan2(s5, r22)  # NOFLIP branch, q5 in [0, pi]
+            nr = np.sqrt(s5 * s5 + r22 * r22)
+            c5, s5_ = r22 / nr, s5 / nr
             if s5 > WRIST_SINGULAR_SIN:
                 q4 = np.arctan2(-r12, -r02)
+                c4, s4 = -r02 / s5, -r12 / s5
             else:
                 q4 = q4_prev
-            # q6 from Rz(q6 - pi) = Ry(q5) Rz(-q4) R_36, consistent with the q4 taken.
-            c4, s4 = np.cos(q4), np.sin(q4)
-            c5, s5_ = np.cos(q5), np.sin(q5)
-            # (Ry(q5) Rz(-q4) R_36)[:, 0] = (c5 (c4 r00 + s4 r10) + s5 r20, -s4 r00 + c4 r10, .)
+                c4, s4 = np.cos(q4), np.sin(q4)
+            # q6 from Rz(q6 - pi) = Ry(q5) Rz(-q4) R_36, consistent with the q4 taken:
+            # its first column is (c5 (c4 r00 + s4 r10) + s5 r20, -s4 r00 + c4 r10, .).
             mm00 = c5 * (c4 * r00 + s4 * r10) + s5_ * r20
             mm10 = -s4 * r00 + c4 * r10
             q6 = np.arctan2(mm10, mm00) + np.pi
@@ -255,10 +267,67 @@ def _ik_one(X, q4_prev, lo, hi, q_out, valid_out):
                 valid_out[b] = ok
 
 
+# Codes of _rigid_error, reported by ik() as ValueErrors.
+_RIGID_ERRORS = {
+    1: "contains NaN or inf",
+    2: "bottom row is not [0, 0, 0, 1]",
+    3: "rotation part is not orthonormal",
+    4: "rotation part is a reflection (det < 0)",
+}
+
+
 @numba.njit(cache=True)
-def _ik_batch(X, q4_prev, lo, hi, q_out, valid_out):
+def _rigid_error(X, tol):
+    """0 if X (4x4) is a finite rigid transform, else a code of _RIGID_ERRORS."""
+    for i in range(4):
+        for j in range(4):
+            if not np.isfinite(X[i, j]):
+                return 1
+    if abs(X[3, 0]) > tol or abs(X[3, 1]) > tol or abs(X[3, 2]) > tol or abs(X[3, 3] - 1.0) > tol:
+        return 2
+    for i in range(3):
+        for j in range(3):
+            d = X[0, i] * X[0, j] + X[1, i] * X[1, j] + X[2, i] * X[2, j] - (1.0 if i == j else 0.0)
+            if abs(d) > tol:
+                return 3
+    det = (X[0, 0] * (X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
+           - X[0, 1] * (X[1, 0] * X[2, 2] - X[1, 2] * X[2, 0])
+           + X[0, 2] * (X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0]))
+    if det < 0.0:
+        return 4
+    return 0
+
+
+@numba.njit(cache=True)
+def _ik_batch(X, q4_prev, lo, hi, q_out, valid_out, check):
+    """IK of every pose; with check, stops at the first non-rigid pose and returns
+    (its index, error code), else (-1, 0)."""
+    if check:
+        for k in range(X.shape[0]):
+            code = _rigid_error(X[k], 1e-6)
+            if code:
+                return k, code
     for k in range(X.shape[0]):
         _ik_one(X[k], q4_prev[k], lo, hi, q_out[k], valid_out[k])
+    return -1, 0
+
+
+@numba.njit(cache=True, parallel=True)
+def _ik_batch_parallel(X, q4_prev, lo, hi, q_out, valid_out, check):
+    """_ik_batch over all cores (large batches only: a thread launch costs ~us)."""
+    bad = np.zeros(X.shape[0], dtype=np.int64)
+    if check:
+        for k in numba.prange(X.shape[0]):
+            bad[k] = _rigid_error(X[k], 1e-6)
+        for k in range(X.shape[0]):
+            if bad[k]:
+                return k, bad[k]
+    for k in numba.prange(X.shape[0]):
+        _ik_one(X[k], q4_prev[k], lo, hi, q_out[k], valid_out[k])
+    return -1, 0
+
+
+_PARALLEL_MIN = 4096
 
 
 def ik(X_WF, q4_prev=0.0, check: bool = True):
@@ -274,16 +343,28 @@ def ik(X_WF, q4_prev=0.0, check: bool = True):
         limits where possible, and valid (..., 8): reachable and within limits.
         Branch b = 4*LEFTY + 2*BELOW + FLIP (module docstring).
     """
-    X = check_transforms(X_WF, "X_WF") if check else np.asarray(X_WF, dtype=float)
+    try:
+        X = np.asarray(X_WF, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"X_WF: not a numeric array ({err})") from None
+    if X.ndim < 2 or X.shape[-2:] != (4, 4):
+        raise ValueError(f"X_WF: expected shape (..., 4, 4), got {X.shape}")
     lead = X.shape[:-2]
     Xf = np.ascontiguousarray(X.reshape(-1, 4, 4))
-    q4 = np.broadcast_to(np.asarray(q4_prev, dtype=float), lead).reshape(-1)
+    if np.ndim(q4_prev) == 0:
+        q4 = np.full(Xf.shape[0], float(q4_prev))
+    else:
+        q4 = np.ascontiguousarray(np.broadcast_to(np.asarray(q4_prev, dtype=float), lead).reshape(-1))
     if not np.all(np.isfinite(q4)):
         raise ValueError("q4_prev: contains NaN or inf")
     n = Xf.shape[0]
     q = np.empty((n, N_BRANCHES, 6))
     valid = np.empty((n, N_BRANCHES), dtype=np.bool_)
-    _ik_batch(Xf, np.ascontiguousarray(q4), _LO, _HI, q, valid)
+    kernel = _ik_batch_parallel if n >= _PARALLEL_MIN else _ik_batch
+    bad, code = kernel(Xf, q4, _LO, _HI, q, valid, check)
+    if bad >= 0:
+        where = f" (pose {np.unravel_index(bad, lead) if lead else ''})" if lead else ""
+        raise ValueError(f"X_WF{where}: {_RIGID_ERRORS[code]}")
     return q.reshape(lead + (N_BRANCHES, 6)), valid.reshape(lead + (N_BRANCHES,))
 
 
