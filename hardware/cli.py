@@ -1,0 +1,56 @@
+"""``scancell table-emulator``: the rotary table device on a pty or a TCP port."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+from .table_params import TableParams
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "table-emulator",
+        help="run the rotary table firmware in real time behind a pty or TCP port",
+        description=(
+            "Emulate the rotary table: its firmware and motor physics in real time, "
+            "answering the ASCII protocol (docs/protocol.md).  Prints the pty path "
+            "(or socket:// URL) to connect to, then runs until Ctrl-C / SIGTERM."
+        ),
+    )
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (default)")
+    where.add_argument("--tcp", type=int, metavar="PORT", help="serve on TCP PORT instead (0: any free port)")
+    p.add_argument("--host", default="127.0.0.1", help="TCP address to listen on (default %(default)s)")
+    p.add_argument("--trigger-hz", type=float, default=None, metavar="HZ",
+                   help="latch the position HZ times a second, like a probe's sync pulse")
+    d = TableParams()
+    p.add_argument("--speed", type=float, default=d.controller.default_speed_deg_s, metavar="DEG_S",
+                   help="power-up top speed S, deg/s (default %(default)s)")
+    p.add_argument("--accel", type=float, default=d.controller.default_accel_deg_s2, metavar="DEG_S2",
+                   help="power-up acceleration A, deg/s^2 (default %(default)s)")
+    p.add_argument("--workpiece-inertia", type=float, default=d.mechanics.workpiece_inertia, metavar="KG_M2",
+                   help="workpiece inertia about the table axis (default %(default)s)")
+    p.add_argument("--no-feedforward", action="store_true", help="run the velocity loop as a bare PID")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .emulator import TableEmulator, run_emulator
+
+    d = TableParams()
+    if args.trigger_hz is not None and args.trigger_hz <= 0:
+        raise ValueError("--trigger-hz must be > 0")
+    ctrl = d.controller
+    if not 0 < args.speed <= ctrl.max_speed_deg_s:
+        raise ValueError(f"--speed must be in (0, {ctrl.max_speed_deg_s}]")
+    if not 0 < args.accel <= ctrl.max_accel_deg_s2:
+        raise ValueError(f"--accel must be in (0, {ctrl.max_accel_deg_s2}]")
+    params = replace(
+        d,
+        controller=replace(ctrl, default_speed_deg_s=args.speed, default_accel_deg_s2=args.accel,
+                           feedforward=not args.no_feedforward),
+        mechanics=replace(d.mechanics, workpiece_inertia=args.workpiece_inertia),
+    )
+    emu = TableEmulator(params, tcp_port=args.tcp, host=args.host, trigger_hz=args.trigger_hz)
+    return run_emulator(emu)
