@@ -62,8 +62,8 @@ class CostWeights:
     pause-free path merely because the pause "teleported" the table.
     """
 
-    k_a: float = 1.0
-    k_w: float = 0.5
+    k_a: float = 10.0
+    k_w: float = 1.0
     c_pause: float = 50.0
 
     def __post_init__(self):

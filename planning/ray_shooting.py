@@ -1,0 +1,237 @@
+"""Ray Shooting (the paper's Algorithm 2 with evalpath) and the Algorithm 1 fallback.
+
+At location k the planner shoots n_r constant-acceleration rays over the next p
+locations, scores each (Eq. 5-6 along the ray, plus a penalty if it hits black),
+applies the best ray's acceleration for one step, and repeats.  If that step lands
+on black, the scan pauses and the table turns to the nearest allowed angle
+(Algorithm 1), the pause is recorded and the table resumes at rest.
+
+Choices beyond the paper's text, each measured on random maps (docs/planners.md):
+
+- rays are ``a_max * sign(x) * |x|**ray_power`` for x uniform in [-1, 1], an odd
+  count so 0 is a ray: denser near zero;
+- a ray that would pass omega_max holds the speed limit from then on (the step that
+  reaches it takes the partial acceleration), so every ray obeys the limits;
+- a ray that hits black costs what it accumulated plus ``c_big`` per lookahead step
+  it fails to survive (the step that hits black included).  With a constant c_big (``growing_penalty=False``, the
+  paper's rule) the ray that hits black soonest is cheapest among failing rays and
+  the table falls into pause loops; the growing penalty prefers the ray that
+  survives longest.
+
+``RayShootingStepper.step`` is the online form (one decision from a measured
+state); ``plan_ray_shooting`` runs it over the whole map from (theta0, omega0).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from scancell.planning.table_trajectory import (
+    CostWeights,
+    TableLimits,
+    TableTrajectory,
+    check_start,
+    rollout,
+    saturated_rays,
+    step,
+)
+
+try:  # numba pays here: ~10x on the per-step ray scoring (bench/planners.py)
+    import numba
+
+    _step_nb = numba.njit(cache=True)(step)  # the same Eq. 3-4, compiled
+except ImportError:  # pragma: no cover - numba is a dependency; numpy is the fallback
+    numba = None
+
+
+@dataclass(frozen=True)
+class RayShootingParams:
+    """Ray Shooting settings.
+
+    lookahead p in steps: 45 = 4.5 s at dt = 0.1 s.  The table needs ~0.5 s to stop
+    from full speed and ~2-3 s to turn 60 deg, so it must see a band coming that
+    far ahead; on the random suite p = 20 -> 45 cut the worst cost ratio 3.6 -> 1.4.
+    n_rays, ray_power: 21 rays a_max*x**3: the finest ray ~0.1 % of a_max.
+    c_big: the penalty per lookahead step a ray fails to survive (see the module).
+    """
+
+    lookahead: int = 45
+    n_rays: int = 21
+    ray_power: float = 3.0
+    c_big: float = 10.0
+    growing_penalty: bool = True
+    use_numba: bool = True
+
+    def __post_init__(self):
+        if self.lookahead < 1 or self.n_rays < 1:
+            raise ValueError(f"lookahead and n_rays must be >= 1, got {self.lookahead}, {self.n_rays}")
+        if not (self.ray_power > 0 and self.c_big > 0):
+            raise ValueError("ray_power and c_big must be > 0")
+
+    def rays(self, accel_max: float) -> np.ndarray:
+        n = self.n_rays | 1  # odd: zero is a ray
+        x = np.linspace(-1.0, 1.0, n)
+        return accel_max * np.sign(x) * np.abs(x) ** self.ray_power
+
+
+@dataclass
+class RayStep:
+    """One Ray Shooting decision: the state at location k+1 and how it is reached."""
+
+    accel: float  # acceleration held over the step (0 for a pause)
+    theta_next: float
+    omega_next: float
+    paused: bool
+    best_ray: int
+    ray_costs: np.ndarray
+
+
+def ray_costs_numpy(values, d_theta, theta, omega, rays, k, h, dt, omega_max, weights, c_big, growing):
+    """evalpath for every ray at once (reference implementation); also returns the
+    rays' angles (n_r, h) for plotting."""
+    acc = saturated_rays(omega, rays, h, dt, omega_max)
+    th, om = rollout(theta, omega, acc, dt)
+    om_before = np.concatenate([np.full((len(rays), 1), float(omega)), om[:, :-1]], axis=1)
+    n_ang = values.shape[0]
+    j = np.arange(k + 1, k + 1 + h)[None, :]
+    u = th / d_theta
+    ok = values[np.rint(u).astype(np.int64) % n_ang, j] > 0.0
+    i0 = np.floor(u)
+    w = u - i0
+    i0 = i0.astype(np.int64) % n_ang
+    f = (1.0 - w) * values[i0, j] + w * values[(i0 + 1) % n_ang, j]
+    cost = weights.k_a * acc**2 + weights.k_w * om_before**2 + (1.0 - f)
+    alive = np.cumprod(ok, axis=1).astype(bool)
+    survived = alive.sum(axis=1)
+    total = np.where(alive, cost, 0.0).sum(axis=1)
+    failed = survived < h
+    penalty = c_big * (h - survived) if growing else np.full(len(rays), c_big)
+    return total + np.where(failed, penalty, 0.0), th
+
+
+if numba is not None:
+
+    @numba.njit(cache=True)
+    def _ray_costs_numba(values, d_theta, theta, omega, rays, k, h, dt, omega_max, k_a, k_w, c_big, growing, out):
+        n_ang = values.shape[0]
+        for i in range(rays.shape[0]):
+            th = theta
+            om = omega
+            c = 0.0
+            for s in range(h):
+                om_next = min(max(om + rays[i] * dt, -omega_max), omega_max)
+                a = (om_next - om) / dt
+                c += k_a * a * a + k_w * om * om
+                th, om = _step_nb(th, om, a, dt)
+                j = k + 1 + s
+                u = th / d_theta
+                if values[int(np.rint(u)) % n_ang, j] <= 0.0:  # hit black (same rule as inrange)
+                    c += c_big * (h - s) if growing else c_big
+                    break
+                fl = np.floor(u)
+                w = u - fl
+                i0 = int(fl) % n_ang
+                c += 1.0 - ((1.0 - w) * values[i0, j] + w * values[(i0 + 1) % n_ang, j])
+            out[i] = c
+
+
+def fallback_angle(cmap, theta: float, j: int) -> float:
+    """Algorithm 1: the nearest allowed angle to theta at location j, trying
+    phi = 0, d, 2d, ... 180 deg on both sides (theta + phi first)."""
+    n_half = cmap.n_angles // 2 + 1
+    phi = np.arange(n_half) * cmap.d_theta
+    cand = np.stack([theta + phi, theta - phi], axis=1).ravel()
+    ok = np.flatnonzero(cmap.inrange(cand, j))
+    if ok.size == 0:
+        raise ValueError(f"every table angle is black at location {j}: Algorithm 1 finds no allowed angle")
+    return float(cand[ok[0]])
+
+
+class RayShootingStepper:
+    """Online Ray Shooting: call ``step(k, theta, omega)`` once per dt with the table
+    state measured at location k; it returns the state to reach at location k+1
+    (``RayStep``): command ``accel`` for dt, or, if ``paused``, stop the scan, turn
+    the table to ``theta_next`` and resume at rest.  Pauses are recorded in ``pauses``.
+    """
+
+    def __init__(self, cmap, limits: TableLimits | None = None, weights: CostWeights | None = None,
+                 params: RayShootingParams | None = None):
+        self.cmap = cmap
+        self.limits = limits or TableLimits()
+        self.weights = weights or CostWeights()
+        self.params = params or RayShootingParams()
+        self.rays = self.params.rays(self.limits.accel_max)
+        self.pauses: list[int] = []
+        self._values = np.ascontiguousarray(cmap.values)
+        self._numba = numba is not None and self.params.use_numba
+        self._costs = np.empty(len(self.rays))
+        all_black = np.flatnonzero(cmap.black.all(axis=0))
+        if all_black.size:
+            raise ValueError(f"every table angle is black at location(s) {all_black[:10].tolist()}: no plan can pass")
+
+    def ray_costs(self, k: int, theta: float, omega: float, with_angles: bool = False):
+        """evalpath of every ray from location k over locations k+1..min(k+p, n-1)."""
+        h = min(self.params.lookahead, self.cmap.n_locations - 1 - k)
+        p, w, lim = self.params, self.weights, self.limits
+        if self._numba and not with_angles:
+            _ray_costs_numba(self._values, self.cmap.d_theta, theta, omega, self.rays, k, h, self.cmap.dt,
+                             lim.omega_max, w.k_a, w.k_w, p.c_big, p.growing_penalty, self._costs)
+            return self._costs
+        costs, angles = ray_costs_numpy(self._values, self.cmap.d_theta, theta, omega, self.rays, k, h,
+                                        self.cmap.dt, lim.omega_max, w, p.c_big, p.growing_penalty)
+        return (costs, angles) if with_angles else costs
+
+    def step(self, k: int, theta: float, omega: float) -> RayStep:
+        if not (0 <= k < self.cmap.n_locations - 1):
+            raise ValueError(f"step index k={k} outside 0..{self.cmap.n_locations - 2}")
+        if not (np.isfinite(theta) and np.isfinite(omega)):
+            raise ValueError(f"measured table state must be finite, got theta={theta!r}, omega={omega!r}")
+        theta, omega = float(theta), float(omega)
+        costs = self.ray_costs(k, theta, omega)
+        best = int(np.argmin(costs))
+        om_max, dt = self.limits.omega_max, self.cmap.dt
+        a = (min(max(omega + self.rays[best] * dt, -om_max), om_max) - omega) / dt  # saturated, as scored
+        th_new, om_new = step(theta, omega, a, dt)
+        if bool(self.cmap.inrange(th_new, k + 1)):
+            return RayStep(a, th_new, om_new, False, best, costs.copy())
+        self.pauses.append(k)
+        return RayStep(0.0, fallback_angle(self.cmap, theta, k + 1), 0.0, True, best, costs.copy())
+
+
+def plan_ray_shooting(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,
+                      weights: CostWeights | None = None, params: RayShootingParams | None = None,
+                      record_rays=()) -> TableTrajectory:
+    """Ray Shooting over the whole map from (theta0, omega0).  ``record_rays``: steps
+    whose rays (angles and costs) are kept in ``info['rays']`` for plotting."""
+    limits = limits or TableLimits()
+    theta0, omega0 = float(theta0), float(omega0)
+    check_start(cmap, theta0, omega0, limits)
+    t0 = time.perf_counter()
+    stepper = RayShootingStepper(cmap, limits, weights, params)
+    n = cmap.n_locations
+    accel = np.zeros(n - 1)
+    thetas, omegas = np.empty(n), np.empty(n)
+    thetas[0], omegas[0] = theta0, omega0
+    pause_thetas = {}
+    record = set(record_rays)
+    rays = {}
+    th, om = theta0, omega0
+    for k in range(n - 1):
+        if k in record:
+            c, ang = stepper.ray_costs(k, th, om, with_angles=True)
+            rays[k] = dict(theta0=th, angles=ang, costs=c.copy())
+        s = stepper.step(k, th, om)
+        accel[k] = s.accel
+        if s.paused:
+            pause_thetas[k] = s.theta_next
+        th, om = s.theta_next, s.omega_next
+        thetas[k + 1], omegas[k + 1] = th, om
+    elapsed = time.perf_counter() - t0
+    # The states exactly as stepped (Eq. 3-4 via ``step``), not re-integrated.
+    traj = TableTrajectory(theta=thetas, omega=omegas, accel=accel, dt=cmap.dt, pauses=tuple(sorted(pause_thetas)),
+                           planner="ray_shooting")
+    traj.info.update(time=elapsed, rays=rays, ray_accels=stepper.rays)
+    return traj
