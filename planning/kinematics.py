@@ -513,6 +513,7 @@ def transform_to_location(X) -> np.ndarray:
     """(..., 4, 4) m -> (..., 6) locations (x, y, z mm; yaw, pitch, roll deg)."""
     X = check_transforms(X)
     yaw, pitch, roll = rotation_to_zyz(X[..., :3, :3])
-    return np.concatenate(
-        [units.m_to_mm(X[..., :3, 3]), units.rad_to_deg(np.stack([yaw, pitch, roll], axis=-1))], axis=-1
-    )
+    ang = units.rad_to_deg(np.stack([yaw, pitch, roll], axis=-1))
+    # One name for the half turn: -180 (a sign of round-off) is written as +180.
+    ang = np.where(ang <= -180.0 + 1e-9, ang + 360.0, ang)
+    return np.concatenate([units.m_to_mm(X[..., :3, 3]), ang], axis=-1)
