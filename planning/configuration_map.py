@@ -130,3 +130,64 @@ class ConfigurationMap:
 
             cmap.path = ScanPath.from_arrays(path_keys)
         return cmap
+
+
+# -- building a map from the cell ------------------------------------------------------
+def build_configuration_map(path, workpiece: str | None = None, layout=None, params=None,
+                            n_angles: int = 360, workers: int | None = None, progress: bool = True,
+                            q4_prev: float = 0.0) -> ConfigurationMap:
+    """f_R of every (table angle, location) cell of a scan path on the cell.
+
+    Batched: one IK call for all cells; SceneGraph distance queries only where the
+    kinematic factors are > 0, spread over worker processes.  ``meta`` records the
+    parameters, the flags used, the cell counts and the build times.
+    """
+    import time
+
+    from scancell.models.cell import DEFAULT_LAYOUT
+    from scancell.planning import kinematics as K
+    from scancell.planning import value as V
+
+    layout = layout or DEFAULT_LAYOUT
+    params = params or V.ValueParams()
+    workpiece = workpiece or path.workpiece or "cylinder"
+    if not (isinstance(n_angles, (int, np.integer)) and n_angles >= 2):
+        raise ValueError(f"n_angles must be an integer >= 2, got {n_angles!r}")
+    t0 = time.perf_counter()
+    theta = np.arange(n_angles) * (TWO_PI / n_angles)
+    X_WF = K.flange_target(path.X_TP[None, :, :, :], theta[:, None], layout)
+    q_all, valid_all = K.ik(X_WF, q4_prev=q4_prev, check=False)
+    if str(params.flags).strip().lower() == "best":
+        f_all = V.kinematic_value(q_all, valid_all, params)  # (A, n, 8)
+        branch = int(np.argmax((f_all > 0).sum(axis=(0, 1))))
+        f_kin = f_all[..., branch]
+    else:
+        branch = K.ConfigFlags.parse(params.flags).branch
+        f_kin = V.kinematic_value(q_all[..., branch, :], valid_all[..., branch], params)
+    q = q_all[..., branch, :]
+    t_kin = time.perf_counter() - t0
+
+    values = f_kin
+    n_queries = 0
+    t_col = 0.0
+    if params.collision:
+        t1 = time.perf_counter()
+        ii, jj = np.nonzero(f_kin > 0)
+        n_queries = len(ii)
+        if n_queries:
+            d = V.min_distances(q[ii, jj], theta[ii], params.clearance_margin, workpiece=workpiece,
+                                layout=layout, workers=workers, progress=progress)
+            values = f_kin.copy()
+            values[ii, jj] *= V.clearance_factor(d, params.clearance_margin)
+        t_col = time.perf_counter() - t1
+    meta = {
+        "workpiece": workpiece,
+        "path": path.name,
+        "flags": str(K.ConfigFlags.from_branch(branch)),
+        "params": params.to_dict(),
+        "layout": {k: (list(v) if isinstance(v, tuple) else v) for k, v in layout.__dict__.items()},
+        "n_collision_queries": int(n_queries),
+        "time_kinematic_s": t_kin,
+        "time_collision_s": t_col,
+    }
+    return ConfigurationMap(values=np.clip(values, 0.0, 1.0), dt=path.dt, meta=meta, path=path)
