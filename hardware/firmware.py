@@ -35,7 +35,7 @@ def plan_trapezoid(x0: float, v0: float, target: float, vmax: float, amax: float
     t, x, v = 0.0, x0, v0
     d = target - x
     stop = v * abs(v) / (2.0 * amax)  # signed distance to brake to rest
-    if v != 0.0 and (v * d < 0.0 or abs(stop) > abs(d)):
+    if v != 0.0 and (v * d < 0.0 or abs(stop) >= abs(d)):
         # Moving away from the target, or too fast to stop before it: brake to rest
         # first; the profile then comes back (composite profile, SYSTEM.md §2).
         segs.append((t, x, v, -amax if v > 0.0 else amax))

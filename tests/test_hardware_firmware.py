@@ -1,0 +1,267 @@
+"""Firmware core: trapezoid, velocity loop, stop, load rejection, composite moves, latch."""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from scancell.hardware import protocol as pr
+from scancell.hardware.firmware import TableController, TableSim, eval_profile, plan_trapezoid
+from scancell.hardware.table_params import TableParams
+from scancell.units import deg_to_rad, rad_to_deg
+
+# Documented bounds (docs/protocol.md "Motion"); measured values in the comments.
+CRUISE_SPEED_ERR_DEG_S = 0.15  # |true speed - reference| at constant speed; ~0.06 measured
+RAMP_SPEED_ERR_DEG_S = 0.3  # while ramping; ~0.1 measured
+STOP_TOL_DEG = 0.01  # final |position - target| (the firmware's stop window); ~0.004
+LOAD_STEP_NM = 5.0  # at the table: an unbalanced 5 kg part 0.1 m off axis on a tilt
+LOAD_RECOVERY_S = 0.1  # speed back within LOAD_BAND of the reference; ~0.05 s measured
+LOAD_BAND_DEG_S = 0.2
+
+
+def _cmd(op, deg=None):
+    return pr.Command(op, None if deg is None else deg_to_rad(deg))
+
+
+def _record(sim, seconds, on_tick=None):
+    """Step the sim, recording (t, true speed, ref speed, ref accel, true angle, moving)."""
+    n = round(seconds / sim.dt)
+    out = np.empty((n, 6))
+    for k in range(n):
+        if on_tick:
+            on_tick(sim, k)
+        sim.step()
+        s = sim.state
+        out[k] = (sim.time, sim.plant.speed, s.v_ref, s.a_ref, sim.plant.angle, s.moving)
+    return out
+
+
+def _move(sim, target_deg, speed_deg_s=30.0, accel_deg_s2=60.0):
+    assert sim.command(_cmd("S", speed_deg_s)) == pr.ACK
+    assert sim.command(_cmd("A", accel_deg_s2)) == pr.ACK
+    assert sim.command(_cmd("P", target_deg)) == pr.ACK
+
+
+# ------------------------------------------------------------------ profile
+
+
+@settings(max_examples=300, deadline=None)
+@given(x0=st.floats(-10, 10), v0=st.floats(-2, 2), target=st.floats(-10, 10),
+       vmax=st.floats(0.01, 1.5), amax=st.floats(0.01, 12))
+def test_trapezoid_is_continuous_limited_and_ends_at_rest_on_target(x0, v0, target, vmax, amax):
+    segs = plan_trapezoid(x0, v0, target, vmax, amax)
+    assert segs[-1][1:] == (target, 0.0, 0.0)
+    assert segs[0][:3] == (0.0, x0, v0)
+    for (t0, x, v, a), (t1, x1, v1, _) in zip(segs, segs[1:]):
+        assert t1 >= t0
+        assert abs(a) <= amax * (1 + 1e-12)
+        tau = t1 - t0
+        # Each segment ends where the next one starts: position and speed continuous.
+        assert math.isclose(x + v * tau + 0.5 * a * tau * tau, x1, abs_tol=1e-9 * (1 + abs(x1)))
+        assert math.isclose(v + a * tau, v1, abs_tol=1e-9)
+        assert abs(v1) <= max(vmax, abs(v0)) * (1 + 1e-9)
+
+
+def test_trapezoid_rest_to_rest_timing():
+    # 90 deg at 30 deg/s, 60 deg/s^2: 0.5 s ramps, 2.5 s cruise.
+    segs = plan_trapezoid(0.0, 0.0, deg_to_rad(90), deg_to_rad(30), deg_to_rad(60))
+    assert [round(s[0], 9) for s in segs] == [0.0, 0.5, 3.0, 3.5]
+    x, v, a = eval_profile(segs, 1.75)
+    assert math.isclose(v, deg_to_rad(30)) and a == 0.0
+
+
+# --------------------------------------------------------------- P moves
+
+
+@pytest.mark.parametrize("feedforward", [True, False])
+def test_p_move_follows_trapezoid_and_stops_on_target(feedforward):
+    params = TableParams()
+    params = replace(params, controller=replace(params.controller, feedforward=feedforward))
+    sim = TableSim(params)
+    _move(sim, 90.0)
+    rec = _record(sim, 4.5)
+    t, v, vr, ar, x, moving = rec.T
+    err = np.abs(rad_to_deg(v - vr))
+    cruise = (t > 0.6) & (t < 2.9)  # clear of the ramp corners by 0.1 s
+    ramp = (ar != 0) & (t > 0.05)
+    assert np.all(np.abs(ar[(t > 0.5) & (t < 3.0)]) == 0.0)
+    assert err[cruise].max() <= CRUISE_SPEED_ERR_DEG_S
+    assert err[ramp].max() <= RAMP_SPEED_ERR_DEG_S
+    # The motion ends (motor off) close to the profile's end and on target.
+    t_stop = t[np.argmax(moving == 0)]
+    assert not moving[-1] and 3.5 <= t_stop <= 3.7
+    assert abs(rad_to_deg(x[-1]) - 90.0) <= STOP_TOL_DEG
+    assert sim.state.duty == 0.0
+
+
+def test_heavier_stickier_table_still_tracks():
+    # The plant differs from the firmware's nominal model: 4x workpiece, 2x gear drag.
+    nominal = TableParams()
+    real = replace(nominal, mechanics=replace(nominal.mechanics, workpiece_inertia=0.04,
+                                              gear_coulomb_friction=3e-3))
+    sim = TableSim(nominal)
+    sim.plant = type(sim.plant)(real)
+    _move(sim, -45.0, 20.0, 90.0)
+    t, v, vr, ar, x, moving = _record(sim, 3.5).T
+    err = np.abs(rad_to_deg(v - vr))
+    assert err[(ar == 0) & (vr != 0) & (t > 0.5)].max() <= CRUISE_SPEED_ERR_DEG_S
+    assert not moving[-1] and abs(rad_to_deg(x[-1]) + 45.0) <= STOP_TOL_DEG
+
+
+def test_step_load_torque_at_cruise_is_rejected():
+    sim = TableSim()
+    _move(sim, 90.0)
+    t_step = 1.5
+
+    def load(sim, k):
+        if k == round(t_step / sim.dt):
+            sim.plant.load_torque = LOAD_STEP_NM
+
+    t, v, vr, ar, x, moving = _record(sim, 2.5, load).T
+    err = np.abs(rad_to_deg(v - vr))
+    after = t > t_step
+    assert err[after].max() > 1.0  # the step really disturbed the speed
+    out_of_band = np.nonzero(after & (err > LOAD_BAND_DEG_S))[0]
+    recovery = t[out_of_band[-1]] - t_step
+    assert recovery <= LOAD_RECOVERY_S, recovery
+
+
+def test_new_command_mid_motion_gives_continuous_speed_within_accel():
+    sim = TableSim()
+    accel = deg_to_rad(60.0)
+    _move(sim, 90.0, 30.0, 60.0)
+
+    def interrupt(sim, k):
+        if k == 1200:  # at cruise: reverse to -20 deg with a lower top speed
+            assert sim.command(_cmd("S", 15.0)) == pr.ACK
+            assert sim.command(_cmd("P", -20.0)) == pr.ACK
+        if k == 2500:  # while decelerating/reversing: a relative move on top
+            assert sim.command(_cmd("R", 40.0)) == pr.ACK
+
+    t, v, vr, ar, x, moving = _record(sim, 9.0, interrupt).T
+    dv_ref = np.diff(vr) / sim.dt
+    assert np.abs(dv_ref).max() <= accel * (1 + 1e-9)
+    assert np.abs(np.diff(vr)).max() <= accel * sim.dt * (1 + 1e-9)  # no jumps
+    assert vr.min() < 0 < vr.max()  # it did reverse
+    # The table itself follows: its speed, averaged over 10 ms, never exceeds A by much.
+    vs = np.convolve(v, np.ones(10) / 10, mode="valid")
+    assert np.abs(np.diff(vs[::10]) / (10 * sim.dt)).max() <= 1.25 * accel
+    assert np.abs(rad_to_deg(v - vr)).max() <= RAMP_SPEED_ERR_DEG_S
+    assert not moving[-1] and abs(rad_to_deg(x[-1]) - 20.0) <= STOP_TOL_DEG
+
+
+def test_lower_speed_mid_motion_decelerates_at_a():
+    sim = TableSim()
+    _move(sim, 180.0, 60.0, 120.0)
+    sim.run(1.0)
+    assert sim.command(_cmd("S", 10.0)) == pr.ACK  # only for the NEXT motion
+    sim.run(0.1)
+    assert math.isclose(sim.state.v_ref, deg_to_rad(60.0))
+    assert sim.command(_cmd("P", 180.0)) == pr.ACK
+    vr = [sim.state.v_ref]
+    for _ in range(600):
+        sim.step()
+        vr.append(sim.state.v_ref)
+    d = np.diff(vr) / sim.dt
+    assert np.abs(d).max() <= deg_to_rad(120.0) * (1 + 1e-9)
+    assert math.isclose(vr[-1], deg_to_rad(10.0))
+
+
+# ------------------------------------------------------- commands & latch
+
+
+def test_latch_returns_position_at_trigger_instant():
+    sim = TableSim()
+    _move(sim, 90.0, 30.0, 60.0)
+    sim.run(1.0)
+    rpc = sim.controller.rad_per_count
+    for frac in (0.0, 0.13, 0.5, 0.87):
+        t_trig = sim.time + frac * sim.dt
+        truth = sim.angle_at(t_trig)
+        before = sim.plant.angle
+        sim.trigger(t_trig)
+        sim.step()
+        after = sim.plant.angle
+        latched = sim.controller.latched_position(sim.state)
+        # Within one count of the true angle at the instant, between the two ticks.
+        assert abs(latched - truth) <= rpc
+        assert before - rpc <= latched <= after
+        if frac >= 0.5:
+            assert latched - before > 0.3 * (after - before)  # not just the last tick
+    reply = sim.command(_cmd("L"))
+    assert reply == pr.PositionReply(sim.state.latched_counts * rpc)
+
+
+def test_multi_turn_positions_and_relative_moves():
+    sim = TableSim()
+    _move(sim, 720.0, 90.0, 720.0)
+    sim.run(10.0)
+    assert not sim.state.moving
+    h = sim.command(_cmd("H"))
+    assert pr.format_reply(h) == b"720.0\r"
+    # R is relative to the last target: ten R36 steps land on 1080 exactly.
+    for _ in range(10):
+        assert sim.command(_cmd("R", 36.0)) == pr.ACK
+        sim.run(1.5)
+    assert pr.format_reply(sim.command(_cmd("H"))) == b"1080.0\r"
+    assert sim.command(_cmd("P", 0.0)) == pr.ACK  # unwinds three turns
+    sim.run(1.0)
+    assert sim.state.v_ref < -deg_to_rad(80.0)
+
+
+@pytest.mark.parametrize("op,deg,code", [
+    ("S", 0.0, None), ("S", -5.0, None), ("S", 90.1, None), ("A", 0.0, None), ("A", 720.1, None),
+    ("P", 100000.0, None), ("P", -100000.0, None), ("R", 100000.0, None),
+])
+def test_out_of_range_values_are_refused_and_change_nothing(op, deg, code):
+    sim = TableSim()
+    before = sim.state.copy()
+    assert sim.command(_cmd(op, deg)) == pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE)
+    assert sim.state == before
+
+
+def test_limits_themselves_are_accepted():
+    sim = TableSim()
+    assert sim.command(_cmd("S", 90.0)) == pr.ACK
+    assert sim.command(_cmd("A", 720.0)) == pr.ACK
+    assert sim.command(_cmd("P", 99999.9)) == pr.ACK
+    assert sim.command(_cmd("P", -99999.9)) == pr.ACK
+
+
+def test_controller_is_pure_given_its_state():
+    """The Drake wrapper keeps the state elsewhere: same state + input, same output."""
+    ctrl = TableController()
+    s = ctrl.initial_state()
+    ctrl.command(s, _cmd("P", 10.0))
+    twin = s.copy()
+    rng = np.random.default_rng(0)
+    counts = np.cumsum(rng.integers(0, 60, size=300))
+    out_a = [ctrl.step(s, int(c)) for c in counts]
+    out_b = [ctrl.step(twin, int(c)) for c in counts]
+    assert out_a == out_b and s == twin
+    assert any(out_a) and all(-1.0 <= u <= 1.0 for u in out_a)
+    assert all(round(u * 255) == u * 255 for u in out_a)  # 8-bit PWM steps
+
+
+def test_sim_is_deterministic():
+    runs = []
+    for _ in range(2):
+        sim = TableSim()
+        _move(sim, 33.3, 40.0, 200.0)
+        sim.run(0.4)
+        sim.command(_cmd("R", -50.0))
+        sim.run(1.0)
+        runs.append((copy.copy(sim.state), sim.plant.motor_angle, sim.plant.motor_speed))
+    assert runs[0] == runs[1]
+
+
+def test_idle_table_rests():
+    sim = TableSim()
+    sim.run(1.0)
+    assert sim.plant.motor_angle == 0.0 and sim.state.duty == 0.0
