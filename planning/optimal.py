@@ -17,7 +17,9 @@ are tied.  With the default limits (30 deg/s, 60 deg/s^2, dt = 0.1 s) and
 ``speed_steps=15``: d_omega = 2 deg/s, d_theta = 0.1 deg (3600 angle nodes),
 accelerations in steps of 20 deg/s^2 (7 levels).  The angle lattice is finer than
 any map; the coarse part is the acceleration, so a planner with continuous
-accelerations can undercut the lattice optimum slightly (see docs/planners.md).
+accelerations can undercut the lattice optimum by a few % when k_a is large;
+``refine`` (on by default) removes most of that with the smoothing pass, which
+keeps the trajectory exact, off black and within the limits (docs/planners.md).
 
 Solver: the graph is layered in time, so dynamic programming layer by layer is
 Dijkstra's optimum.  In sheared coordinates phi = u - 2*q*t the edge of
@@ -35,10 +37,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scancell.planning.cost import path_cost, step_costs
+from scancell.planning.cost import step_costs
+from scancell.planning.smoothing import smooth
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start
 
 TWO_PI = 2.0 * np.pi
+# Refinement: the lattice's accelerations come in steps of d_omega/dt (20 deg/s^2 by
+# default), which a planner with continuous accelerations can undercut by a few %.
+# The smoothing pass (windows of +-3..30 steps) spreads them out without moving the
+# path outside each window or raising the cost: measured, it closes that gap.
+REFINE_WINDOWS = (3, 8, 15, 30)
 
 
 @dataclass(frozen=True)
@@ -108,11 +116,13 @@ def _node_costs(cmap, theta0: float, lat: Lattice) -> np.ndarray:
 
 def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,
                  weights: CostWeights | None = None, speed_steps: int = 15, n_theta: int | None = None,
-                 m_max: int | None = None, memory_budget: float = 512e6) -> TableTrajectory:
-    """The minimum-cost pause-free trajectory on the state lattice (exact DP).
+                 m_max: int | None = None, memory_budget: float = 512e6, refine: bool = True) -> TableTrajectory:
+    """The minimum-cost pause-free trajectory on the state lattice (exact DP), then,
+    with ``refine``, the continuous refinement of ``REFINE_WINDOWS``.
 
     Raises ValueError on bad input (see ``check_start``) and when no pause-free
-    lattice path crosses the map.  ``info`` holds the lattice, the DP cost and the time.
+    lattice path crosses the map.  ``info`` holds the lattice, the DP cost
+    (``dp_cost``, the exact lattice optimum), the lattice trajectory and the times.
     """
     limits = limits or TableLimits()
     weights = weights or CostWeights()
@@ -172,8 +182,12 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     accel = ms * (lat.d_omega / lat.dt)
     elapsed = time.perf_counter() - t_start
     traj = TableTrajectory.integrate(theta0, omega0, accel, cmap.dt, planner="optimal")
-    traj.info.update(lattice=lat, dp_cost=float(final.min()), time=elapsed, nodes=lat.n_nodes(n_layers),
-                     store_dtype=np.dtype(dtype).name)
+    info = dict(lattice=lat, dp_cost=float(final.min()), dp_time=elapsed, nodes=lat.n_nodes(n_layers),
+                store_dtype=np.dtype(dtype).name, lattice_trajectory=traj)
+    if refine:
+        traj = smooth(traj, cmap, limits, weights, half_windows=REFINE_WINDOWS)
+        traj.planner = "optimal"
+    traj.info = dict(info, time=time.perf_counter() - t_start)
     return traj
 
 

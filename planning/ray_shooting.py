@@ -124,7 +124,7 @@ if numba is not None:
             for s in range(h):
                 om_next = min(max(om + rays[i] * dt, -omega_max), omega_max)
                 a = (om_next - om) / dt
-                c += k_a * a * a + k_w * om * om
+                smooth_cost = k_a * a * a + k_w * om * om
                 th, om = _step_nb(th, om, a, dt)
                 j = k + 1 + s
                 u = th / d_theta
@@ -134,7 +134,7 @@ if numba is not None:
                 fl = np.floor(u)
                 w = u - fl
                 i0 = int(fl) % n_ang
-                c += 1.0 - ((1.0 - w) * values[i0, j] + w * values[(i0 + 1) % n_ang, j])
+                c += smooth_cost + 1.0 - ((1.0 - w) * values[i0, j] + w * values[(i0 + 1) % n_ang, j])
             out[i] = c
 
 

@@ -33,9 +33,15 @@ def _diffuse(seg: np.ndarray, passes: int, rate: float = 0.25) -> np.ndarray:
 
 
 def smooth(traj: TableTrajectory, cmap, limits: TableLimits | None = None, weights: CostWeights | None = None,
-           half_window: int = 3, passes: int = 4, max_iter: int = 400, min_jump: float = 1e-6) -> TableTrajectory:
-    limits = limits or TableLimits()
-    weights = weights or CostWeights()
+           half_windows=(3,), max_iter: int = 400, min_jump: float = 1e-6) -> TableTrajectory:
+    """Greedy smoothing with each half window in turn (diffusion passes ~ window^2)."""
+    for hw in half_windows:
+        traj = _smooth_once(traj, cmap, limits or TableLimits(), weights or CostWeights(), int(hw),
+                            max(4, hw * hw // 2), max_iter, min_jump)
+    return traj
+
+
+def _smooth_once(traj, cmap, limits, weights, half_window, passes, max_iter, min_jump):
     n_steps = traj.n - 1
     pause_thetas = {k: float(traj.theta[k + 1]) for k in traj.pauses}
     frozen = np.zeros(n_steps, dtype=bool)
@@ -59,7 +65,8 @@ def smooth(traj: TableTrajectory, cmap, limits: TableLimits | None = None, weigh
         trial = accel.copy()
         trial[lo:hi] = _diffuse(accel[lo:hi], passes)
         cand = TableTrajectory.integrate(traj.theta[0], traj.omega[0], trial, traj.dt, pause_thetas,
-                                         planner=traj.planner + "+smoothed")
+                                         planner=traj.planner if traj.planner.endswith("+smoothed")
+                                         else traj.planner + "+smoothed")
         om_x, a_x = cand.limit_excess(limits)
         c = path_cost(cand, cmap, weights)
         new_jump = np.abs(np.diff(trial[max(lo - 1, 0):min(hi + 1, n_steps)])).max()
@@ -68,5 +75,5 @@ def smooth(traj: TableTrajectory, cmap, limits: TableLimits | None = None, weigh
             accel, best, best_cost = trial, cand, c.c_path
         else:
             failed[i] = True
-    best.info = dict(traj.info, smoothed_from=traj.planner)
+    best.info = dict(traj.info, smoothed_from=traj.info.get("smoothed_from", traj.planner))
     return best

@@ -1,0 +1,133 @@
+"""Motion model, the one scorer, and the exact optimum against scipy's Dijkstra."""
+
+import numpy as np
+import pytest
+
+from scancell.planning.configuration_map import ConfigurationMap
+from scancell.planning.cost import path_cost
+from scancell.planning.optimal import dijkstra_optimum, make_lattice, plan_optimal
+from scancell.planning.random_maps import random_map
+from scancell.planning.table_trajectory import (
+    CostWeights,
+    TableLimits,
+    TableTrajectory,
+    rollout,
+    saturated_rays,
+    step,
+)
+
+# A coarse lattice (~50 angle nodes) so the explicit graph stays small.
+SMALL_LIMITS = TableLimits(omega_max=2.0, accel_max=3.0)
+
+
+def test_rollout_and_integrate_are_repeated_steps():
+    rng = np.random.default_rng(1)
+    accel = rng.uniform(-1, 1, 50)
+    th, om = 0.3, -0.2
+    ths, oms = [], []
+    for a in accel:
+        th, om = step(th, om, a, 0.1)
+        ths.append(th)
+        oms.append(om)
+    r_th, r_om = rollout(0.3, -0.2, accel, 0.1)
+    np.testing.assert_allclose(r_th, ths, atol=1e-12)
+    np.testing.assert_allclose(r_om, oms, atol=1e-12)
+    traj = TableTrajectory.integrate(0.3, -0.2, accel, 0.1, pause_thetas={20: 1.0})
+    assert traj.theta[21] == 1.0 and traj.omega[21] == 0.0 and traj.accel[20] == 0.0
+    assert max(traj.motion_errors()) < 1e-12
+    # without the pause, step 20 would not obey Eq. 3-4 as stored: the residual check sees it
+    traj.pauses = ()
+    assert max(traj.motion_errors()) > 1e-3
+
+
+def test_saturated_rays_hold_the_speed_limit():
+    acc = saturated_rays(0.4, np.array([-2.0, 0.0, 2.0]), 10, 0.1, 0.5)
+    _, om = rollout(0.0, 0.4, acc, 0.1)
+    assert np.all(np.abs(om) <= 0.5 + 1e-12)
+    assert np.all(np.abs(acc) <= 2.0 + 1e-12)
+    assert om[2, -1] == pytest.approx(0.5) and om[0, -1] == pytest.approx(-0.5)
+
+
+def test_path_cost_terms():
+    v = np.full((8, 4), 0.5)
+    cmap = ConfigurationMap.from_array(v, dt=0.5)
+    w = CostWeights(k_a=2.0, k_w=3.0, c_pause=7.0)
+    traj = TableTrajectory.integrate(0.0, 0.1, [0.2, 0.0, -0.2], 0.5, pause_thetas={1: 0.0})
+    c = path_cost(traj, cmap, w)
+    assert c.c_gray == pytest.approx(4 * 0.5)
+    expected_acc = 2.0 * (0.04 + 0.0 + 0.04) + 3.0 * np.sum(traj.omega[:-1] ** 2)
+    assert c.c_acc == pytest.approx(expected_acc)
+    assert c.c_pause == 7.0 and c.c_path == pytest.approx(c.c_acc + c.c_gray + 7.0)
+
+
+def _small_map(seed, n_angles=24, n_loc=14, black=0.25):
+    rng = np.random.default_rng(seed)
+    v = rng.uniform(0.05, 1.0, (n_angles, n_loc))
+    v[rng.uniform(size=v.shape) < black] = 0.0
+    v[0, 0] = 0.7
+    return ConfigurationMap.from_array(v, dt=0.5)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_optimum_equals_scipy_dijkstra_on_small_graphs(seed):
+    cmap = _small_map(seed)
+    omega0 = [0.0, 0.37, -0.9][seed % 3]
+    try:
+        traj = plan_optimal(cmap, 0.0, omega0, SMALL_LIMITS, speed_steps=4, refine=False)
+    except ValueError:
+        lat = make_lattice(cmap.dt, SMALL_LIMITS, omega0, speed_steps=4)
+        assert not np.isfinite(dijkstra_optimum(cmap, 0.0, lat))
+        return
+    lat = traj.info["lattice"]
+    assert lat.n_theta * lat.n_speeds * cmap.n_locations > 1000
+    ref = dijkstra_optimum(cmap, 0.0, lat)
+    cost = path_cost(traj, cmap).c_path
+    assert cost == pytest.approx(ref, rel=1e-9)
+    assert traj.info["dp_cost"] == pytest.approx(ref, rel=1e-9)  # the DP's own value, start included
+
+
+def test_optimum_trajectory_is_exact_and_off_black():
+    for seed in range(3):
+        cmap, theta0 = random_map(seed, n_angles=72, n_locations=80)
+        traj = plan_optimal(cmap, theta0, 0.1, refine=False)
+        assert traj.theta[0] == theta0 and traj.omega[0] == 0.1
+        assert max(traj.motion_errors()) < 1e-9
+        om_x, a_x = traj.limit_excess(TableLimits())
+        assert om_x <= 1 + 1e-9 and a_x <= 1 + 1e-9
+        assert cmap.inrange(traj.theta, np.arange(cmap.n_locations)).all()
+        assert path_cost(traj, cmap).c_path == pytest.approx(traj.info["dp_cost"], rel=1e-9)
+
+
+def test_float32_storage_gives_the_same_optimum():
+    cmap, theta0 = random_map(4, n_angles=72, n_locations=60)
+    a = plan_optimal(cmap, theta0, 0.0, refine=False)
+    b = plan_optimal(cmap, theta0, 0.0, memory_budget=0, refine=False)
+    assert b.info["store_dtype"] == "float32"
+    assert path_cost(b, cmap).c_path == pytest.approx(path_cost(a, cmap).c_path, rel=1e-5)
+
+
+def test_optimum_beats_random_feasible_lattice_paths():
+    """The DP is a minimum: no random walk on the same lattice is cheaper."""
+    cmap = ConfigurationMap.from_array(np.random.default_rng(3).uniform(0.1, 1, (24, 12)), dt=0.5)
+    best = path_cost(plan_optimal(cmap, 0.0, 0.0, SMALL_LIMITS, speed_steps=4, refine=False), cmap).c_path
+    lat = make_lattice(0.5, SMALL_LIMITS, 0.0, speed_steps=4)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        q, ms = 0, []
+        for _ in range(cmap.n_locations - 1):
+            m = rng.choice([m for m in range(-lat.m_max, lat.m_max + 1) if lat.q_min <= q + m <= lat.q_max])
+            q += m
+            ms.append(m)
+        traj = TableTrajectory.integrate(0.0, 0.0, np.array(ms) * lat.d_omega / lat.dt, 0.5)
+        assert path_cost(traj, cmap).c_path >= best - 1e-9
+
+
+def test_refinement_only_lowers_the_lattice_cost():
+    for seed in range(3):
+        cmap, theta0 = random_map(20 + seed, n_angles=90, n_locations=120)
+        traj = plan_optimal(cmap, theta0, 0.0)
+        lattice = traj.info["lattice_trajectory"]
+        assert path_cost(traj, cmap).c_path <= path_cost(lattice, cmap).c_path + 1e-9
+        assert path_cost(lattice, cmap).c_path == pytest.approx(traj.info["dp_cost"], rel=1e-9)
+        assert max(traj.motion_errors()) < 1e-9
+        assert cmap.inrange(traj.theta, np.arange(cmap.n_locations)).all()
