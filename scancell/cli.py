@@ -16,6 +16,7 @@ import sys
 _COMMAND_MODULES = [
     "scancell.demo",
     "scancell.planning.cli",
+    "scancell.planning.compare",
     "scancell.hardware.cli",
     "scancell.diagrams.cli",
 ]
