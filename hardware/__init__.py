@@ -1,1 +1,16 @@
-"""scancell.hardware"""
+"""scancell.hardware: the rotary table's firmware, physics, protocol, emulator, client.
+
+Plain Python + numpy + pyserial (no Drake).  Entry points:
+
+- ``table_params.TableParams``: every number of the table (motor, gears, firmware)
+- ``firmware.TableController`` / ``ControllerState``: the control law, one tick at a time
+- ``firmware.TableSim``: controller + ``plant.TablePlant`` physics in lockstep
+- ``protocol``: the ASCII messages and their bytes
+- ``emulator.TableEmulator``: the device in real time on a pty or TCP port
+- ``table_client.RotaryTableClient``: the host side over any pyserial URL
+"""
+
+from .firmware import ControllerState, TableController, TableSim
+from .table_params import TableParams
+
+__all__ = ["ControllerState", "TableController", "TableParams", "TableSim"]
