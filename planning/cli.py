@@ -1,4 +1,4 @@
-"""Planning subcommands: ``scancell ik`` (and, as they land, ``map``)."""
+"""Planning subcommands: ``scancell ik`` and ``scancell map``."""
 
 from __future__ import annotations
 
@@ -33,6 +33,68 @@ def _ik(args) -> int:
     return 0
 
 
+def load_or_make_path(args):
+    """The scan path of a command: --path FILE (CSV or NPZ), else the predefined
+    --pattern for --workpiece."""
+    from scancell.planning.scan_paths import ScanPath, predefined_path
+
+    standoff = units.mm_to_m(args.standoff)
+    if getattr(args, "path", None):
+        f = str(args.path)
+        path = ScanPath.load_npz(f) if f.endswith(".npz") else ScanPath.load_csv(f, dt=args.dt)
+        path.workpiece = path.workpiece or args.workpiece
+        return path
+    return predefined_path(args.workpiece, args.pattern, standoff=standoff, dt=args.dt or 0.2)
+
+
+def _map(args) -> int:
+    import time
+    from pathlib import Path
+
+    from scancell.planning.configuration_map import build_configuration_map
+    from scancell.planning.map_views import plot_map_cylinder
+    from scancell.planning.plots import plot_map
+    from scancell.planning.value import ValueParams
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = load_or_make_path(args)
+    params = ValueParams(flags=args.flags, collision=not args.no_collision,
+                         clearance_margin=units.mm_to_m(args.margin), joint_exponent=args.exponent)
+    t0 = time.perf_counter()
+    cmap = build_configuration_map(path, workpiece=args.workpiece, params=params, n_angles=args.angles,
+                                   workers=args.workers, progress=not args.quiet)
+    t_build = time.perf_counter() - t0
+    stem = f"map_{args.workpiece}_{path.name or 'path'}"
+    files = [cmap.save(out / f"{stem}.npz"), path.save_csv(out / f"{stem}_path.csv"),
+             plot_map(cmap, file=out / f"{stem}.png",
+                      title=f"configuration map: {args.workpiece} workpiece, {path.name} pattern, {cmap.meta['flags']}"),
+             plot_map_cylinder(cmap, file=out / f"{stem}_cylinder.png")]
+    black = cmap.black
+    print(f"map: {cmap.n_angles} table angles x {cmap.n_locations} locations "
+          f"(dt {cmap.dt:g} s, scan {path.duration:g} s), flags {cmap.meta['flags']}")
+    print(f"built in {t_build:.2f} s (kinematic {cmap.meta['time_kinematic_s']:.2f} s, collision "
+          f"{cmap.meta['time_collision_s']:.2f} s for {cmap.meta['n_collision_queries']} SceneGraph queries)")
+    print(f"free fraction {cmap.free_fraction():.1%}; locations with no free angle: {int(black.all(0).sum())}; "
+          f"table angles free for the whole path: {int((~black).all(1).sum())}")
+    for f in files:
+        print(f"wrote {f}")
+    return 0
+
+
+def add_path_arguments(p: argparse.ArgumentParser) -> None:
+    """Options that choose a scan path (shared by the commands that plan one)."""
+    from scancell.models.cell import WORKPIECES
+    from scancell.planning.scan_paths import PATTERNS
+
+    p.add_argument("--workpiece", default="cylinder", choices=sorted(WORKPIECES), help="workpiece on the table (default cylinder)")
+    p.add_argument("--pattern", choices=PATTERNS, default=None,
+                   help="predefined scan pattern (default: the one for the workpiece class)")
+    p.add_argument("--path", metavar="FILE", help="a scan path file (CSV x_mm,y_mm,z_mm,yaw_deg,pitch_deg,roll_deg or NPZ) instead of a pattern")
+    p.add_argument("--dt", type=float, default=None, metavar="S", help="time step per location (default 0.2 s or the file's)")
+    p.add_argument("--standoff", type=float, default=150.0, metavar="MM", help="probe stand-off 100-200 mm (default 150)")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "ik",
@@ -49,3 +111,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--flange", action="store_true",
                    help="the location is the flange pose in the arm base frame (no table, no probe)")
     p.set_defaults(func=_ik)
+
+    p = sub.add_parser(
+        "map",
+        help="build the configuration map f_R(table angle, location) of a scan: NPZ + PNG",
+        description=(
+            "Evaluate f_R on a grid of table angles x the scan path's locations (IK with the "
+            "scan's configuration flags, joint range, wrist singularity, SceneGraph clearance) "
+            "and write the map (NPZ), the path (CSV) and two pictures (PNG)."
+        ),
+    )
+    add_path_arguments(p)
+    p.add_argument("--out", default="out/map", metavar="DIR", help="output folder (default out/map)")
+    p.add_argument("--angles", type=int, default=360, help="number of table angles over 360 deg (default 360)")
+    p.add_argument("--flags", default="RIGHTY ABOVE NOFLIP",
+                   help="arm configuration flags, or 'best' for the branch with the most free area")
+    p.add_argument("--margin", type=float, default=20.0, metavar="MM", help="clearance margin for f_R = 1 (default 20 mm)")
+    p.add_argument("--exponent", type=float, default=0.2, help="joint-range shape exponent e of Eq. 1 (default 0.2)")
+    p.add_argument("--no-collision", action="store_true", help="kinematic factors only (no SceneGraph)")
+    p.add_argument("--workers", type=int, default=None, help="processes for the collision queries (default: cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_map)

@@ -215,13 +215,15 @@ def _frames_from_view(p_surface, z_view, line_dir, standoff) -> np.ndarray:
 
 
 def cylinder_pattern(radius: float, height: float, standoff: float = 0.150, turns: float = 4.0,
-                     per_turn: int = 120, margin: float = 0.02, dt: float = 0.2) -> ScanPath:
+                     per_turn: int = 120, margin: float = 0.02, bottom_margin: float = 0.05,
+                     dt: float = 0.2) -> ScanPath:
     """A helix around the side of an upright cylinder, probe aimed at the axis, the
-    laser line along the axis; ``margin`` keeps clear of the top and bottom edges."""
+    laser line along the axis; ``margin`` keeps clear of the top edge and
+    ``bottom_margin`` of the table (the probe body is 60 mm across)."""
     n = max(2, int(round(turns * per_turn)))
     s = np.arange(n) / n
     phi = 2 * np.pi * turns * s
-    z = margin + (height - 2 * margin) * s
+    z = bottom_margin + (height - margin - bottom_margin) * s
     n_out = np.stack([np.cos(phi), np.sin(phi), np.zeros(n)], axis=-1)
     pts = radius * n_out + np.stack([np.zeros(n), np.zeros(n), z], axis=-1)
     X = _frames_from_view(pts, -n_out, np.tile([0.0, 0.0, 1.0], (n, 1)), standoff)
