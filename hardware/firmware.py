@@ -219,6 +219,15 @@ class TableController:
         s.latched_counts = counts
         s.triggers += 1
 
+    def counts_from_angle(self, table_angle: float) -> int:
+        """Encoder counter for a table angle (rad): what a simulator with a table
+        joint (no plant.py) feeds to :meth:`step` and :meth:`latch`."""
+        return math.floor(table_angle / self.rad_per_count + 1e-9)
+
+    def voltage(self, duty: float) -> float:
+        """Motor terminal voltage (V) for a duty from :meth:`step`."""
+        return duty * self.params.motor.supply_voltage
+
     def position(self, s: ControllerState, counts: int | None = None) -> float:
         """Table angle (rad, multi-turn) of ``counts`` (default: the last reading)."""
         return (s.counts if counts is None else counts) * self.rad_per_count

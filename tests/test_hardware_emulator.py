@@ -112,9 +112,10 @@ def test_periodic_trigger_latches_while_moving():
         for _ in range(5):
             before = emu.position()
             values.append(table.latched_position())
+            after = emu.position()
+            # Latched at most one trigger period (5 ms) before the L was handled.
+            assert before - deg_to_rad(60.0) * 0.005 - TENTH <= values[-1] <= after + TENTH
             time.sleep(0.03)
-            assert values[-1] <= before + TENTH  # latched in the past (<= 5 ms ago)
-            assert before - values[-1] <= deg_to_rad(60.0) * 0.006 + TENTH
         assert values == sorted(values) and values[-1] > values[0]
         with emu.lock:
             assert emu.sim.state.triggers >= 60

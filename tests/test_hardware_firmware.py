@@ -265,3 +265,15 @@ def test_idle_table_rests():
     sim = TableSim()
     sim.run(1.0)
     assert sim.plant.motor_angle == 0.0 and sim.state.duty == 0.0
+
+
+def test_controller_driven_from_a_joint_angle_matches_plant_counting():
+    """The Drake wrapper's path: joint angle -> counts -> duty -> voltage."""
+    sim = TableSim()
+    _move(sim, 10.0)
+    ctrl = sim.controller
+    for _ in range(500):
+        sim.step()
+        assert abs(ctrl.counts_from_angle(sim.plant.angle) - sim.plant.counts) <= 1
+    assert ctrl.voltage(sim.state.duty) == sim.state.duty * 12.0
+    assert ctrl.counts_from_angle(2 * math.pi) == 983040
