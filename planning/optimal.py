@@ -41,6 +41,11 @@ from scancell.planning.cost import step_costs
 from scancell.planning.smoothing import smooth
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start
 
+try:  # the layer recursion as compiled loops: ~3-5x the numpy form (bench/planners.py)
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
 TWO_PI = 2.0 * np.pi
 # Refinement: the lattice's accelerations come in steps of d_omega/dt (20 deg/s^2 by
 # default), which a planner with continuous accelerations can undercut by a few %.
@@ -114,9 +119,76 @@ def _node_costs(cmap, theta0: float, lat: Lattice) -> np.ndarray:
     return np.where(ok, 1.0 - cmap.lookup(theta, t[:, None]), np.inf)
 
 
+def _dp_layers_numpy(node_cost, speed_cost, accel_cost, q, M, cost_to_come):
+    """Fill cost_to_come[1:] layer by layer (sheared coordinates, see the module)."""
+    n_layers, S, N = cost_to_come.shape
+    phi = np.arange(N)
+    D = cost_to_come[0].astype(float)
+    doubled = np.empty((S, 2 * N))
+    tmp = np.empty((S, N))
+    for t in range(n_layers - 1):
+        np.add(D, speed_cost[:, None], out=doubled[:, :N])
+        doubled[:, N:] = doubled[:, :N]
+        best = np.full((S, N), np.inf)
+        for m in range(-M, M + 1):
+            r = (m * (2 * t + 1)) % N
+            lo, hi = max(0, m), S + min(0, m)  # target speed rows; sources are rows - m
+            if hi <= lo:
+                continue
+            out = tmp[lo:hi]
+            np.add(doubled[lo - m : hi - m, r : r + N], accel_cost[m + M], out=out)
+            np.minimum(best[lo:hi], out, out=best[lo:hi])
+        u = (phi[None, :] + 2 * q[:, None] * (t + 1)) % N
+        best += node_cost[t + 1][u]
+        D = best
+        cost_to_come[t + 1] = D
+
+
+if numba is not None:
+
+    @numba.njit(cache=True)
+    def _dp_layers_numba(node_cost, speed_cost, accel_cost, q_min, M, cost_to_come):
+        """The same recursion as _dp_layers_numpy, as loops; skips unreachable speed rows."""
+        n_layers, S, N = cost_to_come.shape
+        D = np.empty((S, N))
+        B = np.empty((S, N))
+        D[:, :] = cost_to_come[0]
+        for t in range(n_layers - 1):
+            B[:, :] = np.inf
+            for qs in range(S):
+                row = D[qs]
+                if row.min() == np.inf:  # unreachable speed (early layers)
+                    continue
+                for m in range(-M, M + 1):
+                    qd = qs + m
+                    if qd < 0 or qd >= S:
+                        continue
+                    c = speed_cost[qs] + accel_cost[m + M]
+                    r = (m * (2 * t + 1)) % N
+                    dst = B[qd]
+                    for ph in range(N - r):
+                        v = row[ph + r] + c
+                        if v < dst[ph]:
+                            dst[ph] = v
+                    for ph in range(N - r, N):
+                        v = row[ph + r - N] + c
+                        if v < dst[ph]:
+                            dst[ph] = v
+            for qd in range(S):
+                off = (2 * (q_min + qd) * (t + 1)) % N
+                for ph in range(N):
+                    u = ph + off
+                    if u >= N:
+                        u -= N
+                    B[qd, ph] += node_cost[t + 1, u]
+            D, B = B, D
+            cost_to_come[t + 1] = D
+
+
 def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,
                  weights: CostWeights | None = None, speed_steps: int = 15, n_theta: int | None = None,
-                 m_max: int | None = None, memory_budget: float = 512e6, refine: bool = True) -> TableTrajectory:
+                 m_max: int | None = None, memory_budget: float = 512e6, refine: bool = True,
+                 use_numba: bool = True) -> TableTrajectory:
     """The minimum-cost pause-free trajectory on the state lattice (exact DP), then,
     with ``refine``, the continuous refinement of ``REFINE_WINDOWS``.
 
@@ -136,31 +208,15 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     q = np.arange(lat.q_min, lat.q_max + 1)
     speed_cost = step_costs(0.0, lat.speeds, weights)  # k_w*omega^2 of the source speed
     accel_cost = step_costs(lat.accels, 0.0, weights)  # k_a*a^2, index m + M
-    phi = np.arange(N)
 
     dtype = np.float64 if n_layers * N * S * 8 <= memory_budget else np.float32
     cost_to_come = np.empty((n_layers, S, N), dtype=dtype)
-    D = np.full((S, N), np.inf)
-    D[-lat.q_min, 0] = node_cost[0, 0]  # start: u = 0, q = 0 -> phi = 0
-    cost_to_come[0] = D
-    doubled = np.empty((S, 2 * N))
-    tmp = np.empty((S, N))
-    for t in range(n_layers - 1):
-        np.add(D, speed_cost[:, None], out=doubled[:, :N])
-        doubled[:, N:] = doubled[:, :N]
-        best = np.full((S, N), np.inf)
-        for m in range(-M, M + 1):
-            r = (m * (2 * t + 1)) % N
-            lo, hi = max(0, m), S + min(0, m)  # target speed rows; sources are rows - m
-            if hi <= lo:
-                continue
-            out = tmp[lo:hi]
-            np.add(doubled[lo - m : hi - m, r : r + N], accel_cost[m + M], out=out)
-            np.minimum(best[lo:hi], out, out=best[lo:hi])
-        u = (phi[None, :] + 2 * q[:, None] * (t + 1)) % N
-        best += node_cost[t + 1][u]
-        D = best
-        cost_to_come[t + 1] = D
+    cost_to_come[0] = np.inf
+    cost_to_come[0, -lat.q_min, 0] = node_cost[0, 0]  # start: u = 0, q = 0 -> phi = 0
+    if use_numba and numba is not None:
+        _dp_layers_numba(node_cost, speed_cost, accel_cost, lat.q_min, M, cost_to_come)
+    else:
+        _dp_layers_numpy(node_cost, speed_cost, accel_cost, q, M, cost_to_come)
 
     final = cost_to_come[-1]
     if not np.isfinite(final).any():

@@ -131,3 +131,11 @@ def test_refinement_only_lowers_the_lattice_cost():
         assert path_cost(lattice, cmap).c_path == pytest.approx(traj.info["dp_cost"], rel=1e-9)
         assert max(traj.motion_errors()) < 1e-9
         assert cmap.inrange(traj.theta, np.arange(cmap.n_locations)).all()
+
+
+def test_numba_and_numpy_dp_agree():
+    cmap, theta0 = random_map(8, n_angles=90, n_locations=60)
+    a = plan_optimal(cmap, theta0, 0.2, refine=False, use_numba=True)
+    b = plan_optimal(cmap, theta0, 0.2, refine=False, use_numba=False)
+    assert a.info["dp_cost"] == pytest.approx(b.info["dp_cost"], rel=1e-12)
+    np.testing.assert_allclose(a.theta, b.theta, atol=1e-9)
