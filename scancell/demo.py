@@ -1,0 +1,104 @@
+"""``scancell demo``: the main job, end to end on the default cell.
+
+Loads the cell, solves the IK of the default scan at a few table angles, builds the
+configuration map, plans the table motion (exact optimum and Ray Shooting), and
+writes pictures, trajectories and a summary to the output folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from scancell import units
+
+
+def _step(k, n, text):
+    print(f"[{k}/{n}] {text}", flush=True)
+
+
+def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
+    from scancell.models.loader import make_cell_plant
+    from scancell.planning import kinematics as K
+    from scancell.planning.configuration_map import build_configuration_map
+    from scancell.planning.cost import path_cost
+    from scancell.planning.map_views import plot_map_cylinder
+    from scancell.planning.optimal import plan_optimal
+    from scancell.planning.plots import plot_map, plot_motion
+    from scancell.planning.ray_shooting import plan_ray_shooting
+    from scancell.planning.scan_paths import predefined_path
+
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    n_steps = 4
+    t_start = time.perf_counter()
+
+    _step(1, n_steps, "the cell in Drake: arm + probe + rotary table + cylinder workpiece")
+    plant, _, _, _ = make_cell_plant("cylinder")
+    print(f"      {plant.num_bodies()} bodies, {plant.num_positions()} joint positions, "
+          f"{plant.num_actuators()} actuators (table gear ratio "
+          f"{plant.GetJointActuatorByName('table_motor').default_gear_ratio():g})")
+
+    path = predefined_path("cylinder")
+    _step(2, n_steps, f"closed-form IK of the default scan ({len(path)} locations, helix around the cylinder)")
+    flags = K.ConfigFlags.parse("RIGHTY ABOVE NOFLIP")
+    for deg in (0, 90, 180, 270):
+        X_WF = K.flange_target(path.X_TP, units.deg_to_rad(deg))
+        q, valid = K.ik(X_WF)
+        _, ok = K.pick_branch(q, valid, flags)
+        print(f"      table at {deg:3d} deg: {ok.mean():6.1%} of locations reachable with {flags}, "
+              f"{valid.any(axis=1).mean():6.1%} with some branch")
+
+    _step(3, n_steps, f"configuration map f_R: {n_angles} table angles x {len(path)} locations")
+    cmap = build_configuration_map(path, n_angles=n_angles, progress=not quiet)
+    black = cmap.black
+    print(f"      {cmap.meta['time_kinematic_s'] + cmap.meta['time_collision_s']:.1f} s, free {cmap.free_fraction():.1%}, "
+          f"table angles free for the whole scan: {int((~black).all(axis=1).sum())} (the table must turn)")
+    files.append(cmap.save(out / "configuration_map.npz"))
+    files.append(plot_map_cylinder(cmap, file=out / "configuration_map_cylinder.png"))
+
+    _step(4, n_steps, "plan the table motion: exact optimum (state-lattice DP) and Ray Shooting")
+    theta0 = float(cmap.angles[np.argmax(cmap.values[:, 0])])
+    plans = {}
+    for name, planner in (("optimum", plan_optimal), ("ray shooting", plan_ray_shooting)):
+        t0 = time.perf_counter()
+        plans[name] = planner(cmap, theta0, 0.0)
+        dt = time.perf_counter() - t0
+        c = path_cost(plans[name], cmap)
+        traj = plans[name]
+        print(f"      {name:<13} C_path {c.c_path:8.2f} (C_acc {c.c_acc:6.2f}, C_gray {c.c_gray:7.2f}), "
+              f"pauses {len(traj.pauses)}, min f_R {c.min_value:.2f}, "
+              f"peak |a| {units.rad_to_deg(np.abs(traj.accel).max()):.1f} deg/s^2, planned in {dt * 1e3:.0f} ms")
+    files.append(plot_map(cmap, plans, file=out / "plan_on_map.png",
+                          title="default scan: planned table angle over the configuration map"))
+    files.append(plot_motion(plans, file=out / "plan_motion.png"))
+    files.append(_write_trajectory_csv(plans["ray shooting"], out / "table_trajectory_ray_shooting.csv"))
+    files.append(_write_trajectory_csv(plans["optimum"], out / "table_trajectory_optimum.csv"))
+
+    print(f"done in {time.perf_counter() - t_start:.1f} s; wrote:")
+    for f in files:
+        print(f"  {f}")
+    return files
+
+
+def _write_trajectory_csv(traj, file: Path) -> Path:
+    """t, theta, omega, accel per location (degrees at the file edge)."""
+    accel = np.append(traj.accel, np.nan)
+    rows = np.column_stack([traj.times, units.rad_to_deg(traj.theta), units.rad_to_deg(traj.omega),
+                            units.rad_to_deg(accel)])
+    tmp = file.with_name(file.name + ".tmp")
+    np.savetxt(tmp, rows, delimiter=",", fmt="%.9g", header="t_s,theta_deg,omega_deg_s,accel_deg_s2", comments="")
+    tmp.replace(file)
+    return file
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the main job end to end on the default cell (what `make demo` runs)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default out/demo)")
+    p.add_argument("--angles", type=int, default=360, help="table angles in the map (default 360)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=lambda a: (run_demo(Path(a.out), a.angles, a.quiet), 0)[1])
