@@ -92,6 +92,25 @@ def control_figures():
     bad = np.nonzero(after & (err > 0.2))[0]
     print(f"  load step: speed dip                {err[after].max():.3f} deg/s")
     print(f"  load step: back within 0.2 deg/s in {t[bad[-1]] - 1.5:.3f} s     (bound 0.1)")
+    # Composite: P90 at S30 A60, at 1.2 s S15 + P-20 (reverse), at 2.5 s R40.
+    sim = TableSim()
+    accel = deg_to_rad(60.0)
+    for c, val in (("S", 30.0), ("A", 60.0), ("P", 90.0)):
+        sim.command(pr.Command(c, deg_to_rad(val)))
+    rec = []
+    for k in range(9000):
+        if k == 1200:
+            sim.command(pr.Command("S", deg_to_rad(15.0)))
+            sim.command(pr.Command("P", deg_to_rad(-20.0)))
+        if k == 2500:
+            sim.command(pr.Command("R", deg_to_rad(40.0)))
+        sim.step()
+        rec.append((sim.plant.speed, sim.state.v_ref, sim.plant.angle))
+    v, vr, x = np.array(rec).T
+    vs = np.convolve(v, np.ones(10) / 10, mode="valid")[::10]
+    print(f"  composite: max |dv_ref/dt| / A      {np.abs(np.diff(vr) / sim.dt).max() / accel:.6f}    (bound 1)")
+    print(f"  composite: max |dv/dt| / A (10 ms)  {np.abs(np.diff(vs) / 0.01).max() / accel:.3f}       (bound 1.25)")
+    print(f"  composite: final error              {abs(rad_to_deg(x[-1]) - 20.0):.4f} deg    (bound 0.01)")
 
 
 def _start_emulator():

@@ -76,6 +76,9 @@ class RotaryTableClient:
         """Table angle latched by the last probe sync trigger (rad)."""
         return self._request(pr.Command(pr.READ_LATCHED)).angle
 
+    read_position = position
+    read_latched = latched_position
+
     def move_to(self, angle: float) -> None:
         """Absolute move to ``angle`` (rad, multi-turn: 4*pi is two turns from 0)."""
         self._request(pr.Command(pr.MOVE_TO, float(angle)))
