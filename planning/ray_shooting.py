@@ -13,8 +13,8 @@ Choices beyond the paper's text, each measured on random maps (docs/planners.md)
 - a ray that would pass omega_max holds the speed limit from then on (the step that
   reaches it takes the partial acceleration), so every ray obeys the limits;
 - a ray that hits black costs what it accumulated plus ``c_big`` per lookahead step
-  it fails to survive (the step that hits black included).  With a constant c_big (``growing_penalty=False``, the
-  paper's rule) the ray that hits black soonest is cheapest among failing rays and
+  it fails to survive (the step that hits black included).  With a constant c_big
+  (``growing_penalty=False``, the paper's rule) the ray that hits black soonest is cheapest among failing rays and
   the table falls into pause loops; the growing penalty prefers the ray that
   survives longest.
 
