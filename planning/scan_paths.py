@@ -231,9 +231,10 @@ def cylinder_pattern(radius: float, height: float, standoff: float = 0.150, turn
 
 
 def sphere_pattern(radius: float, standoff: float = 0.150, turns: float = 4.0, per_turn: int = 100,
-                   lat_top_deg: float = 75.0, lat_bottom_deg: float = -20.0, dt: float = 0.2) -> ScanPath:
+                   lat_top_deg: float = 75.0, lat_bottom_deg: float = -5.0, dt: float = 0.2) -> ScanPath:
     """A spiral on a sphere resting on the table (centre at z = radius), from near the
-    top down past the equator, probe aimed at the centre, laser line along meridians."""
+    top down to just below the equator (lower, the flange dips under the table top),
+    probe aimed at the centre, laser line along meridians."""
     n = max(2, int(round(turns * per_turn)))
     s = np.arange(n) / n
     phi = 2 * np.pi * turns * s
@@ -262,9 +263,11 @@ def planar_pattern(size_x: float, size_y: float, top_z: float, standoff: float =
 
 
 def mold_pattern(size_x: float, size_y: float, depth: float, wall: float, floor: float,
-                 standoff: float = 0.150, tilt_deg: float = 40.0, step: float = 0.005, dt: float = 0.2) -> ScanPath:
+                 standoff: float = 0.150, tilt_deg: float = 40.0, step: float = 0.005, corner: float = 0.03,
+                 dt: float = 0.2) -> ScanPath:
     """Passes inside an open rectangular cavity: one pass along each inner wall at
-    mid-depth with the probe tilted from vertical into the wall, then a floor pass."""
+    mid-depth with the probe tilted from vertical into the wall, keeping ``corner``
+    from the corners (nearer, the probe hits the next wall), then a floor pass."""
     ix, iy = size_x / 2 - wall, size_y / 2 - wall  # inner half sizes
     zc = floor + 0.5 * (depth - floor)
     t = np.deg2rad(tilt_deg)
@@ -274,13 +277,13 @@ def mold_pattern(size_x: float, size_y: float, depth: float, wall: float, floor:
              ((-ix, 0.0), (0.0, -1.0), iy), ((0.0, -iy), (1.0, 0.0), ix)]
     for (cx, cy), (dx, dy), half in walls:
         n_out = np.array([cx, cy]) / np.hypot(cx, cy)  # wall's outward normal (into the wall)
-        s = np.arange(-half + 0.015, half - 0.015 + 1e-9, step)
+        s = np.arange(-half + corner, half - corner + 1e-9, step)
         pts = np.column_stack([cx + s * dx, cy + s * dy, np.full(len(s), zc)])
         view = np.column_stack([np.full(len(s), n_out[0] * np.sin(t)), np.full(len(s), n_out[1] * np.sin(t)),
                                 np.full(len(s), -np.cos(t))])
         poses.append(_frames_from_view(pts, view, np.tile([0.0, 0.0, 1.0], (len(s), 1)), standoff))
     # Floor pass along x through the middle, probe pointing down.
-    xs = np.arange(-ix + 0.015, ix - 0.015 + 1e-9, step)
+    xs = np.arange(-ix + corner, ix - corner + 1e-9, step)
     pts = np.column_stack([xs[::-1], np.zeros(len(xs)), np.full(len(xs), floor)])
     poses.append(_frames_from_view(pts, np.tile([0.0, 0.0, -1.0], (len(xs), 1)), np.tile([0.0, 1.0, 0.0], (len(xs), 1)), standoff))
     return ScanPath(np.concatenate(poses), dt=dt, standoff=standoff, name="mold")

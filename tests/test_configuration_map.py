@@ -140,6 +140,7 @@ def test_every_pattern_builds_round_trips_and_maps(tmp_path, workpiece, pattern)
     cmap = build_configuration_map(path, n_angles=72, progress=False, workers=1)
     assert cmap.values.shape == (72, len(path))
     assert cmap.free_fraction() > 0.0
+    assert not cmap.black.all(axis=0).any(), "every location must be reachable at some table angle"
     if pattern != "planar":  # the small block's top is reachable from every table angle
         assert cmap.free_fraction() < 1.0
 
