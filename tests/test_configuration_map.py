@@ -141,7 +141,7 @@ def test_every_pattern_builds_round_trips_and_maps(tmp_path, workpiece, pattern)
     assert cmap.values.shape == (72, len(path))
     assert cmap.free_fraction() > 0.0
     assert not cmap.black.all(axis=0).any(), "every location must be reachable at some table angle"
-    if pattern != "planar":  # the small block's top is reachable from every table angle
+    if pattern in ("cylinder", "sphere"):  # the block top and the mold cavity are reachable from every angle
         assert cmap.free_fraction() < 1.0
 
 
