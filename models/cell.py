@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scancell.hardware.table_params import TableParams
+
 # -- Arm: standard DH, A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i) ---------------------
 # theta_i = q_i + DH_THETA_OFFSET[i]; q are the controller's joint angles, which are
 # also the URDF joint positions (same zero pose, same signs).
@@ -42,8 +44,11 @@ ELBOW_SINGULAR_Q3 = np.pi / 2 + np.arctan2(DH_A[2], DH_D[3])  # stretched elbow
 
 
 # -- Rotary table -------------------------------------------------------------------
-TABLE_GEAR_RATIO = 480.0  # spur-gear chain motor:table (SYSTEM.md)
-TABLE_ROTOR_INERTIA = 1.2e-6  # kg m^2, a small 12 V DC gearmotor's rotor
+# The table's drive numbers live with the firmware's physical model (one place):
+# spur-gear chain 1:480 (SYSTEM.md) and the motor-side inertia (rotor + gears).
+_TABLE = TableParams()
+TABLE_GEAR_RATIO = float(_TABLE.gear_ratio)
+TABLE_ROTOR_INERTIA = float(_TABLE.motor_side_inertia)
 TABLE_DISC_THICKNESS = 0.03
 TABLE_DISC_MASS = 2.0
 
