@@ -6,7 +6,11 @@ for the default layout (a test checks they are in sync); a non-default
 
     python -m scancell.models.generate      # rewrite the committed files
 
-Geometry is primitives shaped and sized like a Viper s650 class arm (no meshes).
+Geometry is primitives shaped and sized like a Viper s650 class arm.  A workpiece's
+*visual* is a generated OBJ mesh (``workpieces/<name>_visual.obj``, from
+``workpiece_visual_mesh``) so that the surface the simulated probe renders is known
+exactly (scan accuracy is measured against it); its collision geometry stays
+primitive.
 Joint origins follow robot.md's URDF chain, derived from the DH numbers so that URDF
 joint positions are the controller's joint angles q.
 """
@@ -55,10 +59,12 @@ def _shape(kind, dims) -> str:
     raise ValueError(kind)
 
 
-def _geom(name, kind, dims, xyz=(0, 0, 0), rpy=(0, 0, 0), rgba=_GREY, collision=True) -> str:
+def _geom(name, kind, dims, xyz=(0, 0, 0), rpy=(0, 0, 0), rgba=_GREY, collision=True, visual=True) -> str:
     origin = f'<origin xyz="{_f(xyz)}" rpy="{_f(rpy)}"/>'
     s = _shape(kind, dims)
-    out = f'    <visual name="{name}">{origin}<geometry>{s}</geometry><material><color rgba="{rgba}"/></material></visual>\n'
+    out = ""
+    if visual:
+        out += f'    <visual name="{name}">{origin}<geometry>{s}</geometry><material><color rgba="{rgba}"/></material></visual>\n'
     if collision:
         out += f'    <collision name="{name}">{origin}<geometry>{s}</geometry></collision>\n'
     return out
@@ -205,24 +211,145 @@ def cell_urdf(layout: C.CellLayout = C.DEFAULT_LAYOUT) -> str:
     return "".join(out)
 
 
-def workpiece_urdf(wp: C.Workpiece) -> str:
-    """A workpiece as URDF; its link frame is its bottom centre (welded on table_top)."""
-    geoms = ""
+# -- workpiece visual meshes ----------------------------------------------------------
+# Cylinder and sphere facet counts: the rendered surface deviates from the ideal one
+# by at most r (1 - cos(pi / n)): 0.6 um for the 60 mm cylinder at 720 facets, ~11 um
+# for the 70 mm sphere at 180 x 90.
+CYLINDER_FACETS = 720
+SPHERE_FACETS = (180, 90)  # (around, pole to pole)
+
+
+def _quad(a, b, c, d):
+    """Two triangles of the planar quad a b c d (counter-clockwise seen from outside)."""
+    return [(a, b, c), (a, c, d)]
+
+
+def _box_quads(lo, hi):
+    """The 6 faces of an axis-aligned box as (4, 3) corner arrays, outward CCW, with
+    labels; the bottom face is labelled 'bottom'."""
+    x0, y0, z0 = lo
+    x1, y1, z1 = hi
+    P = lambda x, y, z: (x, y, z)  # noqa: E731
+    return [
+        ("side", [P(x1, y0, z0), P(x1, y1, z0), P(x1, y1, z1), P(x1, y0, z1)]),
+        ("side", [P(x0, y1, z0), P(x0, y0, z0), P(x0, y0, z1), P(x0, y1, z1)]),
+        ("side", [P(x1, y1, z0), P(x0, y1, z0), P(x0, y1, z1), P(x1, y1, z1)]),
+        ("side", [P(x0, y0, z0), P(x1, y0, z0), P(x1, y0, z1), P(x0, y0, z1)]),
+        ("top", [P(x0, y0, z1), P(x1, y0, z1), P(x1, y1, z1), P(x0, y1, z1)]),
+        ("bottom", [P(x0, y1, z0), P(x1, y1, z0), P(x1, y0, z0), P(x0, y0, z0)]),
+    ]
+
+
+def _mesh_from_quads(quads):
+    V, F, labels = [], [], []
+    for label, corners in quads:
+        k = len(V)
+        V.extend(corners)
+        for tri in _quad(k, k + 1, k + 2, k + 3):
+            F.append(tri)
+            labels.append(label)
+    return np.array(V, dtype=float), np.array(F, dtype=np.int64), np.array(labels)
+
+
+def workpiece_visual_mesh(wp: C.Workpiece):
+    """The workpiece's rendered surface in its own frame (bottom centre, z up):
+    (vertices (n, 3) m, triangles (m, 3) int, labels (m,) str).  Triangles wind
+    counter-clockwise seen from outside.  Labels name the face kind; 'bottom' faces
+    stand on the table (never visible).  The mold is its true boundary (outer walls,
+    top rim, inner walls, cavity floor), not a union of boxes."""
     if wp.kind == "cylinder":
         r, h = wp.size
-        geoms = _geom("body", "cylinder", (r, h), (0, 0, h / 2), rgba=_WP)
+        n = CYLINDER_FACETS
+        phi = 2 * np.pi * np.arange(n) / n
+        ring = np.column_stack([r * np.cos(phi), r * np.sin(phi)])
+        V = np.vstack([np.column_stack([ring, np.zeros(n)]), np.column_stack([ring, np.full(n, h)]),
+                       [[0.0, 0.0, 0.0], [0.0, 0.0, h]]])
+        i = np.arange(n)
+        j = (i + 1) % n
+        side = np.concatenate([np.column_stack([i, j, n + j]), np.column_stack([i, n + j, n + i])])
+        top = np.column_stack([n + i, n + j, np.full(n, 2 * n + 1)])
+        bottom = np.column_stack([j, i, np.full(n, 2 * n)])
+        F = np.concatenate([side, top, bottom])
+        labels = np.array(["side"] * (2 * n) + ["top"] * n + ["bottom"] * n)
+        return V, F, labels
+    if wp.kind == "sphere":
+        (r,) = wp.size
+        n_az, n_el = SPHERE_FACETS
+        el = np.pi * np.arange(1, n_el) / n_el  # polar angle of the inner rings
+        az = 2 * np.pi * np.arange(n_az) / n_az
+        E, A = np.meshgrid(el, az, indexing="ij")
+        ring_pts = np.stack([np.sin(E) * np.cos(A), np.sin(E) * np.sin(A), np.cos(E)], axis=-1).reshape(-1, 3)
+        V = r * np.vstack([ring_pts, [[0, 0, 1.0], [0, 0, -1.0]]]) + [0.0, 0.0, r]
+        top_i, bot_i = len(ring_pts), len(ring_pts) + 1
+        F = []
+        idx = lambda e, a: e * n_az + (a % n_az)  # noqa: E731
+        for a in range(n_az):
+            F.append((top_i, idx(0, a), idx(0, a + 1)))
+            F.append((bot_i, idx(n_el - 2, a + 1), idx(n_el - 2, a)))
+            for e in range(n_el - 2):
+                F.append((idx(e, a), idx(e + 1, a), idx(e + 1, a + 1)))
+                F.append((idx(e, a), idx(e + 1, a + 1), idx(e, a + 1)))
+        return V, np.array(F, dtype=np.int64), np.array(["side"] * len(F))
+    if wp.kind == "box":
+        x, y, z = wp.size
+        return _mesh_from_quads(_box_quads((-x / 2, -y / 2, 0.0), (x / 2, y / 2, z)))
+    if wp.kind == "mold":
+        x, y, z, w, fl = wp.size
+        X, Y, ix, iy = x / 2, y / 2, x / 2 - w, y / 2 - w
+        outer = [q for q in _box_quads((-X, -Y, 0.0), (X, Y, z)) if q[0] != "top"]
+        # Top rim: the ring between the outer and the inner rectangle, as 4 strips.
+        rim = [
+            ("top", [(ix, -Y, z), (X, -Y, z), (X, Y, z), (ix, Y, z)]),
+            ("top", [(-X, -Y, z), (-ix, -Y, z), (-ix, Y, z), (-X, Y, z)]),
+            ("top", [(-ix, iy, z), (ix, iy, z), (ix, Y, z), (-ix, Y, z)]),
+            ("top", [(-ix, -Y, z), (ix, -Y, z), (ix, -iy, z), (-ix, -iy, z)]),
+        ]
+        # The cavity: inner walls face inward, its floor faces up.
+        cavity = [
+            ("inner_wall", [(ix, iy, fl), (ix, -iy, fl), (ix, -iy, z), (ix, iy, z)]),
+            ("inner_wall", [(-ix, -iy, fl), (-ix, iy, fl), (-ix, iy, z), (-ix, -iy, z)]),
+            ("inner_wall", [(-ix, iy, fl), (ix, iy, fl), (ix, iy, z), (-ix, iy, z)]),
+            ("inner_wall", [(ix, -iy, fl), (-ix, -iy, fl), (-ix, -iy, z), (ix, -iy, z)]),
+            ("floor", [(-ix, -iy, fl), (ix, -iy, fl), (ix, iy, fl), (-ix, iy, fl)]),
+        ]
+        return _mesh_from_quads(outer + rim + cavity)
+    raise ValueError(f"unknown workpiece kind {wp.kind!r}")
+
+
+def mesh_obj(V, F, name: str) -> str:
+    """Wavefront OBJ text (vertices in metres, 1-based faces)."""
+    out = [f"# Generated by scancell.models.generate from scancell/models/cell.py: do not edit.\no {name}\n"]
+    out.extend(f"v {_f(v)}\n" for v in V)
+    out.extend(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F)
+    return "".join(out)
+
+
+def visual_mesh_file(wp: C.Workpiece) -> str:
+    return f"{wp.name}_visual.obj"
+
+
+def workpiece_urdf(wp: C.Workpiece) -> str:
+    """A workpiece as URDF; its link frame is its bottom centre (welded on table_top).
+    Visual: the generated OBJ (workpiece_visual_mesh); collision: primitives."""
+    geoms = (
+        f'    <visual name="surface"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><mesh filename="{visual_mesh_file(wp)}"/></geometry>'
+        f'<material><color rgba="{_WP}"/></material></visual>\n'
+    )
+    if wp.kind == "cylinder":
+        r, h = wp.size
+        geoms += _geom("body", "cylinder", (r, h), (0, 0, h / 2), visual=False)
         com, box = (0, 0, h / 2), (2 * r, 2 * r, h)
     elif wp.kind == "sphere":
         (r,) = wp.size
-        geoms = _geom("body", "sphere", (r,), (0, 0, r), rgba=_WP)
+        geoms += _geom("body", "sphere", (r,), (0, 0, r), visual=False)
         com, box = (0, 0, r), (2 * r,) * 3
     elif wp.kind == "box":
         x, y, z = wp.size
-        geoms = _geom("body", "box", (x, y, z), (0, 0, z / 2), rgba=_WP)
+        geoms += _geom("body", "box", (x, y, z), (0, 0, z / 2), visual=False)
         com, box = (0, 0, z / 2), (x, y, z)
     elif wp.kind == "mold":
         x, y, z, w, fl = wp.size
-        geoms = _geom("floor", "box", (x, y, fl), (0, 0, fl / 2), rgba=_WP)
+        geoms += _geom("floor", "box", (x, y, fl), (0, 0, fl / 2), visual=False)
         hw = z - fl
         for name, dims, xyz in (
             ("wall_px", (w, y, hw), (x / 2 - w / 2, 0, fl + hw / 2)),
@@ -230,7 +357,7 @@ def workpiece_urdf(wp: C.Workpiece) -> str:
             ("wall_py", (x - 2 * w, w, hw), (0, y / 2 - w / 2, fl + hw / 2)),
             ("wall_ny", (x - 2 * w, w, hw), (0, -y / 2 + w / 2, fl + hw / 2)),
         ):
-            geoms += _geom(name, "box", dims, xyz, rgba=_WP)
+            geoms += _geom(name, "box", dims, xyz, visual=False)
         com, box = (0, 0, z / 2), (x, y, z)
     else:
         raise ValueError(f"unknown workpiece kind {wp.kind!r}")
@@ -246,6 +373,8 @@ def generated_files() -> dict:
     files = {MODELS_DIR / "scan_cell.urdf": cell_urdf()}
     for wp in C.WORKPIECES.values():
         files[MODELS_DIR / "workpieces" / f"{wp.name}.urdf"] = workpiece_urdf(wp)
+        V, F, _ = workpiece_visual_mesh(wp)
+        files[MODELS_DIR / "workpieces" / visual_mesh_file(wp)] = mesh_obj(V, F, f"workpiece_{wp.name}")
     return files
 
 
