@@ -109,7 +109,11 @@ class ControllerState:
     triggers: int = 0  # latch events since power-up
 
     def copy(self) -> "ControllerState":
-        return copy.copy(self)  # every field is immutable
+        # Every field is immutable, so a dict copy is a full copy (~1 us, where
+        # copy.copy takes ~10 us: the Drake wrapper clones the state every tick).
+        new = object.__new__(ControllerState)
+        new.__dict__.update(self.__dict__)
+        return new
 
 
 class TableController:

@@ -35,6 +35,12 @@ JOINT_UPPER = np.deg2rad([170.0, 45.0, 256.0, 190.0, 120.0, 360.0])
 JOINT_MAX_SPEED = np.deg2rad([328.0, 300.0, 375.0, 375.0, 375.0, 600.0])
 # Peak joint torques (N m) for the URDF effort limits: Viper s650 class estimates.
 JOINT_MAX_EFFORT = np.array([150.0, 150.0, 60.0, 20.0, 20.0, 10.0])
+# Arm drives: gear ratio and motor-side rotor inertia per joint (harmonic-drive class
+# estimates for a 650 mm arm).  Their reflected inertia (ratio^2 x rotor) dominates
+# each joint's mass-matrix diagonal, as on the real arm, so the joint servos see a
+# nearly constant inertia over the workspace.
+JOINT_GEAR_RATIO = np.array([100.0, 100.0, 100.0, 80.0, 80.0, 50.0])
+JOINT_ROTOR_INERTIA = np.array([3.0e-5, 3.0e-5, 1.5e-5, 2.0e-6, 2.0e-6, 1.5e-6])
 # Rough link masses (kg), Viper s650 is ~28 kg in all (base included).
 LINK_MASS = np.array([7.0, 5.5, 3.0, 1.5, 0.7, 0.2])
 

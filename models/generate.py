@@ -194,8 +194,9 @@ def cell_urdf(layout: C.CellLayout = C.DEFAULT_LAYOUT) -> str:
     )
     out.append('  <frame name="table_top" link="table_disc" xyz="0 0 0" rpy="0 0 0"/>\n')
 
-    for j in C.JOINT_NAMES:
-        out.append(_transmission(j, f"{j}_motor"))
+    for i, j in enumerate(C.JOINT_NAMES):
+        out.append(_transmission(j, f"{j}_motor", f'<drake:gear_ratio value="{C.JOINT_GEAR_RATIO[i]:.9g}"/>'
+                                 f'<drake:rotor_inertia value="{C.JOINT_ROTOR_INERTIA[i]:.9g}"/>'))
     out.append(_transmission(
         "table_joint", "table_motor",
         f'<drake:gear_ratio value="{C.TABLE_GEAR_RATIO:.9g}"/><drake:rotor_inertia value="{C.TABLE_ROTOR_INERTIA:.9g}"/>',

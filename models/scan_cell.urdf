@@ -77,32 +77,32 @@
   <transmission name="joint1_transmission">
     <type>transmission_interface/SimpleTransmission</type>
     <joint name="joint1"><hardwareInterface>hardware_interface/EffortJointInterface</hardwareInterface></joint>
-    <actuator name="joint1_motor"><mechanicalReduction>1</mechanicalReduction></actuator>
+    <actuator name="joint1_motor"><drake:gear_ratio value="100"/><drake:rotor_inertia value="3e-05"/><mechanicalReduction>1</mechanicalReduction></actuator>
   </transmission>
   <transmission name="joint2_transmission">
     <type>transmission_interface/SimpleTransmission</type>
     <joint name="joint2"><hardwareInterface>hardware_interface/EffortJointInterface</hardwareInterface></joint>
-    <actuator name="joint2_motor"><mechanicalReduction>1</mechanicalReduction></actuator>
+    <actuator name="joint2_motor"><drake:gear_ratio value="100"/><drake:rotor_inertia value="3e-05"/><mechanicalReduction>1</mechanicalReduction></actuator>
   </transmission>
   <transmission name="joint3_transmission">
     <type>transmission_interface/SimpleTransmission</type>
     <joint name="joint3"><hardwareInterface>hardware_interface/EffortJointInterface</hardwareInterface></joint>
-    <actuator name="joint3_motor"><mechanicalReduction>1</mechanicalReduction></actuator>
+    <actuator name="joint3_motor"><drake:gear_ratio value="100"/><drake:rotor_inertia value="1.5e-05"/><mechanicalReduction>1</mechanicalReduction></actuator>
   </transmission>
   <transmission name="joint4_transmission">
     <type>transmission_interface/SimpleTransmission</type>
     <joint name="joint4"><hardwareInterface>hardware_interface/EffortJointInterface</hardwareInterface></joint>
-    <actuator name="joint4_motor"><mechanicalReduction>1</mechanicalReduction></actuator>
+    <actuator name="joint4_motor"><drake:gear_ratio value="80"/><drake:rotor_inertia value="2e-06"/><mechanicalReduction>1</mechanicalReduction></actuator>
   </transmission>
   <transmission name="joint5_transmission">
     <type>transmission_interface/SimpleTransmission</type>
     <joint name="joint5"><hardwareInterface>hardware_interface/EffortJointInterface</hardwareInterface></joint>
-    <actuator name="joint5_motor"><mechanicalReduction>1</mechanicalReduction></actuator>
+    <actuator name="joint5_motor"><drake:gear_ratio value="80"/><drake:rotor_inertia value="2e-06"/><mechanicalReduction>1</mechanicalReduction></actuator>
   </transmission>
   <transmission name="joint6_transmission">
     <type>transmission_interface/SimpleTransmission</type>
     <joint name="joint6"><hardwareInterface>hardware_interface/EffortJointInterface</hardwareInterface></joint>
-    <actuator name="joint6_motor"><mechanicalReduction>1</mechanicalReduction></actuator>
+    <actuator name="joint6_motor"><drake:gear_ratio value="50"/><drake:rotor_inertia value="1.5e-06"/><mechanicalReduction>1</mechanicalReduction></actuator>
   </transmission>
   <transmission name="table_joint_transmission">
     <type>transmission_interface/SimpleTransmission</type>

@@ -1,0 +1,176 @@
+"""The online Ray Shooting planner as a Drake system, one step per scan Δt.
+
+At each step k it reads the measured table state, asks the online planner
+(``scancell.planning.ray_shooting.RayShootingStepper``) for the step to location
+k+1, and turns it into the table's own commands, sent while the table moves (the
+firmware takes commands mid-motion and starts a new profile from where it is):
+
+- ``S |ω_{k+1}|`` (the speed to hold at the next location), ``A |a_k|`` (the planned
+  acceleration, so the profile ramps as planned), then ``P θ_{k+1} + stop(ω_{k+1})``:
+  the target lies one braking distance past θ_{k+1}, so the trapezoid is still
+  cruising at ω_{k+1} when the next step's command arrives;
+- at a pause (Algorithm 1): ``S``/``A`` at the table limits and ``P`` to the allowed
+  angle; the scan waits until the table has arrived, then the arm moves (in joint
+  space) onto location k+1 and the scan resumes at rest.
+
+Phases: ``START`` (turning to the start angle), ``SCAN``, ``PAUSE``, ``RESUME``, ``DONE``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from scancell.diagrams.table_messages import TableCommandBatch
+from scancell.hardware import protocol as pr
+
+START, SCAN, PAUSE, RESUME, DONE = 0, 1, 2, 3, 4
+PHASE_NAMES = {START: "start", SCAN: "scan", PAUSE: "pause", RESUME: "resume", DONE: "done"}
+
+# Arrival: within this angle and speed of a pause / start target (rad, rad/s).
+ARRIVE_ANGLE = math.radians(0.3)
+ARRIVE_SPEED = math.radians(1.0)
+# The smallest acceleration sent with A (the firmware rejects A0); a planned a = 0
+# with S equal to the current speed makes the profile cruise anyway.
+MIN_ACCEL = math.radians(1.0)
+MIN_SPEED = math.radians(0.1)
+
+
+@dataclass
+class PlannerMemory:
+    phase: int = START
+    k: int = 0  # the location being scanned (SCAN) or resumed to
+    t_k: float = 0.0  # time at which location k is (was) reached
+    seq: int = 0
+    commands: tuple = ()
+    target: float = 0.0  # start / pause target angle
+    resume_from: float = 0.0  # time the arm started moving onto location k
+    pauses: list = field(default_factory=list)
+    # Planned (theta, omega, accel) of the step leaving location k.
+    plan: tuple = (0.0, 0.0, 0.0)
+
+    def __deepcopy__(self, memo):
+        m = copy.copy(self)
+        m.pauses = list(self.pauses)
+        return m
+
+
+class RayShootingPlannerSystem(LeafSystem):
+    """Online Ray Shooting at the scan's time step.
+
+    .. pydrake_system::
+
+        name: RayShootingPlannerSystem
+        input_ports:
+        - table.position_measured
+        - table.velocity_measured
+        output_ports:
+        - table.command
+        - planner.progress
+        - planner.plan
+
+    ``planner.progress`` = [phase, k, t_k, resume_from]: the arm follows location k
+    from time t_k (interpolating toward k+1 while scanning).  ``planner.plan`` =
+    [theta_planned(k), omega_planned(k), accel(k), k] for logging planned vs executed.
+    """
+
+    def __init__(self, stepper, theta0: float, resume_time: float = 1.0):
+        super().__init__()
+        self.stepper = stepper
+        self.cmap = stepper.cmap
+        self.dt = float(self.cmap.dt)
+        self.n = int(self.cmap.n_locations)
+        self.theta0 = float(theta0)
+        self.resume_time = float(resume_time)
+        self.limits = stepper.limits
+        mem = PlannerMemory(target=self.theta0)
+        self._mem = self.DeclareAbstractState(AbstractValue.Make(mem))
+        self.DeclareVectorInputPort("table.position_measured", 1)
+        self.DeclareVectorInputPort("table.velocity_measured", 1)
+        self.DeclareAbstractOutputPort(
+            "table.command", lambda: AbstractValue.Make(TableCommandBatch()), self._calc_command,
+            prerequisites_of_calc={self.abstract_state_ticket(self._mem)})
+        self.DeclareVectorOutputPort("planner.progress", 4, self._calc_progress,
+                                     prerequisites_of_calc={self.abstract_state_ticket(self._mem)})
+        self.DeclareVectorOutputPort("planner.plan", 4, self._calc_plan,
+                                     prerequisites_of_calc={self.abstract_state_ticket(self._mem)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.0, self._update)
+
+    # -- outputs -------------------------------------------------------------------------
+    def _m(self, context) -> PlannerMemory:
+        return context.get_abstract_state(self._mem).get_value()
+
+    def _calc_command(self, context, out):
+        m = self._m(context)
+        out.set_value(TableCommandBatch(m.seq, m.commands))
+
+    def _calc_progress(self, context, out):
+        m = self._m(context)
+        out.SetFromVector([m.phase, m.k, m.t_k, m.resume_from])
+
+    def _calc_plan(self, context, out):
+        m = self._m(context)
+        out.SetFromVector([m.plan[0], m.plan[1], m.plan[2], m.k])
+
+    # -- the step --------------------------------------------------------------------------
+    def _send(self, m: PlannerMemory, speed: float, accel: float, target: float):
+        lim = self.limits
+        speed = min(max(abs(speed), MIN_SPEED), lim.omega_max)
+        accel = min(max(abs(accel), MIN_ACCEL), lim.accel_max)
+        m.seq += 1
+        m.commands = (pr.Command("S", speed), pr.Command("A", accel), pr.Command("P", target))
+
+    def _update(self, context, state):
+        m = copy.deepcopy(self._m(context))
+        t = context.get_time()
+        theta = float(self.get_input_port(0).Eval(context)[0])
+        omega = float(self.get_input_port(1).Eval(context)[0])
+        if m.phase in (START, PAUSE):
+            if m.seq == 0 or not m.commands:  # first time: turn to the target
+                self._send(m, self.limits.omega_max, self.limits.accel_max, m.target)
+            if abs(theta - m.target) <= ARRIVE_ANGLE and abs(omega) <= ARRIVE_SPEED:
+                m.phase, m.resume_from = RESUME, t
+                m.commands = ()
+        if m.phase == RESUME:
+            if t - m.resume_from >= self.resume_time - 1e-9:  # the arm is on location k
+                m.phase, m.t_k = SCAN, t
+                self._plan_step(m, theta, omega)
+        elif m.phase == SCAN:
+            m.k += 1  # location k + 1 is reached now
+            m.t_k = t
+            if m.k >= self.n - 1:
+                m.phase, m.k = DONE, self.n - 1
+                m.seq += 1  # brake to rest
+                m.commands = (pr.Command("S", self.limits.omega_max), pr.Command("A", self.limits.accel_max),
+                              pr.Command("P", theta + omega * abs(omega) / (2 * self.limits.accel_max)))
+            else:
+                self._plan_step(m, theta, omega)
+        state.get_mutable_abstract_state(self._mem).set_value(m)
+
+    def _plan_step(self, m: PlannerMemory, theta: float, omega: float):
+        step = self.stepper.step(m.k, theta, omega)
+        m.plan = (theta, omega, step.accel)
+        if step.paused:
+            m.pauses.append(m.k)
+            m.phase, m.target, m.commands = PAUSE, step.theta_next, ()
+            m.k += 1  # the pause ends on location k + 1
+            self._send(m, self.limits.omega_max, self.limits.accel_max, m.target)
+            return
+        w = step.omega_next
+        stop = w * abs(w) / (2.0 * max(abs(step.accel), MIN_ACCEL))
+        self._send(m, w, step.accel, step.theta_next + stop)
+
+    def begin_scanning(self, context):
+        """Start the scan at once (the table already stands at theta0 and the arm on
+        location 0, as in a sim that starts there): the first update plans step 0."""
+        m = copy.deepcopy(self._m(context))
+        m.phase, m.k, m.t_k, m.commands = SCAN, -1, context.get_time(), ()
+        context.SetAbstractState(self._mem, m)
+
+    def memory(self, context) -> PlannerMemory:
+        return self._m(context)
