@@ -255,11 +255,10 @@ def build_diagram(scenario: Scenario, prepared: PreparedScan | None = None, mesh
     loggers = {
         "state": LogVectorOutput(state_port, builder, LOG_PERIOD),
         "table_measured": LogVectorOutput(table.GetOutputPort(TF.POSITION_MEASURED), builder, LOG_PERIOD),
-        "plan": LogVectorOutput(planner.GetOutputPort("planner.plan"), builder, prepared.path.dt),
         "progress": LogVectorOutput(planner.GetOutputPort("planner.progress"), builder, LOG_PERIOD),
     }
     for lg, name in ((loggers["state"], "log.state"), (loggers["table_measured"], "log.table"),
-                     (loggers["plan"], "log.plan"), (loggers["progress"], "log.progress")):
+                     (loggers["progress"], "log.progress")):
         lg.set_name(name)
 
     visualizer = None

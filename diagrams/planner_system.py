@@ -53,10 +53,15 @@ class PlannerMemory:
     pauses: list = field(default_factory=list)
     # Planned (theta, omega, accel) of the step leaving location k.
     plan: tuple = (0.0, 0.0, 0.0)
+    # Every decision: (t, k, theta_measured, omega_measured, accel, theta_next, omega_next,
+    # paused).  Kept here, at its exact time (a periodic logger would sample the
+    # state before the update of the same instant).
+    steps: list = field(default_factory=list)
 
     def __deepcopy__(self, memo):
         m = copy.copy(self)
         m.pauses = list(self.pauses)
+        m.steps = list(self.steps)
         return m
 
 
@@ -127,7 +132,7 @@ class RayShootingPlannerSystem(LeafSystem):
 
     def _update(self, context, state):
         m = copy.deepcopy(self._m(context))
-        t = context.get_time()
+        t = self._now = context.get_time()
         theta = float(self.get_input_port(0).Eval(context)[0])
         omega = float(self.get_input_port(1).Eval(context)[0])
         if m.phase in (START, PAUSE):
@@ -155,6 +160,7 @@ class RayShootingPlannerSystem(LeafSystem):
     def _plan_step(self, m: PlannerMemory, theta: float, omega: float):
         step = self.stepper.step(m.k, theta, omega)
         m.plan = (theta, omega, step.accel)
+        m.steps.append((self._now, m.k, theta, omega, step.accel, step.theta_next, step.omega_next, float(step.paused)))
         if step.paused:
             m.pauses.append(m.k)
             m.phase, m.target, m.commands = PAUSE, step.theta_next, ()

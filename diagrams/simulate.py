@@ -28,7 +28,9 @@ class SimulationResult:
     theta_measured: np.ndarray  # (T,) the driver's measured table angle
     phase: np.ndarray  # (T,) planner phase
     plan_t: np.ndarray  # (K,) planner step times
-    plan: np.ndarray  # (K, 4) theta, omega measured at the step, accel planned, k
+    # (K, 7): k, theta and omega measured at the step, accel planned, theta and omega
+    # planned for the next location, paused (1/0)
+    plan: np.ndarray
     sim_time: float
     wall_time: float
     pauses: list
@@ -37,16 +39,11 @@ class SimulationResult:
     firmware_errors: int = 0
 
     def tracking_errors(self, dt: float):
-        """Executed (measured) table angle at each scanning step vs the planned
-        angle for that step (planned one step earlier from the measured state)."""
-        k = self.plan[:, 3].astype(int)
-        th, om, a = self.plan[:, 0], self.plan[:, 1], self.plan[:, 2]
-        planned_next = th + om * dt + 0.5 * a * dt * dt
-        err = []
-        for i in range(len(k) - 1):
-            if k[i + 1] == k[i] + 1 and self.plan_t[i + 1] - self.plan_t[i] < 1.5 * dt:
-                err.append(th[i + 1] - planned_next[i])
-        return np.asarray(err)
+        """Executed (measured) table angle at each scanning step minus the angle
+        planned for it one step earlier (steps that follow a pause are skipped)."""
+        k = self.plan[:, 0].astype(int)
+        follows = (k[1:] == k[:-1] + 1) & (np.diff(self.plan_t) < 1.5 * dt) & (self.plan[:-1, 6] == 0)
+        return (self.plan[1:, 1] - self.plan[:-1, 4])[follows]
 
 
 def run_simulation(cell: CellDiagram, duration: float | None = None, progress: bool = True,
@@ -93,7 +90,6 @@ def run_simulation(cell: CellDiagram, duration: float | None = None, progress: b
     mem = cell.planner.memory(planner_ctx)
     st = cell.loggers["state"].FindLog(context)
     tm = cell.loggers["table_measured"].FindLog(context)
-    pl = cell.loggers["plan"].FindLog(context)
     pg = cell.loggers["progress"].FindLog(context)
     x = st.data()
     arm_ctx = cell.arm.GetMyContextFromRoot(context)
@@ -101,11 +97,116 @@ def run_simulation(cell: CellDiagram, duration: float | None = None, progress: b
     fw_err = 0
     if isinstance(scenario.table, SimTable):
         fw_err = cell.table.memory(cell.table.GetMyContextFromRoot(context)).errors
-    # Plan log rows before the first planned step (k < 0, start) are dropped.
-    plan = pl.data().T
-    keep = plan[:, 3] >= 0
+    steps = np.array(mem.steps, dtype=float).reshape(-1, 8)
     return SimulationResult(
         t=st.sample_times(), q=x[cell.q_index].T, theta=x[cell.table_q_index], theta_measured=tm.data()[0],
-        phase=pg.data()[0], plan_t=pl.sample_times()[keep], plan=plan[keep], sim_time=context.get_time(),
+        phase=pg.data()[0], plan_t=steps[:, 0], plan=steps[:, 1:], sim_time=context.get_time(),
         wall_time=wall, pauses=list(mem.pauses), completed=mem.phase == DONE, ik_failures=fails,
         firmware_errors=fw_err)
+
+
+@dataclass
+class TrajectoryCheck:
+    """The executed trajectory against the arm's limits and the cell's geometry."""
+
+    min_clearance: float  # smallest signed distance over the logged samples (m)
+    worst_sample_time: float
+    joint_margin: np.ndarray  # (6,) smallest distance to a joint limit (rad); < 0 = outside
+    n_samples: int
+
+    @property
+    def ok(self) -> bool:
+        return self.min_clearance > 0.0 and bool(np.all(self.joint_margin >= 0.0))
+
+
+def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1) -> TrajectoryCheck:
+    """Joint limits and clearance of every logged sample, by the plant's own
+    SceneGraph signed-distance queries (batched over worker processes)."""
+    from scancell.models import cell as C
+    from scancell.planning.value import min_distances
+
+    q = result.q[::every]
+    theta = result.theta[::every]
+    d = min_distances(q, theta, max_distance=0.05, workpiece=cell.scenario.workpiece)
+    margin = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q).min(axis=0)
+    i = int(np.argmin(d))
+    return TrajectoryCheck(min_clearance=float(d[i]), worst_sample_time=float(result.t[::every][i]),
+                           joint_margin=margin, n_samples=len(q))
+
+
+def write_outputs(cell: CellDiagram, result: SimulationResult, out, check: TrajectoryCheck | None = None) -> list:
+    """Executed trajectories (CSV + NPZ) and the planned-vs-executed plot (PNG)."""
+    from pathlib import Path
+
+    from scancell import units
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    npz = out / "trajectories.npz"
+    tmp = out / "trajectories.tmp.npz"
+    np.savez(tmp, t=result.t, q=result.q, theta=result.theta, theta_measured=result.theta_measured,
+             phase=result.phase, plan_t=result.plan_t, plan=result.plan, dt=cell.prepared.path.dt,
+             X_TP=cell.prepared.path.X_TP)
+    tmp.replace(npz)
+    files.append(npz)
+    table_csv = out / "executed_table.csv"
+    rows = np.column_stack([result.t, units.rad_to_deg(result.theta), units.rad_to_deg(result.theta_measured), result.phase])
+    _savetxt(table_csv, rows, "t_s,theta_deg,theta_measured_deg,phase")
+    files.append(table_csv)
+    arm_csv = out / "executed_arm.csv"
+    _savetxt(arm_csv, np.column_stack([result.t, units.rad_to_deg(result.q)]),
+             "t_s," + ",".join(f"q{i}_deg" for i in range(1, 7)))
+    files.append(arm_csv)
+    plan_csv = out / "planned_steps.csv"
+    _savetxt(plan_csv, np.column_stack([result.plan_t, result.plan[:, 0], units.rad_to_deg(result.plan[:, 1:6]),
+                                        result.plan[:, 6]]),
+             "t_s,location,theta_measured_deg,omega_measured_deg_s,accel_planned_deg_s2,"
+             "theta_next_planned_deg,omega_next_planned_deg_s,paused")
+    files.append(plan_csv)
+    files.append(plot_planned_vs_executed(cell, result, out / "planned_vs_executed.png"))
+    return files
+
+
+def _savetxt(file, rows, header):
+    tmp = file.with_name(file.name + ".tmp")
+    np.savetxt(tmp, rows, delimiter=",", fmt="%.9g", header=header, comments="")
+    tmp.replace(file)
+
+
+def plot_planned_vs_executed(cell: CellDiagram, result: SimulationResult, file):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from scancell import units
+
+    dt = cell.prepared.path.dt
+    planned_t = result.plan_t + dt
+    planned = result.plan[:, 4]
+    fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    ax[0].plot(result.t, units.rad_to_deg(result.theta), label="executed (plant table joint)", lw=1.2)
+    ax[0].plot(planned_t, units.rad_to_deg(planned), ".", ms=3, label="planned, one step ahead")
+    ax[0].set_ylabel("table angle [deg]")
+    ax[0].legend(fontsize=8)
+    # Executed at the planned instants, by interpolation of the log.
+    exe = np.interp(planned_t, result.t, result.theta)
+    ax[1].plot(planned_t, units.rad_to_deg(exe - planned), lw=1)
+    ax[1].set_ylabel("executed - planned [deg]")
+    for i in range(6):
+        ax[2].plot(result.t, units.rad_to_deg(result.q[:, i]), lw=1, label=f"q{i + 1}")
+    ax[2].set_ylabel("arm joints [deg]")
+    ax[2].set_xlabel("time [s]")
+    ax[2].legend(fontsize=7, ncol=6)
+    for p in result.pauses:
+        for axis in ax:
+            axis.axvline(p * dt, color="tab:red", alpha=0.2)
+    fig.suptitle(f"{cell.scenario.workpiece} scan: {len(cell.prepared.path)} locations, "
+                 f"{type(cell.scenario.table).__name__}, pauses {len(result.pauses)}", fontsize=10)
+    fig.tight_layout()
+    tmp = file.with_name(file.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(file)
+    return file
