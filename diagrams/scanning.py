@@ -24,7 +24,7 @@ import numpy as np
 from scancell import units
 from scancell.models.cell import DEFAULT_LAYOUT
 from scancell.planning import kinematics as K
-from scancell.planning.alignment import align_profiles
+from scancell.planning.alignment import align_profiles, alignment_errors
 from scancell.planning.point_cloud import PointCloud, SurfaceMesh, coverage, distance_stats, ideal_distances
 
 # A sample is covered when a cloud point lies this close: above half the default
@@ -43,6 +43,8 @@ class ScanRun:
     path: object = None
     reachable: np.ndarray | None = None
     timing: dict = field(default_factory=dict)
+    # True table angle per profile (kinematic scans know it): for alignment errors.
+    theta_true: np.ndarray | None = None
 
 
 def table_quantize(theta):
@@ -100,7 +102,8 @@ def kinematic_scan(workpiece: str, path, theta, omega=None, accel=None, config=N
     t_scan = time.perf_counter() - t1
     profiles = probe.profiles(ctx)
     return ScanRun(profiles, workpiece, path, ok,
-                   {"setup_s": t_setup, "scan_s": t_scan, "profiles_per_s": count / max(t_scan, 1e-12)})
+                   {"setup_s": t_setup, "scan_s": t_scan, "profiles_per_s": count / max(t_scan, 1e-12)},
+                   theta_true=theta[ok])
 
 
 def make_probe_diagram(workpiece: str, config=None, layout=DEFAULT_LAYOUT):
@@ -130,24 +133,32 @@ def plan_table(path, workpiece: str, n_angles: int = 360, progress: bool = False
 
 
 # -- what the scan is worth ---------------------------------------------------------------
-def scanned_side(samples, normals, X_TP, line, radius: float = COVERAGE_RADIUS, chunk: int = 64) -> np.ndarray:
+def scanned_side(samples, normals, X_TP, line, radius: float = COVERAGE_RADIUS) -> np.ndarray:
     """Surface samples inside the nominal measuring field of some location X_TP
     (n, 4, 4): within ``radius`` of its laser plane, inside the line's fan and the
     depth range, facing the probe (incidence below MAX_INCIDENCE_DEG).  Occlusion is
     not considered: an occluded sample counts as scanned side, and as missed."""
+    from scipy.spatial import cKDTree
+
+    samples, normals = np.asarray(samples, dtype=float), np.asarray(normals, dtype=float)
     inside = np.zeros(len(samples), dtype=bool)
     lo, hi = line.depth_range
     standoff = line.layout.probe_standoff
     half_slope = 0.5 * line.line_length / standoff
     cos_max = np.cos(np.deg2rad(MAX_INCIDENCE_DEG))
-    for s in range(0, len(X_TP), chunk):
-        X = X_TP[s : s + chunk]
-        R, t = X[:, :3, :3], X[:, :3, 3]
-        p = np.einsum("kji,skj->ski", R, samples[None, :, :] - t[:, None, :])  # in P
-        d = p[..., 2] + standoff  # depth from the flange
-        facing = -np.einsum("sj,kj->ks", normals, R[:, :, 2]) > cos_max
-        ok = (np.abs(p[..., 1]) <= radius) & (d >= lo) & (d <= hi) & (np.abs(p[..., 0]) <= half_slope * d) & facing
-        inside |= ok.any(axis=0)
+    # Every point of a field lies within this distance of its P (the fan's far corners).
+    reach = np.hypot(half_slope * hi, max(hi - standoff, standoff - lo)) + radius
+    tree = cKDTree(samples)
+    for X, near in zip(X_TP, tree.query_ball_point(X_TP[:, :3, 3], reach)):
+        near = np.asarray(near, dtype=np.int64)
+        if not len(near):
+            continue
+        R, t = X[:3, :3], X[:3, 3]
+        p = (samples[near] - t) @ R  # in P
+        d = p[:, 2] + standoff  # depth from the flange
+        ok = ((np.abs(p[:, 1]) <= radius) & (d >= lo) & (d <= hi) & (np.abs(p[:, 0]) <= half_slope * d)
+              & (-(normals[near] @ R[:, 2]) > cos_max))
+        inside[near[ok]] = True
     return inside
 
 
@@ -169,8 +180,15 @@ def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE
     res = {"workpiece": run.workpiece, "n_profiles": len(run.profiles), "n_points": len(cloud),
            "align_s": t_align, "points_per_s_aligned": len(cloud) / max(t_align, 1e-12), "sigma": line.sigma}
     res["latched"] = cloud_accuracy(cloud, mesh, run.workpiece)
+    kinds = ["latched"]
     if unlatched and all(np.isfinite(p.theta_read_later) for p in run.profiles):
         res["unlatched"] = cloud_accuracy(align_profiles(run.profiles, "read_later", layout), mesh, run.workpiece)
+        kinds.append("unlatched")
+    if run.theta_true is not None:
+        for kind in kinds:
+            e = alignment_errors(run.profiles, run.theta_true, theta="latched" if kind == "latched" else "read_later",
+                                 layout=layout)
+            res[kind]["alignment"] = distance_stats(e)
     samples, normals, _ = mesh.sample(SURFACE_SAMPLE_SPACING)
     cov_all, covered = coverage(cloud.points, samples, radius)
     res["coverage_part"] = cov_all
@@ -196,6 +214,9 @@ def summary_lines(res: dict) -> list:
                    f"max {mm(r['max']):.4f} mm")
         out.append(f"  {label} distance to the ideal shape     : RMS {mm(i['rms']):.4f} mm, p99 {mm(i['p99']):.4f} mm, "
                    f"max {mm(i['max']):.4f} mm" + (" (planar faces: the rendered surface)" if i.get("same_as_rendered") else ""))
+        if "alignment" in res[key]:
+            a = res[key]["alignment"]
+            out.append(f"  {label} alignment error (vs the true pose): RMS {mm(a['rms']):.4f} mm, max {mm(a['max']):.4f} mm")
     if "coverage_scanned_side" in res:
         out.append(f"  coverage of the scanned side ({res['scanned_side_share']:.1%} of the part): "
                    f"{res['coverage_scanned_side']:.1%} within {mm(res['coverage_radius']):g} mm of a point")

@@ -1,0 +1,211 @@
+"""Alignment: laser profiles -> points in the probe frame P -> one cloud in the
+workpiece frame T, with the arm pose and table angle latched on the probe trigger.
+
+Pure numpy (no Drake).  SYSTEM.md §4: every profile maps into T through
+
+    X_TP = inv(X_WT(theta_latched)) · X_WP(q_latched)
+
+with ``kinematics.X_WT`` and ``kinematics.probe_pose`` (the one definition of both).
+
+The laser line model (``LaserLine``): the probe's camera sits at the flange origin
+looking along z_F = z_P; the laser plane is the image's centre row (y = 0), its
+line along x_P.  A depth value d of pixel u is the distance along z from the flange,
+so the point is (x, 0, d) in F with x = (u - c_x) d / f_x, and (x, 0, d - standoff)
+in P.  Only depths inside the probe's 100-200 mm range count.
+
+Noise model (``add_beam_noise``): each point moves along its own beam (the ray from
+the camera through it) by a Gaussian error of standard deviation ``sigma`` (default
+0.02 mm), independent per point; the generator is seeded per profile (seed, profile
+index), so a scan is deterministic and its profiles do not depend on one another.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scancell.models.cell import DEFAULT_LAYOUT, CellLayout
+from scancell.planning import kinematics as K
+from scancell.planning.point_cloud import PointCloud
+
+
+@dataclass(frozen=True)
+class LaserLine:
+    """The probe's measuring geometry and noise (metres, radians).
+
+    - ``width_px`` pixels along the line, ``height_px`` rows (the laser plane is the
+      centre row; the others are there to make a proper thin image);
+    - ``line_length``: the line's length at the probe frame's stand-off;
+    - ``depth_range``: measuring range from the flange (the probe's 100-200 mm);
+    - ``sigma``: noise along the beam; ``seed``: noise seed.
+    """
+
+    width_px: int = 400
+    height_px: int = 3
+    line_length: float = 0.040
+    depth_range: tuple = (0.100, 0.200)
+    sigma: float = 0.02e-3
+    seed: int = 0
+    layout: CellLayout = DEFAULT_LAYOUT
+
+    def __post_init__(self):
+        if int(self.width_px) < 2 or int(self.height_px) < 1 or int(self.height_px) % 2 != 1:
+            raise ValueError(f"laser line image must be >= 2 px wide and an odd number of rows high, "
+                             f"got {self.width_px} x {self.height_px}")
+        lo, hi = self.depth_range
+        if not (0 < lo < hi):
+            raise ValueError(f"laser depth range must be 0 < near < far, got {self.depth_range}")
+        if not (0 < self.line_length < 2 * hi):
+            raise ValueError(f"laser line length must be > 0 and sensible, got {self.line_length}")
+        if not (np.isfinite(self.sigma) and self.sigma >= 0):
+            raise ValueError(f"laser noise sigma must be >= 0, got {self.sigma!r}")
+
+    @property
+    def focal_px(self) -> float:
+        """Focal length in pixels: the line spans width_px at the stand-off."""
+        return self.width_px * self.layout.probe_standoff / self.line_length
+
+    @property
+    def center_x(self) -> float:
+        """Principal point (pixel index units; pixel u's centre is at u)."""
+        return self.width_px / 2.0 - 0.5
+
+    @property
+    def center_y(self) -> float:
+        return self.height_px / 2.0 - 0.5
+
+
+@dataclass
+class Profile:
+    """One acquisition: points in P (m, 3) with their pixel indices, the arm joint
+    angles and table angle latched on its trigger, and the table angle read later
+    (for the un-latched comparison; NaN if unknown)."""
+
+    points_P: np.ndarray
+    pixels: np.ndarray
+    q_latched: np.ndarray
+    theta_latched: float
+    theta_read_later: float = np.nan
+    time: float = np.nan
+    index: int = 0
+
+    def __post_init__(self):
+        self.points_P = np.asarray(self.points_P, dtype=float).reshape(-1, 3)
+        self.pixels = np.asarray(self.pixels, dtype=np.int64).reshape(-1)
+        if len(self.pixels) != len(self.points_P):
+            raise ValueError(f"profile {self.index}: {len(self.points_P)} points but {len(self.pixels)} pixel indices")
+        if not np.all(np.isfinite(self.points_P)):
+            raise ValueError(f"profile {self.index}: points contain NaN or inf")
+        self.q_latched = np.asarray(self.q_latched, dtype=float).reshape(-1)
+        if self.q_latched.shape != (6,) or not np.all(np.isfinite(self.q_latched)):
+            raise ValueError(f"profile {self.index}: latched arm pose must be 6 finite joint angles, got {self.q_latched}")
+        if not np.isfinite(self.theta_latched):
+            raise ValueError(f"profile {self.index}: latched table angle is {self.theta_latched} (must be finite)")
+
+
+def depth_line_to_probe_points(depth_row, line: LaserLine):
+    """Depth values (width_px,) of the laser row -> (points in P (m, 3), pixel
+    indices (m,)) of the pixels inside the measuring range."""
+    d = np.asarray(depth_row, dtype=float).reshape(-1)
+    if d.shape != (line.width_px,):
+        raise ValueError(f"laser depth row must have {line.width_px} values, got {d.shape}")
+    lo, hi = line.depth_range
+    u = np.nonzero(np.isfinite(d) & (d >= lo) & (d <= hi))[0]
+    z = d[u]
+    x = (u - line.center_x) / line.focal_px * z
+    p_F = np.column_stack([x, np.zeros_like(z), z])
+    p_P = p_F - K.X_FP(line.layout)[:3, 3]  # X_FP is a pure translation along z
+    return p_P, u
+
+
+def add_beam_noise(points_P, line: LaserLine, profile_index: int):
+    """Points moved along their beams by N(0, sigma) (module docstring)."""
+    p = np.asarray(points_P, dtype=float).reshape(-1, 3)
+    if line.sigma == 0 or len(p) == 0:
+        return p.copy()
+    rng = np.random.default_rng([int(line.seed), int(profile_index)])
+    p_F = p + K.X_FP(line.layout)[:3, 3]
+    beam = p_F / np.linalg.norm(p_F, axis=1, keepdims=True)
+    return p + rng.normal(0.0, line.sigma, len(p))[:, None] * beam
+
+
+def profile_normals_P(points_P, pixels) -> np.ndarray:
+    """Normals in P from one profile: in the laser plane, perpendicular to the
+    profile's local tangent (neighbouring pixels), facing the probe (-z_P side).
+    A single profile does not see the slope across the line; it is taken as 0.
+    Points without a close neighbour get -z_P (facing the probe)."""
+    p = np.asarray(points_P, dtype=float).reshape(-1, 3)
+    n = np.tile([0.0, 0.0, -1.0], (len(p), 1))
+    if len(p) < 2:
+        return n
+    pix = np.asarray(pixels)
+    # Neighbours: adjacent pixels and close in space (no tangent across a depth jump).
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    spacing = np.median(step) if len(step) else 0.0
+    linked = (np.diff(pix) == 1) & (step <= 4.0 * max(spacing, 1e-6))
+    prev_ok = np.concatenate([[False], linked])
+    next_ok = np.concatenate([linked, [False]])
+    i = np.arange(len(p))
+    lo = np.where(prev_ok, i - 1, i)
+    hi = np.where(next_ok, i + 1, i)
+    t = p[hi] - p[lo]
+    has = hi > lo
+    # In-plane normal of tangent (tx, 0, tz): (-tz, 0, tx), turned to face the probe.
+    nn = np.column_stack([-t[:, 2], np.zeros(len(p)), t[:, 0]])
+    nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-300)
+    nn[nn[:, 2] > 0] *= -1.0
+    n[has] = nn[has]
+    return n
+
+
+def probe_in_table(q, theta, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """X_TP = inv(X_WT(theta)) · X_WP(q), batched: q (..., 6), theta (...)."""
+    return K.invert_transform(K.X_WT(theta, layout)) @ K.probe_pose(q, layout)
+
+
+def align_profiles(profiles, theta: str = "latched", layout: CellLayout = DEFAULT_LAYOUT) -> PointCloud:
+    """One cloud in T from profiles.  ``theta``: 'latched' (the table angle latched
+    on the trigger) or 'read_later' (the angle read after it: the un-latched
+    comparison).  Normals from ``profile_normals_P``."""
+    profiles = list(profiles)
+    if not profiles:
+        raise ValueError("no profiles to align (the scan produced none)")
+    if theta not in ("latched", "read_later"):
+        raise ValueError(f"theta must be 'latched' or 'read_later', got {theta!r}")
+    q = np.array([p.q_latched for p in profiles])
+    th = np.array([p.theta_latched if theta == "latched" else p.theta_read_later for p in profiles], dtype=float)
+    if not np.all(np.isfinite(th)):
+        bad = [p.index for p, t in zip(profiles, th) if not np.isfinite(t)][:5]
+        raise ValueError(f"table angle '{theta}' is missing (NaN) for profiles {bad}")
+    X = probe_in_table(q, th, layout)  # (n, 4, 4)
+    counts = np.array([len(p.points_P) for p in profiles])
+    if counts.sum() == 0:
+        raise ValueError(f"all {len(profiles)} profiles are empty: nothing was in the probe's range")
+    pts_P = np.concatenate([p.points_P for p in profiles])
+    nrm_P = np.concatenate([profile_normals_P(p.points_P, p.pixels) for p in profiles])
+    owner = np.repeat(np.arange(len(profiles)), counts)
+    R, t = X[owner, :3, :3], X[owner, :3, 3]
+    pts = np.einsum("nij,nj->ni", R, pts_P) + t
+    nrm = np.einsum("nij,nj->ni", R, nrm_P)
+    index = np.array([p.index for p in profiles])[owner]
+    return PointCloud(pts, nrm, index, meta={"theta": theta, "n_profiles": len(profiles)})
+
+
+def alignment_errors(profiles, theta_true, q_true=None, theta: str = "latched",
+                     layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """Per-point displacement (m) between the aligned point and where the same probe
+    measurement truly lies (true table angle and arm pose at the acquisition): the
+    alignment's own error, free of the probe noise and blind to no symmetry."""
+    profiles = list(profiles)
+    theta_true = np.asarray(theta_true, dtype=float).reshape(-1)
+    if len(theta_true) != len(profiles):
+        raise ValueError(f"need one true table angle per profile ({len(profiles)}), got {len(theta_true)}")
+    q_lat = np.array([p.q_latched for p in profiles])
+    q_true = q_lat if q_true is None else np.asarray(q_true, dtype=float)
+    th = np.array([p.theta_latched if theta == "latched" else p.theta_read_later for p in profiles], dtype=float)
+    X_err = probe_in_table(q_lat, th, layout) - probe_in_table(q_true, theta_true, layout)
+    counts = [len(p.points_P) for p in profiles]
+    owner = np.repeat(np.arange(len(profiles)), counts)
+    pts_P = np.concatenate([p.points_P for p in profiles]) if profiles else np.zeros((0, 3))
+    return np.linalg.norm(np.einsum("nij,nj->ni", X_err[owner, :3, :3], pts_P) + X_err[owner, :3, 3], axis=1)
