@@ -269,12 +269,15 @@ def build_diagram(scenario: Scenario, prepared: PreparedScan | None = None, mesh
             builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration, publish_period=1 / 30))
     probe_sys = None
     if probe:
-        from scancell.diagrams.probe import add_laser_probe
+        from scancell.diagrams.probe import LaserProbeConfig, add_laser_probe
 
-        probe_sys = add_laser_probe(builder, plant, scene_graph)
+        # (issue 7) The probe acquires at the trigger's own period and phase; it reads
+        # the measured table angle too, for the un-latched comparison.
+        probe_sys = add_laser_probe(builder, plant, scene_graph, LaserProbeConfig(acquisition_period=trigger.period))
         builder.Connect(trigger.GetOutputPort("probe.trigger"), probe_sys.GetInputPort("probe.trigger"))
         builder.Connect(trigger.GetOutputPort("arm.position_latched"), probe_sys.GetInputPort("arm.position_latched"))
         builder.Connect(table.GetOutputPort(TF.POSITION_LATCHED), probe_sys.GetInputPort("table.position_latched"))
+        builder.Connect(table.GetOutputPort(TF.POSITION_MEASURED), probe_sys.GetInputPort("table.position_measured"))
 
     diagram = builder.Build()
     diagram.set_name(f"scancell_{scenario.workpiece}")
