@@ -17,6 +17,7 @@ demo: $(VENV)/.installed
 	$(VENV)/bin/scancell demo --out $(OUT)
 
 test: $(VENV)/.installed
+	@bash .ci/system-deps
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed

@@ -168,14 +168,17 @@ def build_diagram(scenario: Scenario, prepared: PreparedScan | None = None, mesh
     plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
     table_motor = plant.GetJointActuatorByName("table_motor")
     plant.Finalize()
-    # No contact forces in the scan simulation: nothing in the cell may touch, the
+    # No contact in the scan simulation: nothing in the cell may touch, the
     # configuration map keeps the plan clear, and the executed trajectory is checked
-    # for clearance afterwards with SceneGraph distance queries (check_clearance).
-    # Skipping the per-step contact search makes the 1 kHz simulation ~10 % faster.
-    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Role
+    # for clearance afterwards with SceneGraph distance queries on the cell's own
+    # collision geometry (simulate.check_trajectory).  Dropping the proximity role
+    # here spares the 1 kHz plant step its contact search (illustration and
+    # perception geometry, for Meshcat and the probe, stay).
+    from pydrake.geometry import Role
 
-    proximity = scene_graph.model_inspector().GetAllGeometryIds(Role.kProximity)
-    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(proximity)))
+    inspector = scene_graph.model_inspector()
+    for gid in inspector.GetAllGeometryIds(Role.kProximity):
+        scene_graph.RemoveRole(plant.get_source_id(), gid, Role.kProximity)
 
     q_index = np.array([plant.GetJointByName(n).position_start() for n in C.JOINT_NAMES])
     table_joint = plant.GetJointByName("table_joint")
@@ -267,6 +270,8 @@ def build_diagram(scenario: Scenario, prepared: PreparedScan | None = None, mesh
 
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration, publish_period=1 / 30))
+        # Look at the cell from the front-left, a little above the table.
+        meshcat.SetCameraPose(camera_in_world=[1.25, -1.0, 0.85], target_in_world=[0.3, 0.0, 0.25])
     probe_sys = None
     if probe:
         from scancell.diagrams.probe import LaserProbeConfig, add_laser_probe

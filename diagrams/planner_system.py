@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -50,19 +50,18 @@ class PlannerMemory:
     commands: tuple = ()
     target: float = 0.0  # start / pause target angle
     resume_from: float = 0.0  # time the arm started moving onto location k
-    pauses: list = field(default_factory=list)
+    pauses: tuple = ()
     # Planned (theta, omega, accel) of the step leaving location k.
     plan: tuple = (0.0, 0.0, 0.0)
     # Every decision: (t, k, theta_measured, omega_measured, accel, theta_next, omega_next,
     # paused).  Kept here, at its exact time (a periodic logger would sample the
     # state before the update of the same instant).
-    steps: list = field(default_factory=list)
+    steps: tuple = ()
 
     def __deepcopy__(self, memo):
-        m = copy.copy(self)
-        m.pauses = list(self.pauses)
-        m.steps = list(self.steps)
-        return m
+        # Every field is immutable (tuples), so a shallow copy is a full copy; Drake
+        # clones this state on every 1 ms step of the diagram.
+        return copy.copy(self)
 
 
 class RayShootingPlannerSystem(LeafSystem):
@@ -160,9 +159,9 @@ class RayShootingPlannerSystem(LeafSystem):
     def _plan_step(self, m: PlannerMemory, theta: float, omega: float):
         step = self.stepper.step(m.k, theta, omega)
         m.plan = (theta, omega, step.accel)
-        m.steps.append((self._now, m.k, theta, omega, step.accel, step.theta_next, step.omega_next, float(step.paused)))
+        m.steps += ((self._now, m.k, theta, omega, step.accel, step.theta_next, step.omega_next, float(step.paused)),)
         if step.paused:
-            m.pauses.append(m.k)
+            m.pauses += (m.k,)
             m.phase, m.target, m.commands = PAUSE, step.theta_next, ()
             m.k += 1  # the pause ends on location k + 1
             self._send(m, self.limits.omega_max, self.limits.accel_max, m.target)

@@ -456,6 +456,10 @@ def pick_branch(q, valid, flags):
 # -- the 7-DOF composition -------------------------------------------------------------
 def X_WT(theta, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:
     """(..., 4, 4) pose of the table_top frame T in W at table angle(s) theta."""
+    if np.ndim(theta) == 0:  # one angle: the online systems' hot path
+        c, s = np.cos(theta), np.sin(theta)
+        return np.array([[c, -s, 0.0, layout.table_xy[0]], [s, c, 0.0, layout.table_xy[1]],
+                         [0.0, 0.0, 1.0, layout.table_top_z], [0.0, 0.0, 0.0, 1.0]])
     theta = np.asarray(theta, dtype=float)
     p = np.array([layout.table_xy[0], layout.table_xy[1], layout.table_top_z])
     return make_transform(rot_z(theta), np.broadcast_to(p, theta.shape + (3,)))

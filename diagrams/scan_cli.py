@@ -1,0 +1,109 @@
+"""``scancell scan --scenario FILE --out DIR``: scan the workpiece with the simulated
+laser probe and report what the cloud is worth.
+
+By default the whole cell is simulated (the scenario's diagram with the probe: arm
+servo, table firmware, planner, trigger and latches); ``--kinematic`` instead puts
+the arm at the IK of each location at the Ray Shooting plan's table angle (no
+dynamics, one acquisition per location, seconds).  Writes the cloud as PLY + NPZ, a
+PNG, and a summary (printed and as JSON/TXT): distances to the rendered and the
+ideal surface (RMS, p99, max), coverage, latched vs un-latched (table angle read
+one acquisition period later) alignment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def simulate_scan(scenario, progress: bool = True):
+    """Runs the scenario's diagram with the probe; a ScanRun with the profiles and
+    the true table angle at each acquisition (from the state log)."""
+    from pydrake.systems.analysis import Simulator
+
+    from scancell.diagrams.builder import build_diagram, initialize
+    from scancell.diagrams.planner_system import DONE
+    from scancell.diagrams.scanning import ScanRun
+
+    cell = build_diagram(scenario, probe=True)
+    n, dt = len(cell.prepared.path), cell.prepared.path.dt
+    simulator = Simulator(cell.diagram)
+    context = simulator.get_mutable_context()
+    initialize(cell, context)
+    simulator.Initialize()
+    t_end = scenario.duration_s or (n * dt + 20.0 + 0.25 * n * dt)
+    planner_ctx = cell.planner.GetMyContextFromRoot(context)
+    t0 = time.perf_counter()
+    while context.get_time() < t_end - 1e-9:
+        simulator.AdvanceTo(min(t_end, context.get_time() + dt))
+        if progress:
+            print(f"\r  t = {context.get_time():6.1f} s", end="", flush=True)
+        if cell.planner.memory(planner_ctx).phase == DONE:
+            break
+    wall = time.perf_counter() - t0
+    if progress:
+        print()
+    profiles = cell.probe.profiles(context)
+    log = cell.loggers["state"].FindLog(context)
+    theta_true = np.interp([p.time for p in profiles], log.sample_times(), log.data()[cell.table_q_index])
+    run = ScanRun(profiles, scenario.workpiece, None, None, {"sim_wall_s": wall, "sim_time_s": context.get_time()},
+                  theta_true=theta_true)
+    return run, cell
+
+
+def kinematic_run(scenario, progress: bool = False):
+    from scancell.diagrams.builder import prepare_scan
+    from scancell.diagrams.probe import LaserProbeConfig
+    from scancell.diagrams.scanning import kinematic_scan
+    from scancell.planning.ray_shooting import plan_ray_shooting
+
+    prepared = prepare_scan(scenario, progress=progress)
+    traj = plan_ray_shooting(prepared.cmap, prepared.theta0, 0.0)
+    config = LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz)
+    return kinematic_scan(scenario.workpiece, prepared.path, traj.theta, traj.omega, traj.accel, config,
+                          flags=scenario.flags), config
+
+
+def run(args) -> int:
+    from scancell.diagrams.probe import LaserProbeConfig
+    from scancell.diagrams.scanning import evaluate, summary_lines, write_outputs
+    from scancell.diagrams.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.max_locations:
+        scenario.max_locations = args.max_locations
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    if args.kinematic:
+        scan, config = kinematic_run(scenario)
+        mode = "kinematic scan (arm at the IK of each location, Ray Shooting table angles)"
+    else:
+        scan, cell = simulate_scan(scenario, progress=not args.quiet)
+        config = cell.probe.config
+        # Scanned side: the locations of the path (the whole path was visited).
+        scan.path = cell.prepared.path
+        mode = f"simulation ({scan.timing['sim_time_s']:.1f} s simulated in {scan.timing['sim_wall_s']:.1f} s)"
+    if not scan.profiles:
+        raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
+    res = evaluate(scan, config.line)
+    lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s"] + summary_lines(res)
+    print("\n".join(lines))
+    files = write_outputs(res, out, stem="cloud", extra_lines=lines[:1])
+    print("wrote:")
+    for f in files:
+        print(f"  {f}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scan", help="scan the workpiece with the simulated laser probe: point cloud, accuracy, coverage",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", required=True, metavar="FILE", help="scenario YAML (e.g. scenarios/default.yaml)")
+    p.add_argument("--out", default="out/scan", metavar="DIR", help="output folder (default out/scan)")
+    p.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
+    p.add_argument("--max-locations", type=int, default=0, metavar="N", help="only the first N locations")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=run)
