@@ -19,6 +19,7 @@ _COMMAND_MODULES = [
     "scancell.planning.compare",
     "scancell.hardware.cli",
     "scancell.diagrams.cli",
+    "scancell.diagrams.scan_cli",
 ]
 
 
