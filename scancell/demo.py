@@ -1,8 +1,11 @@
 """``scancell demo``: the main job, end to end on the default cell.
 
 Loads the cell, solves the IK of the default scan at a few table angles, builds the
-configuration map, plans the table motion (exact optimum and Ray Shooting), and
-writes pictures, trajectories and a summary to the output folder.
+configuration map, plans the table motion offline (exact optimum and Ray Shooting),
+then simulates the default scenario (scenarios/default.yaml) in the whole-system
+Drake diagram -- online Ray Shooting, the table firmware at 1 kHz on the plant's
+table joint, the arm following the scan -- and writes pictures, trajectories, a
+Meshcat recording and a summary to the output folder.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
 
     out.mkdir(parents=True, exist_ok=True)
     files = []
-    n_steps = 4
+    n_steps = 5
     t_start = time.perf_counter()
 
     _step(1, n_steps, "the cell in Drake: arm + probe + rotary table + cylinder workpiece")
@@ -78,9 +81,50 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
     files.append(_write_trajectory_csv(plans["ray shooting"], out / "table_trajectory_ray_shooting.csv"))
     files.append(_write_trajectory_csv(plans["optimum"], out / "table_trajectory_optimum.csv"))
 
+    files += _simulate_default(out, path, cmap, n_steps)
+
     print(f"done in {time.perf_counter() - t_start:.1f} s; wrote:")
     for f in files:
         print(f"  {f}")
+    return files
+
+
+def _simulate_default(out: Path, path, cmap, n_steps: int) -> list:
+    import math
+
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    from scancell.diagrams.builder import PreparedScan, build_diagram
+    from scancell.diagrams.scenario import load_scenario
+    from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
+    from scancell.planning import kinematics as K
+
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "default.yaml")
+    _step(5, n_steps, "simulate the default scenario: online Ray Shooting, table firmware at 1 kHz, arm following")
+    theta0 = float(cmap.angles[int(np.argmax(cmap.values[:, 0]))])
+    q, valid = K.ik(K.flange_target(path.X_TP[0], theta0))
+    prepared = PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch])
+    meshcat = Meshcat(MeshcatParams(host="localhost"))
+    cell = build_diagram(scenario, prepared=prepared, meshcat=meshcat)
+    cell.visualizer.StartRecording()
+    result = run_simulation(cell, progress=True)
+    cell.visualizer.StopRecording()
+    cell.visualizer.PublishRecording()
+    sim_dir = out / "simulation"
+    files = write_outputs(cell, result, sim_dir)
+    html = sim_dir / "recording.html"
+    tmp = html.with_name(html.name + ".tmp")
+    tmp.write_text(meshcat.StaticHtml())
+    tmp.replace(html)
+    files.append(html)
+    err = result.tracking_errors(path.dt)
+    chk = check_trajectory(cell, result)
+    print(f"      scan {'completed' if result.completed else 'NOT completed'} in {result.sim_time:.1f} s simulated "
+          f"({result.sim_time / result.wall_time:.1f}x real time), pauses {len(result.pauses)}")
+    print(f"      table executed vs planned: max {units.rad_to_deg(np.abs(err).max()):.3f} deg, "
+          f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
+    print(f"      logged trajectory: min clearance {chk.min_clearance * 1e3:.1f} mm, smallest joint-limit margin "
+          f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
     return files
 
 
