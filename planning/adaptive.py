@@ -106,7 +106,7 @@ def ray_hits(origins, targets, triangles, eps: float = 1e-6) -> np.ndarray:
         qvec = np.cross(tvec, e1[None, :, :])
         v = np.einsum("kj,ktj->kt", d, qvec) * inv
         dist = np.einsum("tj,ktj->kt", e2, qvec) * inv
-    hit = (np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (dist > eps) & (dist < length[:, None] - 1e-4)
+        hit = ((np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (dist > eps) & (dist < length[:, None] - 1e-4))
     return hit.any(axis=1)
 
 

@@ -1,0 +1,106 @@
+"""The simulated laser probe, trigger-latched alignment, clouds and their files."""
+
+import numpy as np
+import pytest
+
+from scancell.diagrams import scanning as S
+from scancell.diagrams.probe import LaserProbeConfig
+from scancell.planning.alignment import LaserLine, Profile, align_profiles, alignment_errors, depth_line_to_probe_points
+from scancell.planning.point_cloud import PointCloud, SurfaceMesh
+from scancell.planning.scan_paths import ScanPath, predefined_path
+
+SIGMA = LaserLine().sigma
+BOUND = 2 * SIGMA + 0.005e-3  # the acceptance bound on the RMS distance
+
+
+@pytest.fixture(scope="module")
+def moving_scan():
+    """80 helix locations on the cylinder, the table turning with the helix so each
+    location stays beside the arm (theta = 110 deg - its azimuth: -15 deg/s)."""
+    full = predefined_path("cylinder")
+    path = ScanPath(full.X_TP[:80], dt=full.dt, standoff=full.standoff, workpiece="cylinder")
+    azimuth = np.unwrap(np.arctan2(path.X_TP[:, 1, 3], path.X_TP[:, 0, 3]))
+    theta = np.deg2rad(110.0) - azimuth
+    omega = np.gradient(theta, path.dt)
+    run = S.kinematic_scan("cylinder", path, theta, omega, None, LaserProbeConfig())
+    return run
+
+
+def test_kinematic_scan_latched_cloud_is_within_the_noise_bound(moving_scan):
+    assert moving_scan.reachable.all()
+    res = S.evaluate(moving_scan, LaserLine(), unlatched=False)
+    r = res["latched"]["rendered"]
+    assert r["n"] > 20000
+    assert r["rms"] <= BOUND, r
+    # The noise is along the beam, so the RMS distance is close to sigma (not far below).
+    assert r["rms"] > 0.5 * SIGMA
+    assert res["latched"]["alignment"]["max"] < 2e-6  # encoder quantization only
+    assert res["coverage_scanned_side"] >= 0.95
+
+
+def test_unlatched_alignment_is_worse_when_the_table_moves(moving_scan):
+    lat = alignment_errors(moving_scan.profiles, moving_scan.theta_true, theta="latched")
+    later = alignment_errors(moving_scan.profiles, moving_scan.theta_true, theta="read_later")
+    # 15 deg/s for one 40 ms acquisition period at r = 60 mm: ~0.63 mm.
+    assert np.sqrt(np.mean(later**2)) > 0.5e-3
+    assert np.sqrt(np.mean(later**2)) > 100 * np.sqrt(np.mean(lat**2))
+
+
+def test_ply_opens_with_trimesh_and_holds_the_npz_points(moving_scan, tmp_path):
+    trimesh = pytest.importorskip("trimesh")
+    cloud = align_profiles(moving_scan.profiles)
+    ply, npz = cloud.write_ply(tmp_path / "c.ply"), cloud.save_npz(tmp_path / "c.npz")
+    loaded = trimesh.load(ply)
+    back = PointCloud.load_npz(npz)
+    np.testing.assert_array_equal(np.asarray(loaded.vertices), back.points)
+    np.testing.assert_array_equal(back.points, cloud.points)
+    assert not list(tmp_path.glob("*.tmp*"))  # atomic writes leave nothing behind
+
+
+def test_simulated_scan_pairs_profiles_with_their_latched_pose():
+    """The real diagram (arm servo, table firmware, trigger, latches): the probe's
+    deferred pairing gives each profile the pose of its own trigger instant."""
+    from scancell.diagrams.scan_cli import simulate_scan
+    from scancell.diagrams.scenario import load_scenario
+
+    scenario = load_scenario("scenarios/default.yaml")
+    scenario.max_locations = 8
+    scenario.map_angles = 90
+    run, cell = simulate_scan(scenario, progress=False)
+    assert len(run.profiles) >= 30
+    err = alignment_errors(run.profiles, run.theta_true)
+    assert err.max() < 5e-6, err.max()
+    mesh = SurfaceMesh.of_workpiece("cylinder")
+    d = mesh.distances(align_profiles(run.profiles).points)
+    assert np.sqrt(np.mean(d**2)) <= BOUND
+
+
+def test_bad_input_gives_clear_errors():
+    line = LaserLine()
+    with pytest.raises(ValueError, match="no profiles"):
+        align_profiles([])
+    with pytest.raises(ValueError, match="NaN"):
+        Profile(np.array([[0.0, 0.0, np.nan]]), [0], np.zeros(6), 0.0)
+    with pytest.raises(ValueError, match="latched table angle"):
+        Profile(np.zeros((1, 3)), [0], np.zeros(6), np.nan)
+    with pytest.raises(ValueError, match="all 1 profiles are empty"):
+        align_profiles([Profile(np.zeros((0, 3)), [], np.zeros(6), 0.0)])
+    with pytest.raises(ValueError, match="400 values"):
+        depth_line_to_probe_points(np.zeros(10), line)
+    with pytest.raises(ValueError, match="NaN"):
+        PointCloud(np.array([[np.nan, 0, 0]]))
+    with pytest.raises(ValueError, match="missing"):
+        align_profiles([Profile(np.zeros((1, 3)), [0], np.zeros(6), 0.0)], theta="read_later")
+    with pytest.raises(ValueError, match="odd number of rows"):
+        LaserLine(height_px=2)
+
+
+def test_depth_line_keeps_only_the_measuring_range():
+    line = LaserLine()
+    row = np.full(line.width_px, 0.15)
+    row[:10] = np.inf  # too far
+    row[10:20] = 0.0  # too close
+    pts, pix = depth_line_to_probe_points(row, line)
+    assert len(pts) == line.width_px - 20 and pix[0] == 20
+    np.testing.assert_allclose(pts[:, 2], 0.0, atol=1e-12)  # 150 mm = the probe frame
+    assert np.isclose(np.ptp(pts[:, 0]), line.line_length * (line.width_px - 1) / line.width_px * (pix.size / pix.size), rtol=0.1)
