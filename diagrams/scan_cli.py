@@ -77,6 +77,8 @@ def run(args) -> int:
         scenario.max_locations = args.max_locations
     out = Path(args.out)
     t0 = time.perf_counter()
+    if args.adaptive:
+        return run_adaptive(scenario, out)
     if args.kinematic:
         scan, config = kinematic_run(scenario)
         mode = "kinematic scan (arm at the IK of each location, Ray Shooting table angles)"
@@ -98,6 +100,29 @@ def run(args) -> int:
     return 0
 
 
+def run_adaptive(scenario, out: Path) -> int:
+    """The scenario's path as the predefined pass, then one adaptive round (kinematic)."""
+    from scancell.diagrams.builder import scan_path_of
+    from scancell.diagrams.probe import LaserProbeConfig
+    from scancell.diagrams.scanning import adaptive_scan, plot_cloud
+
+    t0 = time.perf_counter()
+    res = adaptive_scan(scenario.workpiece, scan_path_of(scenario),
+                        LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz, periodic=False))
+    print(f"adaptive scan of {scenario.workpiece} ({time.perf_counter() - t0:.1f} s): predefined pass "
+          f"{len(scan_path_of(scenario))} locations -> coverage of the part (all but the bottom) {res['before']:.1%}; "
+          f"{res['regions']} missed regions -> {res['new_locations']} new reachable locations, "
+          f"{res.get('scanned_new', 0)} scanned -> coverage {res['after']:.1%} "
+          f"(+{100 * (res['after'] - res['before']):.1f} points)")
+    if "cloud" in res:
+        out.mkdir(parents=True, exist_ok=True)
+        files = [res["cloud"].write_ply(out / "cloud_adaptive.ply"), res["cloud"].save_npz(out / "cloud_adaptive.npz"),
+                 plot_cloud(res["cloud_before"], out / "cloud_predefined.png", title="predefined pass"),
+                 plot_cloud(res["cloud"], out / "cloud_adaptive.png", title="predefined + adaptive")]
+        print("wrote:\n" + "\n".join(f"  {f}" for f in files))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scan", help="scan the workpiece with the simulated laser probe: point cloud, accuracy, coverage",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -105,5 +130,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/scan", metavar="DIR", help="output folder (default out/scan)")
     p.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
     p.add_argument("--max-locations", type=int, default=0, metavar="N", help="only the first N locations")
+    p.add_argument("--adaptive", action="store_true",
+                   help="the scenario's path as the predefined pass, then an adaptive round (kinematic): coverage before/after")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
