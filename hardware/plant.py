@@ -82,25 +82,8 @@ class TablePlant:
 
     def step(self, voltage: float, duration: float | None = None) -> None:
         """Advance one controller tick (or ``duration`` s) at constant ``voltage``."""
-        if duration is None:
-            # Hot path: the emulator calls this 1000 times per simulated second.
-            v = min(max(voltage, -self._vmax), self._vmax)
-            drive_h = self.h * (self._kv_r * v - self.load_torque / self._n)
-            j, f_h, jd, h = self._j, self._fc * self.h, self._j + self.h * self._damp, self.h
-            a, s = self.motor_angle, self.motor_speed
-            for _ in range(self.substeps):
-                p = j * s + drive_h
-                if p > f_h:
-                    s = (p - f_h) / jd
-                elif p < -f_h:
-                    s = (p + f_h) / jd
-                else:
-                    s = 0.0
-                a += s * h
-            self.motor_angle, self.motor_speed = a, s
-        else:
-            self.motor_angle, self.motor_speed = self._advance(
-                voltage, duration, self.motor_angle, self.motor_speed)
+        self.motor_angle, self.motor_speed = self._advance(
+            voltage, self.h * self.substeps if duration is None else duration, self.motor_angle, self.motor_speed)
 
     def counts_after(self, voltage: float, duration: float) -> int:
         """Counter value ``duration`` s from now at ``voltage``, without moving the
