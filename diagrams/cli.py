@@ -61,7 +61,10 @@ def simulate_command(args) -> int:
     for f in files:
         print(f"wrote {f}")
     if meshcat is not None and (args.meshcat or scenario.meshcat) and not args.no_wait:
-        input("meshcat is serving the scene; press Enter to quit ")
+        try:
+            input(f"meshcat is serving the scene at {meshcat.web_url()}; press Enter to quit ")
+        except EOFError:  # no terminal (a script, CI): nothing to wait for
+            pass
     return 0 if result.completed else 1
 
 
