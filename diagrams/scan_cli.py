@@ -22,35 +22,16 @@ import numpy as np
 def simulate_scan(scenario, progress: bool = True):
     """Runs the scenario's diagram with the probe; a ScanRun with the profiles and
     the true table angle at each acquisition (from the state log)."""
-    from pydrake.systems.analysis import Simulator
-
-    from scancell.diagrams.builder import build_diagram, initialize
-    from scancell.diagrams.planner_system import DONE
+    from scancell.diagrams.builder import build_diagram
     from scancell.diagrams.scanning import ScanRun
+    from scancell.diagrams.simulate import run_simulation
 
     cell = build_diagram(scenario, probe=True)
-    n, dt = len(cell.prepared.path), cell.prepared.path.dt
-    simulator = Simulator(cell.diagram)
-    context = simulator.get_mutable_context()
-    initialize(cell, context)
-    simulator.Initialize()
-    t_end = scenario.duration_s or (n * dt + 20.0 + 0.25 * n * dt)
-    planner_ctx = cell.planner.GetMyContextFromRoot(context)
-    t0 = time.perf_counter()
-    while context.get_time() < t_end - 1e-9:
-        simulator.AdvanceTo(min(t_end, context.get_time() + dt))
-        if progress:
-            print(f"\r  t = {context.get_time():6.1f} s", end="", flush=True)
-        if cell.planner.memory(planner_ctx).phase == DONE:
-            break
-    wall = time.perf_counter() - t0
-    if progress:
-        print()
-    profiles = cell.probe.profiles(context)
-    log = cell.loggers["state"].FindLog(context)
-    theta_true = np.interp([p.time for p in profiles], log.sample_times(), log.data()[cell.table_q_index])
-    run = ScanRun(profiles, scenario.workpiece, None, None, {"sim_wall_s": wall, "sim_time_s": context.get_time()},
-                  theta_true=theta_true)
+    result = run_simulation(cell, progress=progress)
+    profiles = cell.probe.profiles(result.context)
+    theta_true = np.interp([p.time for p in profiles], result.t, result.theta)
+    run = ScanRun(profiles, scenario.workpiece, None, None,
+                  {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true)
     return run, cell
 
 

@@ -37,6 +37,10 @@ class SimulationResult:
     completed: bool
     ik_failures: int
     firmware_errors: int = 0
+    # The simulator and its root context at the end, for systems' own records
+    # (e.g. the probe's profiles).
+    simulator: object = None
+    context: object = None
 
     def tracking_errors(self, dt: float):
         """Executed (measured) table angle at each scanning step minus the angle
@@ -102,7 +106,7 @@ def run_simulation(cell: CellDiagram, duration: float | None = None, progress: b
         t=st.sample_times(), q=x[cell.q_index].T, theta=x[cell.table_q_index], theta_measured=tm.data()[0],
         phase=pg.data()[0], plan_t=steps[:, 0], plan=steps[:, 1:], sim_time=context.get_time(),
         wall_time=wall, pauses=list(mem.pauses), completed=mem.phase == DONE, ik_failures=fails,
-        firmware_errors=fw_err)
+        firmware_errors=fw_err, simulator=simulator, context=context)
 
 
 @dataclass
