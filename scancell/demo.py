@@ -4,8 +4,9 @@ Loads the cell, solves the IK of the default scan at a few table angles, builds 
 configuration map, plans the table motion offline (exact optimum and Ray Shooting),
 then simulates the default scenario (scenarios/default.yaml) in the whole-system
 Drake diagram -- online Ray Shooting, the table firmware at 1 kHz on the plant's
-table joint, the arm following the scan -- and writes pictures, trajectories, a
-Meshcat recording and a summary to the output folder.
+table joint, the arm following the scan, the simulated laser probe latched with the
+arm and table on each sync trigger -- and writes pictures, trajectories, the aligned
+point cloud (PLY + NPZ), a Meshcat recording and a summary to the output folder.
 """
 
 from __future__ import annotations
@@ -100,12 +101,13 @@ def _simulate_default(out: Path, path, cmap, n_steps: int) -> list:
     from scancell.planning import kinematics as K
 
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "default.yaml")
-    _step(5, n_steps, "simulate the default scenario: online Ray Shooting, table firmware at 1 kHz, arm following")
+    _step(5, n_steps, "simulate the default scenario and scan: online Ray Shooting, table firmware at 1 kHz, "
+                      "arm following, laser probe on the sync trigger")
     theta0 = float(cmap.angles[int(np.argmax(cmap.values[:, 0]))])
     q, valid = K.ik(K.flange_target(path.X_TP[0], theta0))
     prepared = PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch])
     meshcat = Meshcat(MeshcatParams(host="localhost"))
-    cell = build_diagram(scenario, prepared=prepared, meshcat=meshcat)
+    cell = build_diagram(scenario, prepared=prepared, meshcat=meshcat, probe=True)
     cell.visualizer.StartRecording()
     result = run_simulation(cell, progress=True)
     cell.visualizer.StopRecording()
@@ -125,7 +127,24 @@ def _simulate_default(out: Path, path, cmap, n_steps: int) -> list:
           f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
     print(f"      logged trajectory: min clearance {chk.min_clearance * 1e3:.1f} mm, smallest joint-limit margin "
           f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
+    files += _point_cloud(cell, result, out / "scan")
     return files
+
+
+def _point_cloud(cell, result, out: Path) -> list:
+    """The probe's profiles aligned with the latched arm pose and table angle."""
+    from scancell.diagrams.scanning import ScanRun, evaluate, summary_lines, write_outputs
+
+    profiles = cell.probe.profiles(result.context)
+    if not profiles:
+        raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
+    theta_true = np.interp([p.time for p in profiles], result.t, result.theta)
+    run = ScanRun(profiles, cell.scenario.workpiece, cell.prepared.path, None,
+                  {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true)
+    res = evaluate(run, cell.probe.config.line)
+    for line in summary_lines(res):
+        print(f"      {line}")
+    return write_outputs(res, out, stem="cloud")
 
 
 def _write_trajectory_csv(traj, file: Path) -> Path:
