@@ -68,19 +68,19 @@ def default_client_factory(url: str, timeout: float) -> RotaryTableClient:
     return RotaryTableClient(url, timeout=timeout)
 
 
-def open_table(url: str, timeout: float, client_factory=None, what: str = "!SerialTable"):
+def open_table(url: str, timeout: float, client_factory=None, what: str = "table: !SerialTable url"):
     """The client for ``url``, checked with one ``H``: ValueError naming the url if the
     device is missing or silent (nothing moves)."""
     factory = client_factory or default_client_factory
     try:
         client = factory(url, timeout)
     except (TableError, OSError) as err:
-        raise ValueError(f"table: {what} url {url!r}: cannot open the table: {err}") from None
+        raise ValueError(f"{what} {url!r}: cannot open the table: {err}") from None
     try:
         client.position()
     except TableError as err:
         client.close()
-        raise ValueError(f"table: {what} url {url!r}: the device does not answer H "
+        raise ValueError(f"{what} {url!r}: the device does not answer H "
                          f"(is it the table, or is the emulator running?): {err}") from None
     return client
 

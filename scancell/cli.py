@@ -20,6 +20,7 @@ _COMMAND_MODULES = [
     "scancell.hardware.cli",
     "scancell.diagrams.cli",
     "scancell.diagrams.scan_cli",
+    "scancell.diagrams.table_bridge_cli",
 ]
 
 
