@@ -1,0 +1,173 @@
+"""The driver swap, measured: one short scenario with !SimTable, with !SerialTable
+against the table emulator over a real pty, and with !LcmTable through a
+`scancell table-bridge` process (LCM udpm on loopback, ttl=0).
+
+Prints, per hardware driver: whether the scan completed, and the executed table
+angle at each location (the angle measured when the planner reached it) against
+the sim run's, max and RMS over the common locations; plus each run's tracking
+error (measured angle minus the angle planned a step before).
+
+    .venv/bin/python bench/table_drivers.py [--locations N] [--status-hz HZ]
+
+tests/test_table_drivers.py runs the same harness (``run_swap``) and asserts bounds
+on these figures.
+
+The emulator is powered up at the scan's start angle (``emulator_at``), as the sim
+run starts there: the comparison is then of the scans, not of a start-up turn.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+# bench/ holds serial.py: keep the folder off the path so `import serial` is pyserial.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+
+SCENARIO = "max_locations: 15\n"
+
+
+def emulator_at(theta: float, trigger_hz: float | None = 25.0):
+    """A started TableEmulator (real pty) whose table powered up at ``theta`` (rad):
+    its encoder then reads ``theta`` at rest."""
+    from scancell.hardware.emulator import TableEmulator
+
+    emu = TableEmulator(trigger_hz=trigger_hz)
+    sim = emu.sim
+    sim.plant.set_angle(theta)
+    sim.state = sim.controller.initial_state(sim.plant.counts)
+    return emu.start()
+
+
+def lcm_test_url() -> tuple[str, str]:
+    """(udpm URL on loopback with ttl=0, channel prefix), both private to this process."""
+    pid = os.getpid()
+    return f"udpm://239.255.76.67:{7700 + pid % 200}?ttl=0", f"SCANCELL_TABLE_{pid}"
+
+
+def start_bridge(url: str, lcm_url: str, prefix: str, status_hz: float = 50.0, extra=()) -> subprocess.Popen:
+    """`scancell table-bridge` as a subprocess, returned once it serves (its first
+    line printed); raises with its output if it exits instead."""
+    cmd = [sys.executable, "-m", "scancell.cli", "table-bridge", "--url", url, "--lcm-url", lcm_url,
+           "--channel-prefix", prefix, "--status-hz", str(status_hz), *extra]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    line = proc.stdout.readline()
+    if "table at" not in line:
+        out = line + proc.communicate(timeout=10)[0]
+        raise RuntimeError(f"table-bridge did not start (rc {proc.returncode}): {out}")
+    return proc
+
+
+def stop_process(proc: subprocess.Popen) -> str:
+    """SIGTERM, wait, return the rest of its output."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        return proc.communicate(timeout=10)[0]
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.communicate()[0]
+
+
+def step_angles(result) -> dict:
+    """Location k -> table angle measured when the planner reached it (rad)."""
+    return {int(k): float(th) for k, th in zip(result.plan[:, 0], result.plan[:, 1])}
+
+
+@dataclass
+class Difference:
+    n: int  # common locations
+    max_deg: float
+    rms_deg: float
+
+
+def angle_difference(ref, run) -> Difference:
+    a, b = step_angles(ref), step_angles(run)
+    ks = sorted(set(a) & set(b))
+    d = np.degrees([b[k] - a[k] for k in ks]) if ks else np.zeros(0)
+    if not ks:
+        return Difference(0, math.inf, math.inf)
+    return Difference(len(ks), float(np.abs(d).max()), float(np.sqrt(np.mean(d ** 2))))
+
+
+@dataclass
+class SwapRun:
+    driver: str
+    cell: object
+    result: object
+    diff: Difference | None = None
+    notes: str = ""
+
+
+def run_swap(text: str = SCENARIO, status_hz: float = 50.0, poll_hz: float = 50.0) -> dict:
+    """The three runs of one scenario: {'sim', 'serial', 'lcm'} -> SwapRun."""
+    from scancell.diagrams.builder import build_diagram, prepare_scan
+    from scancell.diagrams.scenario import load_scenario
+    from scancell.diagrams.simulate import run_simulation
+
+    scenario = load_scenario(data=text)
+    prepared = prepare_scan(scenario)
+    runs = {}
+    cell = build_diagram(scenario, prepared)
+    runs["sim"] = SwapRun("sim", cell, run_simulation(cell, progress=False))
+
+    emu = emulator_at(prepared.theta0)
+    try:
+        serial = load_scenario(data=text + f"table: !SerialTable {{url: {emu.url}, poll_hz: {poll_hz}}}\n")
+        cell = build_diagram(serial, prepared)
+        runs["serial"] = SwapRun("serial", cell, run_simulation(cell, progress=False))
+        cell.table.close()
+    finally:
+        emu.stop()
+
+    emu = emulator_at(prepared.theta0)
+    lcm_url, prefix = lcm_test_url()
+    bridge = start_bridge(emu.url, lcm_url, prefix, status_hz)
+    try:
+        lcm = load_scenario(data=text + f'table: !LcmTable {{lcm_url: "{lcm_url}", channel_prefix: {prefix}, '
+                                        f"status_hz: {status_hz}}}\n")
+        cell = build_diagram(lcm, prepared)
+        runs["lcm"] = SwapRun("lcm", cell, run_simulation(cell, progress=False))
+    finally:
+        runs.setdefault("lcm", SwapRun("lcm", None, None)).notes = stop_process(bridge)
+        emu.stop()
+    for name in ("serial", "lcm"):
+        if runs[name].result is not None:
+            runs[name].diff = angle_difference(runs["sim"].result, runs[name].result)
+    return runs
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--locations", type=int, default=15, help="scan length (default %(default)s)")
+    ap.add_argument("--status-hz", type=float, default=50.0, help="bridge status rate (default %(default)s)")
+    ap.add_argument("--poll-hz", type=float, default=50.0, help="serial poll rate (default %(default)s)")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    runs = run_swap(f"max_locations: {args.locations}\n", status_hz=args.status_hz, poll_hz=args.poll_hz)
+    print(f"scenario: default cylinder scan, first {args.locations} locations, dt 0.2 s; "
+          f"serial poll {args.poll_hz:g} Hz, bridge status {args.status_hz:g} Hz")
+    print(f"{'driver':<8} {'completed':>9} {'sim s':>6} {'wall s':>7} {'pauses':>6} {'track max':>10} "
+          f"{'vs sim: n':>9} {'max deg':>8} {'rms deg':>8}")
+    for name, run in runs.items():
+        r = run.result
+        err = r.tracking_errors(run.cell.prepared.path.dt)
+        track = f"{math.degrees(np.abs(err).max()):.3f}" if len(err) else "-"
+        d = run.diff
+        vs = f"{d.n:>9d} {d.max_deg:8.3f} {d.rms_deg:8.3f}" if d else f"{'-':>9} {'-':>8} {'-':>8}"
+        print(f"{name:<8} {str(r.completed):>9} {r.sim_time:6.1f} {r.wall_time:7.1f} {len(r.pauses):6d} "
+              f"{track:>10} {vs}")
+    print(f"(track max: executed minus planned a step before, deg; total {time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
