@@ -3,12 +3,18 @@ real pty, !LcmTable through a `scancell table-bridge` process over LCM (udpm on
 loopback, ttl=0), swapped for !SimTable in the same scenario.
 
 The swap runs are bench/table_drivers.py's harness (``run_swap``), so the figures
-the bench prints are the ones asserted here.  Bounds (measured on this machine kind
-for 15 locations: max ≈ 0.35–0.46°, RMS ≈ 0.22–0.29°; see docs/drivers.md): the
-executed angle at each location within 1.5° (max) and 0.8° (RMS) of the sim run's.
-The hardware runs differ from the sim because the emulator's physics (TablePlant,
-with gear friction) is not the plant's table joint, H is rounded to 0.1°, and the
-speed the planner plans from is estimated from H readings.
+the bench prints are the ones asserted here.  Two measures (docs/drivers.md):
+
+- execution: each run's measured angle minus the angle planned one step before
+  (``tracking_errors``): sim ≈ 0.04°, serial and LCM ≈ 0.15–0.3° (H is rounded to
+  0.1°; the emulator's physics is not the plant's joint) — asserted < 0.6°;
+- agreement with the sim run: the angle at each location.  The online planner
+  replans from the measured state each step, so small measurement differences
+  grow into slightly different (equally valid) paths; a pure-sim run started
+  0.1° off already differs by ≈ 1.5° after 60 locations.  Measured over 10 runs
+  of 15 locations at 50 Hz: serial max 0.35–0.75° (RMS 0.2–0.43), LCM max
+  0.5–1.57° (RMS 0.35–1.05, the status up to one 20 ms period old) — asserted
+  max < 3°, RMS < 2°.
 """
 
 import importlib.util
@@ -41,7 +47,8 @@ _spec.loader.exec_module(bench)
 
 IN_PORTS = (TF.COMMAND, TF.TRIGGER)
 OUT_PORTS = (TF.POSITION_MEASURED, TF.VELOCITY_MEASURED, TF.POSITION_LATCHED, TF.MOVING)
-MAX_DIFF_DEG, RMS_DIFF_DEG = 1.5, 0.8
+MAX_DIFF_DEG, RMS_DIFF_DEG = 3.0, 2.0
+MAX_TRACKING_DEG = 0.6
 
 
 def _ports(system):
@@ -71,6 +78,8 @@ def test_hardware_driver_completes_the_scan_and_agrees_with_the_sim(swap, driver
     print(f"{driver}: {d.n} locations, executed angle vs sim: max {d.max_deg:.3f} deg, rms {d.rms_deg:.3f} deg")
     assert d.n >= n - 1, "every location was reached in both runs"
     assert d.max_deg < MAX_DIFF_DEG and d.rms_deg < RMS_DIFF_DEG
+    err = run.tracking_errors(swap[driver].cell.prepared.path.dt)
+    assert len(err) >= n - 3 and math.degrees(abs(err).max()) < MAX_TRACKING_DEG
     # The hardware runs turned the table as the plan needs (it is not standing still).
     angles = bench.step_angles(run)
     assert abs(angles[max(angles)] - angles[0]) > math.radians(3)
@@ -212,4 +221,31 @@ def test_translator_and_serial_system_declare_the_documented_ports():
         assert sys_.GetOutputPort(TF.POSITION_MEASURED).Eval(ctx)[0] == pytest.approx(0.25, abs=1e-3)
         sys_.close()
     finally:
+        emu.stop()
+
+
+# -- the example scenarios ------------------------------------------------------------------------
+def test_example_hardware_scenarios_build_and_run_a_short_scan():
+    """scenarios/serial_table.yaml and lcm_table.yaml, pointed at the emulator (and a
+    bridge on a private LCM port), each run a 5-location scan to completion."""
+    from dataclasses import replace
+
+    serial = load_scenario(ROOT / "scenarios" / "serial_table.yaml")
+    lcm = load_scenario(ROOT / "scenarios" / "lcm_table.yaml")
+    serial.max_locations = lcm.max_locations = 5
+    prep = prepare_scan(serial)
+    emu = bench.emulator_at(prep.theta0)
+    lcm_url, prefix = bench.lcm_test_url()
+    bridge = None
+    try:
+        serial.table = replace(serial.table, url=emu.url)
+        cell = build_diagram(serial, prep)
+        assert run_simulation(cell, progress=False).completed
+        cell.table.close()
+        bridge = bench.start_bridge(emu.url, lcm_url, prefix, lcm.table.status_hz)
+        lcm.table = replace(lcm.table, lcm_url=lcm_url, channel_prefix=prefix)
+        assert run_simulation(build_diagram(lcm, prep), progress=False).completed
+    finally:
+        if bridge is not None:
+            bench.stop_process(bridge)
         emu.stop()
