@@ -19,6 +19,13 @@ def simulate_command(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.max_locations is not None:
         scenario.max_locations = args.max_locations
+    if args.table_url:
+        from scancell.diagrams.scenario import SerialTable
+
+        if not isinstance(scenario.table, SerialTable):
+            raise ValueError(f"--table-url needs a !SerialTable scenario; {args.scenario} has "
+                             f"!{type(scenario.table).__name__}")
+        scenario.table.url = args.table_url
     out = Path(args.out)
     meshcat = None
     if args.meshcat or args.html or scenario.meshcat:
@@ -81,6 +88,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat recording (HTML)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="simulate at most S seconds")
     p.add_argument("--max-locations", type=int, default=None, metavar="N", help="scan only the first N locations")
+    p.add_argument("--table-url", metavar="URL",
+                   help="the serial table's URL for a !SerialTable scenario (e.g. the /dev/pts/N that "
+                        "'scancell table-emulator' prints)")
     p.add_argument("--no-check", action="store_true", help="skip the clearance check of the logged trajectory")
     p.add_argument("--no-wait", action="store_true", help="with --meshcat: do not wait for Enter at the end")
     p.add_argument("--quiet", action="store_true", help="no progress line")

@@ -36,7 +36,8 @@ class TableReplyError(TableError):
 
     def __init__(self, command: pr.Command, code: pr.ErrorCode):
         self.command, self.code = command, code
-        super().__init__(f"table rejected {pr.format_command(command)!r}: E{int(code)} ({code.name.lower()})")
+        line = pr.format_command(command).decode("ascii", "replace").strip()
+        super().__init__(f"table rejected {line}: E{int(code)} ({code.name.lower()})")
 
 
 # Error codes a well-formed line cannot earn: corruption on the way, worth a retry.
