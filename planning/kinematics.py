@@ -92,14 +92,20 @@ def invert_transform(X) -> np.ndarray:
     return make_transform(Rt, -np.einsum("...ij,...j->...i", Rt, X[..., :3, 3]))
 
 
-def check_transforms(X, name: str = "X", tol: float = 1e-6) -> np.ndarray:
-    """Returns X as a float array (..., 4, 4); ValueError if it is not rigid."""
+def _as_transform_array(X, name: str) -> np.ndarray:
+    """X as a float array of shape (..., 4, 4); ValueError naming ``name`` otherwise."""
     try:
         X = np.asarray(X, dtype=float)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{name}: not a numeric array ({err})") from None
     if X.ndim < 2 or X.shape[-2:] != (4, 4):
         raise ValueError(f"{name}: expected shape (..., 4, 4), got {X.shape}")
+    return X
+
+
+def check_transforms(X, name: str = "X", tol: float = 1e-6) -> np.ndarray:
+    """Returns X as a float array (..., 4, 4); ValueError if it is not rigid."""
+    X = _as_transform_array(X, name)
     if not np.all(np.isfinite(X)):
         raise ValueError(f"{name}: contains NaN or inf")
     if np.any(np.abs(X[..., 3, :] - [0.0, 0.0, 0.0, 1.0]) > tol):
@@ -343,12 +349,7 @@ def ik(X_WF, q4_prev=0.0, check: bool = True):
         limits where possible, and valid (..., 8): reachable and within limits.
         Branch b = 4*LEFTY + 2*BELOW + FLIP (module docstring).
     """
-    try:
-        X = np.asarray(X_WF, dtype=float)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"X_WF: not a numeric array ({err})") from None
-    if X.ndim < 2 or X.shape[-2:] != (4, 4):
-        raise ValueError(f"X_WF: expected shape (..., 4, 4), got {X.shape}")
+    X = _as_transform_array(X_WF, "X_WF")  # rigidity is checked inside the kernel
     lead = X.shape[:-2]
     Xf = np.ascontiguousarray(X.reshape(-1, 4, 4))
     if np.ndim(q4_prev) == 0:
