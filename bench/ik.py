@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from scancell import units
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
 
@@ -88,7 +89,7 @@ def main():
                                       rng.uniform(-np.pi, np.pi, n // 2))
     Xb[:, :3, 3] = rng.uniform([-0.7, -0.7, -0.2], [0.7, 0.7, 1.0], size=(n // 2, 3))
     poses = np.concatenate([X[: n - n // 2], Xb])
-    seed = np.tile(np.deg2rad([0, -90, 180, 0, 45, 0]), (n, 1))
+    seed = np.tile(units.deg_to_rad([0, -90, 180, 0, 45, 0]), (n, 1))
     t_d, ok_d, err_d, _ = drake_ik(poses, seed)
     t0 = time.perf_counter()
     _, valid = K.ik(poses)

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from scancell import units
 from scancell.diagrams import scanning as S
 from scancell.diagrams.probe import LaserProbeConfig
 from scancell.planning.alignment import align_profiles
@@ -15,7 +16,7 @@ from scancell.planning.scan_paths import predefined_path
 def main():
     path = predefined_path("cylinder")
     azimuth = np.unwrap(np.arctan2(path.X_TP[:, 1, 3], path.X_TP[:, 0, 3]))
-    theta = np.deg2rad(110.0) - azimuth  # each location beside the arm
+    theta = units.deg_to_rad(110.0) - azimuth  # each location beside the arm
     config = LaserProbeConfig()
     parts = S.make_probe_diagram("cylinder", config)
     run = S.kinematic_scan("cylinder", path, theta, np.gradient(theta, path.dt), None, config, diagram_parts=parts)

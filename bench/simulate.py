@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scancell import units
 from scancell.diagrams.builder import build_diagram
 from scancell.diagrams.scenario import load_scenario
 from scancell.diagrams.simulate import run_simulation
@@ -39,7 +40,7 @@ def plant_alone(seconds: float) -> float:
               plant.get_actuation_input_port(inst.cell))
     sim = Simulator(b.Build())
     ctx = plant.GetMyContextFromRoot(sim.get_mutable_context())
-    plant.SetPositions(ctx, np.r_[np.deg2rad([0, -90, 180, 0, 45, 0]), 0.0])
+    plant.SetPositions(ctx, np.r_[units.deg_to_rad([0, -90, 180, 0, 45, 0]), 0.0])
     t_run = min(seconds, 5.0)
     sim.Initialize()
     t0 = time.perf_counter()

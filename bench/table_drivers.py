@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scancell import units
+
 # bench/ holds serial.py: keep the folder off the path so `import serial` is pyserial.
 _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
@@ -92,7 +94,7 @@ class Difference:
 def angle_difference(ref, run) -> Difference:
     a, b = step_angles(ref), step_angles(run)
     ks = sorted(set(a) & set(b))
-    d = np.degrees([b[k] - a[k] for k in ks]) if ks else np.zeros(0)
+    d = units.rad_to_deg([b[k] - a[k] for k in ks]) if ks else np.zeros(0)
     if not ks:
         return Difference(0, math.inf, math.inf)
     return Difference(len(ks), float(np.abs(d).max()), float(np.sqrt(np.mean(d ** 2))))
@@ -160,7 +162,7 @@ def main(argv=None) -> int:
     for name, run in runs.items():
         r = run.result
         err = r.tracking_errors(run.cell.prepared.path.dt)
-        track = f"{math.degrees(np.abs(err).max()):.3f}" if len(err) else "-"
+        track = f"{units.rad_to_deg(np.abs(err).max()):.3f}" if len(err) else "-"
         d = run.diff
         vs = f"{d.n:>9d} {d.max_deg:8.3f} {d.rms_deg:8.3f}" if d else f"{'-':>9} {'-':>8} {'-':>8}"
         print(f"{name:<8} {str(r.completed):>9} {r.sim_time:6.1f} {r.wall_time:7.1f} {len(r.pauses):6d} "

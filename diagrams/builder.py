@@ -14,6 +14,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from scancell import units
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, DiscreteContactApproximation
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, LogVectorOutput, MatrixGain
@@ -103,7 +105,7 @@ def prepare_scan(scenario: Scenario, progress: bool = False) -> PreparedScan:
     else:
         theta0 = float(scenario.start_angle)
     if not cmap.inrange(theta0, 0):
-        raise ValueError(f"start angle {math.degrees(theta0):.1f} deg is on a black cell of location 0: "
+        raise ValueError(f"start angle {units.rad_to_deg(theta0):.1f} deg is on a black cell of location 0: "
                          "the arm cannot reach the first location there")
     q, valid = K.ik(K.flange_target(path.X_TP[0], theta0))
     flags = K.ConfigFlags.parse(scenario.flags)

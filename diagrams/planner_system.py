@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from scancell import units
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
@@ -33,12 +35,12 @@ START, SCAN, PAUSE, RESUME, DONE = 0, 1, 2, 3, 4
 PHASE_NAMES = {START: "start", SCAN: "scan", PAUSE: "pause", RESUME: "resume", DONE: "done"}
 
 # Arrival: within this angle and speed of a pause / start target (rad, rad/s).
-ARRIVE_ANGLE = math.radians(0.3)
-ARRIVE_SPEED = math.radians(1.0)
+ARRIVE_ANGLE = units.deg_to_rad(0.3)
+ARRIVE_SPEED = units.deg_to_rad(1.0)
 # The smallest acceleration sent with A (the firmware rejects A0); a planned a = 0
 # with S equal to the current speed makes the profile cruise anyway.
-MIN_ACCEL = math.radians(1.0)
-MIN_SPEED = math.radians(0.1)
+MIN_ACCEL = units.deg_to_rad(1.0)
+MIN_SPEED = units.deg_to_rad(0.1)
 
 
 @dataclass

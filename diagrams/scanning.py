@@ -145,7 +145,7 @@ def scanned_side(samples, normals, X_TP, line, radius: float = COVERAGE_RADIUS) 
     lo, hi = line.depth_range
     standoff = line.layout.probe_standoff
     half_slope = 0.5 * line.line_length / standoff
-    cos_max = np.cos(np.deg2rad(MAX_INCIDENCE_DEG))
+    cos_max = np.cos(units.deg_to_rad(MAX_INCIDENCE_DEG))
     # Every point of a field lies within this distance of its P (the fan's far corners).
     reach = np.hypot(half_slope * hi, max(hi - standoff, standoff - lo)) + radius
     tree = cKDTree(samples)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scancell import units
 from scancell.hardware.table_params import TableParams
 
 # -- Arm: standard DH, A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i) ---------------------
@@ -30,9 +31,9 @@ URDF_J1_HEIGHT = 0.203
 URDF_J4_OFFSET = 0.108
 
 JOINT_NAMES = tuple(f"joint{i}" for i in range(1, 7))
-JOINT_LOWER = np.deg2rad([-170.0, -190.0, -29.0, -190.0, -120.0, -360.0])
-JOINT_UPPER = np.deg2rad([170.0, 45.0, 256.0, 190.0, 120.0, 360.0])
-JOINT_MAX_SPEED = np.deg2rad([328.0, 300.0, 375.0, 375.0, 375.0, 600.0])
+JOINT_LOWER = units.deg_to_rad([-170.0, -190.0, -29.0, -190.0, -120.0, -360.0])
+JOINT_UPPER = units.deg_to_rad([170.0, 45.0, 256.0, 190.0, 120.0, 360.0])
+JOINT_MAX_SPEED = units.deg_to_rad([328.0, 300.0, 375.0, 375.0, 375.0, 600.0])
 # Peak joint torques (N m) for the URDF effort limits: Viper s650 class estimates.
 JOINT_MAX_EFFORT = np.array([150.0, 150.0, 60.0, 20.0, 20.0, 10.0])
 # Arm drives: gear ratio and motor-side rotor inertia per joint (harmonic-drive class

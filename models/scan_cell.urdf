@@ -46,9 +46,9 @@
   </link>
   <joint name="base_weld" type="fixed"><parent link="world"/><child link="base"/></joint>
   <joint name="joint1" type="revolute"><parent link="base"/><child link="link1"/><origin xyz="0 0 0.203"/><axis xyz="0 0 1"/><limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="150" velocity="5.7246799465414009"/></joint>
-  <joint name="joint2" type="revolute"><parent link="link1"/><child link="link2"/><origin xyz="0.075 0 0.132"/><axis xyz="0 1 0"/><limit lower="-3.3161255787892263" upper="0.78539816339744828" effort="150" velocity="5.2359877559829888"/></joint>
+  <joint name="joint2" type="revolute"><parent link="link1"/><child link="link2"/><origin xyz="0.075 0 0.132"/><axis xyz="0 1 0"/><limit lower="-3.3161255787892259" upper="0.78539816339744828" effort="150" velocity="5.2359877559829888"/></joint>
   <joint name="joint3" type="revolute"><parent link="link2"/><child link="link3"/><origin xyz="0.27 0 0"/><axis xyz="0 1 0"/><limit lower="-0.50614548307835561" upper="4.4680428851054836" effort="60" velocity="6.5449846949787354"/></joint>
-  <joint name="joint4" type="revolute"><parent link="link3"/><child link="link4"/><origin xyz="-0.09 0 0.108"/><axis xyz="0 0 1"/><limit lower="-3.3161255787892263" upper="3.3161255787892263" effort="20" velocity="6.5449846949787354"/></joint>
+  <joint name="joint4" type="revolute"><parent link="link3"/><child link="link4"/><origin xyz="-0.09 0 0.108"/><axis xyz="0 0 1"/><limit lower="-3.3161255787892259" upper="3.3161255787892259" effort="20" velocity="6.5449846949787354"/></joint>
   <joint name="joint5" type="revolute"><parent link="link4"/><child link="link5"/><origin xyz="0 0 0.187"/><axis xyz="0 1 0"/><limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="20" velocity="6.5449846949787354"/></joint>
   <joint name="joint6" type="revolute"><parent link="link5"/><child link="link6"/><origin xyz="0 0 0.08"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="10" velocity="10.471975511965978"/></joint>
   <frame name="flange" link="link6" xyz="0 0 0" rpy="0 0 0"/>

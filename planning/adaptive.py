@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from scancell import units
 from scancell.models.cell import DEFAULT_LAYOUT
 from scancell.planning import kinematics as K
 
@@ -79,7 +80,7 @@ def region_sweeps(region, tilts_deg=(0.0, 25.0, 45.0), step: float = 0.003, stan
     targets -= np.outer((targets - region["centre"]) @ n, n)
     out = {}
     for tilt in tilts_deg:
-        z = _tilted_view(n, np.deg2rad(tilt))
+        z = _tilted_view(n, units.deg_to_rad(tilt))
         x = region["major"] - (region["major"] @ z) * z
         x /= np.linalg.norm(x)
         R = np.column_stack([x, np.cross(z, x), z])

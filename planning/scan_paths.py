@@ -238,7 +238,7 @@ def sphere_pattern(radius: float, standoff: float = 0.150, turns: float = 4.0, p
     n = max(2, int(round(turns * per_turn)))
     s = np.arange(n) / n
     phi = 2 * np.pi * turns * s
-    lat = np.deg2rad(lat_top_deg + (lat_bottom_deg - lat_top_deg) * s)
+    lat = units.deg_to_rad(lat_top_deg + (lat_bottom_deg - lat_top_deg) * s)
     n_out = np.stack([np.cos(lat) * np.cos(phi), np.cos(lat) * np.sin(phi), np.sin(lat)], axis=-1)
     centre = np.array([0.0, 0.0, radius])
     meridian = np.stack([-np.sin(lat) * np.cos(phi), -np.sin(lat) * np.sin(phi), np.cos(lat)], axis=-1)
@@ -270,7 +270,7 @@ def mold_pattern(size_x: float, size_y: float, depth: float, wall: float, floor:
     from the corners (nearer, the probe hits the next wall), then a floor pass."""
     ix, iy = size_x / 2 - wall, size_y / 2 - wall  # inner half sizes
     zc = floor + 0.5 * (depth - floor)
-    t = np.deg2rad(tilt_deg)
+    t = units.deg_to_rad(tilt_deg)
     poses = []
     # Walk the walls counter-clockwise: +x wall, +y wall, -x wall, -y wall.
     walls = [((ix, 0.0), (0.0, 1.0), iy), ((0.0, iy), (-1.0, 0.0), ix),

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from scancell import units
 from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT, CellLayout
 
@@ -73,7 +74,7 @@ def wrist_factor(q, zero_deg: float, full_deg: float) -> np.ndarray:
     """0 when the axes of joints 4 and 6 are within zero_deg of alignment, 1 beyond full_deg."""
     b = np.abs(np.arctan2(np.sin(np.asarray(q)[..., 4]), np.cos(np.asarray(q)[..., 4])))
     b = np.minimum(b, np.pi - b)
-    z, f = np.deg2rad(zero_deg), np.deg2rad(full_deg)
+    z, f = units.deg_to_rad(zero_deg), units.deg_to_rad(full_deg)
     return smoothstep((b - z) / (f - z))
 
 
