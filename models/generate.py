@@ -59,12 +59,17 @@ def _shape(kind, dims) -> str:
     raise ValueError(kind)
 
 
-def _geom(name, kind, dims, xyz=(0, 0, 0), rpy=(0, 0, 0), rgba=_GREY, collision=True, visual=True) -> str:
+def _geom(name, kind, dims, xyz=(0, 0, 0), rpy=(0, 0, 0), rgba=_GREY, collision=True, visual=True,
+          probe_sees=True) -> str:
     origin = f'<origin xyz="{_f(xyz)}" rpy="{_f(rpy)}"/>'
     s = _shape(kind, dims)
+    # probe_sees=False: a marking for people (Meshcat), not a surface the laser probe
+    # measures -- accepted by no render engine, so only the illustration shows it.
+    hide = "" if probe_sees else '<drake:accepting_renderer name="illustration_only"/>'
     out = ""
     if visual:
-        out += f'    <visual name="{name}">{origin}<geometry>{s}</geometry><material><color rgba="{rgba}"/></material></visual>\n'
+        out += (f'    <visual name="{name}">{origin}<geometry>{s}</geometry><material><color rgba="{rgba}"/></material>'
+                f'{hide}</visual>\n')
     if collision:
         out += f'    <collision name="{name}">{origin}<geometry>{s}</geometry></collision>\n'
     return out
@@ -185,7 +190,8 @@ def cell_urdf(layout: C.CellLayout = C.DEFAULT_LAYOUT) -> str:
         f'    <inertial><origin xyz="0 0 {-th / 2:.9g}"/><mass value="{C.TABLE_DISC_MASS:.6g}"/>'
         f'<inertia ixx="{ixx:.6g}" ixy="0" ixz="0" iyy="{ixx:.6g}" iyz="0" izz="{izz:.6g}"/></inertial>\n'
         + _geom("table_disc", "cylinder", (r, th), (0, 0, -th / 2), rgba=_GREY)
-        + _geom("table_mark", "box", (r * 0.9, 0.01, 0.002), (r * 0.45, 0, 0.001), rgba=_ORANGE, collision=False)
+        + _geom("table_mark", "box", (r * 0.9, 0.01, 0.002), (r * 0.45, 0, 0.001), rgba=_ORANGE, collision=False,
+                probe_sees=False)
         + "  </link>\n"
     )
     out.append(

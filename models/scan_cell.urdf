@@ -70,7 +70,7 @@
     <inertial><origin xyz="0 0 -0.015"/><mass value="2"/><inertia ixx="0.0114" ixy="0" ixz="0" iyy="0.0114" iyz="0" izz="0.0225"/></inertial>
     <visual name="table_disc"><origin xyz="0 0 -0.015" rpy="0 0 0"/><geometry><cylinder radius="0.15" length="0.03"/></geometry><material><color rgba="0.85 0.85 0.88 1"/></material></visual>
     <collision name="table_disc"><origin xyz="0 0 -0.015" rpy="0 0 0"/><geometry><cylinder radius="0.15" length="0.03"/></geometry></collision>
-    <visual name="table_mark"><origin xyz="0.0675 0 0.001" rpy="0 0 0"/><geometry><box size="0.135 0.01 0.002"/></geometry><material><color rgba="0.95 0.55 0.1 1"/></material></visual>
+    <visual name="table_mark"><origin xyz="0.0675 0 0.001" rpy="0 0 0"/><geometry><box size="0.135 0.01 0.002"/></geometry><material><color rgba="0.95 0.55 0.1 1"/></material><drake:accepting_renderer name="illustration_only"/></visual>
   </link>
   <joint name="table_joint" type="continuous"><parent link="table_base"/><child link="table_disc"/><origin xyz="0 0 0.1"/><axis xyz="0 0 1"/><limit effort="30" velocity="1.0"/></joint>
   <frame name="table_top" link="table_disc" xyz="0 0 0" rpy="0 0 0"/>

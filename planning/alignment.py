@@ -164,10 +164,18 @@ def probe_in_table(q, theta, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:
     return K.invert_transform(K.X_WT(theta, layout)) @ K.probe_pose(q, layout)
 
 
-def align_profiles(profiles, theta: str = "latched", layout: CellLayout = DEFAULT_LAYOUT) -> PointCloud:
+# Points this close to the table top (z_T = 0, the plane the workpiece stands on) or
+# below it are the table, not the part: 25 sigma of the probe noise.
+TABLE_TOLERANCE = 0.5e-3
+
+
+def align_profiles(profiles, theta: str = "latched", layout: CellLayout = DEFAULT_LAYOUT,
+                   keep_table: bool = False) -> PointCloud:
     """One cloud in T from profiles.  ``theta``: 'latched' (the table angle latched
     on the trigger) or 'read_later' (the angle read after it: the un-latched
-    comparison).  Normals from ``profile_normals_P``."""
+    comparison).  Normals from ``profile_normals_P``.  Points on or below the table
+    top (within ``TABLE_TOLERANCE``) are dropped unless ``keep_table``: the probe sees
+    the disc beside the part; ``meta['table_points']`` counts them."""
     profiles = list(profiles)
     if not profiles:
         raise ValueError("no profiles to align (the scan produced none)")
@@ -189,7 +197,9 @@ def align_profiles(profiles, theta: str = "latched", layout: CellLayout = DEFAUL
     pts = np.einsum("nij,nj->ni", R, pts_P) + t
     nrm = np.einsum("nij,nj->ni", R, nrm_P)
     index = np.array([p.index for p in profiles])[owner]
-    return PointCloud(pts, nrm, index, meta={"theta": theta, "n_profiles": len(profiles)})
+    part = np.ones(len(pts), dtype=bool) if keep_table else pts[:, 2] > TABLE_TOLERANCE
+    return PointCloud(pts[part], nrm[part], index[part],
+                      meta={"theta": theta, "n_profiles": len(profiles), "table_points": int((~part).sum())})
 
 
 def alignment_errors(profiles, theta_true, q_true=None, theta: str = "latched",
