@@ -172,7 +172,7 @@ def wrist_bend(q) -> np.ndarray:
 
 
 # -- inverse kinematics (one numba kernel, scalar per pose) --------------------------------
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, error_model="numpy")
 def _shift_into_limits(v, lo, hi):
     """Wraps v to [-pi, pi), then tries +-2 pi to fit [lo, hi]; returns (v, ok)."""
     v = v - 2.0 * np.pi * np.floor((v + np.pi) / (2.0 * np.pi))  # [-pi, pi), no trig
@@ -185,7 +185,7 @@ def _shift_into_limits(v, lo, hi):
     return v, False
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, error_model="numpy")
 def _ik_one(X, q4_prev, lo, hi, q_out, valid_out):
     """All 8 branches for one flange pose X (4x4) into q_out (8, 6), valid_out (8,)."""
     px = X[0, 3] - _D6 * X[0, 2]
@@ -282,7 +282,7 @@ _RIGID_ERRORS = {
 }
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _rigid_error(X, tol):
     """0 if X (4x4) is a finite rigid transform, else a code of _RIGID_ERRORS."""
     for i in range(4):
@@ -304,7 +304,7 @@ def _rigid_error(X, tol):
     return 0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _ik_batch(X, q4_prev, lo, hi, q_out, valid_out, check):
     """IK of every pose; with check, stops at the first non-rigid pose and returns
     (its index, error code), else (-1, 0)."""
@@ -318,7 +318,7 @@ def _ik_batch(X, q4_prev, lo, hi, q_out, valid_out, check):
     return -1, 0
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def _ik_batch_parallel(X, q4_prev, lo, hi, q_out, valid_out, check):
     """_ik_batch over all cores (large batches only: a thread launch costs ~us)."""
     bad = np.zeros(X.shape[0], dtype=np.int64)
