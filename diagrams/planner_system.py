@@ -30,6 +30,7 @@ from pydrake.systems.framework import LeafSystem
 
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
+from scancell.hardware.firmware import stopping_distance
 
 START, SCAN, PAUSE, RESUME, DONE = 0, 1, 2, 3, 4
 PHASE_NAMES = {START: "start", SCAN: "scan", PAUSE: "pause", RESUME: "resume", DONE: "done"}
@@ -153,7 +154,7 @@ class RayShootingPlannerSystem(LeafSystem):
                 m.phase, m.k = DONE, self.n - 1
                 m.seq += 1  # brake to rest
                 m.commands = (pr.Command("S", self.limits.omega_max), pr.Command("A", self.limits.accel_max),
-                              pr.Command("P", theta + omega * abs(omega) / (2 * self.limits.accel_max)))
+                              pr.Command("P", theta + stopping_distance(omega, self.limits.accel_max)))
             else:
                 self._plan_step(m, theta, omega)
         state.get_mutable_abstract_state(self._mem).set_value(m)
@@ -169,8 +170,7 @@ class RayShootingPlannerSystem(LeafSystem):
             self._send(m, self.limits.omega_max, self.limits.accel_max, m.target)
             return
         w = step.omega_next
-        stop = w * abs(w) / (2.0 * max(abs(step.accel), MIN_ACCEL))
-        self._send(m, w, step.accel, step.theta_next + stop)
+        self._send(m, w, step.accel, step.theta_next + stopping_distance(w, max(abs(step.accel), MIN_ACCEL)))
 
     def begin_scanning(self, context):
         """Start the scan at once (the table already stands at theta0 and the arm on

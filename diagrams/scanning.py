@@ -22,9 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from scancell import units
-from scancell.models.cell import DEFAULT_LAYOUT
+from scancell.models.cell import DEFAULT_LAYOUT, JOINT_NAMES
 from scancell.planning import kinematics as K
 from scancell.planning.alignment import align_profiles, alignment_errors
+from scancell.planning.table_trajectory import step as eq34_step
 from scancell.planning.point_cloud import PointCloud, SurfaceMesh, coverage, distance_stats, ideal_distances
 
 # A sample is covered when a cloud point lies this close: above half the default
@@ -80,11 +81,11 @@ def kinematic_scan(workpiece: str, path, theta, omega=None, accel=None, config=N
     pc, prc = plant.GetMyContextFromRoot(ctx), probe.GetMyContextFromRoot(ctx)
     q_all, valid = K.ik(K.flange_target(path.X_TP, theta, layout))
     q, ok = K.pick_branch(q_all, valid, flags)
-    arm_idx = [plant.GetJointByName(f"joint{i}").position_start() for i in range(1, 7)]
+    arm_idx = [plant.GetJointByName(name).position_start() for name in JOINT_NAMES]
     table_idx = plant.GetJointByName("table_joint").position_start()
     x = np.zeros(plant.num_positions())
     latched = table_quantize(theta)
-    later = table_quantize(theta + omega * delay + 0.5 * accel * delay**2)
+    later = table_quantize(eq34_step(theta, omega, accel, delay)[0])  # the angle read `delay` later
     t_setup = time.perf_counter() - t0
     t1 = time.perf_counter()
     count = 0

@@ -28,13 +28,18 @@ from .table_params import TableParams
 Segment = tuple[float, float, float, float]
 
 
+def stopping_distance(v: float, amax: float) -> float:
+    """Signed distance to brake from speed ``v`` to rest at deceleration ``amax``."""
+    return v * abs(v) / (2.0 * amax)
+
+
 def plan_trapezoid(x0: float, v0: float, target: float, vmax: float, amax: float) -> tuple[Segment, ...]:
     """Time-optimal trapezoid from (x0, v0) to rest at ``target``, |v| <= vmax
     (or slowing to it at amax when |v0| > vmax), |a| = amax or 0; speed continuous."""
     segs: list[Segment] = []
     t, x, v = 0.0, x0, v0
     d = target - x
-    stop = v * abs(v) / (2.0 * amax)  # signed distance to brake to rest
+    stop = stopping_distance(v, amax)
     if v != 0.0 and (v * d < 0.0 or abs(stop) >= abs(d)):
         # Moving away from the target, or too fast to stop before it: brake to rest
         # first; the profile then comes back (composite profile, SYSTEM.md §2).
