@@ -127,6 +127,14 @@ class GravityModel:
         self._vi = np.array([self.plant.GetJointByName(n).velocity_start() for n in C.JOINT_NAMES])
         self._x = np.zeros(self.plant.num_positions())
 
+    def servo_gains(self, q0):
+        """PD gains per arm joint from the mass-matrix diagonal at q0."""
+        self._x[self._qi] = q0
+        self.plant.SetPositions(self.context, self._x)
+        m = np.diag(self.plant.CalcMassMatrix(self.context))[self._vi]
+        w = 2 * math.pi * ARM_BANDWIDTH_HZ
+        return m * w * w, 2 * ARM_DAMPING * m * w
+
     def __call__(self, q) -> np.ndarray:
         """Joint torques (6) that hold the arm still at q against gravity."""
         self._x[self._qi] = q
@@ -137,15 +145,6 @@ class GravityModel:
 def _actuator_order(plant) -> np.ndarray:
     """Actuator index of each arm joint (actuators follow transmission order)."""
     return np.array([int(plant.GetJointActuatorByName(f"{n}_motor").index()) for n in C.JOINT_NAMES])
-
-
-def _arm_gains(model: GravityModel, q0):
-    """PD gains per arm joint from the mass-matrix diagonal at the start pose."""
-    model._x[model._qi] = q0
-    model.plant.SetPositions(model.context, model._x)
-    m = np.diag(model.plant.CalcMassMatrix(model.context))[model._vi]
-    w = 2 * math.pi * ARM_BANDWIDTH_HZ
-    return m * w * w, 2 * ARM_DAMPING * m * w
 
 
 def build_diagram(scenario: Scenario, prepared: PreparedScan | None = None, meshcat=None, probe: bool = False,
@@ -191,7 +190,7 @@ def build_diagram(scenario: Scenario, prepared: PreparedScan | None = None, mesh
 
     # Joint servos: u = K (x_desired - x) + feedforward, K from the mass-matrix diagonal.
     gravity = GravityModel()
-    kp, kd = _arm_gains(gravity, prepared.q0)
+    kp, kd = gravity.servo_gains(prepared.q0)
     K = np.zeros((plant.num_actuators(), nx))
     for i, name in enumerate(C.JOINT_NAMES):
         a = int(plant.GetJointActuatorByName(f"{name}_motor").index())
