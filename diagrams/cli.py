@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell import units
+from scancell.atomic import write_text
 
 
 def simulate_command(args) -> int:
@@ -49,9 +50,7 @@ def simulate_command(args) -> int:
         cell.visualizer.PublishRecording()
         html = Path(args.html)
         html.parent.mkdir(parents=True, exist_ok=True)
-        tmp = html.with_name(html.name + ".tmp")
-        tmp.write_text(meshcat.StaticHtml())
-        tmp.replace(html)
+        write_text(html, meshcat.StaticHtml())
         files.append(html)
     err = result.tracking_errors(path.dt)
     print(f"simulated {result.sim_time:.1f} s in {result.wall_time:.1f} s ({result.sim_time / result.wall_time:.1f}x real time); "

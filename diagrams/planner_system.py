@@ -134,7 +134,7 @@ class RayShootingPlannerSystem(LeafSystem):
 
     def _update(self, context, state):
         m = copy.deepcopy(self._m(context))
-        t = self._now = context.get_time()
+        t = context.get_time()
         theta = float(self.get_input_port(0).Eval(context)[0])
         omega = float(self.get_input_port(1).Eval(context)[0])
         if m.phase in (START, PAUSE):
@@ -146,7 +146,7 @@ class RayShootingPlannerSystem(LeafSystem):
         if m.phase == RESUME:
             if t - m.resume_from >= self.resume_time - 1e-9:  # the arm is on location k
                 m.phase, m.t_k = SCAN, t
-                self._plan_step(m, theta, omega)
+                self._plan_step(m, t, theta, omega)
         elif m.phase == SCAN:
             m.k += 1  # location k + 1 is reached now
             m.t_k = t
@@ -156,13 +156,13 @@ class RayShootingPlannerSystem(LeafSystem):
                 m.commands = (pr.Command("S", self.limits.omega_max), pr.Command("A", self.limits.accel_max),
                               pr.Command("P", theta + stopping_distance(omega, self.limits.accel_max)))
             else:
-                self._plan_step(m, theta, omega)
+                self._plan_step(m, t, theta, omega)
         state.get_mutable_abstract_state(self._mem).set_value(m)
 
-    def _plan_step(self, m: PlannerMemory, theta: float, omega: float):
+    def _plan_step(self, m: PlannerMemory, t: float, theta: float, omega: float):
         step = self.stepper.step(m.k, theta, omega)
         m.plan = (theta, omega, step.accel)
-        m.steps += ((self._now, m.k, theta, omega, step.accel, step.theta_next, step.omega_next, float(step.paused)),)
+        m.steps += ((t, m.k, theta, omega, step.accel, step.theta_next, step.omega_next, float(step.paused)),)
         if step.paused:
             m.pauses += (m.k,)
             m.phase, m.target, m.commands = PAUSE, step.theta_next, ()

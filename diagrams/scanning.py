@@ -233,7 +233,7 @@ def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=()) -> 
     files = [cloud.write_ply(out / f"{stem}.ply"), cloud.save_npz(out / f"{stem}.npz")]
     files.append(plot_cloud(cloud, out / f"{stem}.png", title=f"{res['workpiece']}: {len(cloud)} points"))
     summary = {k: v for k, v in res.items() if k != "cloud"}
-    from scancell.planning.point_cloud import atomic_write_bytes
+    from scancell.atomic import write_bytes as atomic_write_bytes
 
     text = json.dumps(summary, indent=2, default=float) + "\n"
     files.append(atomic_write_bytes(out / f"{stem}_summary.json", text.encode()))
@@ -248,7 +248,7 @@ def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = 60000
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from scancell.planning.point_cloud import atomic_write_bytes
+    from scancell.atomic import write_bytes as atomic_write_bytes
 
     rng = np.random.default_rng(0)
     p = cloud.points

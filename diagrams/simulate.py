@@ -13,6 +13,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+
+from scancell.atomic import atomic_path
 from pydrake.systems.analysis import Simulator
 
 from scancell.diagrams.builder import CellDiagram, initialize
@@ -148,11 +150,10 @@ def write_outputs(cell: CellDiagram, result: SimulationResult, out, check: Traje
     out.mkdir(parents=True, exist_ok=True)
     files = []
     npz = out / "trajectories.npz"
-    tmp = out / "trajectories.tmp.npz"
-    np.savez(tmp, t=result.t, q=result.q, theta=result.theta, theta_measured=result.theta_measured,
-             phase=result.phase, plan_t=result.plan_t, plan=result.plan, dt=cell.prepared.path.dt,
-             X_TP=cell.prepared.path.X_TP)
-    tmp.replace(npz)
+    with atomic_path(npz) as tmp:
+        np.savez(tmp, t=result.t, q=result.q, theta=result.theta, theta_measured=result.theta_measured,
+                 phase=result.phase, plan_t=result.plan_t, plan=result.plan, dt=cell.prepared.path.dt,
+                 X_TP=cell.prepared.path.X_TP)
     files.append(npz)
     table_csv = out / "executed_table.csv"
     rows = np.column_stack([result.t, units.rad_to_deg(result.theta), units.rad_to_deg(result.theta_measured), result.phase])
@@ -173,9 +174,8 @@ def write_outputs(cell: CellDiagram, result: SimulationResult, out, check: Traje
 
 
 def _savetxt(file, rows, header):
-    tmp = file.with_name(file.name + ".tmp")
-    np.savetxt(tmp, rows, delimiter=",", fmt="%.9g", header=header, comments="")
-    tmp.replace(file)
+    with atomic_path(file) as tmp:
+        np.savetxt(tmp, rows, delimiter=",", fmt="%.9g", header=header, comments="")
 
 
 def plot_planned_vs_executed(cell: CellDiagram, result: SimulationResult, file):
@@ -209,8 +209,7 @@ def plot_planned_vs_executed(cell: CellDiagram, result: SimulationResult, file):
     fig.suptitle(f"{cell.scenario.workpiece} scan: {len(cell.prepared.path)} locations, "
                  f"{type(cell.scenario.table).__name__}, pauses {len(result.pauses)}", fontsize=10)
     fig.tight_layout()
-    tmp = file.with_name(file.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_path(file) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    tmp.replace(file)
     return file

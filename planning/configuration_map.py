@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scancell.atomic import atomic_path
+
 TWO_PI = 2.0 * np.pi
 
 
@@ -106,9 +108,8 @@ class ConfigurationMap:
         extra = {}
         if self.path is not None and hasattr(self.path, "to_arrays"):
             extra = {f"path_{k}": v for k, v in self.path.to_arrays().items()}
-        tmp = file.with_name(file.name + ".tmp.npz")
-        np.savez_compressed(tmp, values=self.values, dt=self.dt, meta=json.dumps(self.meta), **extra)
-        tmp.replace(file)  # no half-written output
+        with atomic_path(file) as tmp:  # no half-written output
+            np.savez_compressed(tmp, values=self.values, dt=self.dt, meta=json.dumps(self.meta), **extra)
         return file
 
     @classmethod

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from scancell.atomic import atomic_path  # noqa: E402
 from scancell.planning.plots import PATH_COLOURS  # noqa: E402
 
 
@@ -48,8 +49,7 @@ def plot_map_cylinder(cmap, paths=None, file=None, title: str | None = None, vie
     if file is None:
         return fig
     file = Path(file)
-    tmp = file.with_name(file.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(file) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(file)
     return file

@@ -17,13 +17,13 @@ Pure numpy + scipy (no Drake).  Lengths in metres; the workpiece frame T.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from scancell.atomic import atomic_path, write_bytes
 
 
 # -- the cloud -------------------------------------------------------------------------
@@ -92,7 +92,7 @@ class PointCloud:
         header += [f"property {ply_type[t]} {name}" for name, t in fields]
         header += ["end_header"]
         data = ("\n".join(header) + "\n").encode("ascii") + rec.tobytes()
-        return atomic_write_bytes(file, data)
+        return write_bytes(file, data)
 
     def to_arrays(self) -> dict:
         out = {"points": self.points, "profile": self.profile}
@@ -104,14 +104,8 @@ class PointCloud:
         """NPZ with points, normals, profile and any extra arrays."""
         file = Path(file)
         arrays = {**self.to_arrays(), **{k: np.asarray(v) for k, v in extra.items()}}
-        fd, tmp = tempfile.mkstemp(dir=file.parent, prefix=file.name + ".", suffix=".tmp.npz")
-        os.close(fd)
-        try:
+        with atomic_path(file) as tmp:
             np.savez(tmp, **arrays)
-            os.replace(tmp, file)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
         return file
 
     @classmethod
@@ -125,20 +119,6 @@ class PointCloud:
                            d["profile"] if "profile" in d else None)
         except (OSError, EOFError) as err:
             raise ValueError(f"{file}: cannot read point cloud NPZ ({err})") from err
-
-
-def atomic_write_bytes(file, data: bytes) -> Path:
-    """Writes data to a temporary file beside ``file`` and renames it over ``file``."""
-    file = Path(file)
-    fd, tmp = tempfile.mkstemp(dir=file.parent, prefix=file.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, file)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return file
 
 
 # -- triangle geometry -------------------------------------------------------------------

@@ -154,7 +154,9 @@ class RayShootingStepper:
     """Online Ray Shooting: call ``step(k, theta, omega)`` once per dt with the table
     state measured at location k; it returns the state to reach at location k+1
     (``RayStep``): command ``accel`` for dt, or, if ``paused``, stop the scan, turn
-    the table to ``theta_next`` and resume at rest.  Pauses are recorded in ``pauses``.
+    the table to ``theta_next`` and resume at rest.  The stepper holds no state that
+    changes: the caller records the pauses (``RayStep.paused``), so a Drake system can
+    keep them in its Context.
     """
 
     def __init__(self, cmap, limits: TableLimits | None = None, weights: CostWeights | None = None,
@@ -164,10 +166,8 @@ class RayShootingStepper:
         self.weights = weights or CostWeights()
         self.params = params or RayShootingParams()
         self.rays = self.params.rays(self.limits.accel_max)
-        self.pauses: list[int] = []
         self._values = np.ascontiguousarray(cmap.values)
         self._numba = numba is not None and self.params.use_numba
-        self._costs = np.empty(len(self.rays))
         all_black = np.flatnonzero(cmap.black.all(axis=0))
         if all_black.size:
             raise ValueError(f"every table angle is black at location(s) {all_black[:10].tolist()}: no plan can pass")
@@ -177,9 +177,10 @@ class RayShootingStepper:
         h = min(self.params.lookahead, self.cmap.n_locations - 1 - k)
         p, w, lim = self.params, self.weights, self.limits
         if self._numba and not with_angles:
+            costs = np.empty(len(self.rays))  # per call: no scratch shared between callers
             _ray_costs_numba(self._values, self.cmap.d_theta, theta, omega, self.rays, k, h, self.cmap.dt,
-                             lim.omega_max, w.k_a, w.k_w, p.c_big, p.growing_penalty, self._costs)
-            return self._costs
+                             lim.omega_max, w.k_a, w.k_w, p.c_big, p.growing_penalty, costs)
+            return costs
         costs, angles = ray_costs_numpy(self._values, self.cmap.d_theta, theta, omega, self.rays, k, h,
                                         self.cmap.dt, lim.omega_max, w, p.c_big, p.growing_penalty)
         return (costs, angles) if with_angles else costs
@@ -196,9 +197,8 @@ class RayShootingStepper:
         a = (min(max(omega + self.rays[best] * dt, -om_max), om_max) - omega) / dt  # saturated, as scored
         th_new, om_new = step(theta, omega, a, dt)
         if bool(self.cmap.inrange(th_new, k + 1)):
-            return RayStep(a, th_new, om_new, False, best, costs.copy())
-        self.pauses.append(k)
-        return RayStep(0.0, fallback_angle(self.cmap, theta, k + 1), 0.0, True, best, costs.copy())
+            return RayStep(a, th_new, om_new, False, best, costs)
+        return RayStep(0.0, fallback_angle(self.cmap, theta, k + 1), 0.0, True, best, costs)
 
 
 def plan_ray_shooting(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,

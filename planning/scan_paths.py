@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell import units
+from scancell.atomic import atomic_path, write_text
 from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT
 from scancell.planning import kinematics as K
@@ -93,9 +94,8 @@ class ScanPath:
 
     def save_npz(self, file) -> Path:
         file = Path(file)
-        tmp = file.with_name(file.name + ".tmp.npz")
-        np.savez(tmp, **self.to_arrays())
-        tmp.replace(file)
+        with atomic_path(file) as tmp:
+            np.savez(tmp, **self.to_arrays())
         return file
 
     @classmethod
@@ -123,11 +123,7 @@ class ScanPath:
         return out.getvalue()
 
     def save_csv(self, file) -> Path:
-        file = Path(file)
-        tmp = file.with_name(file.name + ".tmp")
-        tmp.write_text(self.to_csv_text())
-        tmp.replace(file)  # no half-written output
-        return file
+        return write_text(file, self.to_csv_text())  # no half-written output
 
     @classmethod
     def load_csv(cls, file, dt: float | None = None) -> "ScanPath":

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell import units
+from scancell.atomic import atomic_path, write_text
 
 
 def _step(k, n, text):
@@ -115,9 +116,7 @@ def _simulate_default(out: Path, path, cmap, n_steps: int) -> list:
     sim_dir = out / "simulation"
     files = write_outputs(cell, result, sim_dir)
     html = sim_dir / "recording.html"
-    tmp = html.with_name(html.name + ".tmp")
-    tmp.write_text(meshcat.StaticHtml())
-    tmp.replace(html)
+    write_text(html, meshcat.StaticHtml())
     files.append(html)
     err = result.tracking_errors(path.dt)
     chk = check_trajectory(cell, result)
@@ -152,9 +151,8 @@ def _write_trajectory_csv(traj, file: Path) -> Path:
     accel = np.append(traj.accel, np.nan)
     rows = np.column_stack([traj.times, units.rad_to_deg(traj.theta), units.rad_to_deg(traj.omega),
                             units.rad_to_deg(accel)])
-    tmp = file.with_name(file.name + ".tmp")
-    np.savetxt(tmp, rows, delimiter=",", fmt="%.9g", header="t_s,theta_deg,omega_deg_s,accel_deg_s2", comments="")
-    tmp.replace(file)
+    with atomic_path(file) as tmp:
+        np.savetxt(tmp, rows, delimiter=",", fmt="%.9g", header="t_s,theta_deg,omega_deg_s,accel_deg_s2", comments="")
     return file
 
 

@@ -88,7 +88,7 @@ def test_stepper_rejects_bad_measurements_and_pauses_from_black():
     s = stepper.step(12, 15 * cmap.d_theta, 0.0)
     assert cmap.inrange(s.theta_next, 13)
     if s.paused:
-        assert stepper.pauses == [12] and s.omega_next == 0.0
+        assert s.omega_next == 0.0 and s.accel == 0.0
 
 
 def test_map_validation_rejects_nan_values():
