@@ -52,8 +52,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--max-locations", type=int, default=0)
     args = ap.parse_args()
-    scenario = load_scenario(ROOT / "scenarios" / "default.yaml")
-    scenario.max_locations = args.max_locations
+    scenario = load_scenario(scenario_name="Default", scenario_text=f"{{max_locations: {args.max_locations}}}")
     t0 = time.perf_counter()
     cell = build_diagram(scenario)
     t_build = time.perf_counter() - t0

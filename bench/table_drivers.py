@@ -37,6 +37,13 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 SCENARIO = "max_locations: 15\n"
 
 
+def lcm_table_text(lcm_url: str, prefix: str, status_hz: float | None = None) -> str:
+    """Scenario lines for a !LcmTable on its own bus at ``lcm_url``."""
+    hz = f", status_hz: {status_hz}" if status_hz is not None else ""
+    return (f'lcm_buses: {{table: {{lcm_url: "{lcm_url}"}}}}\n'
+            f"table: !LcmTable {{lcm_bus: table, channel_prefix: {prefix}{hz}}}\n")
+
+
 def emulator_at(theta: float, trigger_hz: float | None = 25.0):
     """A started TableEmulator (real pty) whose table powered up at ``theta`` (rad):
     its encoder then reads ``theta`` at rest."""
@@ -134,8 +141,7 @@ def run_swap(text: str = SCENARIO, status_hz: float = 50.0, poll_hz: float = 50.
     lcm_url, prefix = lcm_test_url()
     bridge = start_bridge(emu.url, lcm_url, prefix, status_hz)
     try:
-        lcm = load_scenario(data=text + f'table: !LcmTable {{lcm_url: "{lcm_url}", channel_prefix: {prefix}, '
-                                        f"status_hz: {status_hz}}}\n")
+        lcm = load_scenario(data=text + lcm_table_text(lcm_url, prefix, status_hz))
         cell = build_diagram(lcm, prepared)
         runs["lcm"] = SwapRun("lcm", cell, run_simulation(cell, progress=False))
     finally:

@@ -1,7 +1,8 @@
 """The arm: follows the IK of the scan's locations at the executed table angle.
 
-Position-controlled in the plant (Drake's PD-controlled actuators): this system
-outputs the desired state of the cell's actuated joints.  While scanning, the probe
+Position-controlled: this system outputs the desired state of the cell's joints for
+the builder's explicit joint PD (Drake MatrixGain + Adder primitives on a TAMSI
+plant) and the gravity feedforward.  While scanning, the probe
 moves from location k to k+1 over Δt (position lerp, quaternion nlerp); the IK of
 that pose at the *measured* table angle, with the scan's configuration flags, gives
 q.  During a pause the arm holds still; on resume it moves in joint space onto the
@@ -11,21 +12,25 @@ q and are counted.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from scipy.spatial.transform import Rotation
 
-from scancell.diagrams.planner_system import DONE, RESUME, SCAN
+from scancell.diagrams.planner_system import DONE, RESUME, SCAN, PlannerProgress
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
 
 
 def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
+    return (a + np.pi) % math.tau - np.pi
 
 
 class ArmFollower(LeafSystem):
-    """Desired arm state for the plant's PD actuators.
+    """Desired arm state for the plant's joint servo (an explicit PD from Drake
+    primitives in the builder, plus the gravity feedforward this system outputs).
 
     .. pydrake_system::
 
@@ -38,20 +43,22 @@ class ArmFollower(LeafSystem):
         - arm.feedforward
         - arm.ik_failures
 
-    ``arm.desired_state`` is laid out as the plant's state (``layout`` = arm position
-    indices, arm velocity indices, table position index, table velocity index, state
-    size); its table entries carry the measured table angle (they matter only to a
-    PD-held table, the hardware drivers' case).  ``arm.feedforward`` is the gravity
-    torque at the desired q, one entry per actuator (``actuator_of_joint``).
+    ``arm.desired_state`` is laid out as the plant's state (``indices``: a
+    ``CellIndices``); its table entries carry the measured table angle (they matter
+    only to a PD-held table, the hardware drivers' case).  ``arm.feedforward`` is the
+    gravity torque at the desired q, one entry per actuator.  ``planner.progress``
+    is the planner's ``PlannerProgress``.
+
+    State (discrete groups, updated at ``rate_hz``): ``q`` and ``v`` (the held
+    output: q at ``t_update``, moving at v), ``q_hold`` (the pose a pause holds),
+    ``t_update``, ``theta`` (the measured table angle), ``ik_failures``, ``gravity``.
     """
 
-    def __init__(self, path, flags, q0, dt: float, rate_hz: float = 200.0, cell_layout=C.DEFAULT_LAYOUT,
-                 resume_time: float = 1.0, gravity=None, layout=None, actuator_of_joint=None, n_actuators: int = 7):
+    def __init__(self, path, flags, q0, dt: float, indices, rate_hz: float = 100.0,
+                 cell_layout=C.DEFAULT_LAYOUT, resume_time: float = 1.0, gravity=None):
         super().__init__()
         self.gravity = gravity
-        self._qi, self._vi, self._tq, self._tv, self._nx = layout
-        self._act = np.asarray(actuator_of_joint)
-        self._nu = int(n_actuators)
+        self.idx = indices
         self.X_TP = path.X_TP
         self.n = len(path)
         self.dt = float(dt)
@@ -68,23 +75,26 @@ class ArmFollower(LeafSystem):
                 quat[i] = -quat[i]
         self._quat = quat
         self.q0 = np.asarray(q0, dtype=float)
-        # [q (6), v (6), q_hold (6), t_update, theta, ik_failures, gravity torque (6)]
         g0 = self.gravity(self.q0) if self.gravity else np.zeros(6)
-        x0 = np.concatenate([self.q0, np.zeros(6), self.q0, [0.0, 0.0, 0.0], g0])
-        self._x = self.DeclareDiscreteState(x0)
-        self.DeclareVectorInputPort("table.position_measured", 1)
-        self.DeclareVectorInputPort("planner.progress", 4)
+        self._q = self.DeclareDiscreteState(self.q0)
+        self._v = self.DeclareDiscreteState(6)
+        self._q_hold = self.DeclareDiscreteState(self.q0)
+        self._t_update = self.DeclareDiscreteState(1)
+        self._theta = self.DeclareDiscreteState(1)
+        self._ik_failures = self.DeclareDiscreteState(1)
+        self._gravity = self.DeclareDiscreteState(g0)
+        self._table_port = self.DeclareVectorInputPort("table.position_measured", 1)
+        self._progress_port = self.DeclareAbstractInputPort("planner.progress", AbstractValue.Make(PlannerProgress()))
         # Held between updates (with the desired speed as feedforward to the servo),
         # so the plant's 1 kHz step does not re-evaluate it.
-        self.DeclareVectorOutputPort("arm.desired_state", self._nx, self._calc_desired,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._x)})
-        self.DeclareVectorOutputPort("arm.feedforward", self._nu, self._calc_feedforward,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._x)})
+        held = {self.discrete_state_ticket(g) for g in (self._q, self._v, self._theta)}
+        self.DeclareVectorOutputPort("arm.desired_state", indices.n_state, self._calc_desired,
+                                     prerequisites_of_calc=held)
+        self.DeclareVectorOutputPort("arm.feedforward", indices.n_actuators, self._calc_feedforward,
+                                     prerequisites_of_calc={self.discrete_state_ticket(self._gravity)})
         self.DeclareVectorOutputPort("arm.ik_failures", 1,
-                                     lambda c, o: o.SetAtIndex(0, c.get_discrete_state(self._x).GetAtIndex(20)),
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._x)})
-        self._table_port = self.get_input_port(0)
-        self._progress_port = self.get_input_port(1)
+                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._ik_failures).value()),
+                                     prerequisites_of_calc={self.discrete_state_ticket(self._ik_failures)})
         self.DeclarePeriodicDiscreteUpdateEvent(self.h, 0.0, self._update)
 
     def pose_at(self, s: float) -> np.ndarray:
@@ -117,45 +127,54 @@ class ArmFollower(LeafSystem):
         return q, ok
 
     def _update(self, context, discrete_state):
-        x = context.get_discrete_state(self._x).get_value().copy()
+        ds = context.get_discrete_state
+        q_held, v_held = ds(self._q).value(), ds(self._v).value()
+        q_hold = ds(self._q_hold).value().copy()
+        t_last = ds(self._t_update).GetAtIndex(0)
+        fails = ds(self._ik_failures).GetAtIndex(0)
         t = context.get_time()
         theta = float(self._table_port.Eval(context)[0])
-        phase, k, t_k, resume_from = self._progress_port.Eval(context)
-        q_prev = x[:6] + x[6:12] * (t - x[18])  # where the held output is now
-        phase, k = int(phase), int(k)
+        prog = self._progress_port.Eval(context)
+        phase, k = int(prog.phase), int(prog.step)
+        q_prev = q_held + v_held * (t - t_last)  # where the held output is now
         if phase == SCAN:
-            s = k + min(max((t - t_k) / self.dt, 0.0), 1.0)
+            s = k + min(max((t - prog.time) / self.dt, 0.0), 1.0)
             q, ok = self.solve(self.pose_at(s), theta, q_prev)
             if not ok:
-                x[20] += 1
+                fails += 1
                 q = q_prev
         elif phase == RESUME:
             q_goal, ok = self.solve(self.pose_at(k), theta, q_prev)
             if not ok:
-                x[20] += 1
-                q_goal = x[12:18]
-            w = min(max((t - resume_from) / self.resume_time, 0.0), 1.0)
+                fails += 1
+                q_goal = q_hold
+            w = min(max((t - prog.resume_from) / self.resume_time, 0.0), 1.0)
             w = w * w * (3 - 2 * w)  # smooth start and stop
-            q = (1 - w) * x[12:18] + w * q_goal
+            q = (1 - w) * q_hold + w * q_goal
         else:  # START, PAUSE, DONE: hold
-            q = q_prev if phase == DONE else x[12:18]
+            q = q_prev if phase == DONE else q_hold
         if phase in (SCAN, DONE):
-            x[12:18] = q  # the pose a pause would hold
-        v = (q - q_prev) / self.h
-        x[:6], x[6:12], x[18], x[19] = q_prev, v, t, theta
+            q_hold = q  # the pose a pause would hold
+        out = discrete_state.get_mutable_vector
+        out(self._q).set_value(q_prev)
+        out(self._v).set_value((q - q_prev) / self.h)
+        out(self._q_hold).set_value(q_hold)
+        out(self._t_update).SetAtIndex(0, t)
+        out(self._theta).SetAtIndex(0, theta)
+        out(self._ik_failures).SetAtIndex(0, fails)
         if self.gravity:
-            x[21:27] = self.gravity(q)
-        discrete_state.get_mutable_vector(self._x).set_value(x)
+            out(self._gravity).set_value(self.gravity(q))
 
     def _calc_desired(self, context, out):
-        x = context.get_discrete_state(self._x).get_value()
-        xd = np.zeros(self._nx)
-        xd[self._qi] = x[:6] + x[6:12] * (0.5 * self.h)  # mid-interval of the hold
-        xd[self._vi] = x[6:12]
-        xd[self._tq] = x[19]
+        ds = context.get_discrete_state
+        q, v = ds(self._q).value(), ds(self._v).value()
+        xd = np.zeros(self.idx.n_state)
+        xd[self.idx.arm_q] = q + v * (0.5 * self.h)  # mid-interval of the hold
+        xd[self.idx.arm_v] = v
+        xd[self.idx.table_q] = ds(self._theta).GetAtIndex(0)
         out.SetFromVector(xd)
 
     def _calc_feedforward(self, context, out):
-        u = np.zeros(self._nu)
-        u[self._act] = context.get_discrete_state(self._x).get_value()[21:27]
+        u = np.zeros(self.idx.n_actuators)
+        u[self.idx.arm_actuators] = context.get_discrete_state(self._gravity).value()
         out.SetFromVector(u)

@@ -1,11 +1,12 @@
 """One builder function: a scenario in, the whole scanning-cell diagram out.
 
-In order: the scan path and its configuration map, the start state, the plant (arm +
-probe + table + workpiece, discrete, the arm's actuators PD-controlled), the table
-driver chosen by the scenario (``!SimTable`` firmware on the plant's table joint,
-``!SerialTable``, ``!LcmTable``: identical ``table.*`` port names), the online Ray
-Shooting planner, the arm follower, the probe trigger + arm latch, loggers, and
-optionally Meshcat and the simulated laser probe.
+``build_diagram`` reads top to bottom, one ``add_*`` per part, like Drake's
+``examples/hardware_sim``: LCM buses, plant, arm servo, table driver, planner, arm
+follower, probe trigger, loggers, visualization, probe.  The table driver and the
+planner are chosen by the type of their scenario config (``!SimTable`` /
+``!SerialTable`` / ``!LcmTable``, ``!RayShooting``) through the registries
+``TABLE_DRIVERS`` and ``PLANNERS``; every table driver exports the same ports
+(``diagrams/table_contract.py``), every planner the same ``planner.*`` ports.
 """
 
 from __future__ import annotations
@@ -14,34 +15,58 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.multibody.plant import AddMultibodyPlant
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.lcm import ApplyLcmBusConfig
+from pydrake.systems.primitives import Adder, ConstantVectorSource, LogVectorOutput, MatrixGain
 
 from scancell import units
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, DiscreteContactApproximation
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder, LogVectorOutput, MatrixGain
-
-from scancell.diagrams import table_firmware as TF
-from scancell.diagrams.arm_follower import ArmFollower
-from scancell.diagrams.planner_system import RayShootingPlannerSystem
-from scancell.diagrams.probe_trigger import ProbeTrigger
-from scancell.diagrams.scenario import LcmTable, Scenario, SerialTable, SimTable
+from scancell.diagrams import table_contract as TC
+from scancell.diagrams.scenario import LcmTable, RayShooting, Scenario, SerialTable, SimTable
 from scancell.hardware.table_params import ControllerParams, TableParams
 from scancell.models import cell as C
 from scancell.models.loader import add_scan_cell
 from scancell.planning import kinematics as K
 
 # The arm's position loop: natural frequency and damping of each joint's PD, gains
-# from the mass-matrix diagonal (drake-notes: gains from M_ii keep light wrist joints
-# stable); the plant's implicit PD (SAP) is stable at these gains for a 1 ms step.
+# from the mass-matrix diagonal (light wrist joints stay stable at a 1 ms step).
 ARM_BANDWIDTH_HZ = 30.0
+ARM_DAMPING = 1.0
 # The arm follower's rate (IK + gravity per update; the servo holds between updates).
 ARM_RATE_HZ = 100.0
-ARM_DAMPING = 1.0
 # The plant's table joint held on the measured angle (hardware drivers only).
 TABLE_HOLD_HZ = 20.0
 LOG_PERIOD = 0.01
 # Time the arm takes to move onto the next location after a pause (s).
 RESUME_TIME = 1.0
+
+
+@dataclass(frozen=True)
+class CellIndices:
+    """Where the cell's joints sit in the plant's state and actuation vectors."""
+
+    arm_q: np.ndarray  # (6,) position index of joint1..joint6
+    arm_v: np.ndarray  # (6,) index of their velocities in the full state x = [q, v]
+    table_q: int  # position index of table_joint
+    table_v: int  # its velocity's index in x
+    n_state: int  # size of x
+    arm_actuators: np.ndarray  # (6,) actuator index of each arm joint (transmission order)
+    table_actuator: int
+    n_actuators: int
+
+    @classmethod
+    def of(cls, plant) -> "CellIndices":
+        nq = plant.num_positions()
+        joint = plant.GetJointByName
+        table = joint(C.TABLE_JOINT_NAME)
+        return cls(
+            arm_q=np.array([joint(n).position_start() for n in C.JOINT_NAMES]),
+            arm_v=nq + np.array([joint(n).velocity_start() for n in C.JOINT_NAMES]),
+            table_q=table.position_start(), table_v=nq + table.velocity_start(),
+            n_state=plant.num_multibody_states(),
+            arm_actuators=np.array([int(plant.GetJointActuatorByName(f"{n}_motor").index()) for n in C.JOINT_NAMES]),
+            table_actuator=int(plant.GetJointActuatorByName(C.TABLE_MOTOR_NAME).index()),
+            n_actuators=plant.num_actuators())
 
 
 @dataclass
@@ -62,6 +87,7 @@ class CellDiagram:
     plant: object
     scene_graph: object
     instances: object
+    indices: CellIndices
     table: object
     planner: object
     arm: object
@@ -70,24 +96,43 @@ class CellDiagram:
     meshcat: object = None
     visualizer: object = None
     probe: object = None
-    q_index: np.ndarray = None
-    table_q_index: int = 0
+
+    @property
+    def q_index(self) -> np.ndarray:
+        return self.indices.arm_q
+
+    @property
+    def table_q_index(self) -> int:
+        return self.indices.table_q
+
+
+@dataclass
+class _Parts:
+    """What the add_* steps share while the diagram is built."""
+
+    builder: DiagramBuilder
+    scenario: Scenario
+    prepared: PreparedScan
+    plant: object = None
+    scene_graph: object = None
+    instances: object = None
+    idx: CellIndices = None
+    lcm_buses: object = None
+    servo_desired: object = None  # input: the arm's desired state
+    feedforward: object = None  # inputs: 0 = arm gravity, 1 = table torque
+    gravity: object = None
+
+
+# ---------------------------------------------------------------- before the diagram
 
 
 def scan_path_of(scenario: Scenario):
-    from scancell.planning.scan_paths import ScanPath, predefined_path
+    """The scenario's scan path: its file, else its predefined pattern (first N)."""
+    from scancell.planning.scan_paths import load_or_make_path
 
-    if scenario.path_file:
-        f = scenario.path_file
-        path = ScanPath.load_npz(f) if f.endswith(".npz") else ScanPath.load_csv(f, dt=scenario.dt_s)
-        path.workpiece = path.workpiece or scenario.workpiece
-    else:
-        path = predefined_path(scenario.workpiece, scenario.pattern or None, standoff=scenario.standoff,
-                               dt=scenario.dt_s)
-    if scenario.max_locations and scenario.max_locations < len(path):
-        path = ScanPath(path.X_TP[: scenario.max_locations], dt=path.dt, standoff=path.standoff,
-                        name=path.name, workpiece=path.workpiece)
-    return path
+    return load_or_make_path(path_file=scenario.path_file or None, workpiece=scenario.workpiece,
+                             pattern=scenario.pattern or None, standoff=scenario.standoff, dt=scenario.dt_s,
+                             max_locations=scenario.max_locations or None)
 
 
 def prepare_scan(scenario: Scenario, progress: bool = False) -> PreparedScan:
@@ -98,16 +143,15 @@ def prepare_scan(scenario: Scenario, progress: bool = False) -> PreparedScan:
     path = scan_path_of(scenario)
     if len(path) < 2:
         raise ValueError("a scan needs at least 2 locations")
-    cmap = build_configuration_map(path, workpiece=scenario.workpiece, params=ValueParams(flags=scenario.flags),
-                                   n_angles=scenario.map_angles, progress=progress)
-    if scenario.start_angle is None:
-        theta0 = float(cmap.angles[int(np.argmax(cmap.values[:, 0]))])
-    else:
-        theta0 = float(scenario.start_angle)
+    layout = scenario.cell_layout
+    cmap = build_configuration_map(path, workpiece=scenario.workpiece, layout=layout,
+                                   params=ValueParams(flags=scenario.flags), n_angles=scenario.map_angles,
+                                   progress=progress)
+    theta0 = cmap.brightest_angle(0) if scenario.start_angle is None else float(scenario.start_angle)
     if not cmap.inrange(theta0, 0):
         raise ValueError(f"start angle {units.rad_to_deg(theta0):.1f} deg is on a black cell of location 0: "
                          "the arm cannot reach the first location there")
-    q, valid = K.ik(K.flange_target(path.X_TP[0], theta0))
+    q, valid = K.ik(K.flange_target(path.X_TP[0], theta0, layout))
     flags = K.ConfigFlags.parse(scenario.flags)
     if not valid[flags.branch]:
         raise ValueError(f"no IK solution with {flags} for the first location at the start angle")
@@ -118,10 +162,10 @@ class GravityModel:
     """Gravity torques of the arm joints, from a plant of the cell (no workpiece: the
     workpiece does not load the arm)."""
 
-    def __init__(self):
+    def __init__(self, layout: C.CellLayout = C.DEFAULT_LAYOUT):
         from scancell.models.loader import make_cell_plant
 
-        self.plant, _, _, _ = make_cell_plant(workpiece=None)
+        self.plant, _, _, _ = make_cell_plant(workpiece=None, layout=layout)
         self.context = self.plant.CreateDefaultContext()
         self._qi = np.array([self.plant.GetJointByName(n).position_start() for n in C.JOINT_NAMES])
         self._vi = np.array([self.plant.GetJointByName(n).velocity_start() for n in C.JOINT_NAMES])
@@ -142,9 +186,221 @@ class GravityModel:
         return -self.plant.CalcGravityGeneralizedForces(self.context)[self._vi]
 
 
-def _actuator_order(plant) -> np.ndarray:
-    """Actuator index of each arm joint (actuators follow transmission order)."""
-    return np.array([int(plant.GetJointActuatorByName(f"{n}_motor").index()) for n in C.JOINT_NAMES])
+# ---------------------------------------------------------------------- the parts
+
+
+def add_lcm_buses(p: _Parts) -> None:
+    """The LCM buses the scenario uses (only those: a sim run opens no socket)."""
+    used = {p.scenario.visualization.lcm_bus}
+    if isinstance(p.scenario.table, LcmTable):
+        used.add(p.scenario.table.lcm_bus)
+    p.lcm_buses = ApplyLcmBusConfig({k: v for k, v in p.scenario.lcm_buses.items() if k in used}, p.builder)
+
+
+def add_plant(p: _Parts) -> None:
+    """Arm + probe + table + workpiece, discrete (scenario.plant_config)."""
+    from pydrake.geometry import Role
+
+    p.plant, p.scene_graph = AddMultibodyPlant(p.scenario.plant_config, p.builder)
+    p.instances = add_scan_cell(p.plant, workpiece=p.scenario.workpiece, layout=p.scenario.cell_layout)
+    p.plant.Finalize()
+    # Nothing in the cell may touch: the configuration map keeps the plan clear, and
+    # the executed trajectory is checked for clearance afterwards with SceneGraph
+    # distance queries on the cell's collision geometry (simulate.check_trajectory).
+    # Without the proximity role the plant step does no contact search.
+    inspector = p.scene_graph.model_inspector()
+    for gid in inspector.GetAllGeometryIds(Role.kProximity):
+        p.scene_graph.RemoveRole(p.plant.get_source_id(), gid, Role.kProximity)
+    p.idx = CellIndices.of(p.plant)
+
+
+def add_arm_servo(p: _Parts) -> None:
+    """Explicit joint PD + feedforward from Drake primitives: u = K (x_d - x) + ff."""
+    idx, b = p.idx, p.builder
+    p.gravity = GravityModel(p.scenario.cell_layout)
+    kp, kd = p.gravity.servo_gains(p.prepared.q0)
+    gains = np.zeros((idx.n_actuators, idx.n_state))
+    gains[idx.arm_actuators, idx.arm_q] = kp
+    gains[idx.arm_actuators, idx.arm_v] = kd
+    if not isinstance(p.scenario.table, SimTable):
+        # A real table moves the plant's table: hold its joint on the measured angle.
+        j = TableParams().reflected_inertia
+        w = 2 * math.pi * TABLE_HOLD_HZ
+        gains[idx.table_actuator, idx.table_q], gains[idx.table_actuator, idx.table_v] = j * w * w, 2 * j * w
+    p.servo_desired = b.AddNamedSystem("servo_desired", MatrixGain(gains))
+    servo_state = b.AddNamedSystem("servo_state", MatrixGain(-gains))
+    u_sum = b.AddNamedSystem("actuation", Adder(3, idx.n_actuators))
+    p.feedforward = b.AddNamedSystem("feedforward", Adder(2, idx.n_actuators))
+    b.Connect(p.plant.get_state_output_port(), servo_state.get_input_port())
+    b.Connect(p.servo_desired.get_output_port(), u_sum.get_input_port(0))
+    b.Connect(servo_state.get_output_port(), u_sum.get_input_port(1))
+    b.Connect(p.feedforward.get_output_port(), u_sum.get_input_port(2))
+    b.Connect(u_sum.get_output_port(), p.plant.get_actuation_input_port(p.instances.cell))
+
+
+# Table drivers by config type: f(parts, config, client_factory) -> system with the
+# table.* ports (table_contract), connected to the plant as that driver needs.
+TABLE_DRIVERS: dict = {}
+# Planners by config type: f(parts, config) -> system with table.command,
+# planner.progress, planner.plan, planner.phase outputs.
+PLANNERS: dict = {}
+
+
+def table_driver(config_type):
+    def register(f):
+        TABLE_DRIVERS[config_type] = f
+        return f
+    return register
+
+
+def planner_factory(config_type):
+    def register(f):
+        PLANNERS[config_type] = f
+        return f
+    return register
+
+
+@table_driver(SimTable)
+def _sim_table(p: _Parts, config: SimTable, client_factory=None):
+    """The firmware on the plant's table joint: its torque into the table actuator."""
+    params = TableParams(controller=ControllerParams(loop_hz=config.loop_hz))
+    idx = p.idx
+    if config.firmware == "avr":
+        from scancell.diagrams.avr_table_firmware import AvrTableFirmwareSystem as System
+    else:
+        from scancell.diagrams.table_firmware import TableFirmwareSystem as System
+    table = p.builder.AddNamedSystem("table", System(idx.table_q, idx.table_v, idx.n_state, p.prepared.theta0, params))
+    p.builder.Connect(p.plant.get_state_output_port(), table.GetInputPort("table.joint_state"))
+    to_u = np.zeros((idx.n_actuators, 1))
+    to_u[idx.table_actuator, 0] = 1.0
+    gain = p.builder.AddNamedSystem("table_actuation", MatrixGain(to_u))
+    p.builder.Connect(table.GetOutputPort("table.actuation"), gain.get_input_port())
+    p.builder.Connect(gain.get_output_port(), p.feedforward.get_input_port(1))
+    return table
+
+
+@table_driver(SerialTable)
+def _serial_table(p: _Parts, config: SerialTable, client_factory=None):
+    """A table over serial; the plant's table joint is PD-held on the measured angle."""
+    from scancell.diagrams.serial_table import SerialTableSystem
+
+    table = p.builder.AddNamedSystem("table", SerialTableSystem(config, client_factory=client_factory))
+    _zero_input(p.builder, p.feedforward.get_input_port(1), p.idx.n_actuators)
+    return table
+
+
+@table_driver(LcmTable)
+def _lcm_table(p: _Parts, config: LcmTable, client_factory=None):
+    """A table behind table-bridge, on the scenario's LCM bus (owned by the diagram)."""
+    from scancell.diagrams.lcm_table import add_lcm_table
+
+    url = p.scenario.lcm_buses[config.lcm_bus].lcm_url
+    table = add_lcm_table(p.builder, config, lcm=p.lcm_buses.Find("table", config.lcm_bus),
+                          where=f"bus {config.lcm_bus!r} ({url})")
+    _zero_input(p.builder, p.feedforward.get_input_port(1), p.idx.n_actuators)
+    return table
+
+
+def add_table_driver(p: _Parts, client_factory=None):
+    config = p.scenario.table
+    try:
+        make = TABLE_DRIVERS[type(config)]
+    except KeyError:
+        raise ValueError(f"table: no driver for !{type(config).__name__}") from None
+    return make(p, config, client_factory)
+
+
+@planner_factory(RayShooting)
+def _ray_shooting(p: _Parts, config: RayShooting):
+    from scancell.diagrams.planner_system import RayShootingPlannerSystem
+    from scancell.planning.ray_shooting import RayShootingParams, RayShootingStepper
+    from scancell.planning.table_trajectory import TableLimits
+
+    limits = TableLimits(omega_max=p.scenario.omega_max, accel_max=p.scenario.accel_max)
+    stepper = RayShootingStepper(p.prepared.cmap, limits,
+                                 params=RayShootingParams(lookahead=config.lookahead, n_rays=config.n_rays))
+    return p.builder.AddNamedSystem("planner", RayShootingPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
+
+
+def add_planner(p: _Parts, table):
+    config = p.scenario.planner
+    try:
+        make = PLANNERS[type(config)]
+    except KeyError:
+        raise ValueError(f"planner: no planner for !{type(config).__name__}") from None
+    planner = make(p, config)
+    b = p.builder
+    b.Connect(planner.GetOutputPort(TC.COMMAND), table.GetInputPort(TC.COMMAND))
+    for name in (TC.POSITION_MEASURED, TC.VELOCITY_MEASURED):
+        b.Connect(table.GetOutputPort(name), planner.GetInputPort(name))
+    return planner
+
+
+def add_arm_follower(p: _Parts, table, planner):
+    from scancell.diagrams.arm_follower import ArmFollower
+
+    arm = p.builder.AddNamedSystem("arm", ArmFollower(
+        p.prepared.path, p.scenario.flags, p.prepared.q0, p.prepared.path.dt, indices=p.idx, rate_hz=ARM_RATE_HZ,
+        cell_layout=p.scenario.cell_layout, resume_time=RESUME_TIME, gravity=p.gravity))
+    b = p.builder
+    b.Connect(table.GetOutputPort(TC.POSITION_MEASURED), arm.GetInputPort(TC.POSITION_MEASURED))
+    b.Connect(planner.GetOutputPort("planner.progress"), arm.GetInputPort("planner.progress"))
+    b.Connect(arm.GetOutputPort("arm.desired_state"), p.servo_desired.get_input_port())
+    b.Connect(arm.GetOutputPort("arm.feedforward"), p.feedforward.get_input_port(0))
+    return arm
+
+
+def add_probe_trigger(p: _Parts, table):
+    from scancell.diagrams.probe_trigger import ProbeTrigger
+
+    trigger = p.builder.AddNamedSystem("trigger", ProbeTrigger(p.scenario.trigger_hz, p.idx.arm_q, p.idx.n_state,
+                                                               p.prepared.q0))
+    p.builder.Connect(trigger.GetOutputPort("probe.trigger"), table.GetInputPort(TC.TRIGGER))
+    p.builder.Connect(p.plant.get_state_output_port(), trigger.GetInputPort("arm.state"))
+    return trigger
+
+
+def add_loggers(p: _Parts, table, planner) -> dict:
+    b = p.builder
+    loggers = {
+        "state": LogVectorOutput(p.plant.get_state_output_port(), b, LOG_PERIOD),
+        "table_measured": LogVectorOutput(table.GetOutputPort(TC.POSITION_MEASURED), b, LOG_PERIOD),
+        "phase": LogVectorOutput(planner.GetOutputPort("planner.phase"), b, LOG_PERIOD),
+    }
+    for key, lg in loggers.items():
+        lg.set_name(f"log.{key}")
+    return loggers
+
+
+def add_visualization(p: _Parts, meshcat):
+    """Meshcat (illustration geometry) per scenario.visualization, when one is served."""
+    if meshcat is None:
+        return None
+    from pydrake.geometry import MeshcatVisualizer
+    from pydrake.visualization import ApplyVisualizationConfig
+
+    ApplyVisualizationConfig(p.scenario.visualization, p.builder, p.lcm_buses, p.plant, p.scene_graph, meshcat)
+    # Look at the cell from the front-left, a little above the table.
+    meshcat.SetCameraPose(camera_in_world=[1.25, -1.0, 0.85], target_in_world=[0.3, 0.0, 0.25])
+    visualizers = [s for s in p.builder.GetSystems() if isinstance(s, MeshcatVisualizer)]
+    return visualizers[0] if visualizers else None
+
+
+def add_probe(p: _Parts, table, trigger):
+    """The simulated laser probe, acquiring at the trigger's own period and phase; it
+    reads the measured table angle too, for the un-latched comparison."""
+    from scancell.diagrams.probe import LaserProbeConfig, add_laser_probe
+
+    probe = add_laser_probe(p.builder, p.plant, p.scene_graph, LaserProbeConfig(acquisition_period=trigger.period))
+    b = p.builder
+    b.Connect(trigger.GetOutputPort("probe.trigger"), probe.GetInputPort("probe.trigger"))
+    b.Connect(trigger.GetOutputPort("arm.position_latched"), probe.GetInputPort("arm.position_latched"))
+    b.Connect(table.GetOutputPort(TC.POSITION_LATCHED), probe.GetInputPort(TC.POSITION_LATCHED))
+    b.Connect(table.GetOutputPort(TC.POSITION_MEASURED), probe.GetInputPort(TC.POSITION_MEASURED))
+    return probe
+
+
+# ------------------------------------------------------------------------ the builder
 
 
 def build_diagram(scenario: Scenario, prepared: PreparedScan | None = None, meshcat=None, probe: bool = False,
@@ -154,147 +410,27 @@ def build_diagram(scenario: Scenario, prepared: PreparedScan | None = None, mesh
     ``client_factory(url, timeout)`` makes the serial client (default
     ``RotaryTableClient``); a missing device fails here, before any motion.
     """
-    from scancell.planning.ray_shooting import RayShootingParams, RayShootingStepper
-    from scancell.planning.table_trajectory import TableLimits
-
     prepared = prepared or prepare_scan(scenario, progress=progress)
-    driver = scenario.table
-    loop_hz = driver.loop_hz if isinstance(driver, SimTable) else 1000.0
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=1.0 / loop_hz)
-    instances = add_scan_cell(plant, workpiece=scenario.workpiece)
-    # TAMSI: ~3x cheaper per step than SAP here, and nothing in the cell is meant to
-    # touch (contact is checked on the logged trajectory instead).  The joint servos
-    # are explicit PD + gravity feedforward built from Drake primitives below.
-    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
-    table_motor = plant.GetJointActuatorByName("table_motor")
-    plant.Finalize()
-    # No contact in the scan simulation: nothing in the cell may touch, the
-    # configuration map keeps the plan clear, and the executed trajectory is checked
-    # for clearance afterwards with SceneGraph distance queries on the cell's own
-    # collision geometry (simulate.check_trajectory).  Dropping the proximity role
-    # here spares the 1 kHz plant step its contact search (illustration and
-    # perception geometry, for Meshcat and the probe, stay).
-    from pydrake.geometry import Role
-
-    inspector = scene_graph.model_inspector()
-    for gid in inspector.GetAllGeometryIds(Role.kProximity):
-        scene_graph.RemoveRole(plant.get_source_id(), gid, Role.kProximity)
-
-    q_index = np.array([plant.GetJointByName(n).position_start() for n in C.JOINT_NAMES])
-    table_joint = plant.GetJointByName("table_joint")
-    tq, tv = table_joint.position_start(), plant.num_positions() + table_joint.velocity_start()
-    nx = plant.num_multibody_states()
-    state_port = plant.get_state_output_port()
-    v_index = plant.num_positions() + np.array([plant.GetJointByName(n).velocity_start() for n in C.JOINT_NAMES])
-
-    # Joint servos: u = K (x_desired - x) + feedforward, K from the mass-matrix diagonal.
-    gravity = GravityModel()
-    kp, kd = gravity.servo_gains(prepared.q0)
-    K = np.zeros((plant.num_actuators(), nx))
-    for i, name in enumerate(C.JOINT_NAMES):
-        a = int(plant.GetJointActuatorByName(f"{name}_motor").index())
-        K[a, q_index[i]], K[a, v_index[i]] = kp[i], kd[i]
-    if not isinstance(driver, SimTable):
-        # The real table moves the plant's table: hold the joint on the measured angle.
-        j_refl = table_motor.default_gear_ratio() ** 2 * table_motor.default_rotor_inertia() + 0.05
-        w = 2 * math.pi * TABLE_HOLD_HZ
-        K[int(table_motor.index()), tq], K[int(table_motor.index()), tv] = j_refl * w * w, 2 * j_refl * w
-    servo_desired = builder.AddNamedSystem("servo_desired", MatrixGain(K))
-    servo_state = builder.AddNamedSystem("servo_state", MatrixGain(-K))
-    u_sum = builder.AddNamedSystem("actuation", Adder(3, plant.num_actuators()))
-    feedforward = builder.AddNamedSystem("feedforward", Adder(2, plant.num_actuators()))
-    builder.Connect(state_port, servo_state.get_input_port())
-    builder.Connect(servo_desired.get_output_port(), u_sum.get_input_port(0))
-    builder.Connect(servo_state.get_output_port(), u_sum.get_input_port(1))
-    builder.Connect(feedforward.get_output_port(), u_sum.get_input_port(2))
-    builder.Connect(u_sum.get_output_port(), plant.get_actuation_input_port(instances.cell))
-
-    # -- the table driver -------------------------------------------------------------
-    if isinstance(driver, SimTable):
-        params = TableParams(controller=ControllerParams(loop_hz=driver.loop_hz))
-        table = builder.AddNamedSystem("table", TF.TableFirmwareSystem(tq, tv, nx, prepared.theta0, params))
-        builder.Connect(state_port, table.GetInputPort("table.joint_state"))
-        # Table torque into the model instance's actuation vector (arm entries: 0).
-        B = np.zeros((plant.num_actuators(), 1))
-        B[int(table_motor.index()), 0] = 1.0
-        to_u = builder.AddNamedSystem("table_actuation", MatrixGain(B))
-        builder.Connect(table.GetOutputPort("table.actuation"), to_u.get_input_port())
-        builder.Connect(to_u.get_output_port(), feedforward.get_input_port(1))
-    elif isinstance(driver, SerialTable):
-        from scancell.diagrams.serial_table import SerialTableSystem
-
-        table = builder.AddNamedSystem("table", SerialTableSystem(driver, client_factory=client_factory))
-        _zero_input(builder, feedforward.get_input_port(1), plant.num_actuators())
-    elif isinstance(driver, LcmTable):
-        from scancell.diagrams.lcm_table import add_lcm_table
-
-        table = add_lcm_table(builder, driver)
-        _zero_input(builder, feedforward.get_input_port(1), plant.num_actuators())
-    else:  # pragma: no cover - the schema admits only the three
-        raise ValueError(f"unknown table driver {driver!r}")
-
-    # -- planner, arm, trigger ----------------------------------------------------------
-    limits = TableLimits(omega_max=scenario.omega_max, accel_max=scenario.accel_max)
-    rs_params = RayShootingParams(lookahead=scenario.planner.lookahead, n_rays=scenario.planner.n_rays)
-    stepper = RayShootingStepper(prepared.cmap, limits, params=rs_params)
-    planner = builder.AddNamedSystem("planner", RayShootingPlannerSystem(stepper, prepared.theta0, RESUME_TIME))
-    arm = builder.AddNamedSystem("arm", ArmFollower(prepared.path, scenario.flags, prepared.q0, prepared.path.dt,
-                                                    rate_hz=ARM_RATE_HZ, resume_time=RESUME_TIME, gravity=gravity,
-                                                    layout=(q_index, v_index, tq, tv, nx),
-                                                    actuator_of_joint=_actuator_order(plant),
-                                                    n_actuators=plant.num_actuators()))
-    trigger = builder.AddNamedSystem("trigger", ProbeTrigger(scenario.trigger_hz, q_index, nx, prepared.q0))
-
-    builder.Connect(planner.GetOutputPort("table.command"), table.GetInputPort(TF.COMMAND))
-    builder.Connect(trigger.GetOutputPort("probe.trigger"), table.GetInputPort(TF.TRIGGER))
-    for name in (TF.POSITION_MEASURED, TF.VELOCITY_MEASURED):
-        builder.Connect(table.GetOutputPort(name), planner.GetInputPort(name))
-    builder.Connect(table.GetOutputPort(TF.POSITION_MEASURED), arm.GetInputPort("table.position_measured"))
-    builder.Connect(planner.GetOutputPort("planner.progress"), arm.GetInputPort("planner.progress"))
-    builder.Connect(arm.GetOutputPort("arm.desired_state"), servo_desired.get_input_port())
-    builder.Connect(arm.GetOutputPort("arm.feedforward"), feedforward.get_input_port(0))
-    builder.Connect(state_port, trigger.GetInputPort("arm.state"))
-
-    loggers = {
-        "state": LogVectorOutput(state_port, builder, LOG_PERIOD),
-        "table_measured": LogVectorOutput(table.GetOutputPort(TF.POSITION_MEASURED), builder, LOG_PERIOD),
-        "progress": LogVectorOutput(planner.GetOutputPort("planner.progress"), builder, LOG_PERIOD),
-    }
-    for lg, name in ((loggers["state"], "log.state"), (loggers["table_measured"], "log.table"),
-                     (loggers["progress"], "log.progress")):
-        lg.set_name(name)
-
-    visualizer = None
-    if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
-
-        visualizer = MeshcatVisualizer.AddToBuilder(
-            builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration, publish_period=1 / 30))
-        # Look at the cell from the front-left, a little above the table.
-        meshcat.SetCameraPose(camera_in_world=[1.25, -1.0, 0.85], target_in_world=[0.3, 0.0, 0.25])
-    probe_sys = None
-    if probe:
-        from scancell.diagrams.probe import LaserProbeConfig, add_laser_probe
-
-        # (issue 7) The probe acquires at the trigger's own period and phase; it reads
-        # the measured table angle too, for the un-latched comparison.
-        probe_sys = add_laser_probe(builder, plant, scene_graph, LaserProbeConfig(acquisition_period=trigger.period))
-        builder.Connect(trigger.GetOutputPort("probe.trigger"), probe_sys.GetInputPort("probe.trigger"))
-        builder.Connect(trigger.GetOutputPort("arm.position_latched"), probe_sys.GetInputPort("arm.position_latched"))
-        builder.Connect(table.GetOutputPort(TF.POSITION_LATCHED), probe_sys.GetInputPort("table.position_latched"))
-        builder.Connect(table.GetOutputPort(TF.POSITION_MEASURED), probe_sys.GetInputPort("table.position_measured"))
-
-    diagram = builder.Build()
+    p = _Parts(DiagramBuilder(), scenario, prepared)
+    add_lcm_buses(p)  # LCM interfaces the scenario uses, owned by the diagram
+    add_plant(p)  # arm + probe + table + workpiece, no contact search
+    add_arm_servo(p)  # joint PD + gravity feedforward (and a PD-held table for hardware)
+    table = add_table_driver(p, client_factory)  # sim firmware, serial or LCM: same table.* ports
+    planner = add_planner(p, table)  # the online table planner, one step per scan dt
+    arm = add_arm_follower(p, table, planner)  # IK of the path at the measured table angle
+    trigger = add_probe_trigger(p, table)  # the sync trigger and the arm latch
+    loggers = add_loggers(p, table, planner)  # state, measured table angle, planner phase
+    visualizer = add_visualization(p, meshcat)  # Meshcat, when one is served
+    probe_sys = add_probe(p, table, trigger) if probe else None  # the laser probe (scan runs)
+    diagram = p.builder.Build()
     diagram.set_name(f"scancell_{scenario.workpiece}")
-    return CellDiagram(scenario=scenario, prepared=prepared, diagram=diagram, plant=plant, scene_graph=scene_graph,
-                       instances=instances, table=table, planner=planner, arm=arm, trigger=trigger, loggers=loggers,
-                       meshcat=meshcat, visualizer=visualizer, probe=probe_sys, q_index=q_index, table_q_index=tq)
+    return CellDiagram(scenario=scenario, prepared=prepared, diagram=diagram, plant=p.plant,
+                       scene_graph=p.scene_graph, instances=p.instances, indices=p.idx, table=table,
+                       planner=planner, arm=arm, trigger=trigger, loggers=loggers, meshcat=meshcat,
+                       visualizer=visualizer, probe=probe_sys)
 
 
 def _zero_input(builder, port, size):
-    from pydrake.systems.primitives import ConstantVectorSource
-
     src = builder.AddSystem(ConstantVectorSource(np.zeros(size)))
     builder.Connect(src.get_output_port(), port)
 
@@ -304,8 +440,8 @@ def initialize(cell: CellDiagram, context) -> None:
     starts at once; a hardware table first turns to theta0."""
     plant_ctx = cell.plant.GetMyContextFromRoot(context)
     x = np.zeros(cell.plant.num_positions())
-    x[cell.q_index] = cell.prepared.q0
-    x[cell.table_q_index] = cell.prepared.theta0
+    x[cell.indices.arm_q] = cell.prepared.q0
+    x[cell.indices.table_q] = cell.prepared.theta0
     cell.plant.SetPositions(plant_ctx, x)
     if isinstance(cell.scenario.table, SimTable):
         cell.planner.begin_scanning(cell.planner.GetMyMutableContextFromRoot(context))

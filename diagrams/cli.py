@@ -12,30 +12,99 @@ from scancell import units
 from scancell.atomic import write_text
 
 
+# -- scenarios on the command line ---------------------------------------------------------
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser, overrides=("max_locations", "duration", "table_url")) -> None:
+    """The scenario options every scenario-running command has (hardware_sim style)."""
+    g = p.add_argument_group("scenario (default: the named scenario Default of the packaged scenarios/scancell.yaml)")
+    g.add_argument("--scenario-file", metavar="FILE",
+                   help="a YAML file of named scenarios (default: the packaged scenarios/scancell.yaml)")
+    g.add_argument("--scenario-name", metavar="NAME", help="which scenario of the file (default Default)")
+    g.add_argument("--scenario-text", metavar="YAML", action="append", default=[],
+                   help="a YAML/JSON fragment merged on top, e.g. '{max_locations: 40}' (repeatable)")
+    g.add_argument("--scenario", metavar="FILE", help="a one-scenario YAML file (its fields at the top level)")
+    if "max_locations" in overrides:
+        g.add_argument("--max-locations", type=int, metavar="N",
+                       help="scan only the first N locations (sugar for --scenario-text '{max_locations: N}')")
+    if "duration" in overrides:
+        g.add_argument("--duration", type=float, metavar="S",
+                       help="simulate at most S seconds (sugar for --scenario-text '{duration_s: S}')")
+    if "table_url" in overrides:
+        g.add_argument("--table-url", metavar="URL",
+                       help="the serial table's URL for a !SerialTable scenario, e.g. the /dev/pts/N that "
+                            "'scancell table-emulator' prints (sugar for --scenario-text "
+                            "'{table: !SerialTable {url: URL}}')")
+
+
+def _yaml_scalar(value) -> str:
+    import json
+
+    return json.dumps(value)  # JSON scalars are YAML scalars, quoted where needed
+
+
+def scenario_from_args(args):
+    """The checked scenario the options name; every override goes through the same
+    YAML merge and validation as --scenario-text (a bad value names its field)."""
+    from scancell.diagrams.scenario import SerialTable, load_scenario
+
+    if args.scenario and (args.scenario_file or args.scenario_name):
+        raise ValueError("--scenario FILE is a one-scenario file: use it without --scenario-file/--scenario-name")
+    texts = list(args.scenario_text or [])
+    if getattr(args, "max_locations", None) is not None:
+        texts.append(f"{{max_locations: {_yaml_scalar(args.max_locations)}}}")
+    if getattr(args, "duration", None) is not None:
+        texts.append(f"{{duration_s: {_yaml_scalar(args.duration)}}}")
+    table_url = getattr(args, "table_url", None)
+    if args.scenario:
+        scenario = load_scenario(args.scenario)
+    else:
+        scenario = load_scenario(args.scenario_file, scenario_name=args.scenario_name or "Default")
+    if table_url:
+        if not isinstance(scenario.table, SerialTable):
+            raise ValueError(f"--table-url needs a !SerialTable scenario; this one has !{type(scenario.table).__name__}")
+        texts.append(f"{{table: !SerialTable {{url: {_yaml_scalar(table_url)}}}}}")
+    if texts:
+        from scancell.diagrams.scenario import scenario_to_yaml
+
+        base = scenario_to_yaml(scenario)
+        for text in texts:
+            scenario = load_scenario(data=base, scenario_text=text, source=scenario_label(args))
+            base = scenario_to_yaml(scenario)
+    return scenario
+
+
+def scenario_label(args) -> str:
+    if args.scenario:
+        return args.scenario
+    return f"{args.scenario_name or 'Default'}" + (f" of {args.scenario_file}" if args.scenario_file else "")
+
+
+def firmware_error_lines(cell, result) -> list:
+    """Each command the table refused (the simulated firmware's own record), named."""
+    errors = getattr(result, "firmware_error_log", ()) or ()
+    return [f"table refused {cmd} at t = {t:.3f} s: E{code} ({name})" for t, cmd, code, name in errors]
+
+
+# -- simulate ----------------------------------------------------------------------------------
+
+
 def simulate_command(args) -> int:
+    from scancell.atomic import run_folder
     from scancell.diagrams.builder import build_diagram
-    from scancell.diagrams.scenario import load_scenario
     from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
 
-    scenario = load_scenario(args.scenario)
-    if args.max_locations is not None:
-        scenario.max_locations = args.max_locations
-    if args.table_url:
-        from scancell.diagrams.scenario import SerialTable
-
-        if not isinstance(scenario.table, SerialTable):
-            raise ValueError(f"--table-url needs a !SerialTable scenario; {args.scenario} has "
-                             f"!{type(scenario.table).__name__}")
-        scenario.table.url = args.table_url
+    scenario = scenario_from_args(args)
     out = Path(args.out)
     meshcat = None
-    if args.meshcat or args.html or scenario.meshcat:
+    if args.meshcat or args.html:
         from pydrake.geometry import Meshcat, MeshcatParams
 
         meshcat = Meshcat(MeshcatParams(host="localhost"))
-        if args.meshcat or scenario.meshcat:
+        if args.meshcat:
             print(f"meshcat: {meshcat.web_url()}")
-    print(f"scenario {args.scenario}: {scenario.workpiece} workpiece, {type(scenario.table).__name__}")
+    print(f"scenario {scenario_label(args)}: {scenario.workpiece} workpiece, !{type(scenario.table).__name__}, "
+          f"planner !{type(scenario.planner).__name__}")
     cell = build_diagram(scenario, meshcat=meshcat, progress=not args.quiet)
     path, cmap = cell.prepared.path, cell.prepared.cmap
     print(f"scan path: {len(path)} locations at dt {path.dt:g} s ({path.duration:g} s); "
@@ -56,6 +125,8 @@ def simulate_command(args) -> int:
     print(f"simulated {result.sim_time:.1f} s in {result.wall_time:.1f} s ({result.sim_time / result.wall_time:.1f}x real time); "
           f"scan {'completed' if result.completed else 'NOT completed'}, pauses {len(result.pauses)}, "
           f"IK holds {result.ik_failures}")
+    for line in firmware_error_lines(cell, result):
+        print(line)
     if len(err):
         print(f"table tracking (executed vs planned at each step): max {units.rad_to_deg(np.abs(err).max()):.3f} deg, "
               f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
@@ -66,7 +137,7 @@ def simulate_command(args) -> int:
               f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
     for f in files:
         print(f"wrote {f}")
-    if meshcat is not None and (args.meshcat or scenario.meshcat) and not args.no_wait:
+    if meshcat is not None and args.meshcat and not args.no_wait:
         try:
             input(f"meshcat is serving the scene at {meshcat.web_url()}; press Enter to quit ")
         except EOFError:  # no terminal (a script, CI): nothing to wait for
@@ -75,22 +146,23 @@ def simulate_command(args) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """The diagrams room's commands: simulate, scan, table-bridge."""
+    from scancell.diagrams import scan_cli, table_bridge_cli
+
     p = sub.add_parser(
         "simulate", help="run a scenario in the whole-system Drake diagram (sim, serial or LCM table)",
-        description=("Build the diagram of a scenario (YAML: workpiece, scan pattern, planner, table driver "
-                     "!SimTable / !SerialTable / !LcmTable), simulate the whole scan, and write the executed "
-                     "table and arm trajectories (CSV, NPZ), planned vs executed plots (PNG) and optionally "
-                     "a self-contained Meshcat HTML recording."))
-    p.add_argument("--scenario", required=True, metavar="FILE", help="scenario YAML (see scenarios/)")
-    p.add_argument("--out", default="out/simulate", metavar="DIR", help="output folder (default out/simulate)")
+        description=("Build the diagram of a scenario (named scenarios in YAML: workpiece, scan pattern, planner, "
+                     "table driver !SimTable / !SerialTable / !LcmTable), simulate the whole scan, and write the "
+                     "executed table and arm trajectories (CSV, NPZ), planned vs executed plots (PNG) and "
+                     "optionally a self-contained Meshcat HTML recording."))
+    add_scenario_arguments(p)
+    p.add_argument("--out", default="out/simulate", metavar="DIR",
+                   help="output folder, replaced whole by this run (default out/simulate)")
     p.add_argument("--meshcat", action="store_true", help="serve the scene live in Meshcat on localhost")
     p.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat recording (HTML)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="simulate at most S seconds")
-    p.add_argument("--max-locations", type=int, default=None, metavar="N", help="scan only the first N locations")
-    p.add_argument("--table-url", metavar="URL",
-                   help="the serial table's URL for a !SerialTable scenario (e.g. the /dev/pts/N that "
-                        "'scancell table-emulator' prints)")
     p.add_argument("--no-check", action="store_true", help="skip the clearance check of the logged trajectory")
     p.add_argument("--no-wait", action="store_true", help="with --meshcat: do not wait for Enter at the end")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=simulate_command)
+    scan_cli.register(sub)
+    table_bridge_cli.register(sub)

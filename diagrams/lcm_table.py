@@ -44,8 +44,8 @@ from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubsc
 
 from scancell.diagrams.lcmtypes import table_command_t, table_status_t
 from scancell.diagrams.scenario import LcmTable
-from scancell.diagrams.serial_table import IO_LEAD_S, OUTPUT_PORTS, TableDriverError
-from scancell.diagrams.table_firmware import COMMAND, TRIGGER
+from scancell.diagrams.serial_table import IO_LEAD_S
+from scancell.diagrams.table_contract import COMMAND, OUTPUT_PORTS, TRIGGER, TableDriverError
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
 
@@ -202,32 +202,27 @@ def wait_for_status(lcm: DrakeLcm, subscriber, timeout: float, where: str) -> No
         lcm.HandleSubscriptions(int(max(1, min(50, left * 1000))))
 
 
-def add_lcm_table(builder: DiagramBuilder, config: LcmTable, lcm=None, name: str = "table"):
+def add_lcm_table(builder: DiagramBuilder, config: LcmTable, lcm, where: str = "", name: str = "table"):
     """Add the LCM table (a sub-diagram with the ``table.*`` ports) to ``builder``
-    and return it.  ``lcm``: a DrakeLcm to use (default: one on ``config.lcm_url``).
-    Waits for the bridge's first status (ValueError if none)."""
+    and return it.  ``lcm``: the bus's DrakeLcm, owned by the diagram (the builder's
+    ``ApplyLcmBusConfig`` adds the LcmInterfaceSystem that pumps it); ``where`` names
+    the bus in messages.  Waits for the bridge's first status (ValueError if none)."""
     if not config.status_hz > 0:
         raise ValueError(f"table: !LcmTable status_hz must be > 0, got {config.status_hz!r}")
     command_channel, status_channel = channels(config.channel_prefix)
-    try:
-        lcm = lcm or DrakeLcm(config.lcm_url)
-    except RuntimeError as err:
-        raise ValueError(f"table: !LcmTable lcm_url {config.lcm_url!r}: {err}") from None
     sub = DiagramBuilder()
-    iface = sub.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
     period = 1.0 / config.status_hz
     publisher = sub.AddNamedSystem("command_publisher", LcmPublisherSystem.Make(
-        command_channel, table_command_t, iface, publish_period=period, publish_offset=min(IO_LEAD_S, period / 4)))
-    subscriber = sub.AddNamedSystem("status_subscriber", LcmSubscriberSystem.Make(status_channel, table_status_t, iface))
-    translator = sub.AddNamedSystem("translator", LcmTableTranslator(status_channel, config.lcm_url))
-    translator._lcm = lcm  # keep the transport alive with the diagram
+        command_channel, table_command_t, lcm, publish_period=period, publish_offset=min(IO_LEAD_S, period / 4)))
+    subscriber = sub.AddNamedSystem("status_subscriber", LcmSubscriberSystem.Make(status_channel, table_status_t, lcm))
+    translator = sub.AddNamedSystem("translator", LcmTableTranslator(status_channel, where))
     sub.Connect(subscriber.get_output_port(), translator.GetInputPort("lcm.status"))
     sub.Connect(translator.GetOutputPort("lcm.command"), publisher.get_input_port())
     for port in (COMMAND, TRIGGER):
         sub.ExportInput(translator.GetInputPort(port), port)
     for port in OUTPUT_PORTS:
         sub.ExportOutput(translator.GetOutputPort(port), port)
-    wait_for_status(lcm, subscriber, BRIDGE_WAIT_S, f"table-bridge on {status_channel!r} ({config.lcm_url})")
+    wait_for_status(lcm, subscriber, BRIDGE_WAIT_S, f"table-bridge on {status_channel!r} ({where})")
     diagram = sub.Build()
     diagram.set_name("lcm_table")
     return builder.AddNamedSystem(name, diagram)

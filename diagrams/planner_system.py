@@ -35,6 +35,18 @@ from scancell.hardware.firmware import stopping_distance
 START, SCAN, PAUSE, RESUME, DONE = 0, 1, 2, 3, 4
 PHASE_NAMES = {START: "start", SCAN: "scan", PAUSE: "pause", RESUME: "resume", DONE: "done"}
 
+
+@dataclass(frozen=True)
+class PlannerProgress:
+    """Where the scan stands (the ``planner.progress`` port): the arm follows
+    location ``step`` from ``time`` (interpolating toward step + 1 while scanning);
+    after a pause it moves onto ``step`` from ``resume_from``."""
+
+    phase: int = START
+    step: int = 0
+    time: float = 0.0
+    resume_from: float = 0.0
+
 # Arrival: within this angle and speed of a pause / start target (rad, rad/s).
 ARRIVE_ANGLE = units.deg_to_rad(0.3)
 ARRIVE_SPEED = units.deg_to_rad(1.0)
@@ -80,10 +92,12 @@ class RayShootingPlannerSystem(LeafSystem):
         - table.command
         - planner.progress
         - planner.plan
+        - planner.phase
 
-    ``planner.progress`` = [phase, k, t_k, resume_from]: the arm follows location k
-    from time t_k (interpolating toward k+1 while scanning).  ``planner.plan`` =
-    [theta_planned(k), omega_planned(k), accel(k), k] for logging planned vs executed.
+    ``planner.progress`` (abstract): a ``PlannerProgress``.  ``planner.plan`` =
+    [theta_planned(k), omega_planned(k), accel(k), k] and ``planner.phase`` = [phase]
+    for logging planned vs executed.  Every decision and pause is kept in the state
+    (``memory(context).steps``, ``.pauses``).
     """
 
     def __init__(self, stepper, theta0: float, resume_time: float = 1.0):
@@ -102,9 +116,12 @@ class RayShootingPlannerSystem(LeafSystem):
         self.DeclareAbstractOutputPort(
             "table.command", lambda: AbstractValue.Make(TableCommandBatch()), self._calc_command,
             prerequisites_of_calc={self.abstract_state_ticket(self._mem)})
-        self.DeclareVectorOutputPort("planner.progress", 4, self._calc_progress,
-                                     prerequisites_of_calc={self.abstract_state_ticket(self._mem)})
+        self.DeclareAbstractOutputPort(
+            "planner.progress", lambda: AbstractValue.Make(PlannerProgress()), self._calc_progress,
+            prerequisites_of_calc={self.abstract_state_ticket(self._mem)})
         self.DeclareVectorOutputPort("planner.plan", 4, self._calc_plan,
+                                     prerequisites_of_calc={self.abstract_state_ticket(self._mem)})
+        self.DeclareVectorOutputPort("planner.phase", 1, lambda c, o: o.SetAtIndex(0, self._m(c).phase),
                                      prerequisites_of_calc={self.abstract_state_ticket(self._mem)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.0, self._update)
 
@@ -118,7 +135,7 @@ class RayShootingPlannerSystem(LeafSystem):
 
     def _calc_progress(self, context, out):
         m = self._m(context)
-        out.SetFromVector([m.phase, m.k, m.t_k, m.resume_from])
+        out.set_value(PlannerProgress(m.phase, m.k, m.t_k, m.resume_from))
 
     def _calc_plan(self, context, out):
         m = self._m(context)

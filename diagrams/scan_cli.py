@@ -1,4 +1,4 @@
-"""``scancell scan --scenario FILE --out DIR``: scan the workpiece with the simulated
+"""``scancell scan [--scenario-name NAME] --out DIR``: scan the workpiece with the simulated
 laser probe and report what the cloud is worth.
 
 By default the whole cell is simulated (the scenario's diagram with the probe: arm
@@ -51,11 +51,9 @@ def kinematic_run(scenario, progress: bool = False):
 def run(args) -> int:
     from scancell.diagrams.probe import LaserProbeConfig
     from scancell.diagrams.scanning import evaluate, summary_lines, write_outputs
-    from scancell.diagrams.scenario import load_scenario
+    from scancell.diagrams.cli import scenario_from_args
 
-    scenario = load_scenario(args.scenario)
-    if args.max_locations:
-        scenario.max_locations = args.max_locations
+    scenario = scenario_from_args(args)
     out = Path(args.out)
     t0 = time.perf_counter()
     if args.adaptive:
@@ -107,10 +105,11 @@ def run_adaptive(scenario, out: Path) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scan", help="scan the workpiece with the simulated laser probe: point cloud, accuracy, coverage",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", required=True, metavar="FILE", help="scenario YAML (e.g. scenarios/default.yaml)")
+    from scancell.diagrams.cli import add_scenario_arguments
+
+    add_scenario_arguments(p, overrides=("max_locations", "table_url"))
     p.add_argument("--out", default="out/scan", metavar="DIR", help="output folder (default out/scan)")
     p.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
-    p.add_argument("--max-locations", type=int, default=0, metavar="N", help="only the first N locations")
     p.add_argument("--adaptive", action="store_true",
                    help="the scenario's path as the predefined pass, then an adaptive round (kinematic): coverage before/after")
     p.add_argument("--quiet", action="store_true", help="no progress line")

@@ -129,7 +129,7 @@ def plan_table(path, workpiece: str, n_angles: int = 360, progress: bool = False
     from scancell.planning.ray_shooting import plan_ray_shooting
 
     cmap = build_configuration_map(path, workpiece=workpiece, n_angles=n_angles, progress=progress, layout=layout)
-    theta0 = float(cmap.angles[np.argmax(cmap.values[:, 0])])
+    theta0 = cmap.brightest_angle(0)
     return cmap, plan_ray_shooting(cmap, theta0, 0.0)
 
 
@@ -336,7 +336,7 @@ def adaptive_scan(workpiece: str, first_path, config=None, n_angles: int = 72, r
     cols = np.concatenate(chosen)
     new_path = ScanPath(X_all[cols], dt=first_path.dt, standoff=first_path.standoff, workpiece=workpiece, name="adaptive")
     cmap = ConfigurationMap(values=cmap_all.values[:, cols], dt=cmap_all.dt, meta=dict(cmap_all.meta), path=new_path)
-    theta0 = float(cmap.angles[np.argmax(cmap.values[:, 0])])
+    theta0 = cmap.brightest_angle(0)
     traj = plan_ray_shooting(cmap, theta0, 0.0)
     second = scan_planned(new_path, cmap, traj)
     profiles = list(first.profiles) + [replace_index(p, len(first.profiles) + i) for i, p in enumerate(second.profiles)]

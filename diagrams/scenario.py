@@ -1,16 +1,25 @@
 """Scenarios: what to simulate, as a dataclass schema loaded from YAML.
 
-Like Drake's ``examples/hardware_sim``: ``load_scenario(filename=...)`` reads a YAML
-file with ``pydrake.common.yaml.yaml_load_typed`` into ``Scenario``; unknown keys and
-wrong types are errors that name the file and the problem.  The table driver is a
-tagged union, so one line swaps simulation for hardware::
+Shaped like Drake's ``examples/hardware_sim``: one file (``scenarios/scancell.yaml``)
+holds named scenarios, each stating only what differs from this schema's defaults;
+``load_scenario(filename=..., scenario_name=..., scenario_text=...)`` reads one with
+``pydrake.common.yaml.yaml_load_typed`` and merges a YAML/JSON fragment on top (the
+command line's ``--scenario-text``, and the sugar flags such as ``--max-locations``,
+go through the same path and the same checks).  Driver choices are tagged unions, so
+one line swaps simulation for hardware::
 
     table: !SimTable {}                          # firmware core on the plant's table joint
     table: !SerialTable {url: /dev/ttyUSB0}      # a real (or emulated) table over serial
-    table: !LcmTable {lcm_url: "udpm://239.255.76.67:7667?ttl=0"}   # through table-bridge
+    table: !LcmTable {lcm_bus: table}            # through `scancell table-bridge`
 
-Units at this edge are the files': degrees, millimetres, Hz; ``Scenario`` converts.
+Drake's own config structs are used where Drake has one: ``plant_config``
+(``MultibodyPlantConfig``), ``visualization`` (``VisualizationConfig``) and
+``lcm_buses`` (``DrakeLcmParams`` by bus name, wired with ``ApplyLcmBusConfig``).
+
+Units at this edge are the files': degrees, millimetres, Hz; ``Scenario`` converts
+(through ``scancell.units``).  Every error names the file, the scenario and the field.
 """
+
 
 
 import dataclasses as dc
@@ -19,17 +28,41 @@ import typing
 from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
+from pydrake.lcm import DrakeLcmParams
+from pydrake.multibody.plant import MultibodyPlantConfig
+from pydrake.visualization import VisualizationConfig
 
 from scancell import units
+from scancell.hardware.table_params import DEFAULT_PARAMS as TABLE
 from scancell.models import cell as C
+from scancell.planning.kinematics import DEFAULT_FLAGS
+
+# Bounds on what one scan on this machine can take (checked before anything is
+# allocated; raise them in a scenario only with the machine to match).
+MAX_MAP_ANGLES = 3600  # 0.1 deg cells
+MAX_LOCATIONS = 100_000
+MAX_LOOP_HZ = 20_000.0
+MAX_DURATION_S = 24 * 3600.0
+DT_RANGE_S = (0.01, 10.0)
+# The probe measures 100-200 mm from its window (the stand-off of a location).
+STANDOFF_RANGE_MM = (100.0, 200.0)
+
+# The default LCM URL of the table bus: multicast on this host's loopback; docs/drivers.md
+# says what keeps it there.
+DEFAULT_TABLE_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
+# The visualization bus publishes nowhere (Meshcat is fed in-process).
+NULL_LCM_URL = "memq://null"
 
 
 @dc.dataclass
 class SimTable:
-    """The table firmware core (scancell.hardware.firmware) on the plant's table joint."""
+    """The table firmware on the plant's table joint."""
 
-    # Firmware loop rate (Hz); the plant steps at the same period.
+    # Firmware loop rate (Hz).
     loop_hz: float = 1000.0
+    # Which firmware: "python" (the firmware core, scancell.hardware.firmware) or
+    # "avr" (the AVR C firmware run in simavr, in lockstep with the simulation).
+    firmware: str = "python"
 
 
 @dc.dataclass
@@ -47,7 +80,8 @@ class SerialTable:
 class LcmTable:
     """A table behind `scancell table-bridge`, which owns the serial port and speaks LCM."""
 
-    lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
+    # The name of a bus in Scenario.lcm_buses.
+    lcm_bus: str = "table"
     channel_prefix: str = "SCANCELL_TABLE"
     # How often the bridge publishes the table status (Hz); informational here.
     status_hz: float = 50.0
@@ -57,13 +91,53 @@ TableDriver = typing.Union[SimTable, SerialTable, LcmTable]
 
 
 @dc.dataclass
-class PlannerConfig:
-    """The online Ray Shooting planner and the table limits it plans within."""
+class RayShooting:
+    """The paper's online planner: rays of constant acceleration, p steps ahead."""
+
+    lookahead: int = 45
+    n_rays: int = 21
+
+
+Planner = typing.Union[RayShooting]
+
+
+@dc.dataclass
+class TableLimitsConfig:
+    """The table limits the planner plans within (within the table's own)."""
 
     omega_max_deg_s: float = 30.0
     accel_max_deg_s2: float = 60.0
-    lookahead: int = 45
-    n_rays: int = 21
+
+
+@dc.dataclass
+class LayoutConfig:
+    """Where the table stands in the cell (arm base frame W, mm)."""
+
+    table_xy_mm: typing.List[float] = dc.field(
+        default_factory=lambda: [units.m_to_mm(v) for v in C.DEFAULT_LAYOUT.table_xy])
+    table_top_z_mm: float = units.m_to_mm(C.DEFAULT_LAYOUT.table_top_z)
+    table_radius_mm: float = units.m_to_mm(C.DEFAULT_LAYOUT.table_radius)
+
+    def cell_layout(self) -> C.CellLayout:
+        return dc.replace(C.DEFAULT_LAYOUT, table_xy=tuple(units.mm_to_m(v) for v in self.table_xy_mm),
+                          table_top_z=units.mm_to_m(self.table_top_z_mm),
+                          table_radius=units.mm_to_m(self.table_radius_mm))
+
+
+def _default_plant_config() -> MultibodyPlantConfig:
+    # TAMSI: ~3x cheaper per step than SAP here, and nothing in the cell is meant to
+    # touch (clearance is checked on the logged trajectory instead).
+    return MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="tamsi")
+
+
+def _default_visualization() -> VisualizationConfig:
+    # Illustration only, at 30 Hz, into the in-process Meshcat (when one is served).
+    return VisualizationConfig(lcm_bus="default", publish_period=1 / 30, publish_proximity=False,
+                               publish_contacts=False, publish_inertia=False, enable_meshcat_creation=False)
+
+
+def _default_lcm_buses() -> dict:
+    return {"default": DrakeLcmParams(lcm_url=NULL_LCM_URL), "table": DrakeLcmParams(lcm_url=DEFAULT_TABLE_LCM_URL)}
 
 
 @dc.dataclass
@@ -78,52 +152,82 @@ class Scenario:
     standoff_mm: float = 150.0
     # Only the first N locations (0 = all): short runs for tests and previews.
     max_locations: int = 0
-    flags: str = "RIGHTY ABOVE NOFLIP"
+    flags: str = DEFAULT_FLAGS
     map_angles: int = 360
-    planner: PlannerConfig = dc.field(default_factory=PlannerConfig)
+    layout: LayoutConfig = dc.field(default_factory=LayoutConfig)
+    limits: TableLimitsConfig = dc.field(default_factory=TableLimitsConfig)
+    planner: Planner = dc.field(default_factory=RayShooting)
     table: TableDriver = dc.field(default_factory=SimTable)
     # Probe acquisitions per second (the sync trigger to the table and arm latches).
     trigger_hz: float = 25.0
     # Simulated seconds (0 = the whole scan, plus pauses).
     duration_s: float = 0.0
-    meshcat: bool = False
     # Table angle at the start (deg); empty = the brightest cell of location 0.
     start_angle_deg: typing.Optional[float] = None
+    plant_config: MultibodyPlantConfig = dc.field(default_factory=_default_plant_config)
+    visualization: VisualizationConfig = dc.field(default_factory=_default_visualization)
+    lcm_buses: typing.Mapping[str, typing.Optional[DrakeLcmParams]] = dc.field(default_factory=_default_lcm_buses)
 
     def check(self, source: str = "scenario") -> "Scenario":
         """Value checks the schema cannot express; ValueError naming the field."""
         def bad(field, why):
             raise ValueError(f"{source}: {field}: {why}")
 
+        def finite_in(field, v, lo, hi, lo_open=False):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi):
+                bad(field, f"must be a finite number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {v!r}")
+
         if self.workpiece not in C.WORKPIECES:
             bad("workpiece", f"unknown {self.workpiece!r}; choose one of {sorted(C.WORKPIECES)}")
-        for name in ("dt_s", "trigger_hz", "standoff_mm"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                bad(name, f"must be a finite number > 0, got {v!r}")
-        if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
-            bad("duration_s", f"must be >= 0, got {self.duration_s!r}")
-        if self.max_locations < 0:
-            bad("max_locations", "must be >= 0")
-        if self.map_angles < 8:
-            bad("map_angles", "must be >= 8")
-        p = self.planner
-        for name in ("omega_max_deg_s", "accel_max_deg_s2"):
-            v = getattr(p, name)
-            if not (math.isfinite(v) and v > 0):
-                bad(f"planner.{name}", f"must be a finite number > 0, got {v!r}")
-        if isinstance(self.table, SimTable):
-            if not (math.isfinite(self.table.loop_hz) and self.table.loop_hz >= 100):
-                bad("table.loop_hz", f"must be >= 100 Hz, got {self.table.loop_hz!r}")
-            period = 1.0 / self.table.loop_hz
-            ratio = (1.0 / self.trigger_hz) / period
+        finite_in("dt_s", self.dt_s, *DT_RANGE_S)
+        finite_in("standoff_mm", self.standoff_mm, *STANDOFF_RANGE_MM)
+        finite_in("duration_s", self.duration_s, 0.0, MAX_DURATION_S)
+        if not (0 <= self.max_locations <= MAX_LOCATIONS):
+            bad("max_locations", f"must be in [0, {MAX_LOCATIONS}] (0 = all), got {self.max_locations}")
+        if not (8 <= self.map_angles <= MAX_MAP_ANGLES):
+            bad("map_angles", f"must be in [8, {MAX_MAP_ANGLES}], got {self.map_angles}")
+        ctrl = TABLE.controller
+        # The planner's limits must be ones the table accepts (it answers E3 above its own).
+        finite_in("limits.omega_max_deg_s", self.limits.omega_max_deg_s, 0.0, ctrl.max_speed_deg_s, lo_open=True)
+        finite_in("limits.accel_max_deg_s2", self.limits.accel_max_deg_s2, 0.0, ctrl.max_accel_deg_s2, lo_open=True)
+        if isinstance(self.planner, RayShooting):
+            if not (1 <= self.planner.lookahead <= 10_000):
+                bad("planner.lookahead", f"must be in [1, 10000], got {self.planner.lookahead}")
+            if not (3 <= self.planner.n_rays <= 1001):
+                bad("planner.n_rays", f"must be in [3, 1001], got {self.planner.n_rays}")
+        finite_in("plant_config.time_step", self.plant_config.time_step, 1e-5, 0.01)
+        lay = self.layout
+        if len(lay.table_xy_mm) != 2:
+            bad("layout.table_xy_mm", f"must be two numbers [x, y], got {lay.table_xy_mm!r}")
+        for i, v in enumerate(lay.table_xy_mm):
+            finite_in(f"layout.table_xy_mm[{i}]", v, -2000.0, 2000.0)
+        finite_in("layout.table_top_z_mm", lay.table_top_z_mm, -1000.0, 2000.0)
+        finite_in("layout.table_radius_mm", lay.table_radius_mm, 10.0, 1000.0)
+        try:
+            lay.cell_layout()
+        except ValueError as err:
+            bad("layout", str(err))
+        finite_in("trigger_hz", self.trigger_hz, 0.0, 1000.0, lo_open=True)
+        t = self.table
+        if isinstance(t, SimTable):
+            finite_in("table.loop_hz", t.loop_hz, 100.0, MAX_LOOP_HZ)
+            if t.firmware not in ("python", "avr"):
+                bad("table.firmware", f"must be 'python' or 'avr', got {t.firmware!r}")
+            ratio = t.loop_hz / self.trigger_hz
             if abs(ratio - round(ratio)) > 1e-9:
-                bad("trigger_hz", "the trigger period must be a whole number of firmware ticks")
-        elif isinstance(self.table, SerialTable):
-            if not self.table.url:
+                bad("trigger_hz", f"the trigger period must be a whole number of firmware ticks "
+                                  f"({t.loop_hz:g} Hz / {self.trigger_hz:g} Hz = {ratio:g})")
+        elif isinstance(t, SerialTable):
+            if not t.url:
                 bad("table.url", "a !SerialTable needs a url (device path, pty path or socket://host:port)")
-        if self.start_angle_deg is not None and not math.isfinite(self.start_angle_deg):
-            bad("start_angle_deg", "must be finite")
+            finite_in("table.timeout_s", t.timeout_s, 0.0, 60.0, lo_open=True)
+            finite_in("table.poll_hz", t.poll_hz, 1.0, 1000.0)
+        elif isinstance(t, LcmTable):
+            if t.lcm_bus not in self.lcm_buses:
+                bad("table.lcm_bus", f"no bus {t.lcm_bus!r} in lcm_buses (have {sorted(self.lcm_buses)})")
+            finite_in("table.status_hz", t.status_hz, 1.0, 1000.0)
+        if self.start_angle_deg is not None:
+            finite_in("start_angle_deg", self.start_angle_deg, -1e5, 1e5)
         from scancell.planning.kinematics import ConfigFlags
 
         try:
@@ -139,29 +243,179 @@ class Scenario:
 
     @property
     def omega_max(self) -> float:
-        return units.deg_to_rad(self.planner.omega_max_deg_s)
+        return units.deg_to_rad(self.limits.omega_max_deg_s)
 
     @property
     def accel_max(self) -> float:
-        return units.deg_to_rad(self.planner.accel_max_deg_s2)
+        return units.deg_to_rad(self.limits.accel_max_deg_s2)
 
     @property
     def start_angle(self) -> typing.Optional[float]:
         return None if self.start_angle_deg is None else units.deg_to_rad(self.start_angle_deg)
 
+    @property
+    def cell_layout(self) -> C.CellLayout:
+        return self.layout.cell_layout()
 
-def load_scenario(filename=None, data: typing.Optional[str] = None) -> Scenario:
-    """A Scenario from a YAML file (or text); errors name the file and the problem."""
-    source = str(filename) if filename is not None else "<scenario text>"
-    if filename is not None and not Path(filename).is_file():
-        raise ValueError(f"{source}: no such scenario file")
+
+# ------------------------------------------------------------------------------ loading
+
+
+def default_scenario_file() -> Path:
+    """The named scenarios shipped with the package (``scenarios/scancell.yaml``)."""
+    from scancell.resources import scenario_file
+
+    return scenario_file()
+
+
+def _strict_yaml(text: str, source: str):
+    """Parse ``text`` with PyYAML first: a syntax error or a duplicate key becomes one
+    line naming the file, the line and the problem (yaml_load_typed would print a
+    traceback, or silently keep the last of two keys)."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def any_tag(loader, suffix, node):
+        if isinstance(node, yaml.MappingNode):
+            return loader.construct_mapping(node)
+        if isinstance(node, yaml.SequenceNode):
+            return loader.construct_sequence(node)
+        return loader.construct_scalar(node)
+
+    def no_duplicates(loader, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            key = loader.construct_object(key_node, deep=True)
+            if key in seen:
+                raise ValueError(f"{source}: line {key_node.start_mark.line + 1}: duplicate key {key!r} "
+                                 f"(first at line {seen[key] + 1})")
+            seen[key] = key_node.start_mark.line
+        return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+    Loader.add_multi_constructor("!", any_tag)
+    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, no_duplicates)
+    Loader.construct_mapping = no_duplicates
     try:
-        if filename is not None:
-            scenario = yaml_load_typed(schema=Scenario, filename=str(filename), defaults=Scenario())
-        else:
-            scenario = yaml_load_typed(schema=Scenario, data=data or "{}", defaults=Scenario())
+        return yaml.load(text, Loader=Loader)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ValueError(f"{source}: {where}YAML syntax error: {problem}") from None
+
+
+def _field_types(schema):
+    return {f.name: f.type for f in dc.fields(schema)} if dc.is_dataclass(schema) else {}
+
+
+def _explain_type_error(schema, raw, prefix=""):
+    """The dotted name of the first field whose YAML value has the wrong type, and why."""
+    hints = typing.get_type_hints(schema) if dc.is_dataclass(schema) else {}
+    if not isinstance(raw, dict):
+        return None
+    for key, value in raw.items():
+        if key not in hints:
+            continue
+        hint = hints[key]
+        name = f"{prefix}{key}"
+        origin = typing.get_origin(hint)
+        args = typing.get_args(hint)
+        if origin is typing.Union:
+            opts = [a for a in args if a is not type(None)]
+            if value is None and type(None) in args:
+                continue
+            if len(opts) == 1:
+                hint, origin, args = opts[0], typing.get_origin(opts[0]), typing.get_args(opts[0])
+            else:
+                for opt in opts:
+                    found = _explain_type_error(opt, value, name + ".") if dc.is_dataclass(opt) else None
+                    if found:
+                        return found
+                continue
+        if dc.is_dataclass(hint):
+            found = _explain_type_error(hint, value, name + ".")
+            if found:
+                return found
+            continue
+        if hint in (float, int):
+            try:
+                if isinstance(value, bool) or isinstance(value, (list, dict)):
+                    raise ValueError
+                hint(value) if hint is float else int(str(value), 10)
+            except (TypeError, ValueError):
+                return f"{name}: expected {'a number' if hint is float else 'a whole number'}, got {value!r}"
+        elif hint is str and isinstance(value, (list, dict)):
+            return f"{name}: expected text, got {value!r}"
+        elif origin in (list, typing.List) and not isinstance(value, list):
+            return f"{name}: expected a list, got {value!r}"
+    return None
+
+
+def _load(schema_defaults: Scenario, source: str, data: str, child_name: str | None = None) -> Scenario:
+    raw = _strict_yaml(data, source)
+    if child_name is not None:
+        if not isinstance(raw, dict) or child_name not in raw:
+            have = sorted(raw) if isinstance(raw, dict) else []
+            raise ValueError(f"{source}: no scenario named {child_name!r} (have {', '.join(have) or 'none'})")
+        raw_child = raw[child_name]
+    else:
+        raw_child = raw
+    if raw_child is not None and not isinstance(raw_child, dict):
+        raise ValueError(f"{source}: a scenario must be a mapping of fields, got {raw_child!r}")
+    try:
+        return yaml_load_typed(schema=Scenario, data=data if data.strip() else "{}", child_name=child_name,
+                               defaults=schema_defaults)
     except (RuntimeError, ValueError, TypeError, AssertionError) as err:
-        # yaml_load_typed names the field for unknown keys, not for wrong types.
-        raise ValueError(f"{source}: {type(err).__name__ if not str(err) else ''}{err} "
-                         f"(check the field types against scancell.diagrams.scenario.Scenario)") from None
+        why = _explain_type_error(Scenario, raw_child or {})
+        msg = why or (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ValueError(f"{source}: {msg}") from None
+
+
+def load_scenario(filename=None, scenario_name: str | None = None, scenario_text: str | None = None,
+                  data: str | None = None, source: str | None = None) -> Scenario:
+    """A checked Scenario.
+
+    - ``filename`` + ``scenario_name``: one named scenario of a file of them (like
+      ``scenarios/scancell.yaml``); ``filename`` alone: a one-scenario file;
+      ``scenario_name`` alone: the packaged ``scancell.yaml``.
+    - ``data``: the scenario's YAML text instead of a file.
+    - ``scenario_text``: a YAML/JSON fragment merged on top (``{max_locations: 40}``).
+    Errors name the file, the scenario and the field.
+    """
+    if filename is None and scenario_name is not None and data is None:
+        filename = default_scenario_file()
+    scenario = Scenario()
+    source = source or "<scenario text>"
+    if filename is not None:
+        path = Path(filename)
+        source = str(path) + (f" [{scenario_name}]" if scenario_name else "")
+        if not path.is_file():
+            raise ValueError(f"{path}: no such scenario file")
+        try:
+            text = path.read_text(encoding="utf-8-sig")
+        except (OSError, UnicodeDecodeError) as err:
+            raise ValueError(f"{path}: cannot read scenario file ({err})") from None
+        scenario = _load(scenario, source, text, scenario_name)
+    elif data is not None:
+        scenario = _load(scenario, source, data, scenario_name)
+    if scenario_text:
+        scenario.check(source)  # the base must be valid on its own
+        source = f"{source} + --scenario-text"
+        scenario = _load(scenario, source, scenario_text)
     return scenario.check(source)
+
+
+def scenario_names(filename=None) -> list:
+    """The scenario names of a file of named scenarios (default: the packaged one)."""
+    path = Path(filename) if filename is not None else default_scenario_file()
+    raw = _strict_yaml(path.read_text(encoding="utf-8-sig"), str(path))
+    return sorted(raw) if isinstance(raw, dict) else []
+
+
+def scenario_to_yaml(scenario: Scenario) -> str:
+    """The scenario as YAML that ``load_scenario`` reads back to an equal Scenario."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    return yaml_dump_typed(scenario)

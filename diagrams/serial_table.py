@@ -45,7 +45,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from scancell.diagrams.scenario import SerialTable
-from scancell.diagrams.table_firmware import (COMMAND, MOVING, POSITION_LATCHED, POSITION_MEASURED, TRIGGER,
+from scancell.diagrams.table_contract import (OUTPUT_PORTS, TableDriverError, COMMAND, MOVING, POSITION_LATCHED, POSITION_MEASURED, TRIGGER,
                                               VELOCITY_MEASURED)
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware.table_client import RotaryTableClient, TableError
@@ -57,11 +57,6 @@ VELOCITY_WINDOW_S = 0.1
 
 # Output vector layout (discrete state).
 _POS, _VEL, _LATCHED, _MOVING = range(4)
-OUTPUT_PORTS = (POSITION_MEASURED, VELOCITY_MEASURED, POSITION_LATCHED, MOVING)
-
-
-class TableDriverError(TableError, OSError):
-    """A hardware table driver failed during a run: the simulation stops with it."""
 
 
 def default_client_factory(url: str, timeout: float) -> RotaryTableClient:

@@ -39,6 +39,8 @@ class SimulationResult:
     completed: bool
     ik_failures: int
     firmware_errors: int = 0
+    # (t, command, code, name) of each command the simulated firmware refused.
+    firmware_error_log: tuple = ()
     # The simulator and its root context at the end, for systems' own records
     # (e.g. the probe's profiles).
     simulator: object = None
@@ -96,19 +98,20 @@ def run_simulation(cell: CellDiagram, duration: float | None = None, progress: b
     mem = cell.planner.memory(planner_ctx)
     st = cell.loggers["state"].FindLog(context)
     tm = cell.loggers["table_measured"].FindLog(context)
-    pg = cell.loggers["progress"].FindLog(context)
+    pg = cell.loggers["phase"].FindLog(context)
     x = st.data()
     arm_ctx = cell.arm.GetMyContextFromRoot(context)
     fails = int(cell.arm.GetOutputPort("arm.ik_failures").Eval(arm_ctx)[0])
-    fw_err = 0
+    fw_err, fw_log = 0, ()
     if isinstance(scenario.table, SimTable):
-        fw_err = cell.table.memory(cell.table.GetMyContextFromRoot(context)).errors
+        fw_mem = cell.table.memory(cell.table.GetMyContextFromRoot(context))
+        fw_err, fw_log = fw_mem.errors, fw_mem.error_log
     steps = np.array(mem.steps, dtype=float).reshape(-1, 8)
     return SimulationResult(
         t=st.sample_times(), q=x[cell.q_index].T, theta=x[cell.table_q_index], theta_measured=tm.data()[0],
         phase=pg.data()[0], plan_t=steps[:, 0], plan=steps[:, 1:], sim_time=context.get_time(),
         wall_time=wall, pauses=list(mem.pauses), completed=mem.phase == DONE, ik_failures=fails,
-        firmware_errors=fw_err, simulator=simulator, context=context)
+        firmware_errors=fw_err, firmware_error_log=fw_log, simulator=simulator, context=context)
 
 
 @dataclass
@@ -133,7 +136,7 @@ def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1
 
     q = result.q[::every]
     theta = result.theta[::every]
-    d = min_distances(q, theta, max_distance=0.05, workpiece=cell.scenario.workpiece)
+    d = min_distances(q, theta, max_distance=0.05, workpiece=cell.scenario.workpiece, layout=cell.scenario.cell_layout)
     margin = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q).min(axis=0)
     i = int(np.argmin(d))
     return TrajectoryCheck(min_clearance=float(d[i]), worst_sample_time=float(result.t[::every][i]),

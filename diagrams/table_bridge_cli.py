@@ -7,7 +7,7 @@ import argparse
 
 
 def register(subparsers) -> None:
-    from scancell.diagrams.scenario import LcmTable
+    from scancell.diagrams.scenario import DEFAULT_TABLE_LCM_URL, LcmTable
 
     d = LcmTable()
     p = subparsers.add_parser(
@@ -21,7 +21,8 @@ def register(subparsers) -> None:
         ),
     )
     p.add_argument("--url", required=True, help="the table's pyserial URL (device path, pty path, socket://...)")
-    p.add_argument("--lcm-url", default=d.lcm_url, help="LCM URL (default %(default)s)")
+    p.add_argument("--lcm-url", default=DEFAULT_TABLE_LCM_URL,
+                   help="LCM URL: the scenario's lcm_buses entry of the table's bus (default %(default)s)")
     p.add_argument("--channel-prefix", default=d.channel_prefix, help="channel prefix (default %(default)s)")
     p.add_argument("--status-hz", type=float, default=d.status_hz, metavar="HZ",
                    help="status messages (and H readings) per second (default %(default)s)")

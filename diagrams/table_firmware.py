@@ -20,16 +20,12 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware.firmware import ControllerState, TableController
+from scancell.hardware.protocol import ErrorReply, format_command
 from scancell.hardware.plant import motor_torque
 from scancell.hardware.table_params import TableParams
 
-# Ports every table driver has (sim, serial, LCM): identical names.
-COMMAND = "table.command"
-TRIGGER = "table.trigger"
-POSITION_MEASURED = "table.position_measured"
-VELOCITY_MEASURED = "table.velocity_measured"
-POSITION_LATCHED = "table.position_latched"
-MOVING = "table.moving"
+from scancell.diagrams.table_contract import (COMMAND, MOVING, POSITION_LATCHED, POSITION_MEASURED, TRIGGER,
+                                              VELOCITY_MEASURED)
 
 
 @dataclass
@@ -39,11 +35,14 @@ class _FirmwareMemory:
     last_trigger: float = 0.0
     replies: int = 0
     errors: int = 0
+    # Every refused command: (t, command text, code, name); a tuple, so copies share it.
+    error_log: tuple = ()
 
     def __deepcopy__(self, memo):
         # Drake clones abstract state on every update; ControllerState.copy() is a
         # full copy of plain fields, much cheaper than a generic deepcopy.
-        return _FirmwareMemory(self.ctrl.copy(), self.last_seq, self.last_trigger, self.replies, self.errors)
+        return _FirmwareMemory(self.ctrl.copy(), self.last_seq, self.last_trigger, self.replies, self.errors,
+                               self.error_log)
 
 
 class TableFirmwareSystem(LeafSystem):
@@ -102,7 +101,10 @@ class TableFirmwareSystem(LeafSystem):
             for cmd in batch.commands:
                 reply = ctrl.command(s, cmd, counts)
                 mem.replies += 1
-                mem.errors += type(reply).__name__ == "ErrorReply"
+                if isinstance(reply, ErrorReply):
+                    mem.errors += 1
+                    text = format_command(cmd).decode("ascii", "replace").strip()
+                    mem.error_log += ((context.get_time(), text, int(reply.code), reply.code.name.lower()),)
         trig = float(self._trigger_port.Eval(context)[0])
         if trig != mem.last_trigger:
             mem.last_trigger = trig

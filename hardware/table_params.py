@@ -172,6 +172,11 @@ class TableParams:
         return self.mechanics.table_inertia + self.mechanics.workpiece_inertia
 
     @property
+    def reflected_inertia(self) -> float:
+        """Everything on the table axis, table side: N^2 (rotor + gears) + table + part."""
+        return self.gear_ratio**2 * self.motor_side_inertia + self.load_inertia
+
+    @property
     def total_motor_inertia(self) -> float:
         """Everything reflected to the motor shaft."""
         return self.motor_side_inertia + self.load_inertia / self.gear_ratio**2

@@ -31,6 +31,8 @@ URDF_J1_HEIGHT = 0.203
 URDF_J4_OFFSET = 0.108
 
 JOINT_NAMES = tuple(f"joint{i}" for i in range(1, 7))
+TABLE_JOINT_NAME = "table_joint"
+TABLE_MOTOR_NAME = "table_motor"
 JOINT_LOWER = units.deg_to_rad([-170.0, -190.0, -29.0, -190.0, -120.0, -360.0])
 JOINT_UPPER = units.deg_to_rad([170.0, 45.0, 256.0, 190.0, 120.0, 360.0])
 JOINT_MAX_SPEED = units.deg_to_rad([328.0, 300.0, 375.0, 375.0, 375.0, 600.0])

@@ -36,15 +36,10 @@ def _ik(args) -> int:
 def load_or_make_path(args):
     """The scan path of a command: --path FILE (CSV or NPZ), else the predefined
     --pattern for --workpiece."""
-    from scancell.planning.scan_paths import ScanPath, predefined_path
+    from scancell.planning.scan_paths import load_or_make_path
 
-    standoff = units.mm_to_m(args.standoff)
-    if getattr(args, "path", None):
-        f = str(args.path)
-        path = ScanPath.load_npz(f) if f.endswith(".npz") else ScanPath.load_csv(f, dt=args.dt)
-        path.workpiece = path.workpiece or args.workpiece
-        return path
-    return predefined_path(args.workpiece, args.pattern, standoff=standoff, dt=args.dt or 0.2)
+    return load_or_make_path(path_file=getattr(args, "path", None), workpiece=args.workpiece, pattern=args.pattern,
+                             standoff=units.mm_to_m(args.standoff), dt=args.dt)
 
 
 def _map(args) -> int:
@@ -96,6 +91,14 @@ def add_path_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """The planning room's commands: ik, map, compare."""
+    from scancell.planning import compare
+
+    _register_ik_and_map(sub)
+    compare.register(sub)
+
+
+def _register_ik_and_map(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "ik",
         help="closed-form IK of one location: the valid branches with their V+ flags",

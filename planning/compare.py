@@ -45,7 +45,7 @@ def pattern_maps(n_angles: int = 120, progress: bool = False):
         except ValueError as err:
             print(f"compare: pattern {pattern} on {wp}: {err}")
             continue
-        out.append((f"{pattern}/{wp}", cmap, float(np.argmax(cmap.values[:, 0]) * cmap.d_theta)))
+        out.append((f"{pattern}/{wp}", cmap, cmap.brightest_angle(0)))
     return out
 
 

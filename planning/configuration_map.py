@@ -86,6 +86,10 @@ class ConfigurationMap:
         """Index of the angle cell nearest to theta (wrapping)."""
         return np.rint(np.asarray(theta, dtype=float) / self.d_theta).astype(np.int64) % self.n_angles
 
+    def brightest_angle(self, j: int = 0) -> float:
+        """The table angle of the brightest cell of location ``j`` (the first, if tied)."""
+        return float(self.angles[int(np.argmax(self.values[:, j]))])
+
     def inrange(self, theta, j) -> np.ndarray:
         """True where the cell nearest to theta at location j is not black."""
         return self.values[self.cell_index(theta), np.asarray(j)] > 0.0

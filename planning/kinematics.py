@@ -377,6 +377,10 @@ _FLAG_WORDS = {
 }
 
 
+# The scan's configuration flags unless a scenario or command says otherwise.
+DEFAULT_FLAGS = "RIGHTY ABOVE NOFLIP"
+
+
 @dataclass(frozen=True)
 class ConfigFlags:
     """The three V+ configuration flags of one arm configuration (module docstring)."""

@@ -290,6 +290,22 @@ PATTERNS = ("cylinder", "sphere", "planar", "mold")
 DEFAULT_PATTERN = {"cylinder": "cylinder", "sphere": "sphere", "mold": "mold", "box": "planar"}
 
 
+def load_or_make_path(path_file=None, workpiece: str = "cylinder", pattern: str | None = None,
+                      standoff: float = 0.150, dt: float | None = None, max_locations: int | None = None) -> ScanPath:
+    """A scan path from ``path_file`` (CSV or NPZ), else the predefined ``pattern`` for
+    ``workpiece``; only its first ``max_locations`` locations if given."""
+    if path_file:
+        f = str(path_file)
+        path = ScanPath.load_npz(f) if f.endswith(".npz") else ScanPath.load_csv(f, dt=dt)
+        path.workpiece = path.workpiece or workpiece
+    else:
+        path = predefined_path(workpiece, pattern, standoff=standoff, dt=dt or 0.2)
+    if max_locations and max_locations < len(path):
+        path = ScanPath(path.X_TP[:max_locations], dt=path.dt, standoff=path.standoff, name=path.name,
+                        workpiece=path.workpiece)
+    return path
+
+
 def predefined_path(workpiece: str = "cylinder", pattern: str | None = None, standoff: float = 0.150,
                     dt: float = 0.2, **kw) -> ScanPath:
     """The predefined pattern ``pattern`` sized for the named workpiece."""

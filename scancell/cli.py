@@ -1,27 +1,25 @@
 """The ``scancell`` command line: one subcommand per job, each a thin layer.
 
-Each room contributes its subcommands through a ``register(subparsers)`` function
-in the module named in ``_COMMAND_MODULES``; ``register`` adds a parser and sets
-``func`` to a callable taking the parsed ``argparse.Namespace`` and returning an
-exit code.
+Each room registers its own subcommands through the ``register(subparsers)`` of its
+``cli`` module (``planning``: ik, map, compare; ``hardware``: table-emulator;
+``diagrams``: simulate, scan, table-bridge; this package: demo).  ``register`` adds
+parsers and sets ``func`` to a callable taking the parsed ``argparse.Namespace`` and
+returning an exit code.  The list is static: a room that fails to import is an
+error, never a silently missing command.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
-# Modules that add subcommands, in the order --help lists them.
-_COMMAND_MODULES = [
-    "scancell.demo",
-    "scancell.planning.cli",
-    "scancell.planning.compare",
-    "scancell.hardware.cli",
-    "scancell.diagrams.cli",
-    "scancell.diagrams.scan_cli",
-    "scancell.diagrams.table_bridge_cli",
-]
+from scancell import demo
+from scancell.diagrams import cli as diagrams_cli
+from scancell.hardware import cli as hardware_cli
+from scancell.planning import cli as planning_cli
+
+# The rooms' command modules, in the order --help lists them.
+_COMMAND_MODULES = (demo, planning_cli, hardware_cli, diagrams_cli)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,14 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'scancell COMMAND --help' for the options of one command.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in _COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as err:
-            # A room without a CLI yet; anything else missing is a real error.
-            if err.name != name:
-                raise
-            continue
+    for module in _COMMAND_MODULES:
         module.register(sub)
     return parser
 

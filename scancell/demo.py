@@ -2,7 +2,7 @@
 
 Loads the cell, solves the IK of the default scan at a few table angles, builds the
 configuration map, plans the table motion offline (exact optimum and Ray Shooting),
-then simulates the default scenario (scenarios/default.yaml) in the whole-system
+then simulates the default scenario (``Default`` of scenarios/scancell.yaml) in the whole-system
 Drake diagram -- online Ray Shooting, the table firmware at 1 kHz on the plant's
 table joint, the arm following the scan, the simulated laser probe latched with the
 arm and table on each sync trigger -- and writes pictures, trajectories, the aligned
@@ -49,7 +49,7 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
 
     path = predefined_path("cylinder")
     _step(2, n_steps, f"closed-form IK of the default scan ({len(path)} locations, helix around the cylinder)")
-    flags = K.ConfigFlags.parse("RIGHTY ABOVE NOFLIP")
+    flags = K.ConfigFlags.parse(K.DEFAULT_FLAGS)
     for deg in (0, 90, 180, 270):
         X_WF = K.flange_target(path.X_TP, units.deg_to_rad(deg))
         q, valid = K.ik(X_WF)
@@ -66,7 +66,7 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
     files.append(plot_map_cylinder(cmap, file=out / "configuration_map_cylinder.png"))
 
     _step(4, n_steps, "plan the table motion: exact optimum (state-lattice DP) and Ray Shooting")
-    theta0 = float(cmap.angles[np.argmax(cmap.values[:, 0])])
+    theta0 = cmap.brightest_angle(0)
     plans = {}
     for name, planner in (("optimum", plan_optimal), ("ray shooting", plan_ray_shooting)):
         t0 = time.perf_counter()
@@ -101,10 +101,10 @@ def _simulate_default(out: Path, path, cmap, n_steps: int) -> list:
     from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
     from scancell.planning import kinematics as K
 
-    scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "default.yaml")
+    scenario = load_scenario(scenario_name="Default")
     _step(5, n_steps, "simulate the default scenario and scan: online Ray Shooting, table firmware at 1 kHz, "
                       "arm following, laser probe on the sync trigger")
-    theta0 = float(cmap.angles[int(np.argmax(cmap.values[:, 0]))])
+    theta0 = cmap.brightest_angle(0)
     q, valid = K.ik(K.flange_target(path.X_TP[0], theta0))
     prepared = PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch])
     meshcat = Meshcat(MeshcatParams(host="localhost"))

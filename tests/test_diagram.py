@@ -1,4 +1,5 @@
-"""The whole-system Drake diagram with the simulated table (issue: the Drake diagram)."""
+"""The whole-system Drake diagram with the simulated table: named scenarios, the flat
+builder, state in the Context (replay), bad scenarios."""
 
 import math
 from pathlib import Path
@@ -6,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scancell.diagrams import table_firmware as TF
+from scancell.diagrams import table_contract as TF
 from scancell.diagrams.builder import build_diagram, prepare_scan
 from scancell.diagrams.planner_system import DONE
-from scancell.diagrams.scenario import Scenario, SimTable, load_scenario
+from scancell.diagrams.scenario import Scenario, SimTable, load_scenario, scenario_names, scenario_to_yaml
 from scancell.diagrams.simulate import check_trajectory, run_simulation
 
-SCENARIOS = sorted((Path(__file__).resolve().parents[1] / "scenarios").glob("*.yaml"))
+SCENARIOS = scenario_names()
 TABLE_PORTS_IN = {TF.COMMAND, TF.TRIGGER}
 TABLE_PORTS_OUT = {TF.POSITION_MEASURED, TF.VELOCITY_MEASURED, TF.POSITION_LATCHED, TF.MOVING}
 
@@ -31,18 +32,17 @@ def short_run():
     return cell, result
 
 
-def test_scenarios_folder_has_a_default_and_one_per_driver():
-    names = {p.stem for p in SCENARIOS}
-    assert "default" in names
-    tags = {type(load_scenario(p).table).__name__ for p in SCENARIOS if p.stem in names}
-    assert "SimTable" in tags
+def test_scenario_file_has_a_default_and_one_per_driver():
+    assert "Default" in SCENARIOS
+    tags = {type(load_scenario(scenario_name=n).table).__name__ for n in SCENARIOS}
+    assert tags == {"SimTable", "SerialTable", "LcmTable"}
+    # Default states nothing: it is the schema's defaults.
+    assert scenario_to_yaml(load_scenario(scenario_name="Default")) == scenario_to_yaml(Scenario())
 
 
-@pytest.mark.parametrize("file", [p for p in SCENARIOS if isinstance(load_scenario(p).table, SimTable)],
-                         ids=lambda p: p.stem)
-def test_every_sim_scenario_builds_and_runs_a_short_simulation(file):
-    scenario = load_scenario(file)
-    scenario.max_locations = 8
+@pytest.mark.parametrize("name", [n for n in SCENARIOS if isinstance(load_scenario(scenario_name=n).table, SimTable)])
+def test_every_sim_scenario_builds_and_runs_a_short_simulation(name):
+    scenario = load_scenario(scenario_name=name, scenario_text="{max_locations: 8, map_angles: 120}")
     cell = build_diagram(scenario)
     result = run_simulation(cell, progress=False)
     assert result.completed and result.ik_failures == 0
@@ -103,7 +103,20 @@ BAD = [
     ("table: !SerialTable {}", "table.url"),
     ("table: !NoSuchTable {}", "NoSuchTable"),
     ("workpiece: teapot", "teapot"),
-    ("planner: {accel_max_deg_s2: -1}", "accel_max_deg_s2"),
+    ("limits: {accel_max_deg_s2: -1}", "limits.accel_max_deg_s2"),
+    # Above what the table accepts (it would answer E3 mid-scan).
+    ("limits: {omega_max_deg_s: 120}", "limits.omega_max_deg_s"),
+    ("limits: {accel_max_deg_s2: 1000}", "limits.accel_max_deg_s2"),
+    ("map_angles: 1000000", "map_angles"),
+    ("table: !SimTable {loop_hz: 1.0e7}", "table.loop_hz"),
+    ("table: !SimTable {firmware: z80}", "table.firmware"),
+    ("plant_config: {time_step: 0}", "plant_config.time_step"),
+    ("layout: {table_xy_mm: [450]}", "layout.table_xy_mm"),
+    ("table: !LcmTable {lcm_bus: nowhere}", "table.lcm_bus"),
+    ("standoff_mm: abc", "standoff_mm"),
+    ("max_locations: -3", "max_locations"),
+    ("dt_s: 0.2\ndt_s: 0.3", "line 2: duplicate key 'dt_s'"),
+    ("table:\n\tloop_hz: 5", "line 2, column 1: YAML syntax error"),
     ("flags: RIGHTY SIDEWAYS", "SIDEWAYS"),
 ]
 
@@ -127,3 +140,65 @@ def test_missing_scenario_file_and_unreachable_start():
     scenario.start_angle_deg = math.degrees(cmap.angles[black[len(black) // 2]])
     with pytest.raises(ValueError, match="black cell of location 0"):
         build_diagram(scenario)
+
+
+TEXT_BAD = [
+    ("{max_locationz: 40}", "max_locationz"),  # unknown key
+    ("{max_locations: forty}", "max_locations: expected a whole number"),  # wrong type
+    ("{max_locations: -478}", "max_locations"),  # negative count
+    ("{duration_s: -1}", "duration_s"),
+    ("{planner: !RayShooting {n_rays: abc}}", "planner.n_rays"),
+]
+
+
+@pytest.mark.parametrize("text, word", TEXT_BAD)
+def test_bad_scenario_text_fails_before_anything_runs_naming_the_field(text, word):
+    with pytest.raises(ValueError, match=word) as err:
+        load_scenario(scenario_name="Default", scenario_text=text)
+    assert "--scenario-text" in str(err.value)
+
+
+def test_scenario_text_merges_on_top_of_a_named_scenario():
+    s = load_scenario(scenario_name="SerialTable", scenario_text="{table: !SerialTable {url: /dev/pts/9}}")
+    assert s.table.url == "/dev/pts/9" and s.table.poll_hz == 50  # the rest of the named scenario stays
+    s = load_scenario(scenario_name="Sphere", scenario_text='{"max_locations": 40}')  # JSON works too
+    assert s.workpiece == "sphere" and s.max_locations == 40
+    with pytest.raises(ValueError, match="no scenario named 'Nope'"):
+        load_scenario(scenario_name="Nope")
+
+
+def test_layout_reaches_the_plant_and_the_plan():
+    scenario = load_scenario(scenario_name="Default",
+                             scenario_text="{max_locations: 6, map_angles: 90, layout: {table_xy_mm: [470, 20]}}")
+    cell = build_diagram(scenario)
+    ctx = cell.plant.CreateDefaultContext()
+    X_WT = cell.plant.GetFrameByName("table_top").CalcPoseInWorld(ctx)
+    np.testing.assert_allclose(X_WT.translation(), [0.47, 0.02, 0.10], atol=1e-12)
+    assert cell.prepared.cmap.meta["layout"]["table_xy"] == [0.47, 0.02]
+
+
+def test_replaying_a_cloned_context_gives_identical_planner_decisions():
+    """State lives in the Context: a clone taken mid-run, replayed, makes exactly the
+    decisions (and pauses) the original makes from that point."""
+    from pydrake.systems.analysis import Simulator
+
+    from scancell.diagrams.builder import initialize
+
+    scenario = load_scenario(scenario_name="Default", scenario_text="{max_locations: 30, map_angles: 120}")
+    cell = build_diagram(scenario)
+    sim = Simulator(cell.diagram)
+    ctx = sim.get_mutable_context()
+    initialize(cell, ctx)
+    sim.AdvanceTo(1.5)
+    clone = ctx.Clone()
+    sim.AdvanceTo(4.0)
+    planner_ctx = cell.planner.GetMyContextFromRoot(ctx)
+    first, first_arm = cell.planner.memory(planner_ctx), cell.arm.GetOutputPort("arm.desired_state").Eval(
+        cell.arm.GetMyContextFromRoot(ctx)).copy()
+    sim2 = Simulator(cell.diagram, clone)
+    sim2.AdvanceTo(4.0)
+    second = cell.planner.memory(cell.planner.GetMyContextFromRoot(clone))
+    assert len(first.steps) >= 15
+    assert first.steps == second.steps and first.pauses == second.pauses
+    np.testing.assert_array_equal(
+        first_arm, cell.arm.GetOutputPort("arm.desired_state").Eval(cell.arm.GetMyContextFromRoot(clone)))

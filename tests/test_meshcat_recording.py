@@ -27,7 +27,7 @@ def test_html_recording_renders_the_cell(tmp_path):
     html = tmp_path / "recording.html"
     out = tmp_path / "sim"
     run = subprocess.run(
-        [sys.executable, "-m", "scancell.cli", "simulate", "--scenario", "scenarios/default.yaml",
+        [sys.executable, "-m", "scancell.cli", "simulate", "--scenario-name", "Default",
          "--max-locations", "6", "--out", str(out), "--html", str(html), "--quiet", "--no-check"],
         capture_output=True, text=True, timeout=300, cwd=os.path.dirname(os.path.dirname(__file__)))
     assert run.returncode == 0, run.stdout + run.stderr

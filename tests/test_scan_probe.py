@@ -63,9 +63,7 @@ def test_simulated_scan_pairs_profiles_with_their_latched_pose():
     from scancell.diagrams.scan_cli import simulate_scan
     from scancell.diagrams.scenario import load_scenario
 
-    scenario = load_scenario("scenarios/default.yaml")
-    scenario.max_locations = 8
-    scenario.map_angles = 90
+    scenario = load_scenario(scenario_name="Default", scenario_text="{max_locations: 8, map_angles: 90}")
     run, cell = simulate_scan(scenario, progress=False)
     assert len(run.profiles) >= 30
     err = alignment_errors(run.profiles, run.theta_true)

@@ -123,8 +123,7 @@ def test_lcm_table_without_a_bridge_fails_at_build_time(prepared, monkeypatch):
 
     monkeypatch.setattr(lcm_table, "BRIDGE_WAIT_S", 0.3)
     lcm_url, prefix = bench.lcm_test_url()
-    scenario = load_scenario(data=bench.SCENARIO + f'table: !LcmTable {{lcm_url: "{lcm_url}", '
-                                                   f"channel_prefix: NOBODY_{prefix}}}\n")
+    scenario = load_scenario(data=bench.SCENARIO + bench.lcm_table_text(lcm_url, f"NOBODY_{prefix}"))
     with pytest.raises(ValueError, match="no status from table-bridge.*NOBODY_"):
         build_diagram(scenario, prepared)
 
@@ -174,8 +173,10 @@ def test_bridge_error_reaches_the_diagram_and_stops_the_run(prepared):
     lcm_url, prefix = bench.lcm_test_url()
     bridge = bench.start_bridge(emu.url, lcm_url, prefix)
     try:
-        text = bench.SCENARIO + "planner: {omega_max_deg_s: 120, accel_max_deg_s2: 60}\n"
-        scenario = load_scenario(data=text + f'table: !LcmTable {{lcm_url: "{lcm_url}", channel_prefix: {prefix}}}\n')
+        scenario = load_scenario(data=bench.SCENARIO + bench.lcm_table_text(lcm_url, prefix))
+        # Past the scenario check (which refuses limits above the table's own): a
+        # planner that asks for more than the table can do.
+        scenario.limits.omega_max_deg_s = 120
         cell = build_diagram(scenario, prepare_scan(scenario))
         with pytest.raises(TableDriverError, match=r"reports: table rejected .*S120\.0.*E3 \(out_of_range\)"):
             run_simulation(cell, duration=2.0, progress=False)
@@ -226,24 +227,26 @@ def test_translator_and_serial_system_declare_the_documented_ports():
 
 # -- the example scenarios ------------------------------------------------------------------------
 def test_example_hardware_scenarios_build_and_run_a_short_scan():
-    """scenarios/serial_table.yaml and lcm_table.yaml, pointed at the emulator (and a
-    bridge on a private LCM port), each run a 5-location scan to completion."""
-    from dataclasses import replace
-
-    serial = load_scenario(ROOT / "scenarios" / "serial_table.yaml")
-    lcm = load_scenario(ROOT / "scenarios" / "lcm_table.yaml")
-    serial.max_locations = lcm.max_locations = 5
-    prep = prepare_scan(serial)
-    emu = bench.emulator_at(prep.theta0)
+    """The named SerialTable and LcmTable scenarios, pointed at the emulator (and a
+    bridge on a private LCM port) with --scenario-text, each run a 5-location scan to
+    completion."""
     lcm_url, prefix = bench.lcm_test_url()
+    serial = None
+    emu = None
     bridge = None
     try:
-        serial.table = replace(serial.table, url=emu.url)
+        probe = load_scenario(scenario_name="SerialTable", scenario_text="{max_locations: 5}")
+        prep = prepare_scan(probe)
+        emu = bench.emulator_at(prep.theta0)
+        serial = load_scenario(scenario_name="SerialTable",
+                               scenario_text=f"{{max_locations: 5, table: !SerialTable {{url: {emu.url}}}}}")
         cell = build_diagram(serial, prep)
         assert run_simulation(cell, progress=False).completed
         cell.table.close()
+        lcm = load_scenario(scenario_name="LcmTable", scenario_text=(
+            f'{{max_locations: 5, lcm_buses: {{table: {{lcm_url: "{lcm_url}"}}}}, '
+            f"table: !LcmTable {{channel_prefix: {prefix}}}}}"))
         bridge = bench.start_bridge(emu.url, lcm_url, prefix, lcm.table.status_hz)
-        lcm.table = replace(lcm.table, lcm_url=lcm_url, channel_prefix=prefix)
         assert run_simulation(build_diagram(lcm, prep), progress=False).completed
     finally:
         if bridge is not None:
