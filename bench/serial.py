@@ -139,8 +139,9 @@ def bench_serial(n_rt, n_burst):
             line("client calls/s, one at a time (S)", n_rt / (time.perf_counter() - t0), "cmd/s", 1000.0)
         # Pipelined: windows of commands in flight, every reply checked.
         with serial.serial_for_url(path, timeout=2.0) as port:
-            cmds = [b"H\r", b"S25.0\r", b"A90.0\r", b"L\r"] * (n_burst // 4)
-            want = [None, b"K", b"K", None] * (n_burst // 4)
+            cmds = [b"H#%d\r" % (i % 256) if k == 0 else (b"S25.000\r", b"A90.000#7\r", b"L#8\r")[k - 1]
+                    for i in range(n_burst // 4) for k in range(4)]
+            want = [None, b"SK", b"AK#7", None] * (n_burst // 4)
             window = 64
             got = []
             buf = b""
@@ -159,7 +160,8 @@ def bench_serial(n_rt, n_burst):
             wall = time.perf_counter() - t0
             lost = len(cmds) - len(got)
             wrong = sum(1 for w, g in zip(want, got)
-                        if (g != w if w else not isinstance(pr.parse_reply(g), pr.PositionReply)))
+                        if (g != w if w else not (pr.parse_reply(g) is not None
+                                                  and isinstance(pr.parse_reply(g).reply, pr.PositionReply))))
             line(f"sustained cmd/s, pipelined ({len(cmds)} cmds)", len(cmds) / wall, "cmd/s", 1000.0)
             print(f"  lost replies {lost}, wrong replies {wrong}")
     finally:

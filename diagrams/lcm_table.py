@@ -57,10 +57,6 @@ STATUS_STALE_S = 1.0
 CHECK_PERIOD_S = 0.05
 
 
-_WITH_VALUE = (pr.MOVE_TO, pr.MOVE_BY, pr.SET_SPEED, pr.SET_ACCEL)
-_NO_VALUE = (pr.READ_POSITION, pr.READ_LATCHED)
-
-
 def channels(prefix: str) -> tuple[str, str]:
     """(command channel, status channel) of a channel prefix."""
     return f"{prefix}_COMMAND", f"{prefix}_STATUS"
@@ -89,9 +85,9 @@ def message_to_batch(msg: table_command_t) -> TableCommandBatch:
     cmds = []
     for op, v in zip(msg.ops, msg.values):
         letter = chr(op & 0xFF)
-        if letter in _WITH_VALUE:
+        if letter in pr.VALUE_OPS:
             cmds.append(pr.Command(letter, float(v)))
-        elif letter in _NO_VALUE:
+        elif letter in pr.NO_VALUE_OPS:
             cmds.append(pr.Command(letter))
         else:
             raise ValueError(f"table_command_t: unknown op {op!r}")

@@ -22,10 +22,10 @@ it is a wire from the probe, on the emulator ``--trigger-hz`` or
 ``TableEmulator.trigger()``; the ``table.trigger`` input only tells this system when
 a new latch is due, and it reads ``L`` at the first poll after the count changed.
 
-Velocity: ``H`` answers the encoder rounded to 0.1°, so the speed is the
+Velocity: ``H`` answers the encoder rounded to 0.001°, so the speed is the
 least-squares slope of the ``H`` readings of the last ``VELOCITY_WINDOW_S`` (wall-clock
-stamped); it lags a changing speed by about half the window (≈ 0.05 s) and its
-quantisation noise is ≈ 0.5°/s at 50 Hz.  ``table.moving`` is 1 when the readings of
+stamped); it lags a changing speed by about half the window (≈ 0.05 s); its noise is
+dominated by the wall-clock jitter of the readings, not the 0.001° quantisation.  ``table.moving`` is 1 when the readings of
 that window are not all equal.
 
 Errors: a device that cannot be opened or does not answer ``H`` fails in
@@ -48,6 +48,7 @@ from scancell.diagrams.scenario import SerialTable
 from scancell.diagrams.table_firmware import (COMMAND, MOVING, POSITION_LATCHED, POSITION_MEASURED, TRIGGER,
                                               VELOCITY_MEASURED)
 from scancell.diagrams.table_messages import TableCommandBatch
+from scancell.hardware import protocol as pr
 from scancell.hardware.table_client import RotaryTableClient, TableError
 
 # Read H this long before each poll instant, send commands this long after (s).
@@ -64,16 +65,17 @@ class TableDriverError(TableError, OSError):
     """A hardware table driver failed during a run: the simulation stops with it."""
 
 
-def default_client_factory(url: str, timeout: float) -> RotaryTableClient:
-    return RotaryTableClient(url, timeout=timeout)
+def default_client_factory(url: str, timeout: float, baudrate: int = pr.DEFAULT_BAUDRATE) -> RotaryTableClient:
+    return RotaryTableClient(url, timeout=timeout, baudrate=baudrate)
 
 
-def open_table(url: str, timeout: float, client_factory=None, what: str = "table: !SerialTable url"):
+def open_table(url: str, timeout: float, client_factory=None, what: str = "table: !SerialTable url",
+               baudrate: int = pr.DEFAULT_BAUDRATE):
     """The client for ``url``, checked with one ``H``: ValueError naming the url if the
-    device is missing or silent (nothing moves)."""
-    factory = client_factory or default_client_factory
+    device is missing, held by another process, or silent (nothing moves)."""
     try:
-        client = factory(url, timeout)
+        client = (client_factory(url, timeout) if client_factory is not None
+                  else default_client_factory(url, timeout, baudrate))
     except (TableError, OSError) as err:
         raise ValueError(f"{what} {url!r}: cannot open the table: {err}") from None
     try:
@@ -143,7 +145,9 @@ class SerialTableSystem(LeafSystem):
                              f"{config.poll_hz!r}, {config.timeout_s!r}")
         self.config = config
         self.url = config.url
-        self.client = open_table(config.url, config.timeout_s, client_factory)
+        # The line's baud rate (docs/protocol.md; default 115200).
+        self.client = open_table(config.url, config.timeout_s, client_factory,
+                                 baudrate=getattr(config, "baudrate", pr.DEFAULT_BAUDRATE))
         try:
             theta, latched = self.client.position(), self.client.latched_position()
         except TableError as err:

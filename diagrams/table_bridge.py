@@ -27,6 +27,7 @@ from pydrake.lcm import DrakeLcm
 from scancell.diagrams.lcm_table import channels, make_status, message_to_batch
 from scancell.diagrams.lcmtypes import table_command_t
 from scancell.diagrams.serial_table import motion_from_readings, open_table, trim_window
+from scancell.hardware.protocol import DEFAULT_BAUDRATE
 from scancell.hardware.table_client import TableDisconnectedError, TableError
 from scancell.units import rad_to_deg
 
@@ -36,13 +37,14 @@ class TableBridge:
 
     def __init__(self, url: str, lcm_url: str = "udpm://239.255.76.67:7667?ttl=0",
                  channel_prefix: str = "SCANCELL_TABLE", status_hz: float = 50.0, timeout: float = 0.5,
-                 client_factory=None, out=sys.stdout):
+                 client_factory=None, out=sys.stdout, baudrate: int = DEFAULT_BAUDRATE):
         if not status_hz > 0:
             raise ValueError(f"--status-hz must be > 0, got {status_hz!r}")
         self.url, self.lcm_url, self.out = url, lcm_url, out
         self.period = 1.0 / float(status_hz)
         self.command_channel, self.status_channel = channels(channel_prefix)
-        self.client = open_table(url, timeout, client_factory, what="table-bridge --url")  # ValueError: missing or silent
+        self.client = open_table(url, timeout, client_factory, what="table-bridge --url",
+                                 baudrate=baudrate)  # ValueError: missing, busy or silent
         try:
             self.lcm = DrakeLcm(lcm_url)
         except RuntimeError as err:
@@ -120,7 +122,7 @@ class TableBridge:
 
     def run(self, duration: float | None = None) -> None:
         """Serve until :meth:`stop` (or ``duration`` s); raises the vanished-device error."""
-        self.log(f"table at {self.url} (H = {rad_to_deg(self.position):.1f} deg); LCM {self.lcm_url}: "
+        self.log(f"table at {self.url} (H = {rad_to_deg(self.position):.3f} deg); LCM {self.lcm_url}: "
                  f"commands from {self.command_channel}, status on {self.status_channel} at "
                  f"{1 / self.period:g} Hz; Ctrl-C to stop")
         t_end = None if duration is None else time.monotonic() + duration

@@ -27,6 +27,8 @@ def register(subparsers) -> None:
                    help="status messages (and H readings) per second (default %(default)s)")
     p.add_argument("--timeout", type=float, default=0.5, metavar="S",
                    help="serial reply timeout (default %(default)s)")
+    p.add_argument("--baudrate", type=int, default=115200, metavar="BAUD",
+                   help="serial line speed, 8N1 (default %(default)s; docs/protocol.md)")
     p.set_defaults(func=_run)
 
 
@@ -34,7 +36,9 @@ def _run(args: argparse.Namespace) -> int:
     from scancell.diagrams.table_bridge import TableBridge, run_bridge
 
     if not args.timeout > 0:
-        raise ValueError("--timeout must be > 0")
+        raise ValueError(f"--timeout must be > 0, got {args.timeout}")
+    if not args.baudrate > 0:
+        raise ValueError(f"--baudrate must be > 0, got {args.baudrate}")
     bridge = TableBridge(args.url, lcm_url=args.lcm_url, channel_prefix=args.channel_prefix,
-                         status_hz=args.status_hz, timeout=args.timeout)
+                         status_hz=args.status_hz, timeout=args.timeout, baudrate=args.baudrate)
     return run_bridge(bridge)

@@ -42,7 +42,7 @@ def plan_trapezoid(x0: float, v0: float, target: float, vmax: float, amax: float
     stop = stopping_distance(v, amax)
     if v != 0.0 and (v * d < 0.0 or abs(stop) >= abs(d)):
         # Moving away from the target, or too fast to stop before it: brake to rest
-        # first; the profile then comes back (composite profile, SYSTEM.md §2).
+        # first; the profile then comes back (composite profile, docs/protocol.md "Motion").
         segs.append((t, x, v, -amax if v > 0.0 else amax))
         t += abs(v) / amax
         x += stop
@@ -93,7 +93,8 @@ class ControllerState:
     counts: int = 0  # last encoder reading
     speed: float = 0.0  # filtered encoder speed, rad/s
     moving: bool = False
-    target: float = 0.0  # rad, last P/R target (R adds to it)
+    target: float = 0.0  # rad, last P/R target
+    target_mdeg: int = 0  # the same in whole millidegrees, as commanded (R adds to it)
     profile: tuple = ((0.0, 0.0, 0.0, 0.0),)
     segment: int = 0  # current profile segment
     profile_tick: int = 0  # ticks since the profile started
@@ -140,6 +141,10 @@ class TableController:
         self._win = c.stop_window
         self._vstop = c.stop_speed
         self._settle_max = round(c.settle_timeout_s * c.loop_hz)
+        # Command limits in the wire's unit (whole millidegrees): compared exactly.
+        self._max_speed_mdeg = round(c.max_speed_deg_s * pr.MDEG_PER_DEG)
+        self._max_accel_mdeg = round(c.max_accel_deg_s2 * pr.MDEG_PER_DEG)
+        self._max_position_mdeg = round(c.max_position_deg * pr.MDEG_PER_DEG)
         n, vs = p.gear_ratio, m.supply_voltage
         if c.feedforward:
             # Duty per table rad/s (back-EMF), per unit sign (friction), per rad/s^2.
@@ -153,7 +158,7 @@ class TableController:
         c = self.params.controller
         x = counts * self.rad_per_count
         return ControllerState(
-            counts=counts, target=x, x_ref=x, profile=((0.0, x, 0.0, 0.0),),
+            counts=counts, target=x, target_mdeg=pr.to_mdeg(x), x_ref=x, profile=((0.0, x, 0.0, 0.0),),
             speed_limit=c.default_speed, accel_limit=c.default_accel,
             latched_counts=counts)
 
@@ -245,35 +250,37 @@ class TableController:
         return s.latched_counts * self.rad_per_count
 
     def command(self, s: ControllerState, cmd: pr.Command, counts: int | None = None) -> pr.Reply:
-        """Execute one protocol command; ``counts`` = the encoder now (for H)."""
-        c = self.params.controller
+        """Execute one protocol command; ``counts`` = the encoder now (for H).
+
+        Values are taken in whole millidegrees, as the wire carries them (an SI value
+        from a Drake diagram is rounded to the millidegree first), and the limits are
+        compared exactly on that integer: ``S90.001`` is E3 against a 90 deg/s limit.
+        Targets are kept in millidegrees, so R steps add exactly."""
         op, v = cmd.op, cmd.value
         if op == pr.READ_POSITION:
             return pr.PositionReply(self.position(s, counts))
         if op == pr.READ_LATCHED:
             return pr.PositionReply(self.latched_position(s))
+        if op not in pr.VALUE_OPS:
+            return pr.ErrorReply(pr.ErrorCode.UNKNOWN_COMMAND)
         if v is None or not math.isfinite(v):
             return pr.ErrorReply(pr.ErrorCode.BAD_NUMBER)
-        tol = 1e-12  # limits and values both went through deg_to_rad
+        mdeg = pr.to_mdeg(v)
         if op == pr.SET_SPEED:
-            if not 0.0 < v <= c.max_speed + tol:
+            if not 0 < mdeg <= self._max_speed_mdeg:
                 return pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE)
-            s.speed_limit = v
+            s.speed_limit = pr.from_mdeg(mdeg)
             return pr.ACK
         if op == pr.SET_ACCEL:
-            if not 0.0 < v <= c.max_accel + tol:
+            if not 0 < mdeg <= self._max_accel_mdeg:
                 return pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE)
-            s.accel_limit = v
+            s.accel_limit = pr.from_mdeg(mdeg)
             return pr.ACK
-        if op == pr.MOVE_TO:
-            target = v
-        elif op == pr.MOVE_BY:
-            target = s.target + v  # relative to the last target: R steps do not drift
-        else:
-            return pr.ErrorReply(pr.ErrorCode.UNKNOWN_COMMAND)
-        if abs(target) > c.max_position + tol:
+        # R: relative to the last target, in whole millidegrees (steps do not drift).
+        target = mdeg if op == pr.MOVE_TO else s.target_mdeg + mdeg
+        if abs(target) > self._max_position_mdeg:
             return pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE)
-        self.start_motion(s, target, counts)
+        self.start_motion(s, pr.from_mdeg(target), counts)
         return pr.ACK
 
     def start_motion(self, s: ControllerState, target: float, counts: int | None = None) -> None:
@@ -287,6 +294,7 @@ class TableController:
         s.profile = plan_trapezoid(x0, v0, target, s.speed_limit, s.accel_limit)
         s.motion_speed, s.motion_accel = s.speed_limit, s.accel_limit
         s.target = target
+        s.target_mdeg = pr.to_mdeg(target)
         s.segment = 0
         s.profile_tick = 0
         s.settle_ticks = 0

@@ -114,7 +114,7 @@ class ControllerParams:
     default_accel_deg_s2: float = 60.0
     max_speed_deg_s: float = 90.0  # no-load table speed is ~100 deg/s at 12 V
     max_accel_deg_s2: float = 720.0  # well under the ~9000 deg/s^2 stall-torque limit
-    max_position_deg: float = 99999.9  # |P target|: ~278 turns, far from counter overflow
+    max_position_deg: float = 99999.999  # |P target|: ~278 turns, far from counter overflow
 
     @property
     def dt(self) -> float:

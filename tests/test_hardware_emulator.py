@@ -21,7 +21,7 @@ from scancell.hardware.table_client import (
     RotaryTableClient, TableDisconnectedError, TableReplyError, TableTimeoutError)
 from scancell.units import deg_to_rad, rad_to_deg
 
-TENTH = deg_to_rad(0.05) + 1e-9  # the wire's rounding
+TENTH = deg_to_rad(0.0005) + 1e-9  # the wire's rounding (0.001 deg)
 
 
 @pytest.fixture
@@ -67,7 +67,7 @@ def test_client_moves_table_and_reads_firmware_positions(emu, table):
     assert seen[-1] > seen[0]  # it moved while we read
     _wait_stopped(emu)
     assert abs(table.position() - emu.position()) <= TENTH
-    assert abs(rad_to_deg(table.position()) - 60.0) <= 0.05 + 0.01
+    assert abs(rad_to_deg(table.position()) - 60.0) <= 0.0005 + 0.01
     table.move_by(deg_to_rad(-90.0))  # relative to the last target: ends at -30
     _wait_stopped(emu)
     assert abs(rad_to_deg(table.position()) + 30.0) <= 0.06
@@ -79,7 +79,7 @@ def test_multi_turn_over_the_wire(emu, table):
     with emu.lock:  # as if the table had turned almost two full turns already
         emu.sim.plant.set_angle(deg_to_rad(715.0))
         emu.sim.state = emu.sim.controller.initial_state(emu.sim.plant.counts)
-    assert pr.format_reply(pr.PositionReply(table.position())) == b"715.0\r"
+    assert abs(rad_to_deg(table.position()) - 715.0) <= 0.0005
     table.set_acceleration(deg_to_rad(720.0))
     table.move_to(deg_to_rad(720.0))  # P720.0: two full turns from 0, a 5 deg move here
     _wait_stopped(emu)
@@ -145,92 +145,8 @@ def test_tcp_transport():
 
 
 # ------------------------------------------------------------- bad input
-
-
-@pytest.fixture
-def raw(emu):
-    with serial.serial_for_url(emu.url, timeout=1.0) as port:
-        yield port
-
-
-def _read_lines(port, n, timeout=3.0):
-    buf = b""
-    end = time.monotonic() + timeout
-    while buf.count(b"\r") < n and time.monotonic() < end:
-        buf += port.read(max(1, port.in_waiting))
-    lines = buf.split(b"\r")
-    assert len(lines) == n + 1 and lines[-1] == b"", (n, buf)
-    return lines[:-1]
-
-
-_OPS = st.sampled_from([b"P", b"R", b"S", b"A"])
-_VALID = st.sampled_from([b"H", b"L"]) | st.builds(
-    lambda op, v: op + pr.format_number(v), _OPS, st.floats(-200.0, 900.0))
-_GARBAGE = st.binary(min_size=1, max_size=40).map(lambda b: b.replace(b"\r", b"").replace(b"\n", b"")).filter(bool)
-_NONFINITE = st.builds(lambda op, v: op + v, _OPS, st.sampled_from([b"nan", b"inf", b"-inf", b"NaN", b"1e400"]))
-_ITEMS = st.one_of(
-    st.tuples(st.just("valid"), _VALID),
-    st.tuples(st.just("garbage"), _GARBAGE),
-    st.tuples(st.just("nonfinite"), _NONFINITE),
-    st.tuples(st.just("lf"), _VALID),  # \n instead of \r
-)
-
-
-def _expect_valid(body: bytes, target_deg: float, limits) -> tuple[bytes | str, float]:
-    """Expected reply to a valid line (b'K', b'E3' or 'pos') and the new target."""
-    op, v = body[:1], (float(body[1:]) if len(body) > 1 else None)
-    if op in (b"H", b"L"):
-        return "pos", target_deg
-    if op == b"S":
-        return (b"K" if 0 < v <= limits.max_speed_deg_s else b"E3"), target_deg
-    if op == b"A":
-        return (b"K" if 0 < v <= limits.max_accel_deg_s2 else b"E3"), target_deg
-    new = v if op == b"P" else target_deg + v
-    if abs(new) > limits.max_position_deg:
-        return b"E3", target_deg
-    return b"K", new
-
-
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(items=st.lists(_ITEMS, min_size=1, max_size=25), long_at=st.integers(-1, 25))
-def test_fuzz_over_pty_every_line_answered_correctly(emu, raw, items, long_at):
-    if 0 <= long_at <= len(items):  # an overlong line somewhere (a whole kilobyte)
-        items = items[:long_at] + [("long", os.urandom(1000).replace(b"\r", b"").replace(b"\n", b""))] + items[long_at:]
-    stream = b"".join(body + (b"\n" if kind == "lf" else b"\r") for kind, body in items)
-    with emu.lock:
-        target = rad_to_deg(emu.sim.state.target)
-    limits = emu.sim.params.controller
-    raw.reset_input_buffer()
-    t0 = time.monotonic()
-    raw.write(stream)
-    lines = _read_lines(raw, len(items))
-    now = rad_to_deg(emu.position())
-    reach = limits.max_speed_deg_s * (time.monotonic() - t0) + 0.06  # how far H can be from now
-    for (kind, body), line in zip(items, lines):
-        if kind == "garbage" and isinstance(pr.parse_line(body), pr.Command):
-            kind = "valid"  # random bytes that spell a real command (e.g. "H", "S5")
-        if kind == "valid":
-            want, target = _expect_valid(body, target, limits)
-            if want == "pos":
-                reply = pr.parse_reply(line)
-                assert isinstance(reply, pr.PositionReply), (body, line)
-                if body == b"H":
-                    assert abs(rad_to_deg(reply.angle) - now) <= reach, (line, now)
-                else:
-                    assert line == b"0.0"  # never triggered in this test
-            else:
-                assert line == want, (body, line)
-        elif kind == "lf":
-            assert line == b"E5"
-        elif kind == "long":
-            assert line == (b"E4" if len(body) > pr.MAX_LINE else line)
-        elif len(body) > pr.MAX_LINE:
-            assert line == b"E4", (kind, body, line)
-        else:
-            assert line in (b"E1", b"E2"), (kind, body, line)
-    # The device is still alive and in sync.
-    raw.write(b"H\r")
-    assert isinstance(pr.parse_reply(_read_lines(raw, 1)[0]), pr.PositionReply)
+# (The wire-level conformance and fuzz tests run on every device backend:
+# tests/test_table_conformance.py.)
 
 
 def test_emulator_survives_a_flood_and_a_vanished_reader(emu):
@@ -313,23 +229,35 @@ class _FakeDevice:
         os.close(self.slave)
 
 
+def _tag(line: bytes) -> bytes:
+    return line[line.rindex(b"#"):]
+
+
 def test_client_skips_noise_and_stale_replies():
-    replies = iter([b"\x00\xffnoise\r12.5\r", b"K\r33.3\r", b"\x13\r-7.0\rK\r"])
-    dev = _FakeDevice(lambda line: next(replies))
+    # Each reply of the scripted device comes after noise and replies to *other*
+    # commands (wrong letter or wrong tag), which a v1 client took for its own.
+    script = iter([
+        lambda t: b"\x00\xffnoise\r12.500\rH99.000#250\rLK" + t + b"\rH12.500" + t + b"\r",
+        lambda t: b"PK" + t + b"\rL1.000\rH33.300" + t + b"\r0.\rL33.300" + t + b"\r",
+        lambda t: b"\x13\rH-7.000#1\rH-7.0" + t + b"\rH-7.000" + t + b"\rPK\r",
+    ])
+    dev = _FakeDevice(lambda line: next(script)(_tag(line)))
     try:
         with RotaryTableClient(dev.path, timeout=0.5) as table:
             assert rad_to_deg(table.position()) == pytest.approx(12.5)
-            assert rad_to_deg(table.latched_position()) == pytest.approx(33.3)  # stale K skipped
+            assert rad_to_deg(table.latched_position()) == pytest.approx(33.3)
             assert rad_to_deg(table.position()) == pytest.approx(-7.0)
+            assert table.discarded >= 8
+        assert dev.lines == [b"H#0", b"L#1", b"H#2"]  # a fresh tag per command
     finally:
         dev.close()
 
 
 def test_client_resyncs_after_garbage_sent_to_the_device(emu, table):
     table._ser.write(b"\x07zz")  # line noise the device sees before our command
-    assert abs(table.position()) <= TENTH  # "\x07zzH" -> E1, retried -> answered
+    assert abs(table.position()) <= TENTH  # "\x07zzH#0" -> ?E1#0: not ours; timeout, retried
     table._ser.write(b"P12")  # a half-sent command left in the device buffer
-    table.set_speed(deg_to_rad(20.0))  # "P12S20.0" -> E2, retried
+    table.set_speed(deg_to_rad(20.0))  # "P12S20.000#2" -> PE2#2: not ours; retried
     with emu.lock:
         assert emu.sim.state.speed_limit == pytest.approx(deg_to_rad(20.0))
         assert not emu.sim.state.moving

@@ -204,19 +204,21 @@ def test_multi_turn_positions_and_relative_moves():
     sim.run(10.0)
     assert not sim.state.moving
     h = sim.command(_cmd("H"))
-    assert pr.format_reply(h) == b"720.0\r"
+    assert abs(rad_to_deg(h.angle) - 720.0) <= 0.01  # the stop window
+    assert pr.format_reply(h, "H").startswith(b"H7")
     # R is relative to the last target: ten R36 steps land on 1080 exactly.
     for _ in range(10):
         assert sim.command(_cmd("R", 36.0)) == pr.ACK
         sim.run(1.5)
-    assert pr.format_reply(sim.command(_cmd("H"))) == b"1080.0\r"
+    assert abs(rad_to_deg(sim.command(_cmd("H")).angle) - 1080.0) <= 0.01
+    assert sim.state.target_mdeg == 1080000
     assert sim.command(_cmd("P", 0.0)) == pr.ACK  # unwinds three turns
     sim.run(1.0)
     assert sim.state.v_ref < -deg_to_rad(80.0)
 
 
 @pytest.mark.parametrize("op,deg,code", [
-    ("S", 0.0, None), ("S", -5.0, None), ("S", 90.1, None), ("A", 0.0, None), ("A", 720.1, None),
+    ("S", 0.0, None), ("S", -5.0, None), ("S", 90.1, None), ("S", 90.001, None), ("P", 100000.0, None), ("P", 99999.9995, None), ("A", 0.0, None), ("A", 720.1, None),
     ("P", 100000.0, None), ("P", -100000.0, None), ("R", 100000.0, None),
 ])
 def test_out_of_range_values_are_refused_and_change_nothing(op, deg, code):
@@ -230,8 +232,21 @@ def test_limits_themselves_are_accepted():
     sim = TableSim()
     assert sim.command(_cmd("S", 90.0)) == pr.ACK
     assert sim.command(_cmd("A", 720.0)) == pr.ACK
-    assert sim.command(_cmd("P", 99999.9)) == pr.ACK
-    assert sim.command(_cmd("P", -99999.9)) == pr.ACK
+    assert sim.command(_cmd("P", 99999.999)) == pr.ACK
+    assert sim.command(_cmd("P", -99999.999)) == pr.ACK
+    assert sim.command(_cmd("S", 90.001)) == pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE)
+    assert sim.command(_cmd("S", 90.00000000001)) == pr.ACK  # the SI path rounds to 0.001 deg first
+
+
+def test_relative_moves_add_in_whole_millidegrees():
+    sim = TableSim()
+    for _ in range(1000):
+        assert sim.command(_cmd("R", 0.001)) == pr.ACK
+    assert sim.state.target_mdeg == 1000
+    assert sim.state.target == pytest.approx(deg_to_rad(1.0), abs=1e-15)
+    assert sim.command(_cmd("P", 99999.998)) == pr.ACK
+    assert sim.command(_cmd("R", 0.001)) == pr.ACK
+    assert sim.command(_cmd("R", 0.001)) == pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE)  # exact integer limit
 
 
 def test_controller_is_pure_given_its_state():
