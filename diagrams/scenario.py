@@ -74,6 +74,8 @@ class SerialTable:
     timeout_s: float = 0.5
     # How often the table position is read with `H` (Hz).
     poll_hz: float = 50.0
+    # Line speed (8N1); the table firmware's documented default (docs/protocol.md).
+    baudrate: int = 115200
 
 
 @dc.dataclass
@@ -222,6 +224,8 @@ class Scenario:
                 bad("table.url", "a !SerialTable needs a url (device path, pty path or socket://host:port)")
             finite_in("table.timeout_s", t.timeout_s, 0.0, 60.0, lo_open=True)
             finite_in("table.poll_hz", t.poll_hz, 1.0, 1000.0)
+            if t.baudrate not in (9600, 19200, 38400, 57600, 115200, 230400, 250000, 500000, 1000000):
+                bad("table.baudrate", f"must be a standard rate (9600 ... 1000000), got {t.baudrate}")
         elif isinstance(t, LcmTable):
             if t.lcm_bus not in self.lcm_buses:
                 bad("table.lcm_bus", f"no bus {t.lcm_bus!r} in lcm_buses (have {sorted(self.lcm_buses)})")
