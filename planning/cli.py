@@ -1,4 +1,4 @@
-"""Planning subcommands: ``scancell ik`` and ``scancell map``."""
+"""Planning subcommands: ``scancell ik``, ``scancell map`` and ``scancell compare``."""
 
 from __future__ import annotations
 
@@ -96,6 +96,8 @@ def add_path_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from scancell.planning import kinematics as K
+
     p = sub.add_parser(
         "ik",
         help="closed-form IK of one location: the valid branches with their V+ flags",
@@ -124,7 +126,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_path_arguments(p)
     p.add_argument("--out", default="out/map", metavar="DIR", help="output folder (default out/map)")
     p.add_argument("--angles", type=int, default=360, help="number of table angles over 360 deg (default 360)")
-    p.add_argument("--flags", default="RIGHTY ABOVE NOFLIP",
+    p.add_argument("--flags", default=K.DEFAULT_FLAGS,
                    help="arm configuration flags, or 'best' for the branch with the most free area")
     p.add_argument("--margin", type=float, default=20.0, metavar="MM", help="clearance margin for f_R = 1 (default 20 mm)")
     p.add_argument("--exponent", type=float, default=0.2, help="joint-range shape exponent e of Eq. 1 (default 0.2)")
@@ -132,3 +134,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=None, help="processes for the collision queries (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_map)
+
+    p = sub.add_parser(
+        "compare",
+        help="compare the table planners on a suite of maps (table + PNG plots)",
+        description=("Run every table planner (optimum, Ray Shooting, local maxima, Algorithm 1 alone) "
+                     "on the pattern maps of the cell and seeded random maps, score each plan with the "
+                     "one path cost, and write compare.txt, compare.json and PNG figures."),
+    )
+    p.add_argument("--out", default="out/compare", metavar="DIR", help="output directory (table, JSON, PNG)")
+    p.add_argument("--maps", type=int, default=20, help="number of seeded random maps (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first random map")
+    p.add_argument("--no-patterns", action="store_true", help="skip the predefined-pattern maps of the cell")
+    p.add_argument("--angles", type=int, default=120, help="table angles of the pattern maps (default 120)")
+    p.add_argument("--plots", type=int, default=3, help="random maps to draw (default 3)")
+    p.set_defaults(func=_compare)
+
+
+def _compare(args) -> int:
+    from scancell.planning.compare import run_compare
+
+    run_compare(args.out, n_maps=args.maps, seed=args.seed, patterns=not args.no_patterns,
+                n_angles=args.angles, n_plots=args.plots)
+    return 0

@@ -28,8 +28,8 @@ PLANNER_NAMES = ("optimal", "ray_shooting", "ray_shooting+smoothed", "local_maxi
 
 def pattern_maps(n_angles: int = 120, progress: bool = False):
     """Maps of every predefined pattern on the default cell, each on the workpiece it
-    suits: [(name, cmap, theta0)].  THE plug-in point of the real map builder
-    (issue 3): returns [] with a note if it is unavailable."""
+    suits: [(name, cmap, theta0)].  THE plug-in point of the real map builder:
+    returns [] with a note if it is unavailable."""
     try:
         from scancell.models.cell import WORKPIECES
         from scancell.planning.configuration_map import build_configuration_map
@@ -45,7 +45,7 @@ def pattern_maps(n_angles: int = 120, progress: bool = False):
         except ValueError as err:
             print(f"compare: pattern {pattern} on {wp}: {err}")
             continue
-        out.append((f"{pattern}/{wp}", cmap, float(np.argmax(cmap.values[:, 0]) * cmap.d_theta)))
+        out.append((f"{pattern}/{wp}", cmap, cmap.brightest_angle()))
     return out
 
 
@@ -201,34 +201,25 @@ def summarize(rows) -> tuple[str, dict]:
     return "\n".join(lines), findings
 
 
-def register(sub) -> None:
-    p = sub.add_parser("compare", help="compare the table planners on a suite of maps (table + PNG plots)")
-    p.add_argument("--out", default="out/compare", help="output directory (table, JSON, PNG)")
-    p.add_argument("--maps", type=int, default=20, help="number of seeded random maps (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first random map")
-    p.add_argument("--no-patterns", action="store_true", help="skip the predefined-pattern maps of the cell")
-    p.add_argument("--angles", type=int, default=120, help="table angles of the pattern maps (default 120)")
-    p.add_argument("--plots", type=int, default=3, help="random maps to draw (default 3)")
-    p.set_defaults(func=_run)
-
-
-def _run(args) -> int:
-    if args.maps < 0 or args.angles < 2:
-        raise ValueError("--maps must be >= 0 and --angles >= 2")
-    out = Path(args.out)
+def run_compare(out, n_maps: int = 20, seed: int = 0, patterns: bool = True, n_angles: int = 120,
+                n_plots: int = 3, log=print) -> dict:
+    """The whole ``scancell compare``: build the suite, run every planner, write
+    compare.txt, compare.json and the PNG figures into ``out``; returns the findings."""
+    if n_maps < 0 or n_angles < 2:
+        raise ValueError(f"the number of random maps must be >= 0 (got {n_maps}) and of angles >= 2 (got {n_angles})")
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    print("building the suite ...")
-    suite = build_suite(args.maps, args.seed, patterns=not args.no_patterns, n_angles=args.angles)
+    log("building the suite ...")
+    suite = build_suite(n_maps, seed, patterns=patterns, n_angles=n_angles)
     if not suite:
-        raise ValueError("empty suite: ask for --maps >= 1 or the pattern maps")
-    patterns = [n for n, *_ in suite if not n.startswith("random")]
-    n_plots = len(patterns) + args.plots
-    print(f"planning on {len(suite)} maps ...")
-    rows = compare(suite, plot_dir=out, n_plots=n_plots)
+        raise ValueError("empty suite: ask for at least one random map or the pattern maps")
+    n_pattern = sum(not name.startswith("random") for name, *_ in suite)
+    log(f"planning on {len(suite)} maps ...")
+    rows = compare(suite, plot_dir=out, n_plots=n_pattern + n_plots, log=log)
     table, findings = summarize(rows)
-    print()
-    print(table)
+    log("\n" + table)
     (out / "compare.txt").write_text(table + "\n")
     (out / "compare.json").write_text(json.dumps(dict(rows=rows, findings=findings), indent=1, default=float))
-    print(f"\nwrote {out}/compare.txt, compare.json and PNG figures")
-    return 0
+    log(f"\nwrote {out}/compare.txt, compare.json and PNG figures")
+    return findings
+

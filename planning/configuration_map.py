@@ -16,12 +16,45 @@ Continuous angles, one convention for every planner and scorer:
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 
-TWO_PI = 2.0 * np.pi
+
+@numba.njit(cache=True, inline="always")
+def map_value(values, d_theta, theta, j):
+    """THE map lookup with the black-cell rule, for one continuous angle: f(theta, j)
+    interpolated linearly between the two neighbouring angle cells (wrapping), and 0
+    when the cell nearest to theta is black.  So ``map_value > 0 <=> in range``
+    (with the nearest cell v0 > 0 and weight w <= 1/2, the interpolant is >= v0/2).
+    The numba planners call it per sample; ``ConfigurationMap.lookup`` and
+    ``inrange`` are it over arrays."""
+    n_ang = values.shape[0]
+    u = theta / d_theta
+    if values[int(np.rint(u)) % n_ang, j] <= 0.0:
+        return 0.0
+    fl = np.floor(u)
+    w = u - fl
+    i0 = int(fl) % n_ang
+    return (1.0 - w) * values[i0, j] + w * values[(i0 + 1) % n_ang, j]
+
+
+@numba.njit(cache=True)
+def _map_values(values, d_theta, theta, j, out):
+    for k in range(theta.shape[0]):
+        out[k] = map_value(values, d_theta, theta[k], j[k])
+
+
+def map_values(values, d_theta, theta, j) -> np.ndarray:
+    """``map_value`` over broadcast arrays theta and j (any shapes)."""
+    theta, j = np.broadcast_arrays(np.asarray(theta, dtype=float), np.asarray(j, dtype=np.int64))
+    out = np.empty(theta.shape)
+    _map_values(np.ascontiguousarray(values), float(d_theta), np.ascontiguousarray(theta).reshape(-1),
+                np.ascontiguousarray(j).reshape(-1), out.reshape(-1))
+    return out
 
 
 @dataclass
@@ -37,7 +70,7 @@ class ConfigurationMap:
     path: object = None
 
     def __post_init__(self):
-        v = np.asarray(self.values, dtype=float)
+        v = np.ascontiguousarray(self.values, dtype=float)
         if v.ndim != 2 or v.shape[0] < 2 or v.shape[1] < 1:
             raise ValueError(f"configuration map values must be (n_angles>=2, n_locations>=1), got shape {v.shape}")
         if not np.all(np.isfinite(v)):
@@ -65,7 +98,7 @@ class ConfigurationMap:
 
     @property
     def d_theta(self) -> float:
-        return TWO_PI / self.n_angles
+        return math.tau / self.n_angles
 
     @property
     def angles(self) -> np.ndarray:
@@ -86,18 +119,18 @@ class ConfigurationMap:
 
     def inrange(self, theta, j) -> np.ndarray:
         """True where the cell nearest to theta at location j is not black."""
-        return self.values[self.cell_index(theta), np.asarray(j)] > 0.0
+        return self.lookup(theta, j) > 0.0
 
     def lookup(self, theta, j) -> np.ndarray:
-        """f(theta, j): linear interpolation in theta (wrapping), 0 off range."""
-        j = np.asarray(j)
-        u = np.asarray(theta, dtype=float) / self.d_theta
-        i0 = np.floor(u)
-        w = u - i0
-        i0 = i0.astype(np.int64) % self.n_angles
-        i1 = (i0 + 1) % self.n_angles
-        f = (1.0 - w) * self.values[i0, j] + w * self.values[i1, j]
-        return np.where(self.inrange(theta, j), f, 0.0)
+        """f(theta, j): linear interpolation in theta (wrapping), 0 off range
+        (``map_value`` over arrays)."""
+        out = map_values(self.values, self.d_theta, theta, j)
+        return out if out.ndim else out[()]
+
+    def brightest_angle(self, j: int = 0) -> float:
+        """The angle of the lightest cell of location j (the first if tied): the
+        default start angle of a scan."""
+        return float(int(np.argmax(self.values[:, j])) * self.d_theta)
 
     # -- files -----------------------------------------------------------------------
     def save(self, file) -> Path:
@@ -154,7 +187,7 @@ def build_configuration_map(path, workpiece: str | None = None, layout=None, par
     if not (isinstance(n_angles, (int, np.integer)) and n_angles >= 2):
         raise ValueError(f"n_angles must be an integer >= 2, got {n_angles!r}")
     t0 = time.perf_counter()
-    theta = np.arange(n_angles) * (TWO_PI / n_angles)
+    theta = np.arange(n_angles) * (math.tau / n_angles)
     X_WF = K.flange_target(path.X_TP[None, :, :, :], theta[:, None], layout)
     q_all, valid_all = K.ik(X_WF, q4_prev=q4_prev, check=False)
     if str(params.flags).strip().lower() == "best":

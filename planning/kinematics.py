@@ -6,7 +6,7 @@ Pure numpy (+ numba for the IK kernel); no Drake.  Batched over any leading shap
 Frames (monogram notation, ``X_AB`` = pose of B in A, 4x4 homogeneous, metres):
 
 - ``W`` world = arm base frame (J1 axis along z);
-- ``F`` flange (robot.md DH model + d6);
+- ``F`` flange (the DH model of docs/arm.md + d6);
 - ``P`` probe measuring point, ``X_FP`` = translation of ``probe_standoff`` along z_F;
 - ``T`` table_top, the workpiece frame: ``X_WT(theta)`` turns about the table axis.
 
@@ -38,6 +38,8 @@ from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT, CellLayout
 
 N_BRANCHES = 8
+# The arm configuration flags of a scan unless told otherwise (branch 0).
+DEFAULT_FLAGS = "RIGHTY ABOVE NOFLIP"
 _A1, _A2, _A3 = (float(v) for v in C.DH_A[:3])
 _D1, _D4 = float(C.DH_D[0]), float(C.DH_D[3])
 _D6 = float(C.D6_FLANGE)
@@ -165,9 +167,11 @@ def fk(q) -> np.ndarray:
     return fk_frames(q)[..., 6, :, :]
 
 
-def wrist_bend(q) -> np.ndarray:
-    """Angle between the axes of joints 4 and 6 (0 = straight, singular wrist)."""
-    q = _check_q(q)
+def wrist_bend(q, check: bool = True) -> np.ndarray:
+    """Angle between the axes of joints 4 and 6 (0 = straight, singular wrist), in
+    [0, pi/2]: the distance of q5 from either alignment (0 or 180 deg).  ``check=False``
+    skips the input checks (NaN rows of unsolved IK branches pass through)."""
+    q = _check_q(q) if check else np.asarray(q, dtype=float)
     return np.abs(np.arcsin(np.clip(np.sin(q[..., 4]), -1.0, 1.0)))
 
 

@@ -1,4 +1,4 @@
-"""The exact optimum of the discretized planning problem (SYSTEM.md §3, Eq. 8).
+"""The exact optimum of the discretized planning problem (docs/system.md, Eq. 8).
 
 Discretization: a **consistent state lattice**.  Snapping each step's motion to the
 nearest angle cell (the plain reading of Eq. 8) gives paths that disagree with their
@@ -46,7 +46,6 @@ try:  # the layer recursion as compiled loops: ~3-5x the numpy form (bench/plann
 except ImportError:  # pragma: no cover
     numba = None
 
-TWO_PI = 2.0 * np.pi
 # Refinement: the lattice's accelerations come in steps of d_omega/dt (20 deg/s^2 by
 # default), which a planner with continuous accelerations can undercut by a few %.
 # The smoothing pass (windows of +-3..30 steps) spreads them out without moving the
@@ -67,7 +66,7 @@ class Lattice:
 
     @property
     def d_theta(self) -> float:
-        return TWO_PI / self.n_theta
+        return math.tau / self.n_theta
 
     @property
     def d_omega(self) -> float:
@@ -97,8 +96,8 @@ def make_lattice(dt: float, limits: TableLimits, omega0: float = 0.0, speed_step
     if n_theta is None:
         if speed_steps < 1:
             raise ValueError(f"speed_steps must be >= 1, got {speed_steps}")
-        n_theta = math.ceil(2.0 * TWO_PI / (limits.omega_max / speed_steps * dt) - 1e-9)
-    d_omega = 2.0 * (TWO_PI / n_theta) / dt
+        n_theta = math.ceil(2.0 * math.tau / (limits.omega_max / speed_steps * dt) - 1e-9)
+    d_omega = 2.0 * (math.tau / n_theta) / dt
     eps = 1e-9
     q_min = math.ceil((-limits.omega_max - omega0) / d_omega - eps)
     q_max = math.floor((limits.omega_max - omega0) / d_omega + eps)

@@ -65,5 +65,4 @@ def random_map(seed: int, n_angles: int = 180, n_locations: int = 300, dt: float
     value = np.clip(value, 0.02, 1.0)
     value[black] = 0.0
     cmap = ConfigurationMap.from_array(value, dt, meta=dict(kind="random", seed=int(seed)))
-    theta0 = float(np.argmax(value[:, 0]) * cmap.d_theta)
-    return cmap, theta0
+    return cmap, cmap.brightest_angle()

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scancell.planning.configuration_map import map_value, map_values
 from scancell.planning.table_trajectory import (
     CostWeights,
     TableLimits,
@@ -95,14 +96,9 @@ def ray_costs_numpy(values, d_theta, theta, omega, rays, k, h, dt, omega_max, we
     acc = saturated_rays(omega, rays, h, dt, omega_max)
     th, om = rollout(theta, omega, acc, dt)
     om_before = np.concatenate([np.full((len(rays), 1), float(omega)), om[:, :-1]], axis=1)
-    n_ang = values.shape[0]
     j = np.arange(k + 1, k + 1 + h)[None, :]
-    u = th / d_theta
-    ok = values[np.rint(u).astype(np.int64) % n_ang, j] > 0.0
-    i0 = np.floor(u)
-    w = u - i0
-    i0 = i0.astype(np.int64) % n_ang
-    f = (1.0 - w) * values[i0, j] + w * values[(i0 + 1) % n_ang, j]
+    f = map_values(values, d_theta, th, j)
+    ok = f > 0.0
     cost = weights.k_a * acc**2 + weights.k_w * om_before**2 + (1.0 - f)
     alive = np.cumprod(ok, axis=1).astype(bool)
     survived = alive.sum(axis=1)
@@ -116,7 +112,6 @@ if numba is not None:
 
     @numba.njit(cache=True)
     def _ray_costs_numba(values, d_theta, theta, omega, rays, k, h, dt, omega_max, k_a, k_w, c_big, growing, out):
-        n_ang = values.shape[0]
         for i in range(rays.shape[0]):
             th = theta
             om = omega
@@ -126,15 +121,11 @@ if numba is not None:
                 a = (om_next - om) / dt
                 smooth_cost = k_a * a * a + k_w * om * om
                 th, om = _step_nb(th, om, a, dt)
-                j = k + 1 + s
-                u = th / d_theta
-                if values[int(np.rint(u)) % n_ang, j] <= 0.0:  # hit black (same rule as inrange)
+                f = map_value(values, d_theta, th, k + 1 + s)
+                if f <= 0.0:  # hit black (the rule of inrange)
                     c += c_big * (h - s) if growing else c_big
                     break
-                fl = np.floor(u)
-                w = u - fl
-                i0 = int(fl) % n_ang
-                c += smooth_cost + 1.0 - ((1.0 - w) * values[i0, j] + w * values[(i0 + 1) % n_ang, j])
+                c += smooth_cost + 1.0 - f
             out[i] = c
 
 

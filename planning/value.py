@@ -1,4 +1,4 @@
-"""The value of a table angle, f_R(theta_R, location) in [0, 1] (SYSTEM.md §3).
+"""The value of a table angle, f_R(theta_R, location) in [0, 1] (docs/system.md).
 
 f_R is a product of factors, each in [0, 1] (defaults in ``ValueParams``):
 
@@ -28,6 +28,7 @@ import numpy as np
 from scancell import units
 from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT, CellLayout
+from scancell.planning.kinematics import DEFAULT_FLAGS, wrist_bend
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ class ValueParams:
     wrist_full_deg: float = 20.0
     clearance_margin: float = 0.020
     collision: bool = True
-    flags: str = "RIGHTY ABOVE NOFLIP"
+    flags: str = DEFAULT_FLAGS
 
     def __post_init__(self):
         if not (np.isfinite(self.joint_exponent) and self.joint_exponent > 0):
@@ -72,8 +73,7 @@ def joint_range_factor(q, exponent: float, lower=C.JOINT_LOWER, upper=C.JOINT_UP
 
 def wrist_factor(q, zero_deg: float, full_deg: float) -> np.ndarray:
     """0 when the axes of joints 4 and 6 are within zero_deg of alignment, 1 beyond full_deg."""
-    b = np.abs(np.arctan2(np.sin(np.asarray(q)[..., 4]), np.cos(np.asarray(q)[..., 4])))
-    b = np.minimum(b, np.pi - b)
+    b = wrist_bend(q, check=False)
     z, f = units.deg_to_rad(zero_deg), units.deg_to_rad(full_deg)
     return smoothstep((b - z) / (f - z))
 

@@ -16,7 +16,6 @@ import sys
 _COMMAND_MODULES = [
     "scancell.demo",
     "scancell.planning.cli",
-    "scancell.planning.compare",
     "scancell.hardware.cli",
     "scancell.diagrams.cli",
     "scancell.diagrams.scan_cli",
