@@ -23,6 +23,8 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from scancell.atomic import atomic_path
+
 
 @numba.njit(cache=True, inline="always")
 def map_value(values, d_theta, theta, j):
@@ -139,9 +141,8 @@ class ConfigurationMap:
         extra = {}
         if self.path is not None and hasattr(self.path, "to_arrays"):
             extra = {f"path_{k}": v for k, v in self.path.to_arrays().items()}
-        tmp = file.with_name(file.name + ".tmp.npz")
-        np.savez_compressed(tmp, values=self.values, dt=self.dt, meta=json.dumps(self.meta), **extra)
-        tmp.replace(file)  # no half-written output
+        with atomic_path(file) as tmp:  # no half-written output
+            np.savez_compressed(tmp, values=self.values, dt=self.dt, meta=json.dumps(self.meta), **extra)
         return file
 
     @classmethod
