@@ -72,11 +72,14 @@ def test_ray_shooting_online_steps_reproduce_the_plan():
     plan = plan_ray_shooting(cmap, theta0, 0.05)
     stepper = RayShootingStepper(cmap)
     th, om = theta0, 0.05
+    pauses = []
     for k in range(cmap.n_locations - 1):
         s = stepper.step(k, th, om)
         th, om = s.theta_next, s.omega_next
+        if s.paused:
+            pauses.append(k)
         assert th == plan.theta[k + 1] and om == plan.omega[k + 1]
-    assert tuple(stepper.pauses) == plan.pauses
+    assert tuple(pauses) == plan.pauses
 
 
 def test_online_stepper_from_a_disturbed_state_never_lands_on_black():
