@@ -3,8 +3,9 @@
 Pure Python + numpy (no Drake): the kinematics (``scancell.planning.kinematics``),
 the URDF generator (``scancell.models.generate``) and the loader all read these, so
 a DH number, a frame offset or a limit means one thing everywhere.  Angles are
-radians, lengths metres.  Sources: ``shared/spec/robot.md`` (Adept Viper s650 class
-arm, public ViSP / robot-description numbers).
+radians, lengths metres.  The arm's numbers are those of an Adept Viper s650 class
+arm (public ViSP / robot-description numbers), stated in docs/arm.md; the layout
+defaults are in docs/cell.md.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ DH_THETA_OFFSET = np.array([0.0, 0.0, -np.pi, 0.0, 0.0, -np.pi])
 D6_FLANGE = 0.080  # wrist centre -> flange along joint 6's axis
 
 # Where the URDF places joints 1 and 4 along their axes (free choices of the chain;
-# robot.md): J1 at 0.203 above the base, J4 0.108 along the forearm from J3.
+# docs/arm.md): J1 at 0.203 above the base, J4 0.108 along the forearm from J3.
 URDF_J1_HEIGHT = 0.203
 URDF_J4_OFFSET = 0.108
 
@@ -45,14 +46,14 @@ JOINT_ROTOR_INERTIA = np.array([3.0e-5, 3.0e-5, 1.5e-5, 2.0e-6, 2.0e-6, 1.5e-6])
 # Rough link masses (kg), Viper s650 is ~28 kg in all (base included).
 LINK_MASS = np.array([7.0, 5.5, 3.0, 1.5, 0.7, 0.2])
 
-# Derived facts (robot.md "Checks")
+# Derived facts (docs/arm.md, "Checks")
 REACH = DH_A[0] + DH_A[1] + np.hypot(DH_A[2], DH_D[3])  # J1 axis -> wrist centre, 0.6534 m
 ELBOW_SINGULAR_Q3 = np.pi / 2 + np.arctan2(DH_A[2], DH_D[3])  # stretched elbow
 
 
 # -- Rotary table -------------------------------------------------------------------
 # The table's drive numbers live with the firmware's physical model (one place):
-# spur-gear chain 1:480 (SYSTEM.md) and the motor-side inertia (rotor + gears).
+# spur-gear chain 1:480 (docs/system.md §2) and the motor-side inertia (rotor + gears).
 _TABLE = TableParams()
 TABLE_GEAR_RATIO = float(_TABLE.gear_ratio)
 TABLE_ROTOR_INERTIA = float(_TABLE.motor_side_inertia)
@@ -64,7 +65,7 @@ TABLE_DISC_MASS = 2.0
 class CellLayout:
     """Where things stand in the cell (world W = arm base frame, z up).
 
-    Defaults from robot.md; scenario files may change them.
+    Defaults in docs/cell.md; scenario files may change them.
 
     - ``table_xy``: the table axis (vertical) position in W.
     - ``table_top_z``: height of the table top (the ``table_top`` frame T) in W.

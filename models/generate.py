@@ -11,7 +11,7 @@ Geometry is primitives shaped and sized like a Viper s650 class arm.  A workpiec
 ``workpiece_visual_mesh``) so that the surface the simulated probe renders is known
 exactly (scan accuracy is measured against it); its collision geometry stays
 primitive.
-Joint origins follow robot.md's URDF chain, derived from the DH numbers so that URDF
+Joint origins follow the URDF chain of docs/arm.md, derived from the DH numbers so that URDF
 joint positions are the controller's joint angles q.
 """
 

@@ -1,4 +1,4 @@
-"""Kinematics: FK checks from robot.md, IK round trips, flags, conversions, bad input."""
+"""Kinematics: FK checks of docs/arm.md, IK round trips, flags, conversions, bad input."""
 
 import warnings
 
@@ -15,7 +15,7 @@ def wrapped_diff(a, b):
     return np.abs(np.angle(np.exp(1j * (np.asarray(a) - np.asarray(b)))))
 
 
-def test_fk_matches_robot_md_checks():
+def test_fk_matches_the_documented_checks():
     X0 = K.fk(np.zeros(6))
     np.testing.assert_allclose(X0[:3, 3], [0.255, 0.0, 0.710], atol=1e-15)
     np.testing.assert_allclose(X0[:3, :3], np.eye(3), atol=1e-15)
