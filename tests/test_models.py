@@ -112,3 +112,51 @@ def test_non_default_layout_moves_the_table():
     pc = plant.GetMyContextFromRoot(diagram.CreateDefaultContext())
     X = plant.CalcRelativeTransform(pc, plant.world_frame(), plant.GetFrameByName("table_top")).GetAsMatrix4()
     np.testing.assert_allclose(X, K.X_WT(0.0, layout), atol=1e-15)
+
+
+# -- the URDF as ROS tools read it -----------------------------------------------------
+ROS_FRAMES = ("base_link", "base", "link1", "link2", "link3", "link4", "link5", "link6",
+              "flange", "tool0", "probe_body", "probe", "table_base", "table_disc", "table_top")
+
+
+def test_urdf_loads_in_urdfdom_py_as_one_tree_with_the_ros_frames():
+    """urdf_parser_py (ROS's urdfdom_py) parses the committed file: one root (world),
+    every named frame a link, the 7 joints the controller and the table move."""
+    from urdf_parser_py.urdf import URDF
+
+    robot = URDF.from_xml_string((generate.MODELS_DIR / "scan_cell.urdf").read_bytes())
+    assert robot.get_root() == "world"
+    links = {link.name for link in robot.links}
+    assert set(ROS_FRAMES) <= links
+    moving = [j.name for j in robot.joints if j.type != "fixed"]
+    assert moving == [*C.JOINT_NAMES, "table_joint"]
+    # Every link is reachable from world (a single tree, nothing dangling).
+    for name in ROS_FRAMES:
+        assert robot.get_chain("world", name, joints=False)[0] == "world"
+
+
+def test_a_non_drake_urdf_parser_finds_the_frames_at_drakes_poses(cell):
+    """yourdfpy's forward kinematics of the committed URDF equals Drake's for every
+    named frame, at random arm and table configurations (<= 1e-12)."""
+    import yourdfpy
+
+    robot = yourdfpy.URDF.load(str(generate.MODELS_DIR / "scan_cell.urdf"), build_scene_graph=True,
+                               load_meshes=False, build_collision_scene_graph=False)
+    plant, _, _, _, ctx = cell
+    pc = plant.GetMyContextFromRoot(ctx)
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(10):
+        q = rng.uniform(C.JOINT_LOWER, C.JOINT_UPPER)
+        theta = rng.uniform(-7, 7)
+        robot.update_cfg({**dict(zip(C.JOINT_NAMES, q)), "table_joint": theta})
+        plant.SetPositions(pc, _arm_positions(plant, q, theta))
+        for name in ROS_FRAMES:
+            X_drake = plant.CalcRelativeTransform(pc, plant.world_frame(), plant.GetFrameByName(name)).GetAsMatrix4()
+            X_ros = robot.get_transform(name, "world")
+            worst = max(worst, np.abs(X_ros - X_drake).max())
+    assert worst <= 1e-12, worst
+    # The ROS-I frames mean what docs/cell.md says: base = W, tool0 = flange.
+    robot.update_cfg({**dict(zip(C.JOINT_NAMES, q)), "table_joint": theta})
+    np.testing.assert_allclose(robot.get_transform("base", "world"), np.eye(4), atol=1e-15)
+    np.testing.assert_allclose(robot.get_transform("tool0", "world"), K.fk(q), atol=1e-12)

@@ -3,7 +3,7 @@
 <robot name="workpiece_block">
   <link name="workpiece">
     <inertial><origin xyz="0 0 0.03"/><mass value="0.5"/><inertia ixx="0.00075" ixy="0" ixz="0" iyy="0.00075" iyz="0" izz="0.0012"/></inertial>
-    <visual name="surface"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><mesh filename="block_visual.obj"/></geometry><material><color rgba="0.75 0.7 0.55 1"/></material></visual>
+    <visual name="surface"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><mesh filename="block_visual.obj"/></geometry><material name="scancell_workpiece"><color rgba="0.75 0.7 0.55 1"/></material></visual>
     <collision name="body"><origin xyz="0 0 0.03" rpy="0 0 0"/><geometry><box size="0.12 0.12 0.06"/></geometry></collision>
   </link>
 </robot>

@@ -3,7 +3,7 @@
 <robot name="workpiece_cylinder">
   <link name="workpiece">
     <inertial><origin xyz="0 0 0.075"/><mass value="0.5"/><inertia ixx="0.0015375" ixy="0" ixz="0" iyy="0.0015375" iyz="0" izz="0.0012"/></inertial>
-    <visual name="surface"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><mesh filename="cylinder_visual.obj"/></geometry><material><color rgba="0.75 0.7 0.55 1"/></material></visual>
+    <visual name="surface"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><mesh filename="cylinder_visual.obj"/></geometry><material name="scancell_workpiece"><color rgba="0.75 0.7 0.55 1"/></material></visual>
     <collision name="body"><origin xyz="0 0 0.075" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.15"/></geometry></collision>
   </link>
 </robot>

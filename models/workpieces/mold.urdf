@@ -3,7 +3,7 @@
 <robot name="workpiece_mold">
   <link name="workpiece">
     <inertial><origin xyz="0 0 0.04"/><mass value="0.5"/><inertia ixx="0.000866667" ixy="0" ixz="0" iyy="0.00133333" iyz="0" izz="0.00166667"/></inertial>
-    <visual name="surface"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><mesh filename="mold_visual.obj"/></geometry><material><color rgba="0.75 0.7 0.55 1"/></material></visual>
+    <visual name="surface"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><mesh filename="mold_visual.obj"/></geometry><material name="scancell_workpiece"><color rgba="0.75 0.7 0.55 1"/></material></visual>
     <collision name="floor"><origin xyz="0 0 0.01" rpy="0 0 0"/><geometry><box size="0.16 0.12 0.02"/></geometry></collision>
     <collision name="wall_px"><origin xyz="0.0725 0 0.05" rpy="0 0 0"/><geometry><box size="0.015 0.12 0.06"/></geometry></collision>
     <collision name="wall_nx"><origin xyz="-0.0725 0 0.05" rpy="0 0 0"/><geometry><box size="0.015 0.12 0.06"/></geometry></collision>

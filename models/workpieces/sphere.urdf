@@ -3,7 +3,7 @@
 <robot name="workpiece_sphere">
   <link name="workpiece">
     <inertial><origin xyz="0 0 0.07"/><mass value="0.5"/><inertia ixx="0.00163333" ixy="0" ixz="0" iyy="0.00163333" iyz="0" izz="0.00163333"/></inertial>
-    <visual name="surface"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><mesh filename="sphere_visual.obj"/></geometry><material><color rgba="0.75 0.7 0.55 1"/></material></visual>
+    <visual name="surface"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><mesh filename="sphere_visual.obj"/></geometry><material name="scancell_workpiece"><color rgba="0.75 0.7 0.55 1"/></material></visual>
     <collision name="body"><origin xyz="0 0 0.07" rpy="0 0 0"/><geometry><sphere radius="0.07"/></geometry></collision>
   </link>
 </robot>
