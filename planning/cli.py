@@ -9,10 +9,13 @@ import numpy as np
 from scancell import units
 
 
+_LOCATION_FIELDS = ("X", "Y", "Z", "YAW", "PITCH", "ROLL")
+
+
 def _ik(args) -> int:
     from scancell.planning import kinematics as K
 
-    loc = np.array(args.location, dtype=float)
+    loc = np.array([getattr(args, name.lower()) for name in _LOCATION_FIELDS], dtype=float)
     X_TP = K.location_to_transform(loc)
     theta = units.deg_to_rad(args.table_angle)
     X_WF = X_TP if args.flange else K.flange_target(X_TP, theta)
@@ -105,8 +108,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "with its configuration flags (RIGHTY/LEFTY ABOVE/BELOW NOFLIP/FLIP)."
         ),
     )
-    p.add_argument("location", nargs=6, type=float, metavar=("X", "Y", "Z", "YAW", "PITCH", "ROLL"),
-                   help="mm and degrees (Z-Y-Z Euler, as in V+)")
+    # Six named positionals, not nargs=6 with a tuple metavar: argparse cannot format a
+    # tuple metavar of a positional on Python 3.10/3.11 (--help and usage errors crash).
+    for name, unit in zip(_LOCATION_FIELDS, ("mm",) * 3 + ("deg (Z-Y-Z Euler, as in V+)",) * 3):
+        p.add_argument(name.lower(), type=float, metavar=name, help=f"{name} in {unit}")
     p.add_argument("--table-angle", type=float, default=0.0, metavar="DEG", help="table angle (default 0)")
     p.add_argument("--flange", action="store_true",
                    help="the location is the flange pose in the arm base frame (no table, no probe)")
@@ -125,7 +130,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/map", metavar="DIR", help="output folder (default out/map)")
     p.add_argument("--angles", type=int, default=360, help="number of table angles over 360 deg (default 360)")
     p.add_argument("--flags", default="RIGHTY ABOVE NOFLIP",
-                   help="arm configuration flags, or 'best' for the branch with the most free area")
+                   help="arm configuration flags, or 'best' for the branch with the most free area (default RIGHTY ABOVE NOFLIP)")
     p.add_argument("--margin", type=float, default=20.0, metavar="MM", help="clearance margin for f_R = 1 (default 20 mm)")
     p.add_argument("--exponent", type=float, default=0.2, help="joint-range shape exponent e of Eq. 1 (default 0.2)")
     p.add_argument("--no-collision", action="store_true", help="kinematic factors only (no SceneGraph)")

@@ -202,10 +202,16 @@ def summarize(rows) -> tuple[str, dict]:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("compare", help="compare the table planners on a suite of maps (table + PNG plots)")
-    p.add_argument("--out", default="out/compare", help="output directory (table, JSON, PNG)")
-    p.add_argument("--maps", type=int, default=20, help="number of seeded random maps (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first random map")
+    p = sub.add_parser(
+        "compare", help="compare the table planners on a suite of maps (table + PNG plots)",
+        description=("Run every table planner (the exact optimum, Ray Shooting, Ray Shooting + smoothing, "
+                     "local maxima, Algorithm 1 alone) on the configuration maps of the predefined scan "
+                     "patterns and on seeded random maps; score each with the one path cost (Eq. 5-7), "
+                     "check the paper's findings, and write a table (TXT), the figures (JSON) and plots (PNG)."))
+    p.add_argument("--out", default="out/compare", metavar="DIR",
+                   help="output folder: table, JSON, PNG (default out/compare)")
+    p.add_argument("--maps", type=int, default=20, metavar="N", help="number of seeded random maps (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first random map (default 0)")
     p.add_argument("--no-patterns", action="store_true", help="skip the predefined-pattern maps of the cell")
     p.add_argument("--angles", type=int, default=120, help="table angles of the pattern maps (default 120)")
     p.add_argument("--plots", type=int, default=3, help="random maps to draw (default 3)")
