@@ -1,0 +1,1 @@
+"""The scenario files, shipped as package data (found through scancell.resources)."""
