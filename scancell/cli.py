@@ -21,6 +21,7 @@ _COMMAND_MODULES = [
     "scancell.diagrams.cli",
     "scancell.diagrams.scan_cli",
     "scancell.diagrams.table_bridge_cli",
+    "scancell.export_cli",
 ]
 
 
