@@ -21,7 +21,7 @@ def add_scenario_arguments(p: argparse.ArgumentParser, overrides=("max_locations
     g.add_argument("--scenario-file", metavar="FILE",
                    help="a YAML file of named scenarios (default: the packaged scenarios/scancell.yaml)")
     g.add_argument("--scenario-name", metavar="NAME", help="which scenario of the file (default Default)")
-    g.add_argument("--scenario-text", metavar="YAML", action="append", default=[],
+    g.add_argument("--scenario-text", metavar="YAML", action="append", default=None,
                    help="a YAML/JSON fragment merged on top, e.g. '{max_locations: 40}' (repeatable)")
     g.add_argument("--scenario", metavar="FILE", help="a one-scenario YAML file (its fields at the top level)")
     if "max_locations" in overrides:

@@ -269,7 +269,7 @@ def default_scenario_file() -> Path:
     """The named scenarios shipped with the package (``scenarios/scancell.yaml``)."""
     from scancell.resources import scenario_file
 
-    return scenario_file()
+    return scenario_file("scancell.yaml")
 
 
 def _strict_yaml(text: str, source: str):
