@@ -9,7 +9,7 @@ import numpy as np
 from scancell import units
 from scancell.diagrams import scanning as S
 from scancell.diagrams.probe import LaserProbeConfig
-from scancell.planning.alignment import align_profiles
+from scancell.scanning.alignment import align_profiles
 from scancell.planning.scan_paths import predefined_path
 
 

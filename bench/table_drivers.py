@@ -9,8 +9,8 @@ error (measured angle minus the angle planned a step before).
 
     .venv/bin/python bench/table_drivers.py [--locations N] [--status-hz HZ]
 
-tests/test_table_drivers.py runs the same harness (``run_swap``) and asserts bounds
-on these figures.
+The harness is ``scancell.diagrams.driver_swap.run_swap``; tests/test_table_drivers.py
+asserts bounds on the same figures.
 
 The emulator is powered up at the scan's start angle (``emulator_at``), as the sim
 run starts there: the comparison is then of the scans, not of a start-up turn.
@@ -19,12 +19,9 @@ run starts there: the comparison is then of the scans, not of a start-up turn.
 from __future__ import annotations
 
 import argparse
-import math
 import os
-import subprocess
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,117 +31,7 @@ from scancell import units
 _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 
-SCENARIO = "max_locations: 15\n"
-
-
-def emulator_at(theta: float, trigger_hz: float | None = 25.0):
-    """A started TableEmulator (real pty) whose table powered up at ``theta`` (rad):
-    its encoder then reads ``theta`` at rest."""
-    from scancell.hardware.emulator import TableEmulator
-
-    emu = TableEmulator(trigger_hz=trigger_hz)
-    sim = emu.sim
-    sim.plant.set_angle(theta)
-    sim.state = sim.controller.initial_state(sim.plant.counts)
-    return emu.start()
-
-
-def lcm_test_url() -> tuple[str, str]:
-    """(udpm URL on loopback with ttl=0, channel prefix), both private to this process."""
-    pid = os.getpid()
-    return f"udpm://239.255.76.67:{7700 + pid % 200}?ttl=0", f"SCANCELL_TABLE_{pid}"
-
-
-def start_bridge(url: str, lcm_url: str, prefix: str, status_hz: float = 50.0, extra=()) -> subprocess.Popen:
-    """`scancell table-bridge` as a subprocess, returned once it serves (its first
-    line printed); raises with its output if it exits instead."""
-    cmd = [sys.executable, "-m", "scancell.cli", "table-bridge", "--url", url, "--lcm-url", lcm_url,
-           "--channel-prefix", prefix, "--status-hz", str(status_hz), *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    line = proc.stdout.readline()
-    if "table at" not in line:
-        out = line + proc.communicate(timeout=10)[0]
-        raise RuntimeError(f"table-bridge did not start (rc {proc.returncode}): {out}")
-    return proc
-
-
-def stop_process(proc: subprocess.Popen) -> str:
-    """SIGTERM, wait, return the rest of its output."""
-    if proc.poll() is None:
-        proc.terminate()
-    try:
-        return proc.communicate(timeout=10)[0]
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        return proc.communicate()[0]
-
-
-def step_angles(result) -> dict:
-    """Location k -> table angle measured when the planner reached it (rad)."""
-    return {int(k): float(th) for k, th in zip(result.plan[:, 0], result.plan[:, 1])}
-
-
-@dataclass
-class Difference:
-    n: int  # common locations
-    max_deg: float
-    rms_deg: float
-
-
-def angle_difference(ref, run) -> Difference:
-    a, b = step_angles(ref), step_angles(run)
-    ks = sorted(set(a) & set(b))
-    d = units.rad_to_deg([b[k] - a[k] for k in ks]) if ks else np.zeros(0)
-    if not ks:
-        return Difference(0, math.inf, math.inf)
-    return Difference(len(ks), float(np.abs(d).max()), float(np.sqrt(np.mean(d ** 2))))
-
-
-@dataclass
-class SwapRun:
-    driver: str
-    cell: object
-    result: object
-    diff: Difference | None = None
-    notes: str = ""
-
-
-def run_swap(text: str = SCENARIO, status_hz: float = 50.0, poll_hz: float = 50.0) -> dict:
-    """The three runs of one scenario: {'sim', 'serial', 'lcm'} -> SwapRun."""
-    from scancell.diagrams.builder import build_diagram, prepare_scan
-    from scancell.diagrams.scenario import load_scenario
-    from scancell.diagrams.simulate import run_simulation
-
-    scenario = load_scenario(data=text)
-    prepared = prepare_scan(scenario)
-    runs = {}
-    cell = build_diagram(scenario, prepared)
-    runs["sim"] = SwapRun("sim", cell, run_simulation(cell, progress=False))
-
-    emu = emulator_at(prepared.theta0)
-    try:
-        serial = load_scenario(data=text + f"table: !SerialTable {{url: {emu.url}, poll_hz: {poll_hz}}}\n")
-        cell = build_diagram(serial, prepared)
-        runs["serial"] = SwapRun("serial", cell, run_simulation(cell, progress=False))
-        cell.table.close()
-    finally:
-        emu.stop()
-
-    emu = emulator_at(prepared.theta0)
-    lcm_url, prefix = lcm_test_url()
-    bridge = start_bridge(emu.url, lcm_url, prefix, status_hz)
-    try:
-        lcm = load_scenario(data=text + f'table: !LcmTable {{lcm_url: "{lcm_url}", channel_prefix: {prefix}, '
-                                        f"status_hz: {status_hz}}}\n")
-        cell = build_diagram(lcm, prepared)
-        runs["lcm"] = SwapRun("lcm", cell, run_simulation(cell, progress=False))
-    finally:
-        runs.setdefault("lcm", SwapRun("lcm", None, None)).notes = stop_process(bridge)
-        emu.stop()
-    for name in ("serial", "lcm"):
-        if runs[name].result is not None:
-            runs[name].diff = angle_difference(runs["sim"].result, runs[name].result)
-    return runs
+from scancell.diagrams.driver_swap import run_swap  # noqa: E402
 
 
 def main(argv=None) -> int:

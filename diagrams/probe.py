@@ -48,7 +48,7 @@ of profiles costs O(1) per trigger.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -58,7 +58,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, RgbdSensor
 
-from scancell.planning.alignment import LaserLine, Profile, add_beam_noise, depth_line_to_probe_points
+from scancell.scanning.alignment import LaserLine, Profile, add_beam_noise, depth_line_to_probe_points
 
 PROBE_BODY = "probe_body"
 # The near clipping plane: beyond the probe's own window (94 mm from the flange),
@@ -218,4 +218,4 @@ def add_laser_probe(builder, plant, scene_graph, config: LaserProbeConfig = Lase
     return probe
 
 
-__all__ = ["LaserProbe", "LaserProbeConfig", "add_laser_probe", "camera_info", "replace"]
+__all__ = ["LaserProbe", "LaserProbeConfig", "add_laser_probe", "camera_info"]

@@ -23,7 +23,7 @@ def simulate_scan(scenario, progress: bool = True):
     """Runs the scenario's diagram with the probe; a ScanRun with the profiles and
     the true table angle at each acquisition (from the state log)."""
     from scancell.diagrams.builder import build_diagram
-    from scancell.diagrams.scanning import ScanRun
+    from scancell.scanning.evaluation import ScanRun
     from scancell.diagrams.simulate import run_simulation
 
     cell = build_diagram(scenario, probe=True)
@@ -49,8 +49,7 @@ def kinematic_run(scenario, progress: bool = False):
 
 
 def run(args) -> int:
-    from scancell.diagrams.probe import LaserProbeConfig
-    from scancell.diagrams.scanning import evaluate, summary_lines, write_outputs
+    from scancell.scanning.evaluation import evaluate, summary_lines, write_outputs
     from scancell.diagrams.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -85,7 +84,8 @@ def run_adaptive(scenario, out: Path) -> int:
     """The scenario's path as the predefined pass, then one adaptive round (kinematic)."""
     from scancell.diagrams.builder import scan_path_of
     from scancell.diagrams.probe import LaserProbeConfig
-    from scancell.diagrams.scanning import adaptive_scan, plot_cloud
+    from scancell.diagrams.scanning import adaptive_scan
+    from scancell.scanning.evaluation import plot_cloud
 
     t0 = time.perf_counter()
     res = adaptive_scan(scenario.workpiece, scan_path_of(scenario),

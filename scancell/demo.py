@@ -133,7 +133,7 @@ def _simulate_default(out: Path, path, cmap, n_steps: int) -> list:
 
 def _point_cloud(cell, result, out: Path) -> list:
     """The probe's profiles aligned with the latched arm pose and table angle."""
-    from scancell.diagrams.scanning import ScanRun, evaluate, summary_lines, write_outputs
+    from scancell.scanning.evaluation import ScanRun, evaluate, summary_lines, write_outputs
 
     profiles = cell.probe.profiles(result.context)
     if not profiles:

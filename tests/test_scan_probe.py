@@ -5,8 +5,9 @@ import pytest
 
 from scancell.diagrams import scanning as S
 from scancell.diagrams.probe import LaserProbeConfig
-from scancell.planning.alignment import LaserLine, Profile, align_profiles, alignment_errors, depth_line_to_probe_points
-from scancell.planning.point_cloud import PointCloud, SurfaceMesh
+from scancell.scanning import evaluation as E
+from scancell.scanning.alignment import LaserLine, Profile, align_profiles, alignment_errors, depth_line_to_probe_points
+from scancell.scanning.point_cloud import PointCloud, SurfaceMesh
 from scancell.planning.scan_paths import ScanPath, predefined_path
 
 SIGMA = LaserLine().sigma
@@ -28,7 +29,7 @@ def moving_scan():
 
 def test_kinematic_scan_latched_cloud_is_within_the_noise_bound(moving_scan):
     assert moving_scan.reachable.all()
-    res = S.evaluate(moving_scan, LaserLine(), unlatched=False)
+    res = E.evaluate(moving_scan, LaserLine(), unlatched=False)
     r = res["latched"]["rendered"]
     assert r["n"] > 20000
     assert r["rms"] <= BOUND, r

@@ -2,8 +2,8 @@
 real pty, !LcmTable through a `scancell table-bridge` process over LCM (udpm on
 loopback, ttl=0), swapped for !SimTable in the same scenario.
 
-The swap runs are bench/table_drivers.py's harness (``run_swap``), so the figures
-the bench prints are the ones asserted here.  Two measures (docs/drivers.md):
+The swap runs are ``scancell.diagrams.driver_swap.run_swap``, the harness
+bench/table_drivers.py prints, so the figures it prints are the ones asserted here.  Two measures (docs/drivers.md):
 
 - execution: each run's measured angle minus the angle planned one step before
   (``tracking_errors``): sim ≈ 0.04°, serial and LCM ≈ 0.15–0.3° (H is rounded to
@@ -17,7 +17,6 @@ the bench prints are the ones asserted here.  Two measures (docs/drivers.md):
   max < 3°, RMS < 2°.
 """
 
-import importlib.util
 import math
 import os
 import subprocess
@@ -28,6 +27,7 @@ from pathlib import Path
 
 import pytest
 
+from scancell.diagrams import driver_swap as swap_harness
 from scancell.diagrams import table_firmware as TF
 from scancell.diagrams.builder import build_diagram, prepare_scan
 from scancell.diagrams.lcm_table import (LcmTableTranslator, batch_to_message, channels, make_status,
@@ -40,10 +40,7 @@ from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bench_table_drivers", ROOT / "bench" / "table_drivers.py")
-bench = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = bench  # (dataclasses look their module up)
-_spec.loader.exec_module(bench)
+
 
 IN_PORTS = (TF.COMMAND, TF.TRIGGER)
 OUT_PORTS = (TF.POSITION_MEASURED, TF.VELOCITY_MEASURED, TF.POSITION_LATCHED, TF.MOVING)
@@ -59,12 +56,12 @@ def _ports(system):
 
 @pytest.fixture(scope="module")
 def swap():
-    return bench.run_swap(bench.SCENARIO)
+    return swap_harness.run_swap(swap_harness.SCENARIO)
 
 
 @pytest.fixture(scope="module")
 def prepared():
-    return prepare_scan(load_scenario(data=bench.SCENARIO))
+    return prepare_scan(load_scenario(data=swap_harness.SCENARIO))
 
 
 # -- the swap -------------------------------------------------------------------------------------
@@ -81,7 +78,7 @@ def test_hardware_driver_completes_the_scan_and_agrees_with_the_sim(swap, driver
     err = run.tracking_errors(swap[driver].cell.prepared.path.dt)
     assert len(err) >= n - 3 and math.degrees(abs(err).max()) < MAX_TRACKING_DEG
     # The hardware runs turned the table as the plan needs (it is not standing still).
-    angles = bench.step_angles(run)
+    angles = swap_harness.step_angles(run)
     assert abs(angles[max(angles)] - angles[0]) > math.radians(3)
 
 
@@ -101,7 +98,7 @@ def test_port_names_are_identical_across_the_three_drivers(swap):
 
 # -- errors before any motion ---------------------------------------------------------------------
 def test_missing_serial_device_fails_at_build_time_naming_it(prepared):
-    scenario = load_scenario(data=bench.SCENARIO + "table: !SerialTable {url: /dev/scancell-no-such-table}\n")
+    scenario = load_scenario(data=swap_harness.SCENARIO + "table: !SerialTable {url: /dev/scancell-no-such-table}\n")
     with pytest.raises(ValueError, match="/dev/scancell-no-such-table.*cannot open"):
         build_diagram(scenario, prepared)
 
@@ -110,7 +107,7 @@ def test_silent_serial_device_fails_at_build_time(prepared):
     master, slave = os.openpty()  # a port that exists but nothing answers on
     try:
         url = os.ttyname(slave)
-        scenario = load_scenario(data=bench.SCENARIO + f"table: !SerialTable {{url: {url}, timeout_s: 0.1}}\n")
+        scenario = load_scenario(data=swap_harness.SCENARIO + f"table: !SerialTable {{url: {url}, timeout_s: 0.1}}\n")
         with pytest.raises(ValueError, match=f"{url}.*does not answer H"):
             build_diagram(scenario, prepared)
     finally:
@@ -122,15 +119,15 @@ def test_lcm_table_without_a_bridge_fails_at_build_time(prepared, monkeypatch):
     from scancell.diagrams import lcm_table
 
     monkeypatch.setattr(lcm_table, "BRIDGE_WAIT_S", 0.3)
-    lcm_url, prefix = bench.lcm_test_url()
-    scenario = load_scenario(data=bench.SCENARIO + f'table: !LcmTable {{lcm_url: "{lcm_url}", '
+    lcm_url, prefix = swap_harness.lcm_test_url()
+    scenario = load_scenario(data=swap_harness.SCENARIO + f'table: !LcmTable {{lcm_url: "{lcm_url}", '
                                                    f"channel_prefix: NOBODY_{prefix}}}\n")
     with pytest.raises(ValueError, match="no status from table-bridge.*NOBODY_"):
         build_diagram(scenario, prepared)
 
 
 def test_bridge_with_a_missing_device_exits_naming_it():
-    lcm_url, prefix = bench.lcm_test_url()
+    lcm_url, prefix = swap_harness.lcm_test_url()
     p = subprocess.run([sys.executable, "-m", "scancell.cli", "table-bridge", "--url", "/dev/scancell-nope",
                         "--lcm-url", lcm_url, "--channel-prefix", prefix], capture_output=True, text=True, timeout=60)
     assert p.returncode == 1
@@ -139,9 +136,9 @@ def test_bridge_with_a_missing_device_exits_naming_it():
 
 # -- errors during the run ------------------------------------------------------------------------
 def test_serial_table_vanishing_mid_run_stops_the_simulation(prepared):
-    emu = bench.emulator_at(prepared.theta0)
+    emu = swap_harness.emulator_at(prepared.theta0)
     try:
-        scenario = load_scenario(data=bench.SCENARIO + f"table: !SerialTable {{url: {emu.url}, timeout_s: 0.1}}\n")
+        scenario = load_scenario(data=swap_harness.SCENARIO + f"table: !SerialTable {{url: {emu.url}, timeout_s: 0.1}}\n")
         cell = build_diagram(scenario, prepared)
         threading.Timer(0.5, emu.stop).start()
         with pytest.raises(TableDriverError, match=f"{emu.url}.*failed at t ="):
@@ -151,15 +148,15 @@ def test_serial_table_vanishing_mid_run_stops_the_simulation(prepared):
 
 
 def test_bridge_exits_when_the_device_vanishes():
-    emu = bench.emulator_at(0.0)
-    lcm_url, prefix = bench.lcm_test_url()
-    bridge = bench.start_bridge(emu.url, lcm_url, prefix, extra=("--timeout", "0.1"))
+    emu = swap_harness.emulator_at(0.0)
+    lcm_url, prefix = swap_harness.lcm_test_url()
+    bridge = swap_harness.start_bridge(emu.url, lcm_url, prefix, extra=("--timeout", "0.1"))
     try:
         time.sleep(0.3)
         emu.stop()
         out = bridge.communicate(timeout=20)[0]
     finally:
-        bench.stop_process(bridge)
+        swap_harness.stop_process(bridge)
     assert bridge.returncode == 1, out
     assert emu.url in out and "vanished" in out, out
 
@@ -170,17 +167,17 @@ def test_bridge_error_reaches_the_diagram_and_stops_the_run(prepared):
     session; the diagram raises with the bridge's message."""
     # Away from the start angle, so the planner's first batch turns the table there
     # at its (too high) top speed.
-    emu = bench.emulator_at(prepared.theta0 + math.radians(40))
-    lcm_url, prefix = bench.lcm_test_url()
-    bridge = bench.start_bridge(emu.url, lcm_url, prefix)
+    emu = swap_harness.emulator_at(prepared.theta0 + math.radians(40))
+    lcm_url, prefix = swap_harness.lcm_test_url()
+    bridge = swap_harness.start_bridge(emu.url, lcm_url, prefix)
     try:
-        text = bench.SCENARIO + "planner: {omega_max_deg_s: 120, accel_max_deg_s2: 60}\n"
+        text = swap_harness.SCENARIO + "planner: {omega_max_deg_s: 120, accel_max_deg_s2: 60}\n"
         scenario = load_scenario(data=text + f'table: !LcmTable {{lcm_url: "{lcm_url}", channel_prefix: {prefix}}}\n')
         cell = build_diagram(scenario, prepare_scan(scenario))
         with pytest.raises(TableDriverError, match=r"reports: table rejected .*S120\.0.*E3 \(out_of_range\)"):
             run_simulation(cell, duration=2.0, progress=False)
     finally:
-        out = bench.stop_process(bridge)
+        out = swap_harness.stop_process(bridge)
         emu.stop()
     assert "error: table rejected" in out, out
 
@@ -212,7 +209,7 @@ def test_velocity_estimate_is_the_slope_of_the_readings():
 def test_translator_and_serial_system_declare_the_documented_ports():
     ins, outs = _ports(LcmTableTranslator())
     assert ins == [TF.COMMAND, TF.TRIGGER, "lcm.status"] and outs == ["lcm.command", *OUT_PORTS]
-    emu = bench.emulator_at(0.25)
+    emu = swap_harness.emulator_at(0.25)
     try:
         sys_ = SerialTableSystem(load_scenario(data=f"table: !SerialTable {{url: {emu.url}}}").table)
         ins, outs = _ports(sys_)
@@ -234,18 +231,18 @@ def test_example_hardware_scenarios_build_and_run_a_short_scan():
     lcm = load_scenario(ROOT / "scenarios" / "lcm_table.yaml")
     serial.max_locations = lcm.max_locations = 5
     prep = prepare_scan(serial)
-    emu = bench.emulator_at(prep.theta0)
-    lcm_url, prefix = bench.lcm_test_url()
+    emu = swap_harness.emulator_at(prep.theta0)
+    lcm_url, prefix = swap_harness.lcm_test_url()
     bridge = None
     try:
         serial.table = replace(serial.table, url=emu.url)
         cell = build_diagram(serial, prep)
         assert run_simulation(cell, progress=False).completed
         cell.table.close()
-        bridge = bench.start_bridge(emu.url, lcm_url, prefix, lcm.table.status_hz)
+        bridge = swap_harness.start_bridge(emu.url, lcm_url, prefix, lcm.table.status_hz)
         lcm.table = replace(lcm.table, lcm_url=lcm_url, channel_prefix=prefix)
         assert run_simulation(build_diagram(lcm, prep), progress=False).completed
     finally:
         if bridge is not None:
-            bench.stop_process(bridge)
+            swap_harness.stop_process(bridge)
         emu.stop()

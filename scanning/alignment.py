@@ -1,7 +1,7 @@
 """Alignment: laser profiles -> points in the probe frame P -> one cloud in the
 workpiece frame T, with the arm pose and table angle latched on the probe trigger.
 
-Pure numpy (no Drake).  SYSTEM.md §4: every profile maps into T through
+Pure numpy (no Drake).  Every profile maps into T through (docs/system.md, alignment)
 
     X_TP = inv(X_WT(theta_latched)) · X_WP(q_latched)
 
@@ -27,7 +27,7 @@ import numpy as np
 
 from scancell.models.cell import DEFAULT_LAYOUT, CellLayout
 from scancell.planning import kinematics as K
-from scancell.planning.point_cloud import PointCloud
+from scancell.scanning.point_cloud import PointCloud
 
 
 @dataclass(frozen=True)

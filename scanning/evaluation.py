@@ -1,0 +1,188 @@
+"""What a scan is worth: accuracy (latched and un-latched), coverage, the summary
+and the output files.  Pure numpy/scipy (no Drake): the scans themselves are run by
+``scancell.diagrams.scanning``.
+
+- ``ScanRun``: the profiles of a scan and what is known about it (path, true angles);
+- ``evaluate``: latched and un-latched clouds, their distances to the surface as
+  rendered and to the ideal shape, coverage of the scanned side and of the part;
+- ``write_outputs``: PLY + NPZ of the cloud, a PNG, a JSON + text summary.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from scancell import units
+from scancell.models.cell import DEFAULT_LAYOUT
+from scancell.scanning.alignment import align_profiles, alignment_errors
+from scancell.scanning.point_cloud import PointCloud, SurfaceMesh, atomic_write_bytes, coverage, distance_stats, ideal_distances
+
+# A sample is covered when a cloud point lies this close: above half the default
+# helix's profile spacing (3.1 mm around the cylinder), so an evenly scanned band
+# counts as covered.
+COVERAGE_RADIUS = 0.002
+SURFACE_SAMPLE_SPACING = 0.001
+# The probe sees a surface up to this incidence angle (from the beam).
+MAX_INCIDENCE_DEG = 80.0
+
+
+@dataclass
+class ScanRun:
+    profiles: list
+    workpiece: str
+    path: object = None
+    reachable: np.ndarray | None = None
+    timing: dict = field(default_factory=dict)
+    # True table angle per profile (kinematic scans know it): for alignment errors.
+    theta_true: np.ndarray | None = None
+
+
+def table_quantize(theta):
+    """Encoder-quantized table angle(s): what the firmware latches / reports."""
+    from scancell.hardware.firmware import TableController
+
+    c = _controller_cache.setdefault("c", TableController())
+    th = np.atleast_1d(np.asarray(theta, dtype=float))
+    return np.array([c.counts_from_angle(t) for t in th]) * c.rad_per_count
+
+
+_controller_cache: dict = {}
+
+
+# -- what the scan is worth ---------------------------------------------------------------
+def scanned_side(samples, normals, X_TP, line, radius: float = COVERAGE_RADIUS) -> np.ndarray:
+    """Surface samples inside the nominal measuring field of some location X_TP
+    (n, 4, 4): within ``radius`` of its laser plane, inside the line's fan and the
+    depth range, facing the probe (incidence below MAX_INCIDENCE_DEG).  Occlusion is
+    not considered: an occluded sample counts as scanned side, and as missed."""
+    from scipy.spatial import cKDTree
+
+    samples, normals = np.asarray(samples, dtype=float), np.asarray(normals, dtype=float)
+    inside = np.zeros(len(samples), dtype=bool)
+    lo, hi = line.depth_range
+    standoff = line.layout.probe_standoff
+    half_slope = 0.5 * line.line_length / standoff
+    cos_max = np.cos(units.deg_to_rad(MAX_INCIDENCE_DEG))
+    # Every point of a field lies within this distance of its P (the fan's far corners).
+    reach = np.hypot(half_slope * hi, max(hi - standoff, standoff - lo)) + radius
+    tree = cKDTree(samples)
+    for X, near in zip(X_TP, tree.query_ball_point(X_TP[:, :3, 3], reach)):
+        near = np.asarray(near, dtype=np.int64)
+        if not len(near):
+            continue
+        R, t = X[:3, :3], X[:3, 3]
+        p = (samples[near] - t) @ R  # in P
+        d = p[:, 2] + standoff  # depth from the flange
+        ok = ((np.abs(p[:, 1]) <= radius) & (d >= lo) & (d <= hi) & (np.abs(p[:, 0]) <= half_slope * d)
+              & (-(normals[near] @ R[:, 2]) > cos_max))
+        inside[near[ok]] = True
+    return inside
+
+
+def cloud_accuracy(cloud: PointCloud, mesh: SurfaceMesh, workpiece: str) -> dict:
+    d = mesh.distances(cloud.points)
+    out = {"rendered": distance_stats(d)}
+    di = ideal_distances(cloud.points, workpiece)
+    out["ideal"] = distance_stats(di) if di is not None else dict(out["rendered"], same_as_rendered=True)
+    return out
+
+
+def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE_RADIUS, whole_part: bool = False,
+             unlatched: bool = True) -> dict:
+    """Accuracy (latched and un-latched) and coverage of a scan (see module docstring)."""
+    t0 = time.perf_counter()
+    mesh = SurfaceMesh.of_workpiece(run.workpiece)
+    cloud = align_profiles(run.profiles, "latched", layout)
+    t_align = time.perf_counter() - t0
+    res = {"workpiece": run.workpiece, "n_profiles": len(run.profiles), "n_points": len(cloud),
+           "align_s": t_align, "points_per_s_aligned": len(cloud) / max(t_align, 1e-12), "sigma": line.sigma}
+    res["latched"] = cloud_accuracy(cloud, mesh, run.workpiece)
+    kinds = ["latched"]
+    if unlatched and all(np.isfinite(p.theta_read_later) for p in run.profiles):
+        res["unlatched"] = cloud_accuracy(align_profiles(run.profiles, "read_later", layout), mesh, run.workpiece)
+        kinds.append("unlatched")
+    if run.theta_true is not None:
+        for kind in kinds:
+            e = alignment_errors(run.profiles, run.theta_true, theta="latched" if kind == "latched" else "read_later",
+                                 layout=layout)
+            res[kind]["alignment"] = distance_stats(e)
+    samples, normals, _ = mesh.sample(SURFACE_SAMPLE_SPACING)
+    cov_all, covered = coverage(cloud.points, samples, radius)
+    res["coverage_part"] = cov_all
+    if run.path is not None and not whole_part:
+        ok = run.reachable if run.reachable is not None else np.ones(len(run.path), bool)
+        side = scanned_side(samples, normals, run.path.X_TP[ok], line, radius)
+        res["coverage_scanned_side"] = float(covered[side].mean()) if side.any() else 0.0
+        res["scanned_side_share"] = float(side.mean())
+    res["coverage_radius"] = radius
+    res["cloud"] = cloud
+    return res
+
+
+def summary_lines(res: dict) -> list:
+    mm = units.m_to_mm
+    out = [f"{res['workpiece']}: {res['n_profiles']} profiles, {res['n_points']} points "
+           f"(noise sigma {mm(res['sigma']):.3f} mm along the beam)"]
+    for key, label in (("latched", "latched  "), ("unlatched", "un-latched")):
+        if key not in res:
+            continue
+        r, i = res[key]["rendered"], res[key]["ideal"]
+        out.append(f"  {label} distance to the rendered surface: RMS {mm(r['rms']):.4f} mm, p99 {mm(r['p99']):.4f} mm, "
+                   f"max {mm(r['max']):.4f} mm")
+        out.append(f"  {label} distance to the ideal shape     : RMS {mm(i['rms']):.4f} mm, p99 {mm(i['p99']):.4f} mm, "
+                   f"max {mm(i['max']):.4f} mm" + (" (planar faces: the rendered surface)" if i.get("same_as_rendered") else ""))
+        if "alignment" in res[key]:
+            a = res[key]["alignment"]
+            out.append(f"  {label} alignment error (vs the true pose): RMS {mm(a['rms']):.4f} mm, max {mm(a['max']):.4f} mm")
+    if "coverage_scanned_side" in res:
+        out.append(f"  coverage of the scanned side ({res['scanned_side_share']:.1%} of the part): "
+                   f"{res['coverage_scanned_side']:.1%} within {mm(res['coverage_radius']):g} mm of a point")
+    out.append(f"  coverage of the whole part (all but the bottom): {res['coverage_part']:.1%}")
+    return out
+
+
+def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=()) -> list:
+    """PLY + NPZ + PNG + JSON summary in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cloud = res["cloud"]
+    files = [cloud.write_ply(out / f"{stem}.ply"), cloud.save_npz(out / f"{stem}.npz")]
+    files.append(plot_cloud(cloud, out / f"{stem}.png", title=f"{res['workpiece']}: {len(cloud)} points"))
+    summary = {k: v for k, v in res.items() if k != "cloud"}
+    text = json.dumps(summary, indent=2, default=float) + "\n"
+    files.append(atomic_write_bytes(out / f"{stem}_summary.json", text.encode()))
+    lines = summary_lines(res) + list(extra_lines)
+    files.append(atomic_write_bytes(out / f"{stem}_summary.txt", ("\n".join(lines) + "\n").encode()))
+    return files
+
+
+def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = 60000, covered=None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rng = np.random.default_rng(0)
+    p = cloud.points
+    sel = rng.choice(len(p), min(len(p), max_points), replace=False) if len(p) > max_points else np.arange(len(p))
+    p = units.m_to_mm(p[sel])
+    fig = plt.figure(figsize=(10, 5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=0.2, c=p[:, 2], cmap="viridis")
+    ax.set_xlabel("x mm"), ax.set_ylabel("y mm"), ax.set_zlabel("z mm")
+    ax.set_box_aspect(np.ptp(p, axis=0) + 1e-9)
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.scatter(p[:, 0], p[:, 1], s=0.2, c=p[:, 2], cmap="viridis")
+    ax2.set_aspect("equal"), ax2.set_xlabel("x mm"), ax2.set_ylabel("y mm"), ax2.set_title("top view")
+    fig.suptitle(title)
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(Path(file), buf.getvalue())
