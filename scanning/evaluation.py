@@ -20,7 +20,8 @@ import numpy as np
 from scancell import units
 from scancell.models.cell import DEFAULT_LAYOUT
 from scancell.scanning.alignment import align_profiles, alignment_errors
-from scancell.scanning.point_cloud import PointCloud, SurfaceMesh, atomic_write_bytes, coverage, distance_stats, ideal_distances
+from scancell.atomic import write_bytes as atomic_write_bytes
+from scancell.scanning.point_cloud import PointCloud, SurfaceMesh, coverage, distance_stats, ideal_distances
 
 # A sample is covered when a cloud point lies this close: above half the default
 # helix's profile spacing (3.1 mm around the cylinder), so an evenly scanned band
