@@ -48,7 +48,7 @@ of profiles costs O(1) per trigger.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -58,7 +58,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, RgbdSensor
 
-from scancell.scanning.alignment import LaserLine, Profile, add_beam_noise, depth_line_to_probe_points
+from scancell.scanning.alignment import LaserLine, Profile, add_beam_noise, depth_line_to_probe_points, probe_in_table
+from scancell.scanning.probe_model import ProbeModel, measure
 
 PROBE_BODY = "probe_body"
 # The near clipping plane: beyond the probe's own window (94 mm from the flange),
@@ -68,12 +69,18 @@ _NEAR_CLIP = 0.095
 
 @dataclass(frozen=True)
 class LaserProbeConfig:
-    """The simulated probe.  ``line``: measuring geometry and noise (LaserLine);
-    ``renderer``: the SceneGraph renderer name; ``acquisition_period`` /
-    ``acquisition_offset``: the trigger's period and phase (s); ``periodic``: False
-    for forced (kinematic) acquisition only."""
+    """The simulated probe.  ``line``: measuring geometry (LaserLine);
+    ``model``: the real probe's physics (camera line of sight, incidence, edges,
+    range- and incidence-dependent noise; ``scanning.probe_model``), or None for
+    an ideal probe (every lit point returned, ``line.sigma`` noise along the beam);
+    ``workpiece``: the part the model tests the camera's line of sight against
+    (None: the workpiece found in the plant); ``renderer``: the SceneGraph renderer
+    name; ``acquisition_period`` / ``acquisition_offset``: the trigger's period and
+    phase (s); ``periodic``: False for forced (kinematic) acquisition only."""
 
     line: LaserLine = field(default_factory=LaserLine)
+    model: ProbeModel | None = field(default_factory=ProbeModel)
+    workpiece: str | None = None
     renderer: str = "scancell_vtk"
     acquisition_period: float = 1.0 / 25.0
     acquisition_offset: float = 0.0
@@ -120,6 +127,15 @@ class LaserProbe(LeafSystem):
         super().__init__()
         self.config = config
         self.line = config.line
+        self._mesh = None
+        if config.model is not None:
+            if config.workpiece is None:
+                raise ValueError("the probe model needs the workpiece (LaserProbeConfig.workpiece) for the camera's "
+                                 "line of sight; set model=None for an ideal probe")
+            from scancell.scanning.point_cloud import SurfaceMesh
+
+            self._mesh = SurfaceMesh.of_workpiece(config.workpiece)
+            self._mesh.build_tree()  # here, not lazily inside an update
         self._trigger = self.DeclareVectorInputPort("probe.trigger", 1)
         self._q = self.DeclareVectorInputPort("arm.position_latched", 6)
         self._theta = self.DeclareVectorInputPort("table.position_latched", 1)
@@ -149,8 +165,15 @@ class LaserProbe(LeafSystem):
         theta = float(self._theta.Eval(context)[0])
         later = float(self._measured.Eval(context)[0]) if self._measured.HasValue(context) else np.nan
         pts, pix = depth_line_to_probe_points(depth_row, self.line)
-        pts = add_beam_noise(pts, self.line, index)
-        return Profile(pts, pix, q, theta, later, float(taken_time), int(index))
+        if self._mesh is None:
+            pts = add_beam_noise(pts, self.line, index)
+            return Profile(pts, pix, q, theta, later, float(taken_time), int(index))
+        # The model judges the returns at the pose of the acquisition: the latched
+        # values are that pose (to the encoder's count).
+        m = measure(pts, pix, probe_in_table(q, theta, self.line.layout), self._mesh, self.config.model,
+                    self.line.layout.probe_standoff, self.line.seed, index)
+        return Profile(m.points_P, m.pixels, q, theta, later, float(taken_time), int(index), depth=m.depth,
+                       incidence=m.incidence, lost=m.lost)
 
     # -- events --------------------------------------------------------------------------
     def _on_tick(self, context, state):
@@ -190,6 +213,16 @@ class LaserProbe(LeafSystem):
         return out
 
 
+def workpiece_in(plant) -> str:
+    """The name of the workpiece welded in the plant (``models.loader.add_scan_cell``)."""
+    from scancell.models.cell import WORKPIECES
+
+    found = [name for name in WORKPIECES if plant.HasModelInstanceNamed(f"workpiece_{name}")]
+    if len(found) != 1:
+        raise ValueError(f"the probe model needs exactly one workpiece in the plant, found {found or 'none'}")
+    return found[0]
+
+
 def camera_info(line: LaserLine) -> CameraInfo:
     f = line.focal_px
     return CameraInfo(int(line.width_px), int(line.height_px), f, f, line.center_x, line.center_y)
@@ -200,6 +233,8 @@ def add_laser_probe(builder, plant, scene_graph, config: LaserProbeConfig = Lase
     LaserProbe system (module docstring); returns the system, with ``.sensor``.
     The caller connects probe.trigger, arm.position_latched, table.position_latched
     (and optionally table.position_measured)."""
+    if config.model is not None and config.workpiece is None:
+        config = replace(config, workpiece=workpiece_in(plant))
     if not scene_graph.HasRenderer(config.renderer):
         scene_graph.AddRenderer(config.renderer, MakeRenderEngineVtk(RenderEngineVtkParams()))
     line = config.line
@@ -218,4 +253,4 @@ def add_laser_probe(builder, plant, scene_graph, config: LaserProbeConfig = Lase
     return probe
 
 
-__all__ = ["LaserProbe", "LaserProbeConfig", "add_laser_probe", "camera_info"]
+__all__ = ["LaserProbe", "LaserProbeConfig", "add_laser_probe", "camera_info", "workpiece_in"]

@@ -10,12 +10,15 @@ what a scan is worth is ``scancell.scanning.evaluation``).
   acquisition period), also encoder-quantized.
 - ``make_probe_diagram``: the cell with the workpiece and the probe, no dynamics.
 - ``adaptive_scan``: a predefined pass, then an adaptive round (kinematic).
+- ``plan_scan`` / ``kinematic_plan_scan`` / ``simulated_plan_scan``: a multi-pass
+  whole-part scan (``scanning.passes``) joined into one path, mapped and planned
+  once, scanned kinematically or in the whole-cell simulation.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -180,3 +183,72 @@ def replace_index(profile, index):
     from dataclasses import replace as dc_replace
 
     return dc_replace(profile, index=index)
+
+
+# -- whole-part scans: multi-pass plans --------------------------------------------------
+@dataclass
+class PlannedScan:
+    """A scan plan joined into one path (``scanning.passes.join``), its map and the
+    Ray Shooting plan of the table over it."""
+
+    plan: object
+    path: object
+    labels: np.ndarray
+    cmap: object
+    traj: object
+    theta0: float
+
+
+def plan_scan(plan, n_angles: int = 360, flags: str = "RIGHTY ABOVE NOFLIP", progress: bool = False,
+              layout=DEFAULT_LAYOUT, limits=None) -> PlannedScan:
+    """One configuration map over every location of the plan (passes and transfers)
+    and one Ray Shooting plan of the table through it."""
+    from scancell.planning.configuration_map import build_configuration_map
+    from scancell.planning.ray_shooting import plan_ray_shooting
+    from scancell.planning.value import ValueParams
+    from scancell.scanning.passes import join
+
+    path, labels = join(plan, layout)
+    cmap = build_configuration_map(path, workpiece=plan.workpiece, params=ValueParams(flags=flags), n_angles=n_angles,
+                                   progress=progress, layout=layout)
+    never = cmap.values.max(axis=0) <= 0
+    if never.any():
+        raise ValueError(f"{plan.workpiece} scan plan: {int(never.sum())} locations (first {int(np.argmax(never))}, "
+                         f"pass {labels[np.argmax(never)]}) are out of reach at every table angle")
+    theta0 = float(cmap.angles[int(np.argmax(cmap.values[:, 0]))])
+    traj = plan_ray_shooting(cmap, theta0, 0.0, limits=limits)
+    return PlannedScan(plan, path, labels, cmap, traj, theta0)
+
+
+def kinematic_plan_scan(planned: PlannedScan, config=None, layout=DEFAULT_LAYOUT, flags: str = "RIGHTY ABOVE NOFLIP",
+                        diagram_parts=None) -> ScanRun:
+    """The planned whole-part scan, kinematically (``kinematic_scan`` over the joined
+    path at the planned table angles)."""
+    t = planned.traj
+    run = kinematic_scan(planned.plan.workpiece, planned.path, t.theta, t.omega, t.accel, config, layout, flags,
+                         diagram_parts=diagram_parts)
+    run.labels = planned.labels
+    run.pass_names = planned.plan.names
+    return run
+
+
+def simulated_plan_scan(planned: PlannedScan, scenario, progress: bool = True, meshcat=None):
+    """The planned whole-part scan in the whole-cell Drake diagram (arm servo, table
+    firmware, online Ray Shooting over the plan's map, trigger, latches, the probe):
+    (ScanRun, cell, SimulationResult)."""
+    from scancell.diagrams.builder import PreparedScan, build_diagram
+    from scancell.diagrams.simulate import run_simulation
+
+    q_all, valid = K.ik(K.flange_target(planned.path.X_TP[0], planned.theta0))
+    branch = K.ConfigFlags.parse(scenario.flags).branch
+    if not valid[branch]:
+        raise ValueError(f"no IK solution with {scenario.flags} for the plan's first location at its start angle")
+    prepared = PreparedScan(path=planned.path, cmap=planned.cmap, theta0=planned.theta0, q0=q_all[branch])
+    cell = build_diagram(scenario, prepared=prepared, probe=True, meshcat=meshcat)
+    result = run_simulation(cell, progress=progress)
+    profiles = cell.probe.profiles(result.context)
+    theta_true = np.interp([p.time for p in profiles], result.t, result.theta)
+    run = ScanRun(profiles, planned.plan.workpiece, planned.path, None,
+                  {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true,
+                  labels=planned.labels, pass_names=planned.plan.names)
+    return run, cell, result

@@ -89,6 +89,11 @@ class Profile:
     theta_read_later: float = np.nan
     time: float = np.nan
     index: int = 0
+    # With a probe model (scanning.probe_model): per point the depth from the
+    # emitter (m) and the incidence (rad), and the lit points lost, by reason.
+    depth: np.ndarray | None = None
+    incidence: np.ndarray | None = None
+    lost: dict | None = None
 
     def __post_init__(self):
         self.points_P = np.asarray(self.points_P, dtype=float).reshape(-1, 3)

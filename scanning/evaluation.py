@@ -41,6 +41,9 @@ class ScanRun:
     timing: dict = field(default_factory=dict)
     # True table angle per profile (kinematic scans know it): for alignment errors.
     theta_true: np.ndarray | None = None
+    # Multi-pass scans: the pass index of each path location (-1: transfer), names.
+    labels: np.ndarray | None = None
+    pass_names: list | None = None
 
 
 def table_quantize(theta):
@@ -85,24 +88,52 @@ def scanned_side(samples, normals, X_TP, line, radius: float = COVERAGE_RADIUS) 
     return inside
 
 
-def cloud_accuracy(cloud: PointCloud, mesh: SurfaceMesh, workpiece: str) -> dict:
-    d = mesh.distances(cloud.points)
+def cloud_accuracy(cloud: PointCloud, mesh: SurfaceMesh, workpiece: str, d=None) -> dict:
+    d = mesh.distances(cloud.points) if d is None else d
     out = {"rendered": distance_stats(d)}
     di = ideal_distances(cloud.points, workpiece)
     out["ideal"] = distance_stats(di) if di is not None else dict(out["rendered"], same_as_rendered=True)
     return out
 
 
+def profile_locations(run: ScanRun, layout=DEFAULT_LAYOUT) -> np.ndarray:
+    """The path location nearest each profile's latched probe pose (by the measuring
+    point, then the view direction): which pass a profile belongs to."""
+    from scipy.spatial import cKDTree
+
+    from scancell.scanning.alignment import probe_in_table
+
+    q = np.array([p.q_latched for p in run.profiles])
+    th = np.array([p.theta_latched for p in run.profiles])
+    X = probe_in_table(q, th, layout)
+    # Position + 20 mm x view direction: separates a transfer's back-off from its pass.
+    key = lambda T: np.hstack([T[:, :3, 3], 0.02 * T[:, :3, 2]])  # noqa: E731
+    return cKDTree(key(run.path.X_TP)).query(key(X))[1]
+
+
+def _steps(progress: bool, total: int):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="evaluating", unit="step", disable=not progress, leave=False)
+
+
 def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE_RADIUS, whole_part: bool = False,
-             unlatched: bool = True) -> dict:
-    """Accuracy (latched and un-latched) and coverage of a scan (see module docstring)."""
+             unlatched: bool = True, model=None, progress: bool = False) -> dict:
+    """Accuracy (latched and un-latched), coverage of the exposed surface (all but the
+    face on the table) and of the scanned side, per pass and in total (see module
+    docstring).  ``model``: the probe model (for the noise at the scan's median
+    range and incidence)."""
     t0 = time.perf_counter()
+    bar = _steps(progress, 6)
     mesh = SurfaceMesh.of_workpiece(run.workpiece)
     cloud = align_profiles(run.profiles, "latched", layout)
     t_align = time.perf_counter() - t0
+    bar.set_postfix_str("distances (latched)"), bar.update()
     res = {"workpiece": run.workpiece, "n_profiles": len(run.profiles), "n_points": len(cloud),
            "align_s": t_align, "points_per_s_aligned": len(cloud) / max(t_align, 1e-12), "sigma": line.sigma}
-    res["latched"] = cloud_accuracy(cloud, mesh, run.workpiece)
+    d_lat = mesh.distances(cloud.points)
+    res["latched"] = cloud_accuracy(cloud, mesh, run.workpiece, d_lat)
+    bar.set_postfix_str("distances (un-latched)"), bar.update()
     kinds = ["latched"]
     if unlatched and all(np.isfinite(p.theta_read_later) for p in run.profiles):
         res["unlatched"] = cloud_accuracy(align_profiles(run.profiles, "read_later", layout), mesh, run.workpiece)
@@ -112,16 +143,49 @@ def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE
             e = alignment_errors(run.profiles, run.theta_true, theta="latched" if kind == "latched" else "read_later",
                                  layout=layout)
             res[kind]["alignment"] = distance_stats(e)
+    bar.set_postfix_str("coverage"), bar.update()
     samples, normals, _ = mesh.sample(SURFACE_SAMPLE_SPACING)
     cov_all, covered = coverage(cloud.points, samples, radius)
     res["coverage_part"] = cov_all
+    if model is not None and all(p.depth is not None for p in run.profiles):
+        depth = np.concatenate([p.depth for p in run.profiles])
+        inc = np.concatenate([p.incidence for p in run.profiles])
+        d_med, a_med = float(np.median(depth)), float(np.median(inc))
+        res["noise_at_median"] = {"depth": d_med, "incidence_deg": float(units.rad_to_deg(a_med)),
+                                  "sigma": float(model.sigma(d_med, a_med))}
+        lost = {}
+        for p in run.profiles:
+            for k, v in (p.lost or {}).items():
+                lost[k] = lost.get(k, 0) + v
+        res["lost_points"] = lost
+    bar.set_postfix_str("scanned side"), bar.update()
     if run.path is not None and not whole_part:
         ok = run.reachable if run.reachable is not None else np.ones(len(run.path), bool)
         side = scanned_side(samples, normals, run.path.X_TP[ok], line, radius)
         res["coverage_scanned_side"] = float(covered[side].mean()) if side.any() else 0.0
         res["scanned_side_share"] = float(side.mean())
+    bar.set_postfix_str("passes"), bar.update()
+    if run.labels is not None and run.path is not None and len(run.profiles):
+        loc = profile_locations(run, layout)
+        pass_of_profile = np.asarray(run.labels)[loc]
+        # Each point's pass, through its profile's position in the run.
+        order = {p.index: i for i, p in enumerate(run.profiles)}
+        pass_of_point = pass_of_profile[np.array([order[i] for i in cloud.profile])]
+        names = run.pass_names or [f"pass {k + 1}" for k in range(int(np.max(run.labels)) + 1)]
+        res["passes"] = []
+        for k, name in [(k, n) for k, n in enumerate(names)] + [(-1, "transfers")]:
+            sel = pass_of_point == k
+            entry = {"name": name, "n_profiles": int((pass_of_profile == k).sum()), "n_points": int(sel.sum())}
+            if sel.any():
+                entry.update(distance_stats(d_lat[sel]))
+                entry["coverage"] = coverage(cloud.points[sel], samples, radius)[0]
+            res["passes"].append(entry)
+    bar.update()
+    bar.close()
     res["coverage_radius"] = radius
     res["cloud"] = cloud
+    res["covered_samples"] = (samples, covered)
+    res["eval_s"] = time.perf_counter() - t0
     return res
 
 
@@ -143,7 +207,23 @@ def summary_lines(res: dict) -> list:
     if "coverage_scanned_side" in res:
         out.append(f"  coverage of the scanned side ({res['scanned_side_share']:.1%} of the part): "
                    f"{res['coverage_scanned_side']:.1%} within {mm(res['coverage_radius']):g} mm of a point")
-    out.append(f"  coverage of the whole part (all but the bottom): {res['coverage_part']:.1%}")
+    out.append(f"  coverage of the exposed surface (all but the face on the table): {res['coverage_part']:.2%} "
+               f"within {mm(res['coverage_radius']):g} mm of a point")
+    if "noise_at_median" in res:
+        nm = res["noise_at_median"]
+        out.append(f"  probe noise at the scan's median range {mm(nm['depth']):.1f} mm and incidence "
+                   f"{nm['incidence_deg']:.1f} deg: sigma {mm(nm['sigma']) * 1e3:.1f} um (2 sigma "
+                   f"{2 * mm(nm['sigma']) * 1e3:.1f} um); latched RMS {mm(res['latched']['rendered']['rms']) * 1e3:.1f} um")
+    if res.get("lost_points"):
+        lost = res["lost_points"]
+        out.append("  lit but not returned: " + ", ".join(f"{k} {v}" for k, v in lost.items()))
+    for p in res.get("passes", []):
+        if not p["n_points"]:
+            out.append(f"  {p['name']:<24}: no points")
+            continue
+        out.append(f"  {p['name']:<24}: {p['n_profiles']:5d} profiles {p['n_points']:8d} points, RMS "
+                   f"{mm(p['rms']) * 1e3:6.1f} um, p99 {mm(p['p99']) * 1e3:6.1f} um, max {mm(p['max']) * 1e3:6.1f} um, "
+                   f"coverage {p['coverage']:.1%}")
     return out
 
 
@@ -154,7 +234,12 @@ def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=()) -> 
     cloud = res["cloud"]
     files = [cloud.write_ply(out / f"{stem}.ply"), cloud.save_npz(out / f"{stem}.npz")]
     files.append(plot_cloud(cloud, out / f"{stem}.png", title=f"{res['workpiece']}: {len(cloud)} points"))
-    summary = {k: v for k, v in res.items() if k != "cloud"}
+    if "covered_samples" in res:
+        samples, covered = res["covered_samples"]
+        files.append(plot_coverage(SurfaceMesh.of_workpiece(res["workpiece"]), samples, covered,
+                                   out / f"{stem}_coverage.png",
+                                   title=f"{res['workpiece']}: {res['coverage_part']:.2%} of the exposed surface measured"))
+    summary = {k: v for k, v in res.items() if k not in ("cloud", "covered_samples")}
     text = json.dumps(summary, indent=2, default=float) + "\n"
     files.append(atomic_write_bytes(out / f"{stem}_summary.json", text.encode()))
     lines = summary_lines(res) + list(extra_lines)
@@ -185,5 +270,45 @@ def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = 60000
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(Path(file), buf.getvalue())
+
+
+def plot_coverage(mesh: SurfaceMesh, samples, covered, file, title: str = "") -> Path:
+    """The part's mesh, each triangle coloured by the share of its surface samples
+    that were measured (green) or not (red); two views (from the front-above and
+    from the back-above).  The face on the table is grey."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LinearSegmentedColormap
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    _, tri, _ = mesh.closest(samples)
+    n = len(mesh.triangles)
+    hits = np.bincount(tri, weights=np.asarray(covered, dtype=float), minlength=n)
+    count = np.bincount(tri, minlength=n)
+    share = np.where(count > 0, hits / np.maximum(count, 1), np.nan)
+    cmap = LinearSegmentedColormap.from_list("cov", ["#d62728", "#ffdd57", "#2ca02c"])
+    colours = cmap(np.nan_to_num(share, nan=1.0))
+    colours[np.isnan(share) | (mesh.labels == "bottom")] = (0.7, 0.7, 0.7, 1.0)
+    T = units.m_to_mm(mesh.triangles)
+    fig = plt.figure(figsize=(11, 5))
+    for i, azim in enumerate((-60, 120)):
+        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        ax.add_collection3d(Poly3DCollection(T, facecolors=colours, edgecolors="none"))
+        lo, hi = T.reshape(-1, 3).min(axis=0), T.reshape(-1, 3).max(axis=0)
+        ax.set_xlim(lo[0], hi[0]), ax.set_ylim(lo[1], hi[1]), ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(hi - lo + 1e-9)
+        ax.view_init(elev=30, azim=azim)
+        ax.set_xlabel("x mm"), ax.set_ylabel("y mm"), ax.set_zlabel("z mm")
+    sm = plt.cm.ScalarMappable(cmap=cmap)
+    fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="share of the triangle measured")
+    fig.suptitle(title)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
     return atomic_write_bytes(Path(file), buf.getvalue())

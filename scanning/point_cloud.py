@@ -1,6 +1,6 @@
 """Point clouds of a scan: the cloud, its files (PLY, NPZ), and how good it is.
 
-Pure numpy + scipy (no Drake).  Lengths in metres; the workpiece frame T.
+Pure numpy + scipy + libigl (no Drake).  Lengths in metres; the workpiece frame T.
 
 - ``PointCloud``: points (n, 3), normals (n, 3), the profile each point came from;
   ``write_ply`` (binary little-endian, ``double x y z``, ``float nx ny nz``,
@@ -8,8 +8,10 @@ Pure numpy + scipy (no Drake).  Lengths in metres; the workpiece frame T.
   temporary file and renamed: a reader never sees half a file).
 - ``SurfaceMesh``: a triangle mesh of the workpiece as rendered
   (``scancell.models.generate.workpiece_visual_mesh``, the very OBJ the renderer
-  draws) with exact point-to-mesh distances (``distances``) and area-uniform
-  surface samples (``sample``).
+  draws) with exact point-to-mesh distances (``distances``, libigl's AABB tree),
+  first ray hits (``first_hits``) and area-uniform surface samples (``sample``);
+  ``grid_search_distances`` is the hand-written exact reference it is checked
+  against.
 - ``ideal_distances``: distance to the ideal shape (analytic cylinder / sphere; the
   boxy workpieces' faces are planar, so their rendered mesh is the ideal shape).
 - ``coverage``: the share of surface samples with a cloud point within a radius.
@@ -17,6 +19,8 @@ Pure numpy + scipy (no Drake).  Lengths in metres; the workpiece frame T.
 
 from __future__ import annotations
 
+import atexit
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -183,23 +187,81 @@ def triangle_grid_samples(T, spacing: float):
     return pts, tri
 
 
-@dataclass
+def grid_search_distances(triangles, points, spacing: float = 0.0005, ks=(32, 128)) -> np.ndarray:
+    """Exact unsigned distance of each point to the triangles (m, 3, 3), by a grid of
+    samples on the triangles and a KD-tree: the reference that ``SurfaceMesh.distances``
+    (libigl's AABB tree) is checked against (a test on a small cloud, and
+    bench/scan_eval.py beside it); ~40 s per million points, so not for scans.
+
+    The triangle of the nearest grid sample gives an upper bound u; the closest
+    triangle has a sample within u + spacing (triangle_grid_samples), so checking
+    the triangles of every sample in that ball is exact.  Passes with k nearest
+    samples settle almost every point; a ball query settles the rest."""
+    T = np.asarray(triangles, dtype=float)
+    grid, owner = triangle_grid_samples(T, spacing)
+    tree = cKDTree(grid)
+
+    def exact(p, tri):
+        return np.linalg.norm(p - closest_points_on_triangles(p, T[tri, 0], T[tri, 1], T[tri, 2]), axis=1)
+
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    d = np.full(len(p), np.inf)
+    todo = np.arange(len(p))
+    for k in ks:
+        if not len(todo):
+            break
+        k = min(k, tree.n)
+        ds, js = tree.query(p[todo], k=k)
+        ds, js = ds.reshape(len(todo), k), js.reshape(len(todo), k)
+        dk = exact(np.repeat(p[todo], k, axis=0), owner[js.reshape(-1)]).reshape(len(todo), k).min(axis=1)
+        d[todo] = np.minimum(d[todo], dk)
+        sure = (ds[:, -1] > d[todo] + spacing) | (k >= tree.n)
+        todo = todo[~sure]
+    for i in todo:
+        tri = np.unique(owner[tree.query_ball_point(p[i], d[i] + spacing)])
+        d[i] = exact(np.repeat(p[i : i + 1], len(tri), axis=0), tri).min()
+    return d
+
+
+# Meshes holding a libigl tree: the trees are dropped at exit, before nanobind's
+# shutdown check (a mesh kept alive by a Drake system until then would otherwise
+# print "leaked instance" warnings).
+_MESHES_WITH_TREES: "weakref.WeakSet" = weakref.WeakSet()
+
+
+@atexit.register
+def _drop_trees():
+    for mesh in list(_MESHES_WITH_TREES):
+        mesh._aabb = None
+
+
+@dataclass(eq=False)
 class SurfaceMesh:
-    """A triangle mesh (the workpiece frame) with exact point distances."""
+    """A triangle mesh (the workpiece frame): exact point distances and first ray
+    hits through libigl's AABB tree (double precision), area-uniform samples.
+    ``vertices`` / ``faces``: the indexed mesh (shared vertices, so rays do not slip
+    through edges); built from ``triangles`` if not given."""
 
     triangles: np.ndarray  # (m, 3, 3)
     labels: np.ndarray  # (m,) str, the face kind ('bottom' stands on the table)
     name: str = ""
-    # Grid sample spacing of the distance search (speed only; results are exact).
-    search_spacing: float = 0.0005
+    vertices: np.ndarray | None = None  # (n, 3)
+    faces: np.ndarray | None = None  # (m, 3) int64
 
     def __post_init__(self):
         self.triangles = np.asarray(self.triangles, dtype=float)
         self.labels = np.asarray(self.labels)
         if self.triangles.ndim != 3 or self.triangles.shape[1:] != (3, 3) or len(self.triangles) == 0:
             raise ValueError(f"a surface mesh needs (m >= 1, 3, 3) triangles, got {self.triangles.shape}")
-        pts, self._owner = triangle_grid_samples(self.triangles, self.search_spacing)
-        self._tree = cKDTree(pts)
+        if len(self.labels) != len(self.triangles):
+            raise ValueError(f"a surface mesh needs one label per triangle ({len(self.triangles)}), "
+                             f"got {len(self.labels)}")
+        if self.vertices is None or self.faces is None:
+            self.vertices = self.triangles.reshape(-1, 3)
+            self.faces = np.arange(len(self.vertices)).reshape(-1, 3)
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int64)
+        self._aabb = None
 
     @classmethod
     def of_workpiece(cls, workpiece: str) -> "SurfaceMesh":
@@ -208,7 +270,21 @@ class SurfaceMesh:
         from scancell.models.generate import workpiece_visual_mesh
 
         V, F, labels = workpiece_visual_mesh(C.workpiece(workpiece))
-        return cls(V[F], labels, name=workpiece)
+        return cls(V[F], labels, name=workpiece, vertices=V, faces=F)
+
+    def build_tree(self) -> "SurfaceMesh":
+        """Builds the AABB tree now (it is otherwise built on the first query)."""
+        self._tree()
+        return self
+
+    def _tree(self):
+        if self._aabb is None:
+            import igl
+
+            self._aabb = igl.AABB()
+            self._aabb.init(self.vertices, self.faces)
+            _MESHES_WITH_TREES.add(self)
+        return self._aabb
 
     def areas(self) -> np.ndarray:
         T = self.triangles
@@ -219,34 +295,30 @@ class SurfaceMesh:
         n = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
         return n / np.linalg.norm(n, axis=1, keepdims=True)
 
-    def _exact(self, p, tri):
-        T = self.triangles
-        return np.linalg.norm(p - closest_points_on_triangles(p, T[tri, 0], T[tri, 1], T[tri, 2]), axis=1)
+    def closest(self, points):
+        """(distance (n,), triangle index (n,), closest point (n, 3)): exact, libigl's
+        AABB tree in double precision."""
+        p = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        if not len(p):
+            return np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+        sq, tri, c = self._tree().squared_distance(self.vertices, self.faces, p)
+        return np.sqrt(sq), tri, c
 
-    def distances(self, points, ks=(32, 128)) -> np.ndarray:
-        """Exact unsigned distance of each point to the mesh.
+    def distances(self, points) -> np.ndarray:
+        """Exact unsigned distance of each point to the mesh (``closest``)."""
+        return self.closest(points)[0]
 
-        The triangle of the nearest grid sample gives an upper bound u; the closest
-        triangle has a sample within u + spacing (triangle_grid_samples), so checking
-        the triangles of every sample in that ball is exact.  Passes with k nearest
-        samples settle almost every point; a ball query settles the rest."""
-        p = np.asarray(points, dtype=float).reshape(-1, 3)
-        d = np.full(len(p), np.inf)
-        todo = np.arange(len(p))
-        for k in ks:
-            if not len(todo):
-                break
-            k = min(k, self._tree.n)
-            ds, js = self._tree.query(p[todo], k=k)
-            ds, js = ds.reshape(len(todo), k), js.reshape(len(todo), k)
-            dk = self._exact(np.repeat(p[todo], k, axis=0), self._owner[js.reshape(-1)]).reshape(len(todo), k).min(axis=1)
-            d[todo] = np.minimum(d[todo], dk)
-            sure = (ds[:, -1] > d[todo] + self.search_spacing) | (k >= self._tree.n)
-            todo = todo[~sure]
-        for i in todo:
-            tri = np.unique(self._owner[self._tree.query_ball_point(p[i], d[i] + self.search_spacing)])
-            d[i] = self._exact(np.repeat(p[i : i + 1], len(tri), axis=0), tri).min()
-        return d
+    def first_hits(self, origins, directions, max_t: float = np.inf):
+        """First ray hits: (triangle index (k,), -1 for none; ray parameter t (k,),
+        inf for none) of rays origin + t direction, t > 0."""
+        o = np.ascontiguousarray(np.asarray(origins, dtype=np.float64).reshape(-1, 3))
+        d = np.ascontiguousarray(np.asarray(directions, dtype=np.float64).reshape(-1, 3))
+        if not len(o):
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        tri, t, _ = self._tree().intersect_ray_first(self.vertices, self.faces, o, d, max_t)
+        tri = np.asarray(tri, dtype=np.int64)
+        t = np.where(tri >= 0, np.asarray(t, dtype=float), np.inf)
+        return tri, t
 
     def sample(self, spacing: float, exclude=("bottom",), seed: int = 0, mask=None):
         """Area-uniform random surface samples, about one per spacing^2 of area:

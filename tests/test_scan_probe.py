@@ -105,3 +105,19 @@ def test_depth_line_keeps_only_the_measuring_range():
     assert len(pts) == line.width_px - 20 and pix[0] == 20
     np.testing.assert_allclose(pts[:, 2], 0.0, atol=1e-12)  # 150 mm = the probe frame
     assert np.isclose(np.ptp(pts[:, 0]), line.line_length * (line.width_px - 1) / line.width_px * (pix.size / pix.size), rtol=0.1)
+
+
+def test_library_distances_equal_the_exact_grid_search():
+    """libigl's AABB distances against the hand-written exact reference, on a small
+    noisy cloud with outliers on every workpiece."""
+    from scancell.scanning.point_cloud import grid_search_distances
+
+    rng = np.random.default_rng(3)
+    for wp in ("cylinder", "sphere", "mold", "block"):
+        mesh = SurfaceMesh.of_workpiece(wp)
+        pts, nrm, _ = mesh.sample(0.004)
+        pts = pts[:3000] + rng.normal(0, 2e-5, (min(3000, len(pts)), 1)) * nrm[:3000]
+        pts[::50] += rng.normal(0, 3e-3, pts[::50].shape)
+        d_lib, d_ref = mesh.distances(pts), grid_search_distances(mesh.triangles, pts)
+        assert d_lib.shape == d_ref.shape and d_ref.max() > 1e-3
+        np.testing.assert_allclose(d_lib, d_ref, rtol=0, atol=1e-12)

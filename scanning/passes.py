@@ -1,0 +1,240 @@
+"""Multi-pass scan plans: a whole part scanned as a sequence of passes joined by
+transfer motions.
+
+Pure numpy (no Drake).  A pass is a probe path over one region of the part (a
+helix on a cylinder's side, a spiral over its top, a band along a block's walls);
+``propose_passes(workpiece)`` gives the passes that together see the part's exposed
+surface (all but the face on the table):
+
+- cylinder: a band low on the side (the probe tilted down, clear of the table), a
+  helix on the side, a spiral over the top;
+- sphere: a spiral from near the pole to below the equator, and a band lower down
+  (the probe looking nearly level);
+- block: a raster over the top, two bands along the walls;
+- mold: the rim (raster over the top), the outer walls (two bands), the inner walls
+  and the cavity floor (the cavity pattern); adaptive rounds fill what is left.
+
+``join(plan)`` joins the passes into one path with transfer locations between them
+(``transfer``: back off along the view, move the flange in a straight line while
+the orientation turns, come in again), so one configuration map checks every
+location of the scan, the transfers included (collisions, joint limits, reach at
+each table angle), and one Ray Shooting plan turns the table through the whole
+scan, transfers and all.  ``labels`` tell each location's pass (-1: transfer).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scancell import units
+from scancell.models import cell as C
+from scancell.models.cell import DEFAULT_LAYOUT
+from scancell.planning import kinematics as K
+from scancell.planning.scan_paths import ScanPath, _frames_from_view, cylinder_pattern, planar_pattern, predefined_path
+
+# Spacing of the probe locations along a pass (m): the profile spacing on the part,
+# below twice the coverage radius (2 mm), so a band scanned evenly counts as covered.
+STEP = 0.003
+# Rows of a raster this far apart: the 40 mm laser line overlaps its neighbours' by 10 mm.
+RASTER_SPACING = 0.030
+# Transfers: the probe backs off this far along its view, and moves at most this far
+# (m) / turns at most this much per location.
+TRANSFER_RETREAT = 0.03
+TRANSFER_STEP = 0.012
+TRANSFER_TURN_DEG = 6.0
+
+
+@dataclass
+class ScanPass:
+    """One pass: a name and its path (locations in T)."""
+
+    name: str
+    path: ScanPath
+
+
+@dataclass
+class ScanPlan:
+    """The passes of a whole-part scan, in order."""
+
+    workpiece: str
+    passes: list = field(default_factory=list)
+
+    def __post_init__(self):
+        if not self.passes:
+            raise ValueError(f"a scan plan of {self.workpiece!r} needs at least one pass")
+
+    @property
+    def names(self) -> list:
+        return [p.name for p in self.passes]
+
+
+def _ring(centre_z, radius, view_tilt_deg, n, standoff, dt, phi0=0.0, target_radius=None, z_of=None):
+    """Locations on a horizontal ring around the z axis: targets at ``target_radius``
+    (default ``radius``) and height ``centre_z``, the view the inward normal tilted
+    down by ``view_tilt_deg``, the laser line in the vertical plane of the view."""
+    phi = phi0 + 2 * np.pi * np.arange(n) / n
+    out = np.stack([np.cos(phi), np.sin(phi), np.zeros(n)], axis=-1)
+    r = radius if target_radius is None else target_radius
+    z = np.full(n, centre_z) if z_of is None else z_of(phi)
+    pts = r * out + np.column_stack([np.zeros(n), np.zeros(n), z])
+    t = units.deg_to_rad(view_tilt_deg)
+    view = -np.cos(t) * out + np.sin(t) * np.array([0.0, 0.0, -1.0])
+    up = np.tile([0.0, 0.0, 1.0], (n, 1))
+    return _frames_from_view(pts, view, up, standoff)
+
+
+def _disc_raster(radius, top_z, standoff, step=STEP):
+    """A zig-zag raster over a horizontal disc, probe pointing down, the laser line
+    along y across the rows, rows RASTER_SPACING apart; locations whose line misses
+    the disc are left out."""
+    half = 0.5 * 0.040  # the laser line's half length at the stand-off
+    n_rows = int(np.ceil((2 * radius - 2 * half) / RASTER_SPACING)) + 1
+    ys = (np.arange(n_rows) - (n_rows - 1) / 2) * RASTER_SPACING
+    pts = []
+    for k, y in enumerate(ys):
+        reach = np.sqrt(max(radius**2 - max(abs(y) - half, 0.0) ** 2, 0.0))
+        xs = np.arange(-reach, reach + 1e-9, step)
+        xs = xs[::-1] if k % 2 == 0 else xs  # from +x: where the side helix ends
+        pts.append(np.column_stack([xs, np.full(len(xs), y), np.full(len(xs), top_z)]))
+    pts = np.concatenate(pts)
+    n = len(pts)
+    return _frames_from_view(pts, np.tile([0.0, 0.0, -1.0], (n, 1)), np.tile([0.0, 1.0, 0.0], (n, 1)), standoff)
+
+
+def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=0.0, step=STEP):
+    """Passes along the four vertical walls of a box (outer walls, or the inner walls
+    of a cavity with ``inward``), one band per height, counter-clockwise; the view
+    into the wall tilted down by ``tilt_deg``, the laser line in the vertical plane."""
+    hx, hy = size_x / 2, size_y / 2
+    walls = [((hx, 0.0), (0.0, 1.0), hy), ((0.0, hy), (-1.0, 0.0), hx),
+             ((-hx, 0.0), (0.0, -1.0), hy), ((0.0, -hy), (1.0, 0.0), hx)]
+    t = units.deg_to_rad(tilt_deg)
+    out = []
+    for z in heights:
+        poses = []
+        for (cx, cy), (dx, dy), half in walls:
+            n_out = np.array([cx, cy, 0.0]) / np.hypot(cx, cy)  # the wall's outward normal
+            if inward:
+                n_out = -n_out
+            s = np.arange(-half + margin, half - margin + 1e-9, step)
+            pts = np.column_stack([cx + s * dx, cy + s * dy, np.full(len(s), z)])
+            view = -np.cos(t) * n_out + np.sin(t) * np.array([0.0, 0.0, -1.0])
+            poses.append(_frames_from_view(pts, np.tile(view, (len(s), 1)), np.tile([0.0, 0.0, 1.0], (len(s), 1)),
+                                           standoff))
+        out.append(np.concatenate(poses))
+    return out
+
+
+def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, step: float = STEP) -> ScanPlan:
+    """The passes that scan the workpiece's exposed surface (module docstring).
+    ``step``: the location spacing along a pass (m).  A kinematic scan takes one
+    profile per location, so it needs ``step`` below twice the coverage radius; a
+    simulated scan takes profiles at the trigger's rate between locations too, and
+    can space them wider."""
+    wp = C.workpiece(workpiece)
+
+    def make(name, X):
+        return ScanPass(name, ScanPath(X, dt=dt, standoff=standoff, name=name, workpiece=workpiece))
+
+    if wp.kind == "cylinder":
+        r, h = wp.size
+        n_ring = int(round(2 * np.pi * r / step))
+        # From 35 mm up to 10 mm above the top edge, 25 mm a turn: with the 40 mm line,
+        # every azimuth is seen from the low band's reach to the top edge.
+        helix = cylinder_pattern(r, h, standoff=standoff, turns=5.0, per_turn=n_ring, margin=-0.010,
+                                 bottom_margin=0.035, dt=dt)
+        passes = [make("side, low band", _ring(0.020, r, 35.0, n_ring, standoff, dt, phi0=2 * np.pi / n_ring)[::-1]),
+                  make("side, helix", helix.X_TP),
+                  make("top, raster", _disc_raster(r, h, standoff, step))]
+    elif wp.kind == "sphere":
+        (r,) = wp.size
+        spiral = predefined_path(workpiece, "sphere", standoff=standoff, dt=dt)
+        lat = units.deg_to_rad(-32.0)
+        n_ring = int(round(2 * np.pi * r * np.cos(lat) / step))
+        band = _ring(r + r * np.sin(lat), r, 5.0, n_ring, standoff, dt, target_radius=r * np.cos(lat))
+        passes = [make("upper spiral", spiral.X_TP), make("low band", band[::-1])]
+    elif wp.kind in ("box", "mold"):
+        sx, sy, h = wp.size[0], wp.size[1], wp.height
+        top = planar_pattern(sx, sy, h, standoff=standoff, line_spacing=RASTER_SPACING, step=step, margin=0.0, dt=dt)
+        low, high = _wall_bands(sx, sy, (0.3 * h, 0.75 * h), 35.0, standoff, step=step)
+        passes = [make("top", top.X_TP), make("walls, high band", high), make("walls, low band", low)]
+        if wp.kind == "mold":
+            cavity = predefined_path(workpiece, "mold", standoff=standoff, dt=dt)
+            passes.append(make("cavity walls and floor", cavity.X_TP))
+    else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
+        raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
+    return ScanPlan(workpiece, passes)
+
+
+# -- transfers ----------------------------------------------------------------------------
+def _slerp(R0, R1, s):
+    """Rotation matrices from R0 to R1 at fractions s (k,) (axis-angle of R0^T R1)."""
+    Rr = R0.T @ R1
+    angle = np.arccos(np.clip((np.trace(Rr) - 1) / 2, -1.0, 1.0))
+    if angle < 1e-9:
+        return np.broadcast_to(R0, (len(s), 3, 3)).copy()
+    if np.pi - angle < 1e-6:  # half a turn: the axis from the symmetric part
+        w, v = np.linalg.eigh(Rr + Rr.T)
+        axis = v[:, np.argmax(w)]
+    else:
+        axis = np.array([Rr[2, 1] - Rr[1, 2], Rr[0, 2] - Rr[2, 0], Rr[1, 0] - Rr[0, 1]]) / (2 * np.sin(angle))
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    a = np.asarray(s)[:, None, None] * angle
+    return R0 @ (np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k))
+
+
+def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT) -> np.ndarray:
+    """Locations (k, 4, 4) strictly between the probe poses X_a and X_b (in T): back
+    off ``retreat`` along -z_P, the flange in a straight line while the orientation
+    turns (slerp), in again; steps no longer than TRANSFER_STEP / TRANSFER_TURN_DEG."""
+    X_a, X_b = np.asarray(X_a, dtype=float), np.asarray(X_b, dtype=float)
+    off = layout.probe_standoff
+    fa = X_a[:3, 3] - off * X_a[:3, 2]  # flanges
+    fb = X_b[:3, 3] - off * X_b[:3, 2]
+    ra, rb = fa - retreat * X_a[:3, 2], fb - retreat * X_b[:3, 2]
+    angle = np.arccos(np.clip((np.trace(X_a[:3, :3].T @ X_b[:3, :3]) - 1) / 2, -1.0, 1.0))
+    n_mid = max(1, int(np.ceil(max(np.linalg.norm(rb - ra) / TRANSFER_STEP,
+                                   units.rad_to_deg(angle) / TRANSFER_TURN_DEG))))
+    n_out = max(1, int(np.ceil(retreat / TRANSFER_STEP)))
+    flanges, rots = [], []
+    s_out = np.arange(1, n_out + 1) / n_out
+    flanges.append(fa + np.outer(s_out, ra - fa))
+    rots.append(np.broadcast_to(X_a[:3, :3], (n_out, 3, 3)))
+    s_mid = np.arange(1, n_mid) / n_mid
+    flanges.append(ra + np.outer(s_mid, rb - ra))
+    rots.append(_slerp(X_a[:3, :3], X_b[:3, :3], s_mid))
+    s_in = np.arange(0, n_out) / n_out
+    flanges.append(rb + np.outer(s_in, fb - rb))
+    rots.append(np.broadcast_to(X_b[:3, :3], (n_out, 3, 3)))
+    F, R = np.concatenate(flanges), np.concatenate(rots)
+    return K.make_transform(R, F + off * R[:, :, 2])
+
+
+def join(plan: ScanPlan, layout=DEFAULT_LAYOUT):
+    """(one ScanPath over every pass with transfers between, labels (n,): the pass
+    index of each location, -1 on transfers)."""
+    X, labels = [], []
+    first = plan.passes[0].path
+    for k, p in enumerate(plan.passes):
+        if k:
+            T = transfer(X[-1][-1], p.path.X_TP[0], layout)
+            X.append(T)
+            labels.append(np.full(len(T), -1))
+        X.append(p.path.X_TP)
+        labels.append(np.full(len(p.path), k))
+    path = ScanPath(np.concatenate(X), dt=first.dt, standoff=first.standoff, name=f"{plan.workpiece} whole part",
+                    workpiece=plan.workpiece)
+    return path, np.concatenate(labels)
+
+
+def plan_lines(plan: ScanPlan, labels=None) -> list:
+    """A short printable description of the passes."""
+    out = []
+    for k, p in enumerate(plan.passes):
+        out.append(f"  pass {k + 1}: {p.name:<24} {len(p.path):5d} locations ({p.path.duration:6.1f} s)")
+    if labels is not None:
+        n_t = int((np.asarray(labels) < 0).sum())
+        out.append(f"  transfers: {n_t} locations; whole scan {len(labels)} locations")
+    return out

@@ -1,0 +1,163 @@
+"""What a real laser-line triangulation probe returns of the points its laser lights.
+
+Pure numpy + libigl (no Drake).  The renderer gives the laser's own view: for every
+pixel of the line, the first surface point along the laser's ray (so the laser's
+line of sight is the render's).  ``measure`` then decides, per point, whether the
+probe returns it and how noisy it is (docs/scanning.md gives the reasoning and the
+sources of each figure):
+
+- **camera line of sight** -- the camera sits ``baseline`` from the emitter along
+  y_P (the triangulation baseline, across the laser plane); a point is measured
+  only if the camera sees it too: the point faces the camera and the ray from the
+  camera to it meets the part no earlier (libigl ray test on the rendered mesh);
+- **incidence** -- the angle between the laser beam and the surface normal; past
+  ``max_incidence_deg`` (65 deg) no return; from ``dropout_start_deg`` on, returns
+  drop at random with a probability rising linearly to 1 at the maximum;
+- **steep edges** -- a pixel whose neighbour along the line has no return (the
+  part's silhouette, an occlusion boundary), a depth jump of more than
+  ``edge_jump`` or a normal turned by more than ``edge_angle_deg`` (a crease: the
+  spot straddles two faces) gives no peak: dropped;
+- **noise** -- along the beam, Gaussian, sigma = sigma_ref (d / d_ref)^2 / cos(incidence)
+  (triangulation: depth resolution ~ d^2 / (f b); the spot's footprint and its
+  speckle grow ~ 1 / cos(incidence)).
+
+Random draws (dropouts, noise) come from a generator seeded with (seed, profile
+index): a scan is deterministic and its profiles independent of one another.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scancell import units
+
+
+@dataclass(frozen=True)
+class ProbeModel:
+    """The probe's physics beyond the renderer (module docstring); metres, degrees."""
+
+    baseline: float = 0.060
+    max_incidence_deg: float = 65.0
+    dropout_start_deg: float = 55.0
+    edge_angle_deg: float = 30.0
+    edge_jump: float = 0.5e-3
+    sigma_ref: float = 0.02e-3
+    depth_ref: float = 0.150
+    # A camera ray may meet the part this much short of the point and still see it
+    # (the render's float32 depth, the facets): far below any real occluder.
+    los_tolerance: float = 0.1e-3
+
+    def __post_init__(self):
+        if not (0 < self.dropout_start_deg <= self.max_incidence_deg < 90):
+            raise ValueError(f"probe model: need 0 < dropout_start_deg <= max_incidence_deg < 90, got "
+                             f"{self.dropout_start_deg}, {self.max_incidence_deg}")
+        for name in ("baseline", "sigma_ref", "depth_ref", "edge_jump", "los_tolerance"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"probe model: {name} must be >= 0, got {v!r}")
+        if not (0 < self.edge_angle_deg < 180):
+            raise ValueError(f"probe model: edge_angle_deg must be in (0, 180), got {self.edge_angle_deg}")
+
+    def sigma(self, depth, incidence) -> np.ndarray:
+        """Noise along the beam (m) at a depth from the emitter (m) and an incidence (rad)."""
+        return self.sigma_ref * (np.asarray(depth) / self.depth_ref) ** 2 / np.cos(np.asarray(incidence))
+
+    def camera_in_P(self, standoff: float) -> np.ndarray:
+        """The camera's position in the probe frame P (the emitter is the flange origin,
+        ``standoff`` behind P along z_P)."""
+        return np.array([0.0, self.baseline, -standoff])
+
+
+@dataclass
+class Measurement:
+    """One profile's returns: points in P (noisy), their pixel indices, and per
+    returned point the depth from the emitter and the incidence (rad); ``lost``
+    counts the points the laser lit but the probe did not return, by reason."""
+
+    points_P: np.ndarray
+    pixels: np.ndarray
+    depth: np.ndarray
+    incidence: np.ndarray
+    lost: dict
+
+
+def incidence_and_normals(points_T, emitter_T, mesh):
+    """(incidence (n,) rad, outward normals (n, 3)) of surface points lit from
+    ``emitter_T`` (3,): the angle between the reversed beam and the normal of the
+    closest mesh triangle."""
+    _, tri, _ = mesh.closest(points_T)
+    n = mesh.face_normals()[tri]
+    beam = points_T - emitter_T
+    beam /= np.linalg.norm(beam, axis=1, keepdims=True)
+    cos = np.clip(-np.einsum("ij,ij->i", beam, n), -1.0, 1.0)
+    return np.arccos(cos), n
+
+
+def camera_sees(points_T, normals, camera_T, mesh, tol: float) -> np.ndarray:
+    """(n,) True where the point faces the camera and the camera's ray to it meets
+    the part no earlier than ``tol`` short of it."""
+    ray = points_T - camera_T
+    dist = np.linalg.norm(ray, axis=1)
+    ray /= dist[:, None]
+    facing = np.einsum("ij,ij->i", ray, normals) < 0
+    out = np.zeros(len(points_T), dtype=bool)
+    idx = np.nonzero(facing)[0]
+    if len(idx):
+        _, t = mesh.first_hits(np.broadcast_to(camera_T, (len(idx), 3)), ray[idx])
+        out[idx] = t >= dist[idx] - tol
+    return out
+
+
+def edge_pixels(pixels, depth, normals, model: ProbeModel) -> np.ndarray:
+    """(n,) True where a return is at a steep edge (module docstring): a neighbour
+    pixel without a return, a depth jump, or a crease to the neighbour."""
+    n = len(pixels)
+    edge = np.zeros(n, dtype=bool)
+    if n == 0:
+        return edge
+    gap = np.diff(pixels) != 1
+    jump = np.abs(np.diff(depth)) > model.edge_jump
+    crease = np.einsum("ij,ij->i", normals[1:], normals[:-1]) < np.cos(units.deg_to_rad(model.edge_angle_deg))
+    bad = gap | jump | crease  # between k and k + 1
+    edge[:-1] |= bad
+    edge[1:] |= bad
+    edge[0] = edge[-1] = True  # the line's ends: the silhouette (or the fan's edge)
+    return edge
+
+
+def measure(points_P, pixels, X_TP, mesh, model: ProbeModel, standoff: float, seed: int, index: int) -> Measurement:
+    """The returns of one profile (module docstring).  ``points_P`` (n, 3): the lit
+    surface points in P, exact (from the render), ordered by ``pixels``; ``X_TP``:
+    the probe pose in the workpiece frame at the acquisition; ``mesh``: the part's
+    rendered surface in that frame (``SurfaceMesh``)."""
+    p = np.asarray(points_P, dtype=float).reshape(-1, 3)
+    pix = np.asarray(pixels, dtype=np.int64).reshape(-1)
+    rng = np.random.default_rng([int(seed), int(index)])
+    empty = Measurement(np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0),
+                        {"incidence": 0, "camera": 0, "edge": 0, "dropout": 0})
+    if not len(p):
+        return empty
+    R, t = X_TP[:3, :3], X_TP[:3, 3]
+    p_T = p @ R.T + t
+    emitter_P = np.array([0.0, 0.0, -standoff])
+    emitter_T = R @ emitter_P + t
+    camera_T = R @ model.camera_in_P(standoff) + t
+    depth = p[:, 2] + standoff
+    inc, nrm = incidence_and_normals(p_T, emitter_T, mesh)
+    edge = edge_pixels(pix, depth, nrm, model)
+    a_max = units.deg_to_rad(model.max_incidence_deg)
+    a0 = units.deg_to_rad(model.dropout_start_deg)
+    too_steep = inc > a_max
+    seen = camera_sees(p_T, nrm, camera_T, mesh, model.los_tolerance)
+    p_drop = np.clip((inc - a0) / max(a_max - a0, 1e-12), 0.0, 1.0)
+    dropped = rng.random(len(p)) < p_drop
+    keep = ~too_steep & seen & ~edge & ~dropped
+    lost = {"incidence": int(too_steep.sum()), "camera": int((~too_steep & ~seen).sum()),
+            "edge": int((~too_steep & seen & edge).sum()), "dropout": int((~too_steep & seen & ~edge & dropped).sum())}
+    noise = rng.normal(0.0, 1.0, len(p)) * model.sigma(depth, np.minimum(inc, a_max))
+    beam = p - emitter_P
+    beam /= np.linalg.norm(beam, axis=1, keepdims=True)
+    noisy = p + noise[:, None] * beam
+    return Measurement(noisy[keep], pix[keep], depth[keep], inc[keep], lost)
