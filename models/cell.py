@@ -72,6 +72,10 @@ class CellLayout:
     - ``probe_standoff``: the probe measuring point P along the flange z axis
       (the middle of the 100-200 mm range).
     - ``probe_box``: the probe body (x, y, z size) for collision, its base on the flange.
+    - ``part_xy``, ``part_yaw``: the part setup, how the workpiece sits on the table:
+      its frame O (bottom centre, z up) at ``part_xy`` in the table_top frame T,
+      turned by ``part_yaw`` about the table axis (``X_TO``; default: centred, 0).
+      Scan paths are made in O and placed in T with ``ScanPath.placed``.
     """
 
     table_xy: tuple = (0.45, 0.0)
@@ -79,6 +83,8 @@ class CellLayout:
     table_radius: float = 0.15
     probe_standoff: float = 0.150
     probe_box: tuple = (0.06, 0.05, 0.09)
+    part_xy: tuple = (0.0, 0.0)
+    part_yaw: float = 0.0
 
     def __post_init__(self):
         if len(self.table_xy) != 2 or not np.all(np.isfinite(self.table_xy)):
@@ -91,6 +97,18 @@ class CellLayout:
             raise ValueError(f"table_top_z must exceed the disc thickness {TABLE_DISC_THICKNESS} m")
         if self.probe_box[2] >= self.probe_standoff:
             raise ValueError("the probe body must end before the measuring point (probe_box z < probe_standoff)")
+        if len(self.part_xy) != 2 or not np.all(np.isfinite(self.part_xy)) or not np.isfinite(self.part_yaw):
+            raise ValueError(f"part setup must be finite: part_xy {self.part_xy!r}, part_yaw {self.part_yaw!r}")
+        if np.hypot(*self.part_xy) > self.table_radius:
+            raise ValueError(f"part_xy {tuple(float(v) for v in self.part_xy)} m puts the part centre off the table "
+                             f"(offset {np.hypot(*self.part_xy):.4g} m > table_radius {self.table_radius:g} m)")
+
+    def without_part_setup(self) -> "CellLayout":
+        """The same cell with the part centred at yaw 0 (the cell URDF does not depend
+        on the part setup; the weld of the workpiece does)."""
+        from dataclasses import replace
+
+        return replace(self, part_xy=(0.0, 0.0), part_yaw=0.0)
 
 
 DEFAULT_LAYOUT = CellLayout()

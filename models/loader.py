@@ -41,20 +41,26 @@ def make_parser(plant) -> Parser:
 
 def add_scan_cell(plant, workpiece: str | None = "cylinder", layout: C.CellLayout = C.DEFAULT_LAYOUT,
                   parser: Parser | None = None) -> CellInstances:
-    """Adds the cell and (unless ``workpiece`` is None) a workpiece welded to table_top.
+    """Adds the cell and (unless ``workpiece`` is None) a workpiece welded to table_top
+    at the layout's part setup ``X_TO`` (``CellLayout.part_xy``, ``part_yaw``).
 
     A non-default ``layout`` (from a scenario) is parsed from generated URDF text.
     The plant is not finalized.
     """
+    from pydrake.math import RigidTransform
+
+    from scancell.planning.kinematics import X_TO
+
     parser = parser or make_parser(plant)
-    if layout == C.DEFAULT_LAYOUT:
+    if layout.without_part_setup() == C.DEFAULT_LAYOUT:
         (cell,) = parser.AddModels(url=CELL_URL)
     else:
         (cell,) = parser.AddModelsFromString(cell_urdf(layout), "urdf")
     wp = None
     if workpiece is not None:
         (wp,) = parser.AddModels(url=workpiece_url(workpiece))
-        plant.WeldFrames(plant.GetFrameByName("table_top", cell), plant.GetFrameByName("workpiece", wp))
+        plant.WeldFrames(plant.GetFrameByName("table_top", cell), plant.GetFrameByName("workpiece", wp),
+                         RigidTransform(X_TO(layout)))
     return CellInstances(cell=cell, workpiece=wp)
 
 

@@ -1,4 +1,4 @@
-"""Planning subcommands: ``scancell ik`` and ``scancell map``."""
+"""Planning subcommands: ``scancell ik``, ``scancell map`` and ``scancell layout``."""
 
 from __future__ import annotations
 
@@ -132,3 +132,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=None, help="processes for the collision queries (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_map)
+
+    from scancell.planning import layout_cli
+
+    layout_cli.register(sub)

@@ -135,11 +135,13 @@ class ConfigurationMap:
 # -- building a map from the cell ------------------------------------------------------
 def build_configuration_map(path, workpiece: str | None = None, layout=None, params=None,
                             n_angles: int = 360, workers: int | None = None, progress: bool = True,
-                            q4_prev: float = 0.0) -> ConfigurationMap:
+                            q4_prev: float = 0.0, checker=None) -> ConfigurationMap:
     """f_R of every (table angle, location) cell of a scan path on the cell.
 
     Batched: one IK call for all cells; SceneGraph distance queries only where the
-    kinematic factors are > 0, spread over worker processes.  ``meta`` records the
+    kinematic factors are > 0, spread over worker processes (or all on ``checker``,
+    an existing ``value.CollisionChecker`` of this workpiece and layout, reused by
+    callers that build many maps on one cell).  ``meta`` records the
     parameters, the flags used, the cell counts and the build times.
     """
     import time
@@ -176,7 +178,8 @@ def build_configuration_map(path, workpiece: str | None = None, layout=None, par
         n_queries = len(ii)
         if n_queries:
             d = V.min_distances(q[ii, jj], theta[ii], params.clearance_margin, workpiece=workpiece,
-                                layout=layout, workers=workers, progress=progress)
+                                layout=layout, workers=1 if checker is not None else workers,
+                                progress=progress, checker=checker)
             values = f_kin.copy()
             values[ii, jj] *= V.clearance_factor(d, params.clearance_margin)
         t_col = time.perf_counter() - t1

@@ -9,6 +9,8 @@ Frames (monogram notation, ``X_AB`` = pose of B in A, 4x4 homogeneous, metres):
 - ``F`` flange (robot.md DH model + d6);
 - ``P`` probe measuring point, ``X_FP`` = translation of ``probe_standoff`` along z_F;
 - ``T`` table_top, the workpiece frame: ``X_WT(theta)`` turns about the table axis.
+- ``O`` the part (workpiece) frame, bottom centre: ``X_TO`` from the layout's part
+  setup; it is T itself for the default (centred, yaw 0) setup.
 
 Configuration flags (Adept V+ names), the one definition used everywhere:
 
@@ -464,6 +466,12 @@ def X_WT(theta, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:
     theta = np.asarray(theta, dtype=float)
     p = np.array([layout.table_xy[0], layout.table_xy[1], layout.table_top_z])
     return make_transform(rot_z(theta), np.broadcast_to(p, theta.shape + (3,)))
+
+
+def X_TO(layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """(4, 4) pose of the part frame O in table_top T: the layout's part setup
+    (``part_xy`` on the table top, turned by ``part_yaw`` about the table axis)."""
+    return make_transform(rot_z(float(layout.part_yaw)), [layout.part_xy[0], layout.part_xy[1], 0.0])
 
 
 def X_FP(layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:

@@ -79,6 +79,16 @@ class ScanPath:
         Rz = K.make_transform(K.rot_z(phi), np.zeros(3))
         return ScanPath(Rz @ self.X_TP, self.dt, self.standoff, self.name, self.workpiece, dict(self.meta))
 
+    def placed(self, layout=DEFAULT_LAYOUT) -> "ScanPath":
+        """The path made in the part frame O, placed in table_top T by the layout's
+        part setup: X_TP = X_TO X_OP (``kinematics.X_TO``).  The default (centred,
+        yaw 0) setup returns the path itself."""
+        X_TO = K.X_TO(layout)
+        if np.array_equal(X_TO, np.eye(4)):
+            return self
+        meta = dict(self.meta, part_xy=list(map(float, layout.part_xy)), part_yaw=float(layout.part_yaw))
+        return ScanPath(X_TO @ self.X_TP, self.dt, self.standoff, self.name, self.workpiece, meta)
+
     # -- arrays / NPZ ----------------------------------------------------------------
     def to_arrays(self) -> dict:
         return {
