@@ -61,6 +61,7 @@ def setups_from_args(args):
 def _layout(args) -> int:
     from pathlib import Path
 
+    from scancell.atomic import write_text
     from scancell.planning import layout_engine as E
     from scancell.planning import layout_study as L
 
@@ -100,9 +101,7 @@ def _layout(args) -> int:
             text = L.scenario_yaml(best.setup, w, p, config,
                                    comment=f"The best setup of a layout study ({best.setup.key}).\n"
                                            f"scancell simulate --scenario {f}")
-            tmp = f.with_name(f.name + ".tmp")
-            tmp.write_text(text)
-            tmp.replace(f)
+            write_text(f, text)
             files.append(f)
         print(f"best of {len(ranked)} setups (blocked locations, locations on black, total cost, min clearance):")
         print(f"  {'#':>2} {'x mm':>7} {'y mm':>7} {'z mm':>6} {'yaw':>6} {'off mm':>6} {'blocked':>7} {'black':>5} "

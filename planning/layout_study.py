@@ -346,18 +346,16 @@ def write_csv(rows, file) -> None:
     """Rows (dicts, same keys) as CSV, written atomically."""
     import csv
     import io
-    from pathlib import Path
 
-    file = Path(file)
+    from scancell.atomic import write_text
+
     out = io.StringIO()
     if rows:
         w = csv.DictWriter(out, fieldnames=list(rows[0]), lineterminator="\n")
         w.writeheader()
         for r in rows:
             w.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in r.items()})
-    tmp = file.with_name(file.name + ".tmp")
-    tmp.write_text(out.getvalue())
-    tmp.replace(file)
+    write_text(file, out.getvalue())
 
 
 def layout_scenario_fields(layout: C.CellLayout) -> dict:
@@ -448,7 +446,10 @@ def plot_heatmap(scores, file, title: str = "") -> str:
         ax.set_xlabel("table x in the arm base frame (mm)")
         ax.set_ylabel("table y (mm)")
     fig.suptitle(title or "layout study", fontsize=10)
-    fig.savefig(file, dpi=110)
+    from scancell.atomic import atomic_path
+
+    with atomic_path(file) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return str(file)
 
