@@ -7,7 +7,7 @@ import argparse
 
 
 def register(subparsers) -> None:
-    from scancell.diagrams.scenario import LcmTable
+    from scancell.diagrams.scenario import DEFAULT_TABLE_LCM_URL, LcmTable
 
     d = LcmTable()
     p = subparsers.add_parser(
@@ -21,12 +21,15 @@ def register(subparsers) -> None:
         ),
     )
     p.add_argument("--url", required=True, help="the table's pyserial URL (device path, pty path, socket://...)")
-    p.add_argument("--lcm-url", default=d.lcm_url, help="LCM URL (default %(default)s)")
+    p.add_argument("--lcm-url", default=DEFAULT_TABLE_LCM_URL,
+                   help="LCM URL: the scenario's lcm_buses entry of the table's bus (default %(default)s)")
     p.add_argument("--channel-prefix", default=d.channel_prefix, help="channel prefix (default %(default)s)")
     p.add_argument("--status-hz", type=float, default=d.status_hz, metavar="HZ",
                    help="status messages (and H readings) per second (default %(default)s)")
     p.add_argument("--timeout", type=float, default=0.5, metavar="S",
                    help="serial reply timeout (default %(default)s)")
+    p.add_argument("--baudrate", type=int, default=115200, metavar="BAUD",
+                   help="serial line speed, 8N1 (default %(default)s; docs/protocol.md)")
     p.set_defaults(func=_run)
 
 
@@ -34,7 +37,9 @@ def _run(args: argparse.Namespace) -> int:
     from scancell.diagrams.table_bridge import TableBridge, run_bridge
 
     if not args.timeout > 0:
-        raise ValueError("--timeout must be > 0")
+        raise ValueError(f"--timeout must be > 0, got {args.timeout}")
+    if not args.baudrate > 0:
+        raise ValueError(f"--baudrate must be > 0, got {args.baudrate}")
     bridge = TableBridge(args.url, lcm_url=args.lcm_url, channel_prefix=args.channel_prefix,
-                         status_hz=args.status_hz, timeout=args.timeout)
+                         status_hz=args.status_hz, timeout=args.timeout, baudrate=args.baudrate)
     return run_bridge(bridge)
