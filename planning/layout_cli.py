@@ -96,11 +96,19 @@ def _layout(args) -> int:
                                     title=f"layout study: {', '.join(f'{w}/{p}' for w, p in jobs)}, "
                                           f"{len(ranked)} setups, maps {config.n_angles} angles"))
         best = ranked[0]
-        for w, p in jobs:
+        # The scenario carries the setup only if its schema has a part setup, or the
+        # part sits centred and unturned; else the best such setup is written.
+        can_place = L.scenario_places_parts()
+        chosen = next((s for s in ranked if can_place or (s.setup.part_yaw == 0 and s.setup.part_offset == 0)), None)
+        if chosen is not best:
+            print(f"note: the scenario schema has no part setup (layout.part_xy_mm / part_yaw_deg); the scenario "
+                  f"files hold the best setup with a centred, unturned part"
+                  + (f" (#{ranked.index(chosen) + 1}, {chosen.setup.key})" if chosen else ": none in this study"))
+        for w, p in jobs if chosen else []:
             f = out / f"best_{w}_{p}.yaml"
-            text = L.scenario_yaml(best.setup, w, p, config,
-                                   comment=f"The best setup of a layout study ({best.setup.key}).\n"
-                                           f"scancell simulate --scenario {f}")
+            text = L.scenario_yaml(chosen.setup, w, p, config,
+                                   comment=f"Setup {chosen.setup.key}, #{ranked.index(chosen) + 1} of {len(ranked)} "
+                                           f"in a layout study.\nscancell simulate --scenario {f}")
             write_text(f, text)
             files.append(f)
         print(f"best of {len(ranked)} setups (blocked locations, locations on black, total cost, min clearance):")

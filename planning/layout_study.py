@@ -198,12 +198,10 @@ def resolve_jobs(workpieces, patterns=None) -> tuple[list, list]:
 # -- one task ---------------------------------------------------------------------------
 def task_path(task: Task, config: StudyConfig):
     """The task's scan path, made in the part frame and placed on the table."""
-    from scancell.planning.scan_paths import ScanPath, predefined_path
+    from scancell.planning.scan_paths import load_or_make_path
 
-    path = predefined_path(task.workpiece, task.pattern, standoff=config.standoff, dt=config.dt)
-    if config.max_locations:
-        path = ScanPath(path.X_TP[: config.max_locations], dt=path.dt, standoff=path.standoff, name=path.name,
-                        workpiece=path.workpiece, meta=dict(path.meta))
+    path = load_or_make_path(workpiece=task.workpiece, pattern=task.pattern, standoff=config.standoff, dt=config.dt,
+                             max_locations=config.max_locations or None)
     return path.placed(task.setup.layout())
 
 
@@ -251,7 +249,7 @@ def evaluate_task(task: Task, config: StudyConfig, checker) -> dict:
            "start_deg": math.nan, "rs_cost": math.nan, "rs_pauses": -1, "rs_black": -1, "rs_min_value": math.nan,
            "opt_cost": math.nan, "opt_pauses": -1, "min_clearance_mm": math.nan, "joint_margin_deg": math.nan}
     if rec["feasible"]:
-        theta0 = float(cmap.angles[int(np.argmax(cmap.values[:, 0]))])  # the brightest cell of location 0
+        theta0 = cmap.brightest_angle(0)  # as the simulation starts
         rs = plan_ray_shooting(cmap, theta0=theta0)
         c = path_cost(rs, cmap)
         d, margin = plan_clearance_and_margin(rs, path, layout, config.flags, checker)
@@ -363,15 +361,33 @@ def layout_scenario_fields(layout: C.CellLayout) -> dict:
     the part setup only when it is not the default."""
     d = {"table_xy_mm": [float(units.m_to_mm(v)) for v in layout.table_xy],
          "table_top_z_mm": float(units.m_to_mm(layout.table_top_z))}
+    if layout.table_radius != C.DEFAULT_LAYOUT.table_radius:
+        d["table_radius_mm"] = float(units.m_to_mm(layout.table_radius))
     if tuple(layout.part_xy) != (0.0, 0.0) or layout.part_yaw != 0.0:
         d["part_xy_mm"] = [float(units.m_to_mm(v)) for v in layout.part_xy]
         d["part_yaw_deg"] = float(units.rad_to_deg(layout.part_yaw))
     return d
 
 
+def scenario_places_parts() -> bool:
+    """Whether the scenario schema carries a part setup (``layout.part_xy_mm``,
+    ``layout.part_yaw_deg``); without it only centred, unturned parts can be written."""
+    import dataclasses
+
+    from scancell.diagrams.scenario import LayoutConfig
+
+    names = {f.name for f in dataclasses.fields(LayoutConfig)}
+    return {"part_xy_mm", "part_yaw_deg"} <= names
+
+
 def scenario_yaml(setup: Setup, workpiece: str, pattern: str, config: StudyConfig, comment: str = "") -> str:
-    """A scenario file (YAML) that scans ``workpiece`` with ``pattern`` on the
-    setup's cell: ``scancell simulate --scenario FILE``."""
+    """A one-scenario file (YAML, fields at the top level) that scans ``workpiece``
+    with ``pattern`` on the setup's cell: ``scancell simulate --scenario FILE``.
+    Every other field keeps the schema's default (a 360-angle map, the simulated
+    table).  Checked by loading it back (``load_scenario``): ValueError if the schema
+    cannot express the setup."""
+    from scancell.diagrams.scenario import load_scenario
+
     def num(v):
         return f"{v:.6f}".rstrip("0").rstrip(".")
 
@@ -382,16 +398,22 @@ def scenario_yaml(setup: Setup, workpiece: str, pattern: str, config: StudyConfi
         f"dt_s: {num(config.dt)}",
         f"standoff_mm: {num(units.m_to_mm(config.standoff))}",
         f"flags: {config.flags}",
-        "map_angles: 360",
         "layout:",
-        f"  table_xy_mm: [{', '.join(num(v) for v in lay['table_xy_mm'])}]",
-        f"  table_top_z_mm: {num(lay['table_top_z_mm'])}",
     ]
-    if "part_xy_mm" in lay:
-        lines += [f"  part_xy_mm: [{', '.join(num(v) for v in lay['part_xy_mm'])}]",
-                  f"  part_yaw_deg: {num(lay['part_yaw_deg'])}"]
-    lines += ["table: !SimTable", "  loop_hz: 1000"]
-    return "\n".join(lines) + "\n"
+    for k, v in lay.items():
+        lines.append(f"  {k}: " + (f"[{', '.join(num(x) for x in v)}]" if isinstance(v, list) else num(v)))
+    text = "\n".join(lines) + "\n"
+    try:
+        scenario = load_scenario(data=text)
+    except ValueError as err:
+        raise ValueError(f"setup {setup.key}: the scenario schema cannot express it ({err})") from None
+    got, want = scenario.cell_layout, setup.layout()
+    close = lambda a, b: bool(np.allclose(a, b, rtol=0, atol=1e-8))  # noqa: E731  (the file's 1e-6 mm)
+    if not all(close(getattr(got, f), getattr(want, f)) for f in ("table_xy", "table_top_z", "table_radius",
+                                                                  "part_xy", "part_yaw")):
+        raise ValueError(f"setup {setup.key}: the scenario's layout {scenario.cell_layout} is not the setup's "
+                         f"{setup.layout()}")
+    return text
 
 
 def plot_heatmap(scores, file, title: str = "") -> str:

@@ -174,9 +174,18 @@ def test_ranking_and_scenario(serial, tmp_path):
     best = ranked[0]
     assert best.rs_cost == pytest.approx(sum(r["rs_cost"] for r in best.tasks))
     text = L.scenario_yaml(best.setup, "cylinder", "cylinder", CONFIG)
-    e = best.setup.to_edge()
-    assert f"table_top_z_mm: {e['table_z_mm']:g}" in text and "part_xy_mm" not in text
-    assert "part_yaw_deg: 30" in L.scenario_yaml(L.Setup(part_yaw=np.pi / 6), "mold", "mold", CONFIG)
+    from scancell.diagrams.scenario import load_scenario
+
+    scenario = load_scenario(data=text)
+    assert scenario.workpiece == "cylinder" and scenario.pattern == "cylinder"
+    np.testing.assert_allclose(scenario.cell_layout.table_xy, (best.setup.table_x, best.setup.table_y), atol=1e-12)
+    assert scenario.cell_layout.table_top_z == pytest.approx(best.setup.table_z, abs=1e-12)
+    turned = L.Setup(part_yaw=np.pi / 6)
+    if L.scenario_places_parts():
+        assert "part_yaw_deg: 30" in L.scenario_yaml(turned, "mold", "mold", CONFIG)
+    else:
+        with pytest.raises(ValueError, match="x450_y0_z100_yaw30_off0: the scenario schema cannot express it"):
+            L.scenario_yaml(turned, "mold", "mold", CONFIG)
 
 
 def test_lhs_is_seeded_and_within_ranges():
@@ -199,10 +208,19 @@ def test_command_writes_the_files(tmp_path, capsys):
     assert main(args) == 0
     text = capsys.readouterr().out
     assert "8 setups x 1 scans" in text and "best of 8 setups" in text
+    import csv
+
+    from scancell.diagrams.scenario import load_scenario
+
+    ranked = list(csv.DictReader(open(out / "layouts.csv")))
+    chosen = next(r for r in ranked if L.scenario_places_parts() or float(r["part_yaw_deg"]) == 0)
+    assert (chosen is ranked[0]) == ("note: the scenario schema has no part setup" not in text)
+    scenario = load_scenario(out / "best_mold_mold.yaml")
+    np.testing.assert_allclose(scenario.cell_layout.table_xy,
+                               (float(chosen["table_x_mm"]) / 1e3, float(chosen["table_y_mm"]) / 1e3), atol=1e-12)
     rows = (out / "layouts.csv").read_text().splitlines()
     assert len(rows) == 1 + 8 and rows[0].startswith("rank,")
     assert (out / "heatmap.png").read_bytes()[:4] == b"\x89PNG"
-    assert "table_xy_mm" in (out / "best_mold_mold.yaml").read_text()
     assert main(args) == 0  # resumed: nothing computed
     assert "0 computed, 8 resumed" in capsys.readouterr().out
     assert main(["layout", "--table-x", "4x0", "--serial", "--out", str(out)]) == 1
