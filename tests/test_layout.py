@@ -221,7 +221,42 @@ def test_command_writes_the_files(tmp_path, capsys):
     rows = (out / "layouts.csv").read_text().splitlines()
     assert len(rows) == 1 + 8 and rows[0].startswith("rank,")
     assert (out / "heatmap.png").read_bytes()[:4] == b"\x89PNG"
+    # The written scenario runs as is (its first 4 locations, to stay quick).
+    sim = tmp_path / "sim"
+    assert main(["simulate", "--scenario", str(out / "best_mold_mold.yaml"), "--max-locations", "4",
+                 "--out", str(sim), "--quiet"]) == 0
+    assert "scan completed" in capsys.readouterr().out
     assert main(args) == 0  # resumed: nothing computed
     assert "0 computed, 8 resumed" in capsys.readouterr().out
     assert main(["layout", "--table-x", "4x0", "--serial", "--out", str(out)]) == 1
     assert "--table-x '4x0': expected" in capsys.readouterr().err
+
+
+def test_study_killed_with_sigkill_resumes(serial, tmp_path):
+    """The command killed (SIGKILL, no clean-up) mid-study; the same study resumed
+    computes only what the file lacks."""
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "study"
+    f = out / "results.jsonl"
+    cmd = [sys.executable, "-m", "scancell.cli", "layout", "--workpieces", "cylinder", "mold",
+           "--table-x", "350,450,550", "--table-y=-100,0,100", "--table-z", "100", "--angles", "72",
+           "--max-locations", "12", "--serial", "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if f.exists() and len(f.read_bytes().splitlines()) >= 1 + 3:
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    done = file_keys(f)
+    assert 3 <= len(done) < len(TASKS)
+    run = E.run_study(TASKS, CONFIG, f, scheduler="serial", progress=False)
+    assert run.n_resumed == len(done) and run.n_computed == len(TASKS) - len(done)
+    assert sorted(file_keys(f)) == sorted(t.key for t in TASKS)
+    assert canonical(run.records) == canonical(serial.records)
