@@ -1,4 +1,4 @@
-"""Planning subcommands: ``scancell ik``, ``scancell map`` and ``scancell compare``."""
+"""Planning subcommands: ``scancell ik``, ``map``, ``compare`` and ``layout``."""
 
 from __future__ import annotations
 
@@ -157,6 +157,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--angles", type=int, default=120, help="table angles of the pattern maps (default 120)")
     p.add_argument("--plots", type=int, default=3, help="random maps to draw (default 3)")
     p.set_defaults(func=_compare)
+
+    from scancell.planning import layout_cli
+
+    layout_cli.register(sub)
 
 
 def _compare(args) -> int:
