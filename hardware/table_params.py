@@ -6,7 +6,7 @@ by the properties below, through ``scancell.units``).
 
 Sources and reasoning
 ---------------------
-* SYSTEM.md §2 / the paper: 12 V DC motor, optical quadrature encoder on the motor,
+* docs/system.md (the table) / the paper: 12 V DC motor, optical quadrature encoder on the motor,
   spur-gear chain 1:480, 8-bit MCU driving the motor by PWM, velocity loop = trapezoid
   profile + PID with two gain sets.
 * Motor: the paper names no part.  The numbers are those of a 12 V, ~10 W coreless
@@ -51,7 +51,7 @@ class MotorParams:
 class MechanicsParams:
     """Gear chain, table, encoder."""
 
-    gear_ratio: float = 480.0  # motor turns per table turn (SYSTEM.md; URDF drake:gear_ratio)
+    gear_ratio: float = 480.0  # motor turns per table turn (docs/system.md; URDF drake:gear_ratio)
     gear_inertia: float = 6.2e-7  # kg m^2 on the motor shaft, pinion + intermediate gears
     gear_coulomb_friction: float = 1.5e-3  # N m on the motor shaft, the chain's drag
     table_inertia: float = 0.0225  # kg m^2, 2 kg disc r = 0.15 m (models/cell.py)
@@ -88,7 +88,7 @@ class ControllerParams:
 
     loop_hz: float = 1000.0  # control loop rate: a timer interrupt on the 8-bit MCU
     pwm_steps: int = 255  # 8-bit PWM: duty is quantized to 1/255
-    # Two gain sets (SYSTEM.md §2), tuned by a grid search on this model (with and
+    # Two gain sets (docs/system.md, the table firmware), tuned by a grid search on this model (with and
     # without feedforward, and with 2x gear drag / 2.5x gear inertia in the plant):
     # the plant's speed/duty gain is ~1.87 rad/s at the table, its mechanical time
     # constant ~13 ms.  Ramping: a stiff P follows the ramp (0.14 deg/s worst error

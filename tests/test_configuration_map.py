@@ -1,4 +1,4 @@
-"""Scan paths, the value function and configuration maps (issue: configuration maps)."""
+"""Scan paths, the value function and configuration maps ."""
 
 import numpy as np
 import pytest

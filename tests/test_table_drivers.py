@@ -1,4 +1,4 @@
-"""The hardware table drivers (issue 6): !SerialTable against the emulator over a
+"""The hardware table drivers: !SerialTable against the emulator over a
 real pty, !LcmTable through a `scancell table-bridge` process over LCM (udpm on
 loopback, ttl=0), swapped for !SimTable in the same scenario.
 
