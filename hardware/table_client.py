@@ -220,6 +220,8 @@ class RotaryTableClient:
         self._lock = threading.RLock()
         self._buf = bytearray()
         self._tag = -1
+        self._unanswered: dict[int, float] = {}  # tag -> when its command timed out
+        self._quarantine_s = max(1.0, 10.0 * self.timeout)
         self._residual_mdeg = 0.0  # what move_by/move_to could not send (below 0.001 deg)
         self.discarded = self.timeouts = self.retried = 0
         self._ser, self._port_lock = open_port(url, baudrate=baudrate, timeout=self.timeout, exclusive=exclusive)
@@ -292,8 +294,18 @@ class RotaryTableClient:
     # ----------------------------------------------------------- transport
 
     def _next_tag(self) -> int:
-        self._tag = (self._tag + 1) % (pr.MAX_TAG + 1)
-        return self._tag
+        """The next tag in 0..255, skipping tags whose command timed out recently: its
+        reply may still come, and must not pass for a later command's (tags repeat
+        every 256 commands, a few tenths of a second at full speed)."""
+        now = time.monotonic()
+        quiet = self._unanswered
+        for _ in range(pr.MAX_TAG + 1):
+            self._tag = (self._tag + 1) % (pr.MAX_TAG + 1)
+            t = quiet.get(self._tag)
+            if t is None or now - t > self._quarantine_s:
+                quiet.pop(self._tag, None)
+                return self._tag
+        return self._tag  # every tag timed out within the quarantine: the line is dead anyway
 
     def _request(self, cmd: pr.Command) -> pr.Reply:
         pr.format_command(cmd, 0)  # ValueError on NaN/inf/overlong before anything is sent
@@ -310,6 +322,7 @@ class RotaryTableClient:
                     raise
                 except TableTimeoutError:
                     self.timeouts += 1
+                    self._unanswered[tag] = time.monotonic()
                     if last:
                         raise
                     self.retried += 1

@@ -13,6 +13,7 @@ import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from scancell.hardware.conformance import DocModel, matches
 from scancell.hardware.table_client import RotaryTableClient, TableReplyError
 from scancell.units import deg_to_rad, rad_to_deg
 
@@ -114,7 +115,7 @@ def test_position_replies_have_three_decimals_and_move(port):
 
 
 # ------------------------------------------------------------------ stream fuzz
-# Expected replies from docs/protocol.md: a model of the device's target and limits.
+# Expected replies from hardware/conformance.py (written from docs/protocol.md).
 
 _OPS = st.sampled_from([b"P", b"R", b"S", b"A"])
 _NUM = st.integers(-300_000, 1_000_000).map(lambda m: ("-" if m < 0 else "") + f"{abs(m) // 1000}.{abs(m) % 1000:03d}")
@@ -130,45 +131,6 @@ _ITEMS = st.one_of(
 )
 
 
-def doc_reply(body: bytes, target: int):
-    """(expected reply or a check function, new target mdeg) per docs/protocol.md."""
-    if len(body) > 16:
-        return b"?E4", target
-    op = body[:1]
-    is_op = op in (b"H", b"L", b"P", b"R", b"S", b"A")
-    letter = op if is_op else b"?"
-    tag = b""
-    if b"#" in body:
-        i = body.rindex(b"#")
-        t = body[i + 1:]
-        if not (1 <= len(t) <= 3 and t.isdigit() and int(t) <= 255):
-            return letter + b"E2", target
-        tag, body = b"#%d" % int(t), body[:i]
-    if not is_op:
-        return b"?E1" + tag, target
-    rest = body[1:]
-    if op in (b"H", b"L"):
-        if rest:
-            return op + b"E2" + tag, target
-        return ("pos", op, tag), target
-    m = re.fullmatch(rb"([+-]?)(?:([0-9]+)(?:\.([0-9]{0,3}))?|\.([0-9]{1,3}))", rest)
-    if not m:
-        return op + b"E2" + tag, target
-    sign, whole, frac, frac_only = m.groups()
-    if whole is None:
-        whole, frac = b"0", frac_only
-    v = int(whole) * 1000 + int((frac or b"").ljust(3, b"0"))
-    v = -v if sign == b"-" else v
-    if op == b"S":
-        return (op + (b"K" if 0 < v <= MAX_SPEED_MDEG else b"E3") + tag), target
-    if op == b"A":
-        return (op + (b"K" if 0 < v <= MAX_ACCEL_MDEG else b"E3") + tag), target
-    new = v if op == b"P" else target + v
-    if abs(new) > MAX_POSITION_MDEG:
-        return op + b"E3" + tag, target
-    return op + b"K" + tag, new
-
-
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(items=st.lists(_ITEMS, min_size=1, max_size=25), long_at=st.integers(-1, 25))
 def test_fuzz_every_line_answered_as_documented(table_device, items, long_at):
@@ -180,16 +142,10 @@ def test_fuzz_every_line_answered_as_documented(table_device, items, long_at):
         stream = b"".join(body + (b"\n" if kind == "lf" else b"\r") for kind, body in items)
         port.write(stream)
         lines = read_lines(port, len(items))
-        target = 0
+        model = DocModel(0)
         for (kind, body), line in zip(items, lines):
-            if kind == "lf":
-                assert line == b"?E5"
-                continue
-            want, target = doc_reply(body, target)
-            if isinstance(want, tuple):
-                position_mdeg(line, want[1], want[2])
-            else:
-                assert line == want, (kind, body, line)
+            want = model.reply(body, b"\n" if kind == "lf" else b"\r")
+            assert matches(want, line), (kind, body, line, want)
         assert ask(port, b"H#200")[0].startswith(b"H")  # still alive, in sync
 
 
