@@ -66,6 +66,7 @@ def test_client_moves_table_and_reads_firmware_positions(emu, table):
         time.sleep(0.02)
     assert seen[-1] > seen[0]  # it moved while we read
     _wait_stopped(emu)
+    time.sleep(0.05)  # motor off: the shaft coasts for a few counts
     assert abs(table.position() - emu.position()) <= TENTH
     assert abs(rad_to_deg(table.position()) - 60.0) <= 0.0005 + 0.01
     table.move_by(deg_to_rad(-90.0))  # relative to the last target: ends at -30
