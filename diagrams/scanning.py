@@ -129,7 +129,7 @@ def plan_table(path, workpiece: str, n_angles: int = 360, progress: bool = False
     from scancell.planning.ray_shooting import plan_ray_shooting
 
     cmap = build_configuration_map(path, workpiece=workpiece, n_angles=n_angles, progress=progress, layout=layout)
-    theta0 = float(cmap.angles[np.argmax(cmap.values[:, 0])])
+    theta0 = cmap.brightest_angle(0)
     return cmap, plan_ray_shooting(cmap, theta0, 0.0)
 
 
@@ -233,7 +233,7 @@ def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=()) -> 
     files = [cloud.write_ply(out / f"{stem}.ply"), cloud.save_npz(out / f"{stem}.npz")]
     files.append(plot_cloud(cloud, out / f"{stem}.png", title=f"{res['workpiece']}: {len(cloud)} points"))
     summary = {k: v for k, v in res.items() if k != "cloud"}
-    from scancell.planning.point_cloud import atomic_write_bytes
+    from scancell.atomic import write_bytes as atomic_write_bytes
 
     text = json.dumps(summary, indent=2, default=float) + "\n"
     files.append(atomic_write_bytes(out / f"{stem}_summary.json", text.encode()))
@@ -248,7 +248,7 @@ def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = 60000
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from scancell.planning.point_cloud import atomic_write_bytes
+    from scancell.atomic import write_bytes as atomic_write_bytes
 
     rng = np.random.default_rng(0)
     p = cloud.points
@@ -336,7 +336,7 @@ def adaptive_scan(workpiece: str, first_path, config=None, n_angles: int = 72, r
     cols = np.concatenate(chosen)
     new_path = ScanPath(X_all[cols], dt=first_path.dt, standoff=first_path.standoff, workpiece=workpiece, name="adaptive")
     cmap = ConfigurationMap(values=cmap_all.values[:, cols], dt=cmap_all.dt, meta=dict(cmap_all.meta), path=new_path)
-    theta0 = float(cmap.angles[np.argmax(cmap.values[:, 0])])
+    theta0 = cmap.brightest_angle(0)
     traj = plan_ray_shooting(cmap, theta0, 0.0)
     second = scan_planned(new_path, cmap, traj)
     profiles = list(first.profiles) + [replace_index(p, len(first.profiles) + i) for i, p in enumerate(second.profiles)]
