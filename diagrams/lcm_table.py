@@ -34,14 +34,19 @@ command, a silent or vanished device) or when no new status has arrived for
 from __future__ import annotations
 
 import dataclasses as dc
+import os
 import random
+import secrets
+import tempfile
 import time
+from pathlib import Path
 
 from pydrake.common.value import AbstractValue
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 
+from scancell.atomic import write_text
 from scancell.diagrams.lcmtypes import table_command_t, table_status_t
 from scancell.diagrams.scenario import LcmTable
 from scancell.diagrams.serial_table import IO_LEAD_S
@@ -66,12 +71,60 @@ def now_us() -> int:
     return int(time.time() * 1e6)
 
 
+# -- the bridge's per-run token ---------------------------------------------------------------
+TOKEN_FILE_ENV = "SCANCELL_TABLE_TOKEN_FILE"
+
+
+def token_dir() -> Path:
+    """The user's private folder for token files: ``$XDG_RUNTIME_DIR/scancell`` or
+    ``<tmp>/scancell-<uid>``, mode 0700 (refused if another user owns it or it is
+    readable by others)."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    d = Path(base) / "scancell" if base else Path(tempfile.gettempdir()) / f"scancell-{os.getuid()}"
+    d.mkdir(mode=0o700, parents=True, exist_ok=True)
+    st = d.stat()
+    if st.st_uid != os.getuid() or st.st_mode & 0o077:
+        raise ValueError(f"token folder {d} must belong to you with mode 0700 "
+                         f"(owner uid {st.st_uid}, mode {oct(st.st_mode & 0o777)}): fix or remove it")
+    return d
+
+
+def token_file(prefix: str) -> Path:
+    """Where the bridge serving ``prefix`` keeps its token (``$SCANCELL_TABLE_TOKEN_FILE``
+    overrides)."""
+    override = os.environ.get(TOKEN_FILE_ENV)
+    return Path(override) if override else token_dir() / f"{prefix}.token"
+
+
+def write_token(prefix: str) -> tuple[int, Path]:
+    """A fresh random token for a bridge run, written to its token file (in the
+    0700 folder, so only this user can read it)."""
+    token = secrets.randbits(63) or 1
+    path = token_file(prefix)
+    write_text(path, f"{token}\n")
+    return token, path
+
+
+def read_token(prefix: str) -> int:
+    """The token of the bridge serving ``prefix`` (ValueError naming the file)."""
+    path = token_file(prefix)
+    try:
+        text = path.read_text().strip()
+    except OSError as err:
+        raise ValueError(f"table: !LcmTable: cannot read the bridge's token {path}: {err.strerror}: is "
+                         f"`scancell table-bridge --channel-prefix {prefix}` running as this user?") from None
+    if not text.isdigit() or not 0 < int(text) < 2**63:
+        raise ValueError(f"table: !LcmTable: token file {path}: not a token ({text[:20]!r})")
+    return int(text)
+
+
 # -- translation (no transport) ---------------------------------------------------------------
 def batch_to_message(batch: TableCommandBatch, session: int, trigger_count: int,
-                     timestamp: int | None = None) -> table_command_t:
+                     timestamp: int | None = None, token: int = 0) -> table_command_t:
     msg = table_command_t()
     msg.timestamp = now_us() if timestamp is None else int(timestamp)
     msg.session, msg.seq, msg.trigger_count = int(session), int(batch.seq), int(trigger_count)
+    msg.token = int(token)
     msg.n = len(batch.commands)
     msg.ops = [ord(c.op) for c in batch.commands]
     msg.values = [0.0 if c.value is None else float(c.value) for c in batch.commands]
@@ -140,9 +193,10 @@ class LcmTableTranslator(LeafSystem):
     initialization (each simulation), so the bridge tells runs apart.
     """
 
-    def __init__(self, status_channel: str = "", lcm_url: str = ""):
+    def __init__(self, status_channel: str = "", lcm_url: str = "", token: int = 0):
         super().__init__()
         self._where = f"table-bridge on {status_channel!r} ({lcm_url})"
+        self._token = int(token)  # the bridge's per-run token, carried by every command
         self._mem = self.DeclareAbstractState(AbstractValue.Make(_LcmMemory()))
         self._command_port = self.DeclareAbstractInputPort(COMMAND, AbstractValue.Make(TableCommandBatch()))
         self._trigger_port = self.DeclareVectorInputPort(TRIGGER, 1)
@@ -161,7 +215,7 @@ class LcmTableTranslator(LeafSystem):
     def _calc_command(self, context, out):
         mem = context.get_abstract_state(self._mem).get_value()
         trig = int(self._trigger_port.Eval(context)[0])
-        out.set_value(batch_to_message(self._command_port.Eval(context), mem.session, trig))
+        out.set_value(batch_to_message(self._command_port.Eval(context), mem.session, trig, token=self._token))
 
     def _new_session(self, context, state):
         msg = self._status_port.Eval(context)
@@ -211,14 +265,16 @@ def add_lcm_table(builder: DiagramBuilder, config: LcmTable, lcm, where: str = "
     publisher = sub.AddNamedSystem("command_publisher", LcmPublisherSystem.Make(
         command_channel, table_command_t, lcm, publish_period=period, publish_offset=min(IO_LEAD_S, period / 4)))
     subscriber = sub.AddNamedSystem("status_subscriber", LcmSubscriberSystem.Make(status_channel, table_status_t, lcm))
-    translator = sub.AddNamedSystem("translator", LcmTableTranslator(status_channel, where))
+    wait_for_status(lcm, subscriber, BRIDGE_WAIT_S, f"table-bridge on {status_channel!r} ({where})")
+    # The bridge wrote its token when it started: commands without it are refused.
+    token = read_token(config.channel_prefix)
+    translator = sub.AddNamedSystem("translator", LcmTableTranslator(status_channel, where, token))
     sub.Connect(subscriber.get_output_port(), translator.GetInputPort("lcm.status"))
     sub.Connect(translator.GetOutputPort("lcm.command"), publisher.get_input_port())
     for port in (COMMAND, TRIGGER):
         sub.ExportInput(translator.GetInputPort(port), port)
     for port in OUTPUT_PORTS:
         sub.ExportOutput(translator.GetOutputPort(port), port)
-    wait_for_status(lcm, subscriber, BRIDGE_WAIT_S, f"table-bridge on {status_channel!r} ({where})")
     diagram = sub.Build()
     diagram.set_name("lcm_table")
     return builder.AddNamedSystem(name, diagram)

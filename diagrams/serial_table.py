@@ -49,58 +49,14 @@ from scancell.diagrams.table_contract import (OUTPUT_PORTS, TableDriverError, CO
                                               VELOCITY_MEASURED)
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
-from scancell.hardware.table_client import RotaryTableClient, TableError
+from scancell.hardware.readings import VELOCITY_WINDOW_S, motion_from_readings, trim_window  # noqa: F401
+from scancell.hardware.table_client import TableError, open_table
 
 # Read H this long before each poll instant, send commands this long after (s).
 IO_LEAD_S = 1e-3
-# H readings the velocity is fitted over (s).
-VELOCITY_WINDOW_S = 0.1
 
 # Output vector layout (discrete state).
 _POS, _VEL, _LATCHED, _MOVING = range(4)
-
-
-def default_client_factory(url: str, timeout: float, baudrate: int = pr.DEFAULT_BAUDRATE) -> RotaryTableClient:
-    return RotaryTableClient(url, timeout=timeout, baudrate=baudrate)
-
-
-def open_table(url: str, timeout: float, client_factory=None, what: str = "table: !SerialTable url",
-               baudrate: int = pr.DEFAULT_BAUDRATE):
-    """The client for ``url``, checked with one ``H``: ValueError naming the url if the
-    device is missing, held by another process, or silent (nothing moves)."""
-    try:
-        client = (client_factory(url, timeout) if client_factory is not None
-                  else default_client_factory(url, timeout, baudrate))
-    except (TableError, OSError) as err:
-        raise ValueError(f"{what} {url!r}: cannot open the table: {err}") from None
-    try:
-        client.position()
-    except TableError as err:
-        client.close()
-        raise ValueError(f"{what} {url!r}: the device does not answer H "
-                         f"(is it the table, or is the emulator running?): {err}") from None
-    return client
-
-
-def motion_from_readings(readings) -> tuple[float, bool]:
-    """(velocity rad/s, moving) from ``(wall time s, H rad)`` readings, oldest first:
-    the least-squares slope over all of them (the caller keeps the window)."""
-    if len(readings) < 2:
-        return 0.0, False
-    a = np.asarray(readings, dtype=float)
-    t, x = a[:, 0] - a[-1, 0], a[:, 1]
-    moving = bool(np.ptp(x) > 0.0)
-    tc = t - t.mean()
-    den = float(tc @ tc)
-    if den <= 0.0 or not moving:
-        return 0.0, moving
-    return float(tc @ (x - x.mean()) / den), moving
-
-
-def trim_window(readings: tuple, now: float, window: float = VELOCITY_WINDOW_S) -> tuple:
-    """The readings no older than ``window`` before ``now`` (at least the newest two)."""
-    keep = tuple(r for r in readings if now - r[0] <= window + 1e-9)
-    return keep if len(keep) >= 2 else tuple(readings[-2:])
 
 
 @dc.dataclass(frozen=True)
@@ -141,8 +97,8 @@ class SerialTableSystem(LeafSystem):
         self.config = config
         self.url = config.url
         # The line's baud rate (docs/protocol.md; default 115200).
-        self.client = open_table(config.url, config.timeout_s, client_factory,
-                                 baudrate=getattr(config, "baudrate", pr.DEFAULT_BAUDRATE))
+        self.client = open_table(config.url, config.timeout_s, client_factory, what="table: !SerialTable url",
+                                 baudrate=config.baudrate)
         try:
             theta, latched = self.client.position(), self.client.latched_position()
         except TableError as err:

@@ -5,8 +5,15 @@ only sees messages).
 Loop, at ``status_hz``: handle LCM until the next status instant (each command
 message is handled as it arrives: a new session resets the batch memory; a new seq
 is executed at once, its commands in order; a new trigger count reads ``L``), then
-read ``H``, estimate the speed (``serial_table.motion_from_readings``, the same
-estimator as ``!SerialTable``) and publish ``table_status_t``.
+read ``H``, estimate the speed (``hardware.readings.motion_from_readings``, the
+same estimator as ``!SerialTable``) and publish ``table_status_t``.
+
+Security: the bridge executes a command message only if it carries this run's
+token, a random number the bridge writes at start to a file only its user can read
+(``lcm_table.token_file``); the diagram reads it when it builds.  Anything else on
+the command channel (another process, another host's datagram, a replay of an old
+run) is counted (``refused``) and ignored.  See docs/drivers.md "Keeping the table's
+LCM traffic on this machine" for what confines the traffic itself.
 
 Errors: a missing or silent device at start → ValueError naming the url (exit 1
 before any LCM traffic).  A rejected command or a timeout → printed, and reported in
@@ -24,18 +31,19 @@ import time
 
 from pydrake.lcm import DrakeLcm
 
-from scancell.diagrams.lcm_table import channels, make_status, message_to_batch
+from scancell.diagrams.lcm_table import channels, make_status, message_to_batch, write_token
 from scancell.diagrams.lcmtypes import table_command_t
-from scancell.diagrams.serial_table import motion_from_readings, open_table, trim_window
+from scancell.diagrams.scenario import DEFAULT_TABLE_LCM_URL
+from scancell.hardware.readings import motion_from_readings, trim_window
 from scancell.hardware.protocol import DEFAULT_BAUDRATE
-from scancell.hardware.table_client import TableDisconnectedError, TableError
+from scancell.hardware.table_client import TableDisconnectedError, TableError, open_table
 from scancell.units import rad_to_deg
 
 
 class TableBridge:
     """The serial table at ``url`` on LCM ``lcm_url`` (see the module docstring)."""
 
-    def __init__(self, url: str, lcm_url: str = "udpm://239.255.76.67:7667?ttl=0",
+    def __init__(self, url: str, lcm_url: str = DEFAULT_TABLE_LCM_URL,
                  channel_prefix: str = "SCANCELL_TABLE", status_hz: float = 50.0, timeout: float = 0.5,
                  client_factory=None, out=sys.stdout, baudrate: int = DEFAULT_BAUDRATE):
         if not status_hz > 0:
@@ -50,6 +58,10 @@ class TableBridge:
         except RuntimeError as err:
             self.client.close()
             raise ValueError(f"table-bridge --lcm-url {lcm_url!r}: {err}") from None
+        # This run's token: only a diagram that read it from the token file (this user)
+        # can command the table; other datagrams on the channel are counted and refused.
+        self.token, self.token_path = write_token(channel_prefix)
+        self.refused = 0
         self.lcm.Subscribe(self.command_channel, self._on_command)
         self.session = 0
         self.last_seq = 0
@@ -74,7 +86,14 @@ class TableBridge:
             msg = table_command_t.decode(data)
             batch = message_to_batch(msg)
         except ValueError as err:
-            self.log(f"ignored a bad message on {self.command_channel}: {err}")
+            self.refused += 1
+            self.log(f"refused a bad message on {self.command_channel}: {err}")
+            return
+        if msg.token != self.token:
+            self.refused += 1
+            if self.refused & (self.refused - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
+                self.log(f"refused {self.refused} command message(s) without this run's token "
+                         f"(last: session {msg.session:x}, {msg.n} commands); token file {self.token_path}")
             return
         if msg.session != self.session:
             self.session, self.last_seq, self.error = msg.session, 0, ""
@@ -141,8 +160,13 @@ class TableBridge:
                 self.lcm.HandleSubscriptions(wait_ms)
         finally:
             self.log(f"stopped: {self.sessions} sessions, {self.batches} batches, {self.commands} commands, "
-                     f"{self.statuses} status messages")
+                     f"{self.statuses} status messages, {self.refused} command messages refused")
             self.client.close()
+            try:
+                if self.token_path.read_text().strip() == str(self.token):
+                    self.token_path.unlink()
+            except OSError:
+                pass
 
 
 def run_bridge(bridge: TableBridge) -> int:

@@ -415,3 +415,22 @@ class RotaryTableClient:
             self._ser.write(pr.CR)
         except (serial.SerialException, OSError) as err:
             raise TableDisconnectedError(f"table at {self.url} vanished: {err}") from err
+
+
+def open_table(url: str, timeout: float, client_factory=None, what: str = "table url",
+               baudrate: int = pr.DEFAULT_BAUDRATE) -> "RotaryTableClient":
+    """The client for ``url``, checked with one ``H``: ValueError naming the url if the
+    device is missing, held by another process, or silent (nothing moves).
+    ``client_factory(url, timeout)`` makes the client (default RotaryTableClient)."""
+    try:
+        client = (client_factory(url, timeout) if client_factory is not None
+                  else RotaryTableClient(url, timeout=timeout, baudrate=baudrate))
+    except (TableError, OSError) as err:
+        raise ValueError(f"{what} {url!r}: cannot open the table: {err}") from None
+    try:
+        client.position()
+    except TableError as err:
+        client.close()
+        raise ValueError(f"{what} {url!r}: the device does not answer H "
+                         f"(is it the table, or is the emulator running?): {err}") from None
+    return client

@@ -34,7 +34,8 @@ from scancell.diagrams.lcm_table import (LcmTableTranslator, batch_to_message, c
                                          message_to_batch, status_values)
 from scancell.diagrams.lcmtypes import table_command_t, table_status_t
 from scancell.diagrams.scenario import load_scenario
-from scancell.diagrams.serial_table import SerialTableSystem, TableDriverError, motion_from_readings
+from scancell.diagrams.serial_table import SerialTableSystem, TableDriverError
+from scancell.hardware.readings import motion_from_readings
 from scancell.diagrams.simulate import run_simulation
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr

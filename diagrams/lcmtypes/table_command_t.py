@@ -23,11 +23,11 @@ class table_command_t(object):
     executes each (session, seq) batch once, its commands in order.
     """
 
-    __slots__ = ["timestamp", "session", "seq", "trigger_count", "n", "ops", "values"]
+    __slots__ = ["timestamp", "session", "token", "seq", "trigger_count", "n", "ops", "values"]
 
-    __typenames__ = ["int64_t", "int64_t", "int64_t", "int64_t", "int32_t", "int8_t", "double"]
+    __typenames__ = ["int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int32_t", "int8_t", "double"]
 
-    __dimensions__ = [None, None, None, None, None, ["n"], ["n"]]
+    __dimensions__ = [None, None, None, None, None, None, ["n"], ["n"]]
 
     def __init__(self):
         self.timestamp = 0
@@ -36,6 +36,14 @@ class table_command_t(object):
         """
         A fresh random id each time a simulation starts: a new session resets the
         bridge's batch and error memory.
+        LCM Type: int64_t
+        """
+
+        self.token = 0
+        """
+        The bridge's per-run secret (a random nonzero 63-bit number the bridge writes
+        to its token file, readable by its user only): the bridge executes a command
+        only if it carries this token; others are counted and refused.
         LCM Type: int64_t
         """
 
@@ -74,7 +82,7 @@ class table_command_t(object):
         return buf.getvalue()
 
     def _encode_one(self, buf):
-        buf.write(struct.pack(">qqqqi", self.timestamp, self.session, self.seq, self.trigger_count, self.n))
+        buf.write(struct.pack(">qqqqqi", self.timestamp, self.session, self.token, self.seq, self.trigger_count, self.n))
         buf.write(struct.pack('>%db' % self.n, *self.ops[:self.n]))
         buf.write(struct.pack('>%dd' % self.n, *self.values[:self.n]))
 
@@ -91,7 +99,7 @@ class table_command_t(object):
     @staticmethod
     def _decode_one(buf):
         self = table_command_t()
-        self.timestamp, self.session, self.seq, self.trigger_count, self.n = struct.unpack(">qqqqi", buf.read(36))
+        self.timestamp, self.session, self.token, self.seq, self.trigger_count, self.n = struct.unpack(">qqqqqi", buf.read(44))
         self.ops = struct.unpack('>%db' % self.n, buf.read(self.n))
         self.values = struct.unpack('>%dd' % self.n, buf.read(self.n * 8))
         return self
@@ -99,7 +107,7 @@ class table_command_t(object):
     @staticmethod
     def _get_hash_recursive(parents):
         if table_command_t in parents: return 0
-        tmphash = (0xb9ae9dc90d050d0d) & 0xffffffffffffffff
+        tmphash = (0xc13ae2181e924c64) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None
