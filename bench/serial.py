@@ -61,7 +61,7 @@ def bench_firmware(sim_seconds):
 
 
 def control_figures():
-    """The acceptance figures of issue 5, as tests/test_hardware_firmware.py measures."""
+    """The firmware's control figures (docs/protocol.md "Motion"), as tests/test_hardware_firmware.py measures."""
     print("firmware control figures (P90 at S30 A60; 5 N m load step at t = 1.5 s)")
     sim = TableSim()
     sim.command(pr.Command("S", deg_to_rad(30.0)))

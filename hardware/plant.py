@@ -1,4 +1,4 @@
-"""The table's physics: DC motor, 1:480 gears, inertia, friction, load, encoder.
+"""The table's physics: DC motor, 1:480 spur-gear chain, inertia, friction, load, encoder.
 
 Only the emulator uses :class:`TablePlant`; a Drake simulation replaces it by the
 MultibodyPlant's table joint and uses :func:`motor_torque` for the motor's
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from .table_params import TWO_PI, TableParams
+from .table_params import TableParams
 
 
 def motor_torque(params: TableParams, voltage: float, motor_speed: float) -> float:
@@ -39,7 +39,7 @@ class TablePlant:
         self._fc = p.motor_coulomb_friction
         self._n = p.gear_ratio
         self._vmax = m.supply_voltage
-        self._cpt = p.mechanics.counts_per_motor_turn / TWO_PI  # counts per motor rad
+        self._cpt = p.mechanics.counts_per_motor_turn / math.tau  # counts per motor rad
         self.motor_angle = 0.0  # rad, motor side
         self.motor_speed = 0.0  # rad/s, motor side
         self.load_torque = 0.0  # N m at the table, opposing positive rotation if > 0

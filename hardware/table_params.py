@@ -6,9 +6,11 @@ by the properties below, through ``scancell.units``).
 
 Sources and reasoning
 ---------------------
-* SYSTEM.md §2 / the paper: 12 V DC motor, optical quadrature encoder on the motor,
-  spur-gear chain 1:480, 8-bit MCU driving the motor by PWM, velocity loop = trapezoid
-  profile + PID with two gain sets.
+* The paper's table (docs/system.md): 12 V DC motor, optical quadrature encoder on
+  the motor, spur-gear chain 1:480, 8-bit MCU driving the motor by PWM, velocity loop
+  = trapezoid profile + PID with two gain sets.  The physical numbers shared with the
+  URDF (gear ratio, rotor and gear inertia, the disc) live in ``models/cell.py``; this
+  module derives the table's inertia from them.
 * Motor: the paper names no part.  The numbers are those of a 12 V, ~10 W coreless
   brushed motor of the 23 mm class (Faulhaber 2342-012CR / Maxon RE-25 order of
   magnitude): R ~ 1.9 ohm, k_t = k_e ~ 13.4 mN m/A, rotor ~ 5.8 g cm^2, no-load
@@ -27,11 +29,11 @@ Sources and reasoning
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
+from scancell.models import cell
 from scancell.units import deg_to_rad
-
-TWO_PI = 6.283185307179586
 
 
 @dataclass(frozen=True)
@@ -42,7 +44,7 @@ class MotorParams:
     resistance: float = 1.9  # ohm, terminal resistance
     torque_constant: float = 0.0134  # N m / A
     back_emf_constant: float = 0.0134  # V s / rad (= k_t in SI for an ideal motor)
-    rotor_inertia: float = 5.8e-7  # kg m^2
+    rotor_inertia: float = cell.TABLE_MOTOR_ROTOR_INERTIA  # kg m^2
     viscous_friction: float = 2e-7  # N m s / rad, bearings + brushes
     coulomb_friction: float = 1.0e-3  # N m, motor's own friction torque
 
@@ -51,10 +53,10 @@ class MotorParams:
 class MechanicsParams:
     """Gear chain, table, encoder."""
 
-    gear_ratio: float = 480.0  # motor turns per table turn (SYSTEM.md; URDF drake:gear_ratio)
-    gear_inertia: float = 6.2e-7  # kg m^2 on the motor shaft, pinion + intermediate gears
+    gear_ratio: float = cell.TABLE_GEAR_RATIO  # motor turns per table turn (URDF drake:gear_ratio)
+    gear_inertia: float = cell.TABLE_GEAR_INERTIA  # kg m^2 on the motor shaft, pinion + intermediate gears
     gear_coulomb_friction: float = 1.5e-3  # N m on the motor shaft, the chain's drag
-    table_inertia: float = 0.0225  # kg m^2, 2 kg disc r = 0.15 m (models/cell.py)
+    table_inertia: float = cell.table_disc_inertia()[1]  # kg m^2 about the axis: the URDF's disc
     workpiece_inertia: float = 0.01  # kg m^2, a mid-size part
     encoder_lines: int = 512  # optical disc lines per motor turn
     quadrature: int = 4  # x4 decoding: both edges of both channels
@@ -70,7 +72,7 @@ class MechanicsParams:
     @property
     def rad_per_count(self) -> float:
         """Table angle per encoder count."""
-        return TWO_PI / self.counts_per_table_turn
+        return math.tau / self.counts_per_table_turn
 
 
 @dataclass(frozen=True)
@@ -88,7 +90,7 @@ class ControllerParams:
 
     loop_hz: float = 1000.0  # control loop rate: a timer interrupt on the 8-bit MCU
     pwm_steps: int = 255  # 8-bit PWM: duty is quantized to 1/255
-    # Two gain sets (SYSTEM.md §2), tuned by a grid search on this model (with and
+    # Two gain sets (the paper's, docs/system.md), tuned by a grid search on this model (with and
     # without feedforward, and with 2x gear drag / 2.5x gear inertia in the plant):
     # the plant's speed/duty gain is ~1.87 rad/s at the table, its mechanical time
     # constant ~13 ms.  Ramping: a stiff P follows the ramp (0.14 deg/s worst error

@@ -3,8 +3,8 @@
 Pure Python + numpy (no Drake): the kinematics (``scancell.planning.kinematics``),
 the URDF generator (``scancell.models.generate``) and the loader all read these, so
 a DH number, a frame offset or a limit means one thing everywhere.  Angles are
-radians, lengths metres.  Sources: ``shared/spec/robot.md`` (Adept Viper s650 class
-arm, public ViSP / robot-description numbers).
+radians, lengths metres.  Sources: docs/arm.md (Adept Viper s650 class arm, public
+ViSP / robot-description numbers) and docs/cell.md (the layout).
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from scancell import units
-from scancell.hardware.table_params import TableParams
 
 # -- Arm: standard DH, A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i) ---------------------
 # theta_i = q_i + DH_THETA_OFFSET[i]; q are the controller's joint angles, which are
@@ -26,7 +25,7 @@ DH_THETA_OFFSET = np.array([0.0, 0.0, -np.pi, 0.0, 0.0, -np.pi])
 D6_FLANGE = 0.080  # wrist centre -> flange along joint 6's axis
 
 # Where the URDF places joints 1 and 4 along their axes (free choices of the chain;
-# robot.md): J1 at 0.203 above the base, J4 0.108 along the forearm from J3.
+# docs/arm.md): J1 at 0.203 above the base, J4 0.108 along the forearm from J3.
 URDF_J1_HEIGHT = 0.203
 URDF_J4_OFFSET = 0.108
 
@@ -47,26 +46,37 @@ JOINT_ROTOR_INERTIA = np.array([3.0e-5, 3.0e-5, 1.5e-5, 2.0e-6, 2.0e-6, 1.5e-6])
 # Rough link masses (kg), Viper s650 is ~28 kg in all (base included).
 LINK_MASS = np.array([7.0, 5.5, 3.0, 1.5, 0.7, 0.2])
 
-# Derived facts (robot.md "Checks")
+# Derived facts (docs/arm.md "Checks")
 REACH = DH_A[0] + DH_A[1] + np.hypot(DH_A[2], DH_D[3])  # J1 axis -> wrist centre, 0.6534 m
 ELBOW_SINGULAR_Q3 = np.pi / 2 + np.arctan2(DH_A[2], DH_D[3])  # stretched elbow
 
 
 # -- Rotary table -------------------------------------------------------------------
-# The table's drive numbers live with the firmware's physical model (one place):
-# spur-gear chain 1:480 (SYSTEM.md) and the motor-side inertia (rotor + gears).
-_TABLE = TableParams()
-TABLE_GEAR_RATIO = float(_TABLE.gear_ratio)
-TABLE_ROTOR_INERTIA = float(_TABLE.motor_side_inertia)
-TABLE_DISC_THICKNESS = 0.03
-TABLE_DISC_MASS = 2.0
+# Its physical numbers, once: the URDF (models/generate.py) and the firmware's motor
+# model (hardware/table_params.py) both read them.  The drive is a 12 V DC motor
+# through a 4-stage spur-gear chain of 1:480 (a ~8100 rpm motor: ~100 deg/s at the
+# table); the disc is aluminium.
+TABLE_GEAR_RATIO = 480.0  # motor turns per table turn
+TABLE_MOTOR_ROTOR_INERTIA = 5.8e-7  # kg m^2, the motor's rotor
+TABLE_GEAR_INERTIA = 6.2e-7  # kg m^2 on the motor shaft: pinion + intermediate gears
+TABLE_ROTOR_INERTIA = TABLE_MOTOR_ROTOR_INERTIA + TABLE_GEAR_INERTIA  # motor side: URDF drake:rotor_inertia
+TABLE_DISC_THICKNESS = 0.03  # m
+TABLE_DISC_MASS = 2.0  # kg
+TABLE_DISC_RADIUS = 0.15  # m (the default layout's table_radius)
+
+
+def table_disc_inertia(radius: float = TABLE_DISC_RADIUS) -> tuple[float, float]:
+    """(I_xx = I_yy, I_zz) of the table disc (kg m^2) about its centre; I_zz is about
+    the turning axis: a solid cylinder of TABLE_DISC_MASS and TABLE_DISC_THICKNESS."""
+    m, th = TABLE_DISC_MASS, TABLE_DISC_THICKNESS
+    return m * (3 * radius * radius + th * th) / 12, 0.5 * m * radius * radius
 
 
 @dataclass(frozen=True)
 class CellLayout:
     """Where things stand in the cell (world W = arm base frame, z up).
 
-    Defaults from robot.md; scenario files may change them.
+    Defaults from docs/cell.md; scenario files may change them.
 
     - ``table_xy``: the table axis (vertical) position in W.
     - ``table_top_z``: height of the table top (the ``table_top`` frame T) in W.
@@ -78,7 +88,7 @@ class CellLayout:
 
     table_xy: tuple = (0.45, 0.0)
     table_top_z: float = 0.10
-    table_radius: float = 0.15
+    table_radius: float = TABLE_DISC_RADIUS
     probe_standoff: float = 0.150
     probe_box: tuple = (0.06, 0.05, 0.09)
 

@@ -183,8 +183,7 @@ def cell_urdf(layout: C.CellLayout = C.DEFAULT_LAYOUT) -> str:
         + _geom("table_housing", "cylinder", (r * 1.05, hz), (0, 0, hz / 2), rgba=_DARK) + "  </link>\n"
     )
     out.append(f'  <joint name="table_weld" type="fixed"><parent link="world"/><child link="table_base"/><origin xyz="{_f((tx, ty, 0))}"/></joint>\n')
-    izz = 0.5 * C.TABLE_DISC_MASS * r * r
-    ixx = C.TABLE_DISC_MASS * (3 * r * r + th * th) / 12
+    ixx, izz = C.table_disc_inertia(r)
     out.append(
         '  <link name="table_disc">\n'
         f'    <inertial><origin xyz="0 0 {-th / 2:.9g}"/><mass value="{C.TABLE_DISC_MASS:.6g}"/>'

@@ -32,8 +32,9 @@ from scancell.units import deg_to_rad
 class TableLimits:
     """Speed and acceleration limits of the rotary table (SI: rad/s, rad/s^2).
 
-    Defaults: a DC motor through a 1:480 worm gear.  A ~3000 rpm motor gives
-    ~6 rpm = 36 deg/s at the table; 30 deg/s leaves margin for the PID.  The
+    Defaults: a 12 V DC motor through a 1:480 spur-gear chain.  A ~8100 rpm motor
+    gives ~100 deg/s no-load at the table (the firmware accepts up to 90 deg/s);
+    30 deg/s, the firmware's power-up speed, leaves margin for the PID.  The
     acceleration is bounded by the motor's torque against the load's inertia and
     by the workpiece not slipping; 60 deg/s^2 reaches full speed in 0.5 s.
     """

@@ -1,13 +1,13 @@
-"""The hardware table drivers (issue 6): !SerialTable against the emulator over a
-real pty, !LcmTable through a `scancell table-bridge` process over LCM (udpm on
-loopback, ttl=0), swapped for !SimTable in the same scenario.
+"""The hardware table drivers: !SerialTable against the emulator over a
+real pty, !LcmTable through a `scancell table-bridge` process over LCM (udpm, ttl=0,
+a port private to the test run), swapped for !SimTable in the same scenario.
 
 The swap runs are bench/table_drivers.py's harness (``run_swap``), so the figures
 the bench prints are the ones asserted here.  Two measures (docs/drivers.md):
 
 - execution: each run's measured angle minus the angle planned one step before
-  (``tracking_errors``): sim ≈ 0.04°, serial and LCM ≈ 0.15–0.3° (H is rounded to
-  0.1°; the emulator's physics is not the plant's joint) — asserted < 0.6°;
+  (``tracking_errors``): sim ≈ 0.04°, serial and LCM ≈ 0.15–0.3° (the emulator's
+  physics is not the plant's joint; the figures were measured with H at 0.1°) — asserted < 0.6°;
 - agreement with the sim run: the angle at each location.  The online planner
   replans from the measured state each step, so small measurement differences
   grow into slightly different (equally valid) paths; a pure-sim run started
