@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from scancell import limits
 from scancell.models import cell
 from scancell.units import deg_to_rad
 
@@ -60,6 +61,15 @@ class MechanicsParams:
     workpiece_inertia: float = 0.01  # kg m^2, a mid-size part
     encoder_lines: int = 512  # optical disc lines per motor turn
     quadrature: int = 4  # x4 decoding: both edges of both channels
+
+    def __post_init__(self):
+        lo, hi = limits.WORKPIECE_INERTIA_RANGE
+        if not (math.isfinite(self.workpiece_inertia) and lo <= self.workpiece_inertia <= hi):
+            raise ValueError(f"workpiece_inertia must be in [{lo:g}, {hi:g}] kg m^2, got {self.workpiece_inertia!r}")
+        for name in ("gear_ratio", "gear_inertia", "table_inertia"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
 
     @property
     def counts_per_motor_turn(self) -> int:
@@ -117,6 +127,11 @@ class ControllerParams:
     max_speed_deg_s: float = 90.0  # no-load table speed is ~100 deg/s at 12 V
     max_accel_deg_s2: float = 720.0  # well under the ~9000 deg/s^2 stall-torque limit
     max_position_deg: float = 99999.999  # |P target|: ~278 turns, far from counter overflow
+
+    def __post_init__(self):
+        lo, hi = limits.LOOP_HZ_RANGE
+        if not (math.isfinite(self.loop_hz) and lo <= self.loop_hz <= hi):
+            raise ValueError(f"firmware loop_hz must be in [{lo:g}, {hi:g}] Hz, got {self.loop_hz!r}")
 
     @property
     def dt(self) -> float:

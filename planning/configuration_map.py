@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell.atomic import atomic_path
+from scancell.npz import load_npz
 
 TWO_PI = 2.0 * np.pi
 
@@ -119,21 +120,26 @@ class ConfigurationMap:
     @classmethod
     def load(cls, file) -> "ConfigurationMap":
         file = Path(file)
-        try:
-            data = np.load(file, allow_pickle=False)
-        except Exception as err:  # zip / format errors
-            raise ValueError(f"{file}: not a configuration map NPZ ({err})") from err
-        with data:
+        with load_npz(file, "configuration map NPZ") as data:  # an NPZ, array sizes within limits
             for key in ("values", "dt"):
                 if key not in data:
                     raise ValueError(f"{file}: not a configuration map NPZ (missing '{key}')")
-            meta = json.loads(str(data["meta"])) if "meta" in data else {}
-            cmap = cls(values=data["values"], dt=float(data["dt"]), meta=meta)
+            try:
+                meta = json.loads(str(data["meta"])) if "meta" in data else {}
+            except json.JSONDecodeError as err:
+                raise ValueError(f"{file}: 'meta' is not JSON ({err})") from None
+            try:
+                cmap = cls(values=data["values"], dt=float(data["dt"]), meta=meta)
+            except (ValueError, TypeError) as err:
+                raise ValueError(f"{file}: {err}") from None
             path_keys = {k[len("path_"):]: data[k] for k in data.files if k.startswith("path_")}
         if path_keys:
             from scancell.planning.scan_paths import ScanPath
 
-            cmap.path = ScanPath.from_arrays(path_keys)
+            try:
+                cmap.path = ScanPath.from_arrays(path_keys)
+            except (ValueError, KeyError, TypeError) as err:
+                raise ValueError(f"{file}: its scan path: {err}") from None
         return cmap
 
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from scancell import units
+from scancell import limits, units
 from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT, CellLayout
 
@@ -351,6 +351,7 @@ def ik(X_WF, q4_prev=0.0, check: bool = True):
     """
     X = _as_transform_array(X_WF, "X_WF")  # rigidity is checked inside the kernel
     lead = X.shape[:-2]
+    limits.check_size("ik: X_WF", int(np.prod(lead, dtype=np.float64)), "MAX_IK_POSES", "poses")
     Xf = np.ascontiguousarray(X.reshape(-1, 4, 4))
     if np.ndim(q4_prev) == 0:
         q4 = np.full(Xf.shape[0], float(q4_prev))

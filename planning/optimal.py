@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scancell import limits as lim
 from scancell.planning.cost import step_costs
 from scancell.planning.smoothing import smooth
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start
@@ -109,6 +110,12 @@ def make_lattice(dt: float, limits: TableLimits, omega0: float = 0.0, speed_step
                          f"omega_max {limits.omega_max:g} and accel_max*dt {limits.accel_max * dt:g}; "
                          "use more speed_steps / angle nodes")
     return Lattice(n_theta=int(n_theta), dt=float(dt), q_min=q_min, q_max=q_max, m_max=m_max, omega0=float(omega0))
+
+
+def check_lattice_size(lat: Lattice, n_layers: int) -> None:
+    """ValueError unless the lattice's cells (angles x speeds x locations) fit the limit."""
+    lim.check_size(f"optimal planner: lattice of {lat.n_theta} angles x {lat.n_speeds} speeds x {n_layers} "
+                   "locations", float(lat.n_theta) * lat.n_speeds * n_layers, "MAX_LATTICE_CELLS", "cells")
 
 
 def _node_costs(cmap, theta0: float, lat: Lattice) -> np.ndarray:
@@ -204,6 +211,7 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     lat = make_lattice(cmap.dt, limits, omega0, speed_steps, n_theta, m_max)
     n_layers = cmap.n_locations
     N, S, M = lat.n_theta, lat.n_speeds, lat.m_max
+    check_lattice_size(lat, n_layers)  # before the cost table is allocated
     node_cost = _node_costs(cmap, theta0, lat)
     q = np.arange(lat.q_min, lat.q_max + 1)
     speed_cost = step_costs(0.0, lat.speeds, weights)  # k_w*omega^2 of the source speed

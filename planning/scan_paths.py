@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from scancell import units
+from scancell import limits, units
 from scancell.atomic import atomic_path, write_text
 from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT
+from scancell.npz import array_headers, load_npz
 from scancell.planning import kinematics as K
 
 STANDOFF_RANGE = (0.100, 0.200)  # metres, the probe's measuring range from the flange
@@ -101,14 +102,17 @@ class ScanPath:
     @classmethod
     def load_npz(cls, file) -> "ScanPath":
         file = Path(file)
-        try:
-            with np.load(file, allow_pickle=False) as data:
-                missing = [k for k in ("X_TP", "dt", "standoff") if k not in data]
-                if missing:
-                    raise ValueError(f"{file}: not a scan path NPZ (missing {', '.join(missing)})")
+        headers = array_headers(file, "scan path NPZ")
+        if "X_TP" in headers and headers["X_TP"][0][:1]:
+            limits.check_size(f"{file}: scan path", headers["X_TP"][0][0], "MAX_SCAN_LOCATIONS", "locations")
+        with load_npz(file, "scan path NPZ") as data:  # an NPZ, array sizes within limits
+            missing = [k for k in ("X_TP", "dt", "standoff") if k not in data]
+            if missing:
+                raise ValueError(f"{file}: not a scan path NPZ (missing {', '.join(missing)})")
+            try:
                 return cls.from_arrays({k: data[k] for k in data.files})
-        except (OSError, EOFError) as err:
-            raise ValueError(f"{file}: cannot read scan path NPZ ({err})") from err
+            except (ValueError, TypeError) as err:
+                raise ValueError(f"{file}: {err}") from None
 
     # -- CSV -------------------------------------------------------------------------
     def to_csv_text(self) -> str:
@@ -132,16 +136,23 @@ class ScanPath:
         Δt comes from the ``# dt_s=`` header or the ``dt`` argument (which wins)."""
         file = Path(file)
         try:
-            text = file.read_text()
+            size = file.stat().st_size
+        except OSError as err:
+            raise ValueError(f"{file}: cannot read scan path ({err.strerror})") from None
+        limits.check_size(f"{file}: scan path file", size, "MAX_SCAN_PATH_FILE_BYTES", "bytes")
+        try:
+            text = file.read_text(encoding="utf-8-sig")  # a UTF-8 BOM (spreadsheet export) is fine
         except (OSError, UnicodeDecodeError) as err:
             raise ValueError(f"{file}: cannot read scan path ({err})") from err
         return cls.parse_csv(text, source=str(file), dt=dt)
 
     @classmethod
     def parse_csv(cls, text: str, source: str = "<csv>", dt: float | None = None) -> "ScanPath":
-        header = {}
+        header, header_line = {}, {}
         rows, lines_no = [], []
         columns_seen = False
+        max_rows = limits.limit("MAX_SCAN_LOCATIONS", limits.MAX_SCAN_LOCATIONS)
+        text = text.removeprefix("\ufeff")
         for lineno, line in enumerate(text.splitlines(), start=1):
             s = line.strip()
             if not s:
@@ -151,6 +162,7 @@ class ScanPath:
                     if "=" in tok:
                         k, v = tok.split("=", 1)
                         header[k.strip()] = v.strip()
+                        header_line[k.strip()] = lineno
                 continue
             fields = next(csv.reader([s]))
             if not columns_seen:
@@ -173,6 +185,9 @@ class ScanPath:
             for name, v in zip(CSV_COLUMNS[3:], vals[3:]):
                 if not -180.0 <= v <= 180.0:
                     raise ValueError(f"{source}:{lineno}: {name} = {v:g} is outside [-180, 180] (Z-Y-Z Euler angles in degrees)")
+            if len(rows) >= max_rows:
+                raise ValueError(f"{source}:{lineno}: more than {max_rows:,.0f} locations, the limit "
+                                 f"({limits.how_to_raise('MAX_SCAN_LOCATIONS')})")
             rows.append(vals)
             lines_no.append(lineno)
         if not columns_seen:
@@ -185,8 +200,16 @@ class ScanPath:
             try:
                 dt = float(header["dt_s"])
             except ValueError:
-                raise ValueError(f"{source}: header dt_s={header['dt_s']!r} is not a number") from None
-        standoff = units.mm_to_m(float(header.get("standoff_mm", units.m_to_mm(DEFAULT_LAYOUT.probe_standoff))))
+                raise ValueError(f"{source}:{header_line['dt_s']}: header dt_s={header['dt_s']!r} "
+                                 "is not a number") from None
+        standoff = units.m_to_mm(DEFAULT_LAYOUT.probe_standoff)
+        if "standoff_mm" in header:
+            try:
+                standoff = float(header["standoff_mm"])
+            except ValueError:
+                raise ValueError(f"{source}:{header_line['standoff_mm']}: header standoff_mm="
+                                 f"{header['standoff_mm']!r} is not a number (probe stand-off in mm)") from None
+        standoff = units.mm_to_m(standoff)
         name = header.get("name", Path(source).stem)
         wp = header.get("workpiece", "")
         try:

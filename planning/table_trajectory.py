@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scancell.units import deg_to_rad
+from scancell import limits as lim
+from scancell.units import deg_to_rad, rad_to_deg
 
 
 @dataclass(frozen=True)
@@ -43,10 +44,14 @@ class TableLimits:
     accel_max: float = deg_to_rad(60.0)
 
     def __post_init__(self):
-        for name in ("omega_max", "accel_max"):
+        for name, (lo, hi) in (("omega_max", lim.TABLE_SPEED_RANGE), ("accel_max", lim.TABLE_ACCEL_RANGE)):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"table limit {name} must be a finite number > 0, got {v!r}")
+            if not lo <= v <= hi:
+                unit = "deg/s" if name == "omega_max" else "deg/s^2"
+                raise ValueError(f"table limit {name} = {rad_to_deg(v):.6g} {unit} is outside "
+                                 f"[{rad_to_deg(lo):g}, {rad_to_deg(hi):g}] {unit} (scancell.limits)")
 
 
 @dataclass(frozen=True)
@@ -132,7 +137,15 @@ class TableTrajectory:
         ``pause_thetas`` maps a step k to the angle the table is turned to during a
         pause after location k (the scan resumes at rest); accel[k] is ignored there.
         """
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"integrate: time step dt must be a finite number > 0, got {dt!r}")
+        if not (np.isfinite(theta0) and np.isfinite(omega0)):
+            raise ValueError(f"integrate: start theta0 = {theta0!r}, omega0 = {omega0!r} must be finite")
         accel = np.array(accel, dtype=float)
+        if accel.ndim != 1:
+            raise ValueError(f"integrate: accel must be a 1-D sequence, got shape {accel.shape}")
+        if not np.all(np.isfinite(accel)):
+            raise ValueError(f"integrate: accel has NaN or inf at step(s) {np.flatnonzero(~np.isfinite(accel))[:5].tolist()}")
         n = len(accel) + 1
         theta = np.empty(n)
         omega = np.empty(n)

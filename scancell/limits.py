@@ -1,0 +1,75 @@
+"""Size and range limits of scancell's inputs, in one place.
+
+Each bound is what a workstation of this project's kind (a few cores, ~16-32 GB)
+handles in reasonable time and memory, and is checked *before* anything is
+allocated, with an error naming the input, its size and the limit.  Size limits a
+bigger machine can legitimately exceed are read through :func:`limit`, so
+``SCANCELL_MAX_SCAN_LOCATIONS=500000`` (for example) raises one; range limits that
+guard against nonsense (a table speed of 1e-12 rad/s) are fixed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+from scancell.units import deg_to_rad
+
+ENV_PREFIX = "SCANCELL_"
+
+
+def limit(name: str, default: float) -> float:
+    """Size limit ``name`` (e.g. ``MAX_SCAN_LOCATIONS``): ``$SCANCELL_<name>`` if set
+    (a positive number), else ``default``."""
+    text = os.environ.get(ENV_PREFIX + name)
+    if text is None:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"${ENV_PREFIX}{name}={text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"${ENV_PREFIX}{name}={text!r} must be a finite number > 0")
+    return value
+
+
+def how_to_raise(name: str) -> str:
+    return f"set ${ENV_PREFIX}{name} to raise it on a bigger machine"
+
+
+# -- sizes (raise with $SCANCELL_<NAME>) --------------------------------------------------------
+# Locations of one scan path: 100 000 at the usual 0.2 s is 5.5 h of scanning; its
+# 360-angle configuration map is 288 MB of float64.
+MAX_SCAN_LOCATIONS = 100_000
+# A scan path file (CSV ~ 80 bytes per location).
+MAX_SCAN_PATH_FILE_BYTES = 64 * 2**20
+# Any one array read from an NPZ, from its header (shape x itemsize) before loading:
+# a 12 MB file can inflate to 12 GB.
+MAX_ARRAY_BYTES = 2 * 2**30
+# Poses of one IK batch: ~400 bytes of output each (8 branches x 6 joints).
+MAX_IK_POSES = 10_000_000
+# Cells of the optimal planner's state lattice (angles x speeds x locations): its
+# cost table is 4-8 bytes per cell.
+MAX_LATTICE_CELLS = 250_000_000
+# Table angles of a configuration map (for scenario checks): 0.05 deg.
+MAX_MAP_ANGLES = 7_200
+
+# -- ranges (fixed) -----------------------------------------------------------------------------
+# Planner table limits (TableLimits): beyond these the lattices and rays degenerate
+# (1e-12 rad/s: an astronomically fine grid; 1e12: a single angle node).
+TABLE_SPEED_RANGE = (deg_to_rad(0.01), deg_to_rad(3600.0))  # rad/s
+TABLE_ACCEL_RANGE = (deg_to_rad(0.01), deg_to_rad(360_000.0))  # rad/s^2
+# Firmware control-loop rate (Hz): an 8-bit MCU's timer interrupt, and what the
+# Python firmware can be stepped at in a simulation.
+LOOP_HZ_RANGE = (10.0, 100_000.0)
+# The emulator's workpiece inertia about the table axis (kg m^2): a part the
+# disc can carry (0 = an empty table).
+WORKPIECE_INERTIA_RANGE = (0.0, 10.0)
+
+
+def check_size(what: str, n: float, name: str, unit: str = "") -> None:
+    """ValueError unless ``n`` <= the (possibly raised) limit ``name``."""
+    cap = limit(name, globals()[name])
+    if n > cap:
+        u = f" {unit}" if unit else ""
+        raise ValueError(f"{what}: {n:,.0f}{u} is more than the limit of {cap:,.0f}{u} ({how_to_raise(name)})")
