@@ -87,9 +87,12 @@ class _Pty:
 
 
 class _Tcp:
-    def __init__(self, url):
+    def __init__(self, url, rcvbuf: int | None = None):
         host, port = url[len("socket://"):].rsplit(":", 1)
-        self.sock = socket.create_connection((host, int(port)))
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        if rcvbuf:  # a small receive window, like a slow host (set before connecting)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+        self.sock.connect((host, int(port)))
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock.settimeout(0.5)
 
@@ -152,7 +155,7 @@ def fuzz(transport: str, n_lines: int, seed: int, window: int = 64) -> dict:
 def burst(transport: str, n_lines: int) -> dict:
     lines = [b"S%d.%03d#%d\r" % (1 + i % 89, i % 1000, i % 256) for i in range(n_lines)]
     with TableEmulator(tcp_port=0 if transport == "tcp" else None) as emu:
-        link = (_Tcp if transport == "tcp" else _Pty)(emu.url)
+        link = _Tcp(emu.url, rcvbuf=4096) if transport == "tcp" else _Pty(emu.url)
         t0 = time.perf_counter()
         for i in range(0, n_lines, 1000):
             link.write(b"".join(lines[i:i + 1000]))

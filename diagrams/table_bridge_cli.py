@@ -8,6 +8,7 @@ import argparse
 
 def register(subparsers) -> None:
     from scancell.diagrams.scenario import DEFAULT_TABLE_LCM_URL, LcmTable
+    from scancell.hardware.protocol import DEFAULT_BAUDRATE
 
     d = LcmTable()
     p = subparsers.add_parser(
@@ -28,7 +29,7 @@ def register(subparsers) -> None:
                    help="status messages (and H readings) per second (default %(default)s)")
     p.add_argument("--timeout", type=float, default=0.5, metavar="S",
                    help="serial reply timeout (default %(default)s)")
-    p.add_argument("--baudrate", type=int, default=115200, metavar="BAUD",
+    p.add_argument("--baudrate", type=int, default=DEFAULT_BAUDRATE, metavar="BAUD",
                    help="serial line speed, 8N1 (default %(default)s; docs/protocol.md)")
     p.set_defaults(func=_run)
 
