@@ -3,8 +3,9 @@
 Pure Python + numpy (no Drake): the kinematics (``scancell.planning.kinematics``),
 the URDF generator (``scancell.models.generate``) and the loader all read these, so
 a DH number, a frame offset or a limit means one thing everywhere.  Angles are
-radians, lengths metres.  Sources: docs/arm.md (Adept Viper s650 class arm, public
-ViSP / robot-description numbers) and docs/cell.md (the layout).
+radians, lengths metres.  The arm's numbers are those of an Adept Viper s650 class
+arm (public ViSP / robot-description numbers), stated in docs/arm.md; the layout
+defaults are in docs/cell.md.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ JOINT_ROTOR_INERTIA = np.array([3.0e-5, 3.0e-5, 1.5e-5, 2.0e-6, 2.0e-6, 1.5e-6])
 # Rough link masses (kg), Viper s650 is ~28 kg in all (base included).
 LINK_MASS = np.array([7.0, 5.5, 3.0, 1.5, 0.7, 0.2])
 
-# Derived facts (docs/arm.md "Checks")
+# Derived facts (docs/arm.md, "Checks")
 REACH = DH_A[0] + DH_A[1] + np.hypot(DH_A[2], DH_D[3])  # J1 axis -> wrist centre, 0.6534 m
 ELBOW_SINGULAR_Q3 = np.pi / 2 + np.arctan2(DH_A[2], DH_D[3])  # stretched elbow
 
@@ -76,7 +77,7 @@ def table_disc_inertia(radius: float = TABLE_DISC_RADIUS) -> tuple[float, float]
 class CellLayout:
     """Where things stand in the cell (world W = arm base frame, z up).
 
-    Defaults from docs/cell.md; scenario files may change them.
+    Defaults in docs/cell.md; scenario files may change them.
 
     - ``table_xy``: the table axis (vertical) position in W.
     - ``table_top_z``: height of the table top (the ``table_top`` frame T) in W.
