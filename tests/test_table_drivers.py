@@ -1,6 +1,6 @@
 """The hardware table drivers: !SerialTable against the emulator over a
-real pty, !LcmTable through a `scancell table-bridge` process over LCM (udpm, ttl=0,
-a port private to the test run), swapped for !SimTable in the same scenario.
+real pty, !LcmTable through a `scancell table-bridge` process over LCM (udpm on
+loopback, ttl=0), swapped for !SimTable in the same scenario.
 
 The swap runs are ``scancell.diagrams.driver_swap.run_swap``, the harness
 bench/table_drivers.py prints, so the figures it prints are the ones asserted here.  Two measures (docs/drivers.md):
@@ -144,7 +144,8 @@ def test_serial_table_vanishing_mid_run_stops_the_simulation(prepared):
         with pytest.raises(TableDriverError, match=f"{emu.url}.*failed at t ="):
             run_simulation(cell, duration=3.0, progress=False)
     finally:
-        emu.stop()
+        if emu is not None:
+            emu.stop()
 
 
 def test_bridge_exits_when_the_device_vanishes():
@@ -153,7 +154,8 @@ def test_bridge_exits_when_the_device_vanishes():
     bridge = swap_harness.start_bridge(emu.url, lcm_url, prefix, extra=("--timeout", "0.1"))
     try:
         time.sleep(0.3)
-        emu.stop()
+        if emu is not None:
+            emu.stop()
         out = bridge.communicate(timeout=20)[0]
     finally:
         swap_harness.stop_process(bridge)
@@ -180,7 +182,8 @@ def test_bridge_error_reaches_the_diagram_and_stops_the_run(prepared):
             run_simulation(cell, duration=2.0, progress=False)
     finally:
         out = swap_harness.stop_process(bridge)
-        emu.stop()
+        if emu is not None:
+            emu.stop()
     assert "error: table rejected" in out, out
 
 
@@ -220,7 +223,8 @@ def test_translator_and_serial_system_declare_the_documented_ports():
         assert sys_.GetOutputPort(TF.POSITION_MEASURED).Eval(ctx)[0] == pytest.approx(0.25, abs=1e-3)
         sys_.close()
     finally:
-        emu.stop()
+        if emu is not None:
+            emu.stop()
 
 
 # -- the example scenarios ------------------------------------------------------------------------
@@ -235,7 +239,7 @@ def test_example_hardware_scenarios_build_and_run_a_short_scan():
     try:
         probe = load_scenario(scenario_name="SerialTable", scenario_text="{max_locations: 5}")
         prep = prepare_scan(probe)
-        emu = bench.emulator_at(prep.theta0)
+        emu = swap_harness.emulator_at(prep.theta0)
         serial = load_scenario(scenario_name="SerialTable",
                                scenario_text=f"{{max_locations: 5, table: !SerialTable {{url: {emu.url}}}}}")
         cell = build_diagram(serial, prep)
@@ -249,4 +253,5 @@ def test_example_hardware_scenarios_build_and_run_a_short_scan():
     finally:
         if bridge is not None:
             swap_harness.stop_process(bridge)
-        emu.stop()
+        if emu is not None:
+            emu.stop()
