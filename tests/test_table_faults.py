@@ -61,9 +61,10 @@ def test_client_behind_a_flaky_line_never_returns_a_wrong_outcome(table_device):
         with RotaryTableClient(link.url, timeout=TIMEOUT_S, retries=1) as table:
             gen = _calls(rng)
             t0 = time.monotonic()
+            sent = 0  # command lines the client has written (one per attempt)
             for _ in range(N_CALLS):
                 op, method, args = next(gen)
-                before = len(link.commands)
+                before, retried = sent, table.retried
                 try:
                     result = ("ok", getattr(table, method)(*args))
                 except TableReplyError as err:
@@ -72,12 +73,19 @@ def test_client_behind_a_flaky_line_never_returns_a_wrong_outcome(table_device):
                     result = ("timeout", str(err))
                 except TableError as err:  # any other named error
                     result = ("named", repr(err))
-                records.append((op, before, len(link.commands), result))
+                sent += 1 + table.retried - retried
+                # The proxy may record a line a little after the client wrote it: wait,
+                # so each call's slice of the transcript is exactly its own commands.
+                deadline = time.monotonic() + 2.0
+                while len(link.commands) < sent and time.monotonic() < deadline:
+                    time.sleep(0.001)
+                records.append((op, before, sent, result))
             wall = time.monotonic() - t0
             discarded = table.discarded
         time.sleep(TIMEOUT_S * 8)  # let the last late replies and transcript entries land
         transcript = link.transcript()
         counts = dict(link.counts)
+    assert len(transcript) == sent  # every command line the client wrote reached the device
     wrong = []
     tally = {"ok": 0, "E": 0, "timeout": 0, "named": 0}
     for op, i0, i1, (kind, value) in records:
