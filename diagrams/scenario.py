@@ -32,16 +32,13 @@ from pydrake.lcm import DrakeLcmParams
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.visualization import VisualizationConfig
 
-from scancell import units
+from scancell import limits, units
 from scancell.hardware.table_params import DEFAULT_PARAMS as TABLE
 from scancell.models import cell as C
 from scancell.planning.kinematics import DEFAULT_FLAGS
 
-# Bounds on what one scan on this machine can take (checked before anything is
-# allocated; raise them in a scenario only with the machine to match).
-MAX_MAP_ANGLES = 3600  # 0.1 deg cells
-MAX_LOCATIONS = 100_000
-MAX_LOOP_HZ = 20_000.0
+# Bounds on what one scan can take, checked before anything is allocated: the sizes
+# come from scancell.limits (raised there with $SCANCELL_<NAME> on a bigger machine).
 MAX_DURATION_S = 24 * 3600.0
 DT_RANGE_S = (0.01, 10.0)
 # The probe measures 100-200 mm from its window (the stand-off of a location).
@@ -184,10 +181,12 @@ class Scenario:
         finite_in("dt_s", self.dt_s, *DT_RANGE_S)
         finite_in("standoff_mm", self.standoff_mm, *STANDOFF_RANGE_MM)
         finite_in("duration_s", self.duration_s, 0.0, MAX_DURATION_S)
-        if not (0 <= self.max_locations <= MAX_LOCATIONS):
-            bad("max_locations", f"must be in [0, {MAX_LOCATIONS}] (0 = all), got {self.max_locations}")
-        if not (8 <= self.map_angles <= MAX_MAP_ANGLES):
-            bad("map_angles", f"must be in [8, {MAX_MAP_ANGLES}], got {self.map_angles}")
+        max_locations = int(limits.limit("MAX_SCAN_LOCATIONS", limits.MAX_SCAN_LOCATIONS))
+        if not (0 <= self.max_locations <= max_locations):
+            bad("max_locations", f"must be in [0, {max_locations}] (0 = all), got {self.max_locations}")
+        max_angles = int(limits.limit("MAX_MAP_ANGLES", limits.MAX_MAP_ANGLES))
+        if not (8 <= self.map_angles <= max_angles):
+            bad("map_angles", f"must be in [8, {max_angles}], got {self.map_angles} ({limits.how_to_raise('MAX_MAP_ANGLES')})")
         ctrl = TABLE.controller
         # The planner's limits must be ones the table accepts (it answers E3 above its own).
         finite_in("limits.omega_max_deg_s", self.limits.omega_max_deg_s, 0.0, ctrl.max_speed_deg_s, lo_open=True)
@@ -212,7 +211,8 @@ class Scenario:
         finite_in("trigger_hz", self.trigger_hz, 0.0, 1000.0, lo_open=True)
         t = self.table
         if isinstance(t, SimTable):
-            finite_in("table.loop_hz", t.loop_hz, 100.0, MAX_LOOP_HZ)
+            # At least the plant's rate class (100 Hz), at most what the firmware core takes.
+            finite_in("table.loop_hz", t.loop_hz, 100.0, limits.LOOP_HZ_RANGE[1])
             if t.firmware not in ("python", "avr"):
                 bad("table.firmware", f"must be 'python' or 'avr', got {t.firmware!r}")
             ratio = t.loop_hz / self.trigger_hz
