@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= out/demo
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench clean avr
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,10 +18,22 @@ demo: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	@bash .ci/system-deps
+	@$(MAKE) --no-print-directory avr
 	$(PY) -m pytest -q
+
+# The table's AVR firmware and its simavr harness (hardware/avr/).  Without the
+# toolchain this warns and goes on (the AVR tests then skip), except under CI=true.
+avr:
+	@if command -v avr-gcc >/dev/null 2>&1 && [ -e /usr/include/simavr/sim_avr.h -o -e /usr/local/include/simavr/sim_avr.h ]; then \
+	  $(MAKE) --no-print-directory -C hardware/avr all; \
+	elif [ "$$CI" = true ]; then \
+	  echo "error: CI=true but the AVR toolchain is missing (apt-get install -y gcc-avr avr-libc simavr libsimavr-dev)" >&2; exit 1; \
+	else \
+	  echo "warning: avr-gcc or simavr headers missing: skipping the AVR firmware build (apt-get install -y gcc-avr avr-libc simavr libsimavr-dev)" >&2; \
+	fi
 
 bench: $(VENV)/.installed
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out .pytest_cache hardware/avr/build

@@ -1,0 +1,538 @@
+"""The table's C firmware (``hardware/avr/``) on a simulated ATmega2560, coupled to
+the table physics.
+
+Three layers, each usable alone:
+
+* :class:`AvrFirmware` -- the MCU in simavr through the harness library
+  (``hardware/avr/harness.c``, ctypes): run cycles, UART bytes in/out, the LS7366R
+  counter chip's input, the H-bridge duty history, trigger pulses, firmware RAM.
+* :class:`AvrTableSim` -- the firmware + :class:`~scancell.hardware.plant.TablePlant`
+  (the one motor/gear/encoder model) in lockstep, tick by tick, deterministic: the
+  AVR counterpart of :class:`~scancell.hardware.firmware.TableSim`.
+* :class:`AvrTableEmulator` -- the device: :class:`AvrTableSim` paced to the wall
+  clock behind a pseudo-terminal (``scancell table-emulator --firmware avr``).
+
+Nothing here imports at package import time beyond the standard library and numpy;
+the toolchain is needed only when a firmware object is created.  Without it,
+:func:`ensure_built` raises :class:`AvrToolchainMissing` naming the Debian packages.
+
+Time base: cycle ``c0 + n * TICK_CYCLES`` is simulation time ``n`` ticks, the
+instant the firmware's ``n``-th control interrupt becomes pending; the physics runs
+on the same clock, so ``AvrTableSim.time`` has the meaning of ``TableSim.time``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import re
+import select
+import shutil
+import subprocess
+import sys
+import threading
+import time
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+
+from .plant import TablePlant
+from .table_params import TWO_PI, TableParams
+
+AVR_DIR = Path(__file__).resolve().parent / "avr"
+BUILD_DIR = AVR_DIR / "build"
+ELF_PATH = BUILD_DIR / "table_firmware.elf"
+LIB_PATH = BUILD_DIR / "libavr_table_harness.so"
+MCU = "atmega2560"
+F_CPU = 16_000_000
+REQUIRED_PACKAGES = "gcc-avr avr-libc simavr libsimavr-dev"
+_RAM_BASE = 0x800000  # avr-nm's data addresses
+
+
+class AvrToolchainMissing(RuntimeError):
+    """The AVR toolchain or simavr is not installed (the message says what to do)."""
+
+
+def toolchain_problem() -> str | None:
+    """None when the firmware and harness can be built here, else why not."""
+    missing = [tool for tool in ("avr-gcc", "avr-nm", "avr-objcopy", "make", "cc") if shutil.which(tool) is None]
+    if not any(Path(p, "simavr", "sim_avr.h").exists() for p in ("/usr/include", "/usr/local/include")):
+        missing.append("simavr headers (sim_avr.h)")
+    if not missing:
+        return None
+    return (f"AVR firmware tests need {', '.join(missing)}: install the Debian packages "
+            f"`{REQUIRED_PACKAGES}` (e.g. `sudo apt-get install -y {REQUIRED_PACKAGES}`)")
+
+
+def ensure_built() -> None:
+    """Build the firmware ELF and the harness library (make, incremental)."""
+    problem = toolchain_problem()
+    if problem is not None:
+        raise AvrToolchainMissing(problem)
+    r = subprocess.run(["make", "-s", "-C", str(AVR_DIR), "all"], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"building the AVR firmware failed (make -C {AVR_DIR}):\n{r.stdout}\n{r.stderr}")
+
+
+_lib = None
+_lib_lock = threading.Lock()
+
+
+def _load_lib():
+    global _lib
+    with _lib_lock:
+        if _lib is not None:
+            return _lib
+        ensure_built()
+        lib = ctypes.CDLL(str(LIB_PATH))
+        vp, u64, i32, u8p = ctypes.c_void_p, ctypes.c_uint64, ctypes.c_int, ctypes.POINTER(ctypes.c_uint8)
+        sigs = {
+            "sc_new": (vp, [ctypes.c_char_p, ctypes.c_char_p]),
+            "sc_free": (None, [vp]),
+            "sc_cycle": (u64, [vp]),
+            "sc_run_until": (i32, [vp, u64, i32]),
+            "sc_uart_write": (i32, [vp, ctypes.c_char_p, i32]),
+            "sc_uart_pending": (i32, [vp]),
+            "sc_uart_read": (i32, [vp, u8p, i32]),
+            "sc_set_encoder": (None, [vp, ctypes.c_double, ctypes.c_double, u64]),
+            "sc_take_events": (i32, [vp, ctypes.POINTER(u64), ctypes.POINTER(ctypes.c_int16), i32]),
+            "sc_duty": (i32, [vp]),
+            "sc_trigger_at": (i32, [vp, u64]),
+            "sc_last_tick_cycle": (u64, [vp]),
+            "sc_ticks_pending": (u64, [vp]),
+            "sc_spi_reads": (u64, [vp]),
+            "sc_lost": (u64, [vp]),
+            "sc_read_ram": (i32, [vp, ctypes.c_uint32, u8p, i32]),
+            "sc_state": (i32, [vp]),
+        }
+        for name, (res, args) in sigs.items():
+            fn = getattr(lib, name)
+            fn.restype, fn.argtypes = res, args
+        _lib = lib
+        return lib
+
+
+def firmware_symbols(elf: Path = ELF_PATH) -> dict[str, tuple[int, int]]:
+    """Data symbols of the firmware: name -> (RAM address, size in bytes)."""
+    out = subprocess.run(["avr-nm", "-S", "--defined-only", str(elf)], capture_output=True, text=True,
+                         check=True).stdout
+    syms = {}
+    for line in out.splitlines():
+        m = re.match(r"([0-9a-f]+) ([0-9a-f]+) [bBdD] (\w+)$", line.strip())
+        if m:
+            addr = int(m.group(1), 16)
+            if addr >= _RAM_BASE:
+                syms[m.group(3)] = (addr - _RAM_BASE, int(m.group(2), 16))
+    return syms
+
+
+def firmware_constants() -> dict[str, int]:
+    """The numeric #defines of the generated header the firmware was built with."""
+    text = (AVR_DIR / "table_params.h").read_text()
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"#define (\w+)\s+(-?\d+)L{0,2}\s*$", text, re.M)}
+
+
+class _quiet_stdout:
+    """Silence the process's fd 1 for a moment (C code printing past Python)."""
+
+    def __enter__(self):
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        os.close(devnull)
+
+    def __exit__(self, *exc):
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+
+
+class AvrFirmware:
+    """One simulated ATmega2560 running the table firmware (see module doc)."""
+
+    MAX_EVENTS = 256
+
+    def __init__(self, elf: Path | str = ELF_PATH):
+        self._lib = lib = _load_lib()
+        self.elf = Path(elf)
+        with _quiet_stdout():  # simavr's loader prints "Loaded N .text ..." on fd 1
+            self._h = lib.sc_new(str(self.elf).encode(), MCU.encode())
+        if not self._h:
+            raise RuntimeError(f"simavr could not load {self.elf} as {MCU}")
+        self.symbols = firmware_symbols(self.elf)
+        self.constants = firmware_constants()
+        self.tick_cycles = self.constants["TICK_CYCLES"]
+        self._rbuf = (ctypes.c_uint8 * 4096)()
+        self._ev_c = (ctypes.c_uint64 * self.MAX_EVENTS)()
+        self._ev_d = (ctypes.c_int16 * self.MAX_EVENTS)()
+        self._ram = (ctypes.c_uint8 * 16)()
+
+    def close(self) -> None:
+        if self._h:
+            self._lib.sc_free(self._h)
+            self._h = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # --------------------------------------------------------------- running
+
+    @property
+    def cycle(self) -> int:
+        return self._lib.sc_cycle(self._h)
+
+    def run_until(self, cycle: int, stop_on_tick: bool = False) -> None:
+        state = self._lib.sc_run_until(self._h, int(cycle), int(stop_on_tick))
+        if state >= 5:  # cpu_Done / cpu_Crashed in simavr's enum
+            raise RuntimeError(f"the simulated AVR stopped (simavr state {state}) at cycle {self.cycle}")
+
+    def boot(self, max_cycles: int = 2_000_000) -> int:
+        """Run from reset to the first control tick; returns its cycle."""
+        self.run_until(self.cycle + max_cycles, stop_on_tick=True)
+        if self._lib.sc_ticks_pending(self._h) == 0:
+            raise RuntimeError(f"the firmware started no control tick within {max_cycles} cycles")
+        return self._lib.sc_last_tick_cycle(self._h)
+
+    # ----------------------------------------------------------------- I/O
+
+    def uart_write(self, data: bytes) -> int:
+        return self._lib.sc_uart_write(self._h, data, len(data))
+
+    def uart_pending(self) -> int:
+        """Host bytes not yet delivered to the AVR's receiver."""
+        return self._lib.sc_uart_pending(self._h)
+
+    def uart_read(self) -> bytes:
+        out = bytearray()
+        while True:
+            n = self._lib.sc_uart_read(self._h, self._rbuf, len(self._rbuf))
+            out += bytes(self._rbuf[:n])
+            if n < len(self._rbuf):
+                return bytes(out)
+
+    def set_encoder(self, counts: float, counts_per_cycle: float, at_cycle: int) -> None:
+        self._lib.sc_set_encoder(self._h, float(counts), float(counts_per_cycle), int(at_cycle))
+
+    def take_duty_events(self) -> list[tuple[int, int]]:
+        n = self._lib.sc_take_events(self._h, self._ev_c, self._ev_d, self.MAX_EVENTS)
+        return [(self._ev_c[i], self._ev_d[i]) for i in range(n)]
+
+    @property
+    def duty(self) -> int:
+        """H-bridge command now: -255..255 (sign = direction pin)."""
+        return self._lib.sc_duty(self._h)
+
+    def trigger_at(self, cycle: int) -> None:
+        if not self._lib.sc_trigger_at(self._h, int(cycle)):
+            raise RuntimeError("too many trigger pulses queued")
+
+    @property
+    def spi_reads(self) -> int:
+        return self._lib.sc_spi_reads(self._h)
+
+    def read(self, name: str, signed: bool = True) -> int:
+        """A firmware global (by its C name) from the simulated SRAM."""
+        addr, size = self.symbols[name]
+        n = self._lib.sc_read_ram(self._h, addr, self._ram, size)
+        if n != size:
+            raise RuntimeError(f"cannot read {name} ({size} bytes at 0x{addr:x})")
+        return int.from_bytes(bytes(self._ram[:size]), "little", signed=signed)
+
+
+@dataclass
+class _Pending:
+    cycle: int
+    kind: str  # "load"
+    value: float
+
+
+class AvrTableSim:
+    """The firmware ELF in simavr + :class:`TablePlant`, stepped tick by tick.
+
+    Tick ``k`` (``step``) runs the AVR for one control period from the instant its
+    timer interrupt is pending; the duty changes it makes (with their cycle) drive
+    the plant over the same period, piecewise constant; then the counter chip is
+    given the plant's angle and speed at the period's end.  Between samples the chip
+    extrapolates linearly, so a read in the middle of a period (an ``H`` command,
+    the trigger latch) sees the angle at that cycle.
+    """
+
+    def __init__(self, params: TableParams | None = None, substeps: int = 2, elf: Path | str = ELF_PATH):
+        self.params = params or TableParams()
+        self.plant = TablePlant(self.params, substeps=substeps)
+        self.fw = AvrFirmware(elf)
+        k = self.fw.constants
+        self._check_header(k)
+        self.tick_cycles = k["TICK_CYCLES"]
+        self.dt = self.tick_cycles / F_CPU
+        self._cpr = self.params.mechanics.counts_per_motor_turn / TWO_PI  # counts per motor rad
+        self._vs = self.params.motor.supply_voltage
+        self._pwm = self.params.controller.pwm_steps
+        self.rad_per_count = self.params.mechanics.rad_per_count
+        self._feed_encoder(self.fw.cycle)
+        c1 = self.fw.boot()
+        # Cycle c0 = time 0; the first tick (pending at c1) is at time dt.
+        self.c0 = c1 - self.tick_cycles
+        self.tick = 1
+        self._duty = 0  # the H-bridge duty at the plant's current instant
+        self._feed_encoder(c1)
+
+    def _check_header(self, k: dict) -> None:
+        from .avr_header import avr_constants
+
+        want = avr_constants(self.params)
+        diff = [n for n, v in want.items() if isinstance(v, int) and k.get(n) != v]
+        if diff:
+            raise ValueError(
+                "the firmware was built from other TableParams than the ones given "
+                f"(differing: {', '.join(diff[:6])}); regenerate hardware/avr/table_params.h "
+                "(python -m scancell.hardware.avr_header) for these parameters and rebuild")
+
+    # ------------------------------------------------------------ time
+
+    @property
+    def time(self) -> float:
+        return self.tick * self.dt
+
+    @property
+    def cycle(self) -> int:
+        """AVR cycle of the plant's current instant (a tick boundary)."""
+        return self.c0 + self.tick * self.tick_cycles
+
+    def cycle_at(self, t: float) -> int:
+        return self.c0 + round(t * F_CPU)
+
+    def _feed_encoder(self, cycle: int) -> None:
+        p = self.plant
+        self.fw.set_encoder(p.motor_angle * self._cpr, p.motor_speed * self._cpr / F_CPU, cycle)
+
+    def step(self, n: int = 1) -> None:
+        fw, plant, vs, pwm = self.fw, self.plant, self._vs, self._pwm
+        for _ in range(n):
+            start = self.cycle
+            end = start + self.tick_cycles
+            fw.run_until(end)
+            c, d = start, self._duty
+            for ec, ed in fw.take_duty_events():
+                if ec > c:
+                    plant.step(d * vs / pwm, (ec - c) / F_CPU)
+                    c = ec
+                d = ed
+            if end > c:
+                plant.step(d * vs / pwm, (end - c) / F_CPU)
+            self._duty = d
+            self.tick += 1
+            self._feed_encoder(end)
+
+    def run(self, seconds: float) -> None:
+        self.step(round(seconds / self.dt))
+
+    def advance_to(self, t: float) -> None:
+        n = math.floor((t - self.time) / self.dt + 1e-9)
+        if n > 0:
+            self.step(n)
+
+    # --------------------------------------------------------- inputs
+
+    def send(self, data: bytes) -> None:
+        """Bytes on the host's TX line (delivered at the firmware's baud rate)."""
+        taken = self.fw.uart_write(data)
+        if taken != len(data):
+            raise RuntimeError("host -> AVR queue full (64 KiB not yet delivered)")
+
+    def receive(self) -> bytes:
+        """Bytes the firmware has transmitted since the last call."""
+        return self.fw.uart_read()
+
+    def trigger(self, t: float | None = None) -> None:
+        """A sync pulse at time ``t`` (default: now); it must not be in the past."""
+        self.fw.trigger_at(self.cycle if t is None else max(self.cycle_at(t), self.cycle))
+
+    # --------------------------------------------------------- readouts
+
+    def read(self, name: str) -> int:
+        return self.fw.read(name)
+
+    @property
+    def duty(self) -> float:
+        return self._duty / self._pwm
+
+    @property
+    def counts(self) -> int:
+        """The firmware's last encoder reading (its tick's counter value)."""
+        return self.fw.read("g_counts")
+
+    @property
+    def position(self) -> float:
+        """Table angle (rad) from the firmware's last reading."""
+        return self.counts * self.rad_per_count
+
+    @property
+    def latched_position(self) -> float:
+        return self.fw.read("g_latched") * self.rad_per_count
+
+    @property
+    def speed(self) -> float:
+        """The firmware's filtered speed estimate (rad/s)."""
+        return self.fw.read("g_speed_q16") / 65536.0 * self.rad_per_count / self.dt
+
+    @property
+    def moving(self) -> bool:
+        return bool(self.fw.read("g_moving"))
+
+    def close(self) -> None:
+        self.fw.close()
+
+
+class AvrTableEmulator:
+    """The table device with the real firmware: :class:`AvrTableSim` paced to the
+    wall clock, its UART bridged to a new pseudo-terminal (``url``), sync pulses at
+    ``trigger_hz``.  Same API as :class:`~scancell.hardware.emulator.TableEmulator`."""
+
+    def __init__(self, params: TableParams | None = None, *, trigger_hz: float | None = None,
+                 substeps: int = 2, poll_s: float = 0.001, max_lag_s: float = 0.25):
+        self.sim = AvrTableSim(params, substeps=substeps)
+        self.lock = threading.RLock()
+        self.poll_s = poll_s
+        self.max_lag_s = max_lag_s
+        self.trigger_period = 1.0 / trigger_hz if trigger_hz else None
+        self._next_trigger = self.sim.time + self.trigger_period if self.trigger_period else None
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        self.path = self.url = os.ttyname(slave)
+        self._out = bytearray()
+        self._wake_r, self._wake_w = os.pipe()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._t0: float | None = None
+        self.skipped_s = 0.0  # wall time the sim fell behind and skipped (overload)
+        self.lines_out = 0
+
+    def sim_time_now(self) -> float:
+        if self._t0 is None:
+            self._t0 = time.monotonic() - self.sim.time
+        return time.monotonic() - self._t0
+
+    def _advance(self) -> None:
+        sim = self.sim
+        t = self.sim_time_now()
+        if t - sim.time > self.max_lag_s:  # overloaded: shift the anchor, do not burst
+            lag = t - sim.time - self.poll_s
+            self._t0 += lag
+            self.skipped_s += lag
+            t = sim.time + self.poll_s
+        if self.trigger_period is not None:
+            while self._next_trigger <= t + sim.dt:
+                sim.trigger(self._next_trigger)
+                self._next_trigger += self.trigger_period
+        while sim.time + sim.dt <= t:
+            sim.step()
+            data = sim.receive()
+            if data:
+                self._out += data
+                self._flush()
+
+    def _flush(self) -> None:
+        if not self._out:
+            return
+        try:
+            n = os.write(self._master, self._out)
+            del self._out[:n]
+        except BlockingIOError:
+            pass
+        except OSError:
+            self._out.clear()
+        if len(self._out) > 1 << 16:
+            del self._out[: len(self._out) - (1 << 16)]
+
+    def trigger(self) -> float:
+        with self.lock:
+            self._advance()
+            self.sim.trigger()
+            return self.sim.time
+
+    def position(self) -> float:
+        with self.lock:
+            self._advance()
+            return self.sim.position
+
+    def serve_forever(self) -> None:
+        with self.lock:
+            self.sim_time_now()
+        try:
+            while not self._stop.is_set():
+                wl = [self._master] if self._out else []
+                try:
+                    r, w, _ = select.select([self._master, self._wake_r], wl, [], self.poll_s)
+                except (OSError, ValueError):
+                    r, w = [], []
+                with self.lock:
+                    if self._master in r:
+                        try:
+                            data = os.read(self._master, 4096)
+                        except (BlockingIOError, OSError):
+                            data = b""
+                        if data:
+                            self.sim.send(data)
+                    if w:
+                        self._flush()
+                    self._advance()
+        finally:
+            self._close_fds()
+
+    def start(self) -> "AvrTableEmulator":
+        self._thread = threading.Thread(target=self.serve_forever, name="avr-table-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        elif self._thread is None:
+            self._close_fds()
+
+    def _close_fds(self) -> None:
+        for name in ("_master", "_slave", "_wake_r", "_wake_w"):
+            fd = getattr(self, name)
+            if fd is not None and fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+                setattr(self, name, -1)
+
+    def __enter__(self) -> "AvrTableEmulator":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        self.sim.close()
+
+
+def run_avr_emulator(emu: AvrTableEmulator, out=sys.stdout) -> int:
+    """Serve in this thread until SIGINT/SIGTERM; print the pty path first."""
+    import signal
+
+    def _on_signal(signum, frame):
+        emu._stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        print(emu.url, file=out, flush=True)
+        emu.serve_forever()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
