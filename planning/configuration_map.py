@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scancell.atomic import atomic_path
+
 TWO_PI = 2.0 * np.pi
 
 
@@ -84,6 +86,10 @@ class ConfigurationMap:
         """Index of the angle cell nearest to theta (wrapping)."""
         return np.rint(np.asarray(theta, dtype=float) / self.d_theta).astype(np.int64) % self.n_angles
 
+    def brightest_angle(self, j: int = 0) -> float:
+        """The table angle of the brightest cell of location ``j`` (the first, if tied)."""
+        return float(self.angles[int(np.argmax(self.values[:, j]))])
+
     def inrange(self, theta, j) -> np.ndarray:
         """True where the cell nearest to theta at location j is not black."""
         return self.values[self.cell_index(theta), np.asarray(j)] > 0.0
@@ -106,9 +112,8 @@ class ConfigurationMap:
         extra = {}
         if self.path is not None and hasattr(self.path, "to_arrays"):
             extra = {f"path_{k}": v for k, v in self.path.to_arrays().items()}
-        tmp = file.with_name(file.name + ".tmp.npz")
-        np.savez_compressed(tmp, values=self.values, dt=self.dt, meta=json.dumps(self.meta), **extra)
-        tmp.replace(file)  # no half-written output
+        with atomic_path(file) as tmp:  # no half-written output
+            np.savez_compressed(tmp, values=self.values, dt=self.dt, meta=json.dumps(self.meta), **extra)
         return file
 
     @classmethod

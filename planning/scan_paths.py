@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell import units
+from scancell.atomic import atomic_path, write_text
 from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT
 from scancell.planning import kinematics as K
@@ -93,9 +94,8 @@ class ScanPath:
 
     def save_npz(self, file) -> Path:
         file = Path(file)
-        tmp = file.with_name(file.name + ".tmp.npz")
-        np.savez(tmp, **self.to_arrays())
-        tmp.replace(file)
+        with atomic_path(file) as tmp:
+            np.savez(tmp, **self.to_arrays())
         return file
 
     @classmethod
@@ -123,11 +123,7 @@ class ScanPath:
         return out.getvalue()
 
     def save_csv(self, file) -> Path:
-        file = Path(file)
-        tmp = file.with_name(file.name + ".tmp")
-        tmp.write_text(self.to_csv_text())
-        tmp.replace(file)  # no half-written output
-        return file
+        return write_text(file, self.to_csv_text())  # no half-written output
 
     @classmethod
     def load_csv(cls, file, dt: float | None = None) -> "ScanPath":
@@ -292,6 +288,22 @@ def mold_pattern(size_x: float, size_y: float, depth: float, wall: float, floor:
 PATTERNS = ("cylinder", "sphere", "planar", "mold")
 # The pattern that suits each workpiece class when none is named.
 DEFAULT_PATTERN = {"cylinder": "cylinder", "sphere": "sphere", "mold": "mold", "box": "planar"}
+
+
+def load_or_make_path(path_file=None, workpiece: str = "cylinder", pattern: str | None = None,
+                      standoff: float = 0.150, dt: float | None = None, max_locations: int | None = None) -> ScanPath:
+    """A scan path from ``path_file`` (CSV or NPZ), else the predefined ``pattern`` for
+    ``workpiece``; only its first ``max_locations`` locations if given."""
+    if path_file:
+        f = str(path_file)
+        path = ScanPath.load_npz(f) if f.endswith(".npz") else ScanPath.load_csv(f, dt=dt)
+        path.workpiece = path.workpiece or workpiece
+    else:
+        path = predefined_path(workpiece, pattern, standoff=standoff, dt=dt or 0.2)
+    if max_locations and max_locations < len(path):
+        path = ScanPath(path.X_TP[:max_locations], dt=path.dt, standoff=path.standoff, name=path.name,
+                        workpiece=path.workpiece)
+    return path
 
 
 def predefined_path(workpiece: str = "cylinder", pattern: str | None = None, standoff: float = 0.150,
