@@ -20,7 +20,6 @@ import numpy as np
 from . import protocol as pr
 from .firmware import TableSim
 from .table_params import TableParams
-from scancell.units import deg_to_rad
 
 # Scenario events: (time s, kind, value); kinds: "send" (a protocol line without
 # its CR, bytes), "load" (table load torque, N m), "trigger" (sync pulse).
@@ -38,17 +37,9 @@ class Trace:
 
 
 def _parse_line(line: bytes) -> pr.Command | None:
-    """The SI command of a well-formed protocol line (tag ignored), else None."""
-    body = line.split(b"#")[0]
-    op = body[:1].decode("ascii", "replace")
-    if op in ("H", "L"):
-        return pr.Command(op) if body == op.encode() else None
-    if op not in ("P", "R", "S", "A"):
-        return None
-    try:
-        return pr.Command(op, deg_to_rad(float(body[1:])))
-    except ValueError:
-        return None
+    """The command of a protocol line (the device-side parser), None if malformed."""
+    item = pr.parse_line(line) if 0 < len(line) <= pr.MAX_LINE else None
+    return item if isinstance(item, pr.Command) else None
 
 
 def side_by_side(events: list[Event], duration: float, params: TableParams | None = None) -> tuple[Trace, Trace]:

@@ -102,6 +102,7 @@ def avr_constants(params: TableParams | None = None, f_cpu: int = F_CPU, baud: i
         "COUNTS_PER_TABLE_TURN": int(cpt),
         "CPM_NUM": cpm.numerator,  # counts per millidegree = CPM_NUM / CPM_DEN
         "CPM_DEN": cpm.denominator,
+        "CPM_Q32": round(cpm * (1 << 32)),  # counts per millidegree, Q32
         "MAX_LINE": 16,
         "MAX_POSITION_MDEG": max_pos,
         "MAX_SPEED_MDEG": _mdeg(c.max_speed_deg_s),

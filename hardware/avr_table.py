@@ -48,6 +48,7 @@ MCU = "atmega2560"
 F_CPU = 16_000_000
 REQUIRED_PACKAGES = "gcc-avr avr-libc simavr libsimavr-dev"
 _RAM_BASE = 0x800000  # avr-nm's data addresses
+_RX_BACKLOG = 256  # host bytes queued ahead of the AVR's UART (~22 ms at 115200)
 
 
 class AvrToolchainMissing(RuntimeError):
@@ -100,6 +101,7 @@ def _load_lib():
             "sc_duty": (i32, [vp]),
             "sc_trigger_at": (i32, [vp, u64]),
             "sc_last_tick_cycle": (u64, [vp]),
+            "sc_fix_uart_frame": (u64, [vp]),
             "sc_ticks_pending": (u64, [vp]),
             "sc_spi_reads": (u64, [vp]),
             "sc_lost": (u64, [vp]),
@@ -195,6 +197,8 @@ class AvrFirmware:
         self.run_until(self.cycle + max_cycles, stop_on_tick=True)
         if self._lib.sc_ticks_pending(self._h) == 0:
             raise RuntimeError(f"the firmware started no control tick within {max_cycles} cycles")
+        # The baud rate is set by now: give the UART the real 8N1 frame (10 bits).
+        self.cycles_per_byte = self._lib.sc_fix_uart_frame(self._h)
         return self._lib.sc_last_tick_cycle(self._h)
 
     # ----------------------------------------------------------------- I/O
@@ -468,14 +472,18 @@ class AvrTableEmulator:
         try:
             while not self._stop.is_set():
                 wl = [self._master] if self._out else []
+                # Read the host only as fast as the AVR's UART takes bytes (its baud
+                # rate): the rest waits in the pty, and a host writing a flood blocks
+                # as it would on a real serial line.
+                rl = [self._wake_r] + ([self._master] if self.sim.fw.uart_pending() < _RX_BACKLOG else [])
                 try:
-                    r, w, _ = select.select([self._master, self._wake_r], wl, [], self.poll_s)
+                    r, w, _ = select.select(rl, wl, [], self.poll_s)
                 except (OSError, ValueError):
                     r, w = [], []
                 with self.lock:
                     if self._master in r:
                         try:
-                            data = os.read(self._master, 4096)
+                            data = os.read(self._master, _RX_BACKLOG)
                         except (BlockingIOError, OSError):
                             data = b""
                         if data:

@@ -7,7 +7,8 @@ backend (e.g. the AVR firmware under a simulator) registers itself by adding an
 entry.  Tests on this fixture talk to the device only through ``device.url`` and
 the documented protocol (docs/protocol.md), so each backend must pass them as is;
 ``device.emulator`` is the in-process emulator for the python backend (None
-otherwise) for the few checks that read firmware state.
+otherwise) for the few checks that read firmware state.  ``avr``: the C firmware
+(hardware/avr/) in simavr behind a pty, paced to the wall clock.
 
 ``SCANCELL_TABLE_BACKENDS=python,avr`` picks the backends to run (default: all
 registered).
@@ -37,7 +38,20 @@ def _python_device():
         yield TableDevice("python", emu.url, emu)
 
 
-TABLE_BACKENDS = {"python": _python_device}
+@contextlib.contextmanager
+def _avr_device():
+    # The C firmware (hardware/avr/) on a simulated ATmega2560, paced to the wall clock
+    # behind its own pty; skips without the AVR toolchain (fails under CI=true).
+    from _avr_support import require_avr
+
+    require_avr()
+    from scancell.hardware.avr_table import AvrTableEmulator
+
+    with AvrTableEmulator() as emu:
+        yield TableDevice("avr", emu.url)
+
+
+TABLE_BACKENDS = {"python": _python_device, "avr": _avr_device}
 
 
 def _selected_backends() -> list[str]:

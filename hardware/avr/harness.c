@@ -54,6 +54,7 @@ typedef struct {
     uint32_t out_head, out_tail;
     uint64_t out_lost;
     int xoff;
+    int in_flight; /* a byte is in simavr's RX FIFO, not yet read by the firmware */
     int pumping;
     avr_irq_t *uart_in;
     /* encoder chip */
@@ -88,9 +89,13 @@ typedef struct {
 static void uart_pump(harness_t *h) {
     if (h->pumping) return;
     h->pumping = 1;
-    while (!h->xoff && h->in_tail != h->in_head) {
+    /* One byte at a time: simavr 1.6 paces a full FIFO at about half the baud rate;
+     * fed one by one (the next when the firmware has read the last), bytes arrive
+     * every byte time plus the RX interrupt's latency. */
+    if (!h->xoff && !h->in_flight && h->in_tail != h->in_head) {
         uint8_t b = h->in[h->in_tail];
         h->in_tail = (h->in_tail + 1) % QCAP;
+        h->in_flight = 1;
         avr_raise_irq(h->uart_in, b);
     }
     h->pumping = 0;
@@ -112,6 +117,7 @@ static void uart_xon_cb(struct avr_irq_t *irq, uint32_t value, void *param) {
     (void)irq; (void)value;
     harness_t *h = param;
     h->xoff = 0;
+    h->in_flight = 0;
     uart_pump(h);
 }
 
@@ -377,6 +383,20 @@ int sc_trigger_at(harness_t *h, uint64_t cycle) {
         avr_cycle_timer_register(h->avr, first > h->avr->cycle ? first - h->avr->cycle : 1, trig_cb, h);
     }
     return 1;
+}
+
+/* simavr 1.6 counts a parity bit in every UART frame (11 bits for 8N1); the real
+ * frame is start + 8 data + stop = 10 bits.  Call after the firmware has set the
+ * baud rate; returns the corrected cycles per byte (0: no UART0 found). */
+uint64_t sc_fix_uart_frame(harness_t *h) {
+    for (avr_io_t *io = h->avr->io_port; io; io = io->next) {
+        if (io->kind && strcmp(io->kind, "uart") == 0 && ((avr_uart_t *)io)->name == '0') {
+            avr_uart_t *u = (avr_uart_t *)io;
+            u->cycles_per_byte = u->cycles_per_byte * 10 / 11;
+            return u->cycles_per_byte;
+        }
+    }
+    return 0;
 }
 
 uint64_t sc_last_tick_cycle(harness_t *h) { return h->last_tick_cycle; }

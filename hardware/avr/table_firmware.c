@@ -23,6 +23,7 @@
 #include <avr/sleep.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "table_params.h"
@@ -341,14 +342,14 @@ ISR(INT4_vect) {
 
 /* -------------------------------------------------------------------- UART rings */
 
-#define RX_SIZE 128
-#define TX_SIZE 128
+#define RX_SIZE 256 /* uint8_t indices wrap by themselves */
+#define TX_SIZE 256
 static volatile uint8_t rx_buf[RX_SIZE], tx_buf[TX_SIZE];
 static volatile uint8_t rx_head, rx_tail, tx_head, tx_tail;
 
 ISR(USART0_RX_vect) {
     uint8_t b = UDR0;
-    uint8_t h = (uint8_t)((rx_head + 1) & (RX_SIZE - 1));
+    uint8_t h = (uint8_t)(rx_head + 1);
     if (h == rx_tail) {
         g_rx_dropped++;
         return;
@@ -363,20 +364,20 @@ ISR(USART0_UDRE_vect) {
         return;
     }
     UDR0 = tx_buf[tx_tail];
-    tx_tail = (uint8_t)((tx_tail + 1) & (TX_SIZE - 1));
+    tx_tail = (uint8_t)(tx_tail + 1);
 }
 
 /* Queue a whole reply or nothing (a partial reply would corrupt the next one). */
 static void send_reply(const char *s, uint8_t n) {
-    uint8_t used = (uint8_t)((tx_head - tx_tail) & (TX_SIZE - 1));
-    if ((uint8_t)(TX_SIZE - 1 - used) < n) {
+    uint8_t used = (uint8_t)(tx_head - tx_tail);
+    if ((uint16_t)(TX_SIZE - 1 - used) < (uint16_t)n) {
         g_tx_dropped++;
         return;
     }
     uint8_t h = tx_head;
     for (uint8_t i = 0; i < n; i++) {
         tx_buf[h] = (uint8_t)s[i];
-        h = (uint8_t)((h + 1) & (TX_SIZE - 1));
+        h = (uint8_t)(h + 1);
     }
     tx_head = h;
     UCSR0B |= _BV(UDRIE0);
@@ -384,14 +385,9 @@ static void send_reply(const char *s, uint8_t n) {
 
 /* ------------------------------------------------------------------ replies */
 
-static char *put_uint(char *p, uint32_t v) {
-    char tmp[10];
-    uint8_t n = 0;
-    do {
-        tmp[n++] = (char)('0' + v % 10);
-        v /= 10;
-    } while (v);
-    while (n) *p++ = tmp[--n];
+static char *put_uint(char *p, uint32_t v) { /* avr-libc's ultoa: no 32-bit division loop */
+    ultoa(v, p, 10);
+    while (*p) p++;
     return p;
 }
 
@@ -415,11 +411,13 @@ static void reply_error(char letter, uint8_t code, int16_t tag) {
     reply(letter, e, tag);
 }
 
-/* Counts -> millidegrees, rounded half away from zero (exact ratio). */
+/* Counts -> millidegrees, rounded half away from zero, by the exact ratio in 32-bit
+ * pieces: |c| = q * CPM_NUM + r, mdeg = q * CPM_DEN + round(r * CPM_DEN / CPM_NUM). */
 static int32_t counts_to_mdeg(int32_t c) {
-    int64_t n = (int64_t)c * CPM_DEN;
-    if (n >= 0) return (int32_t)((n + CPM_NUM / 2) / CPM_NUM);
-    return -(int32_t)((-n + CPM_NUM / 2) / CPM_NUM);
+    uint32_t u = c < 0 ? -(uint32_t)c : (uint32_t)c;
+    uint32_t q = u / (uint32_t)CPM_NUM, r = u % (uint32_t)CPM_NUM;
+    int32_t m = (int32_t)(q * (uint32_t)CPM_DEN + (r * (uint32_t)CPM_DEN + (uint32_t)CPM_NUM / 2) / (uint32_t)CPM_NUM);
+    return c < 0 ? -m : m;
 }
 
 static void reply_position(char letter, int32_t counts, int16_t tag) {
@@ -457,12 +455,13 @@ static void seg_add(float t, float x, float v, float a) {
  * start), |v| <= vmax, |a| = amax or 0, speed continuous: the Python core's
  * plan_trapezoid, in single precision relative to the start point. */
 static void plan_trapezoid(float d0, float v0, float vmax, float amax) {
+    float ia = 1.0f / amax, ia2 = 0.5f * ia; /* the one division by amax */
     float t = 0.0f, x = 0.0f, v = v0, d = d0;
-    float stop = v * fabsf(v) / (2.0f * amax);
+    float stop = v * fabsf(v) * ia2;
     seg_n = 0;
     if (v != 0.0f && (v * d < 0.0f || fabsf(stop) >= fabsf(d))) {
         seg_add(t, x, v, v > 0.0f ? -amax : amax);
-        t += fabsf(v) / amax;
+        t += fabsf(v) * ia;
         x += stop;
         v = 0.0f;
         d = d0 - x;
@@ -471,9 +470,9 @@ static void plan_trapezoid(float d0, float v0, float vmax, float amax) {
         float s = d > 0.0f ? 1.0f : -1.0f;
         float dist = fabsf(d), u = s * v;
         if (u > vmax) {
-            float dd = (u * u - vmax * vmax) / (2.0f * amax);
+            float dd = (u * u - vmax * vmax) * ia2;
             seg_add(t, x, v, -s * amax);
-            t += (u - vmax) / amax;
+            t += (u - vmax) * ia;
             x += s * dd;
             dist -= dd;
             u = vmax;
@@ -484,10 +483,10 @@ static void plan_trapezoid(float d0, float v0, float vmax, float amax) {
         if (vp < u) vp = u;
         if (vp > u) {
             seg_add(t, x, s * u, s * amax);
-            t += (vp - u) / amax;
-            x += s * (vp * vp - u * u) / (2.0f * amax);
+            t += (vp - u) * ia;
+            x += s * (vp * vp - u * u) * ia2;
         }
-        float cruise = dist - (vp * vp - u * u) / (2.0f * amax) - vp * vp / (2.0f * amax);
+        float cruise = dist - (vp * vp - u * u) * ia2 - vp * vp * ia2;
         if (cruise > 0.0f && vp > 0.0f) {
             seg_add(t, x, s * vp, 0.0f);
             t += cruise / vp;
@@ -495,15 +494,16 @@ static void plan_trapezoid(float d0, float v0, float vmax, float amax) {
         }
         if (vp > 0.0f) {
             seg_add(t, x, s * vp, -s * amax);
-            t += vp / amax;
+            t += vp * ia;
         }
     }
     seg_add(t, d0, 0.0f, 0.0f);
 }
 
-static int64_t mdeg_to_q24(int32_t mdeg) { /* exact: mdeg * CPM_NUM / CPM_DEN counts */
-    int64_t n = (int64_t)mdeg * ((int64_t)CPM_NUM << 24);
-    return n >= 0 ? (n + CPM_DEN / 2) / CPM_DEN : -((-n + CPM_DEN / 2) / CPM_DEN);
+static int64_t mdeg_to_q24(int32_t mdeg) { /* mdeg * CPM_NUM / CPM_DEN counts, Q24 */
+    int64_t n = (int64_t)(mdeg < 0 ? -mdeg : mdeg) * CPM_Q32; /* CPM in Q32: < 0.01 count off */
+    int64_t q = sar8_64(n + 128);
+    return mdeg < 0 ? -q : q;
 }
 
 static void start_motion(int32_t target_mdeg) {
@@ -659,13 +659,14 @@ static void handle_line(const uint8_t *line, uint8_t n) {
         reply((char)op, "K", tag);
         return;
     case 'P':
-    case 'R':
-        if (v > MAX_POSITION_MDEG || v < -MAX_POSITION_MDEG) break;
-        target = op == 'P' ? v : g_target_mdeg + v;
-        if (target > MAX_POSITION_MDEG || target < -MAX_POSITION_MDEG) break;
+    case 'R': {
+        int64_t t = op == 'P' ? (int64_t)v : (int64_t)g_target_mdeg + v; /* R: only the sum counts */
+        if (t > MAX_POSITION_MDEG || t < -MAX_POSITION_MDEG) break;
+        target = (int32_t)t;
         start_motion(target);
         reply((char)op, "K", tag);
         return;
+    }
     }
     reply_error((char)op, 3, tag);
 }
@@ -695,9 +696,9 @@ static void hw_init(void) {
     EICRB = (EICRB & (uint8_t)~(_BV(ISC41) | _BV(ISC40))) | _BV(ISC41) | _BV(ISC40);
     EIMSK |= _BV(INT4);
     /* USART0: BAUD 8N1, double speed. */
+    UCSR0A = _BV(U2X0); /* before UBRR: simavr 1.6 takes U2X when UBRR is written */
     UBRR0H = (uint8_t)(UBRR_U2X >> 8);
     UBRR0L = (uint8_t)UBRR_U2X;
-    UCSR0A = _BV(U2X0);
     UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);
     UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
 }
@@ -722,7 +723,7 @@ int main(void) {
             continue;
         }
         uint8_t b = rx_buf[rx_tail];
-        rx_tail = (uint8_t)((rx_tail + 1) & (RX_SIZE - 1));
+        rx_tail = (uint8_t)(rx_tail + 1);
         sei();
         if (b == '\r' || b == '\n') {
             if (overflow) reply_error('?', 4, -1);

@@ -14,8 +14,9 @@
 #define COUNTS_PER_TABLE_TURN  983040L
 #define CPM_NUM                1024L
 #define CPM_DEN                375L
+#define CPM_Q32                11728124030LL
 #define MAX_LINE               16L
-#define MAX_POSITION_MDEG      99999900L
+#define MAX_POSITION_MDEG      99999999L
 #define MAX_SPEED_MDEG         90000L
 #define MAX_ACCEL_MDEG         720000L
 #define DEFAULT_SPEED_MDEG     30000L
