@@ -1,0 +1,71 @@
+"""The AVR firmware inside the Drake diagram (``!SimTable {firmware: avr}``)."""
+
+from __future__ import annotations
+
+import inspect
+import math
+
+import numpy as np
+import pytest
+
+from _avr_support import require_avr
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _toolchain():
+    require_avr()
+
+
+def test_same_constructor_and_ports_as_the_python_firmware_system():
+    from scancell.diagrams.avr_table_firmware import AvrTableFirmwareSystem
+    from scancell.diagrams.table_firmware import TableFirmwareSystem
+
+    assert inspect.signature(AvrTableFirmwareSystem.__init__) == inspect.signature(TableFirmwareSystem.__init__)
+    a, p = AvrTableFirmwareSystem(0, 0, 2), TableFirmwareSystem(0, 0, 2)
+
+    def ports(s):
+        return ([s.get_input_port(i).get_name() for i in range(s.num_input_ports())],
+                [s.get_output_port(i).get_name() for i in range(s.num_output_ports())])
+
+    assert ports(a) == ports(p)
+
+
+def test_short_scan_runs_on_the_avr_firmware_and_tracks_the_plan():
+    from scancell.diagrams.builder import build_diagram
+    from scancell.diagrams.scenario import load_scenario
+    from scancell.diagrams.simulate import run_simulation
+
+    scenario = load_scenario(scenario_name="SimTable",
+                             scenario_text="{max_locations: 20, map_angles: 120, table: !SimTable {firmware: avr}}")
+    cell = build_diagram(scenario)
+    result = run_simulation(cell, progress=False)
+    assert result.completed and result.ik_failures == 0
+    assert result.firmware_errors == 0, result.firmware_error_log
+    mem = cell.table.memory(cell.table.GetMyContextFromRoot(result.context))
+    assert mem.replies >= len(result.plan_t) and mem.sent == ()  # every command answered, by tag
+    err = result.tracking_errors(cell.prepared.path.dt)
+    assert len(err) >= 5 and np.abs(err).max() < math.radians(0.2)
+    assert abs(result.theta[-1] - result.theta[0]) > math.radians(5)  # the AVR did turn the table
+
+
+def test_rewinding_the_context_is_refused():
+    from pydrake.systems.analysis import Simulator
+
+    from scancell.diagrams.avr_table_firmware import AvrTableFirmwareSystem
+
+    system = AvrTableFirmwareSystem(0, 0, 2)
+    sim = Simulator(system)
+    system.get_input_port(1).FixValue(sim.get_mutable_context(), [0.0])
+    system.get_input_port(2).FixValue(sim.get_mutable_context(), [0.0, 0.0])
+    from scancell.diagrams.table_messages import TableCommandBatch
+    from pydrake.common.value import AbstractValue
+
+    system.get_input_port(0).FixValue(sim.get_mutable_context(), AbstractValue.Make(TableCommandBatch()))
+    sim.AdvanceTo(0.01)
+    sim2 = Simulator(system)
+    ctx2 = sim2.get_mutable_context()
+    system.get_input_port(0).FixValue(ctx2, AbstractValue.Make(TableCommandBatch()))
+    system.get_input_port(1).FixValue(ctx2, [0.0])
+    system.get_input_port(2).FixValue(ctx2, [0.0, 0.0])
+    with pytest.raises(RuntimeError, match="one forward simulation"):
+        sim2.AdvanceTo(0.005)
