@@ -265,12 +265,17 @@ class AvrTableSim:
     the trigger latch) sees the angle at that cycle.
     """
 
-    def __init__(self, params: TableParams | None = None, substeps: int = 2, elf: Path | str = ELF_PATH):
+    def __init__(self, params: TableParams | None = None, substeps: int = 2, elf: Path | str = ELF_PATH,
+                 same_firmware_params: bool = True):
+        """``params``: the physics (and, with ``same_firmware_params``, also what the
+        firmware must have been generated from: checked against its header).  With
+        ``same_firmware_params=False`` the plant may differ from the firmware's model
+        (a heavier workpiece, say); only the encoder and the time base must agree."""
         self.params = params or TableParams()
         self.plant = TablePlant(self.params, substeps=substeps)
         self.fw = AvrFirmware(elf)
         k = self.fw.constants
-        self._check_header(k)
+        self._check_header(k, strict=same_firmware_params)
         self.tick_cycles = k["TICK_CYCLES"]
         self.dt = self.tick_cycles / F_CPU
         self._cpr = self.params.mechanics.counts_per_motor_turn / TWO_PI  # counts per motor rad
@@ -285,11 +290,12 @@ class AvrTableSim:
         self._duty = 0  # the H-bridge duty at the plant's current instant
         self._feed_encoder(c1)
 
-    def _check_header(self, k: dict) -> None:
+    def _check_header(self, k: dict, strict: bool = True) -> None:
         from .avr_header import avr_constants
 
         want = avr_constants(self.params)
-        diff = [n for n, v in want.items() if isinstance(v, int) and k.get(n) != v]
+        names = want if strict else ("COUNTS_PER_TABLE_TURN", "TICK_CYCLES", "LOOP_HZ", "PWM_STEPS")
+        diff = [n for n in names if isinstance(want[n], int) and k.get(n) != want[n]]
         if diff:
             raise ValueError(
                 "the firmware was built from other TableParams than the ones given "
@@ -399,7 +405,8 @@ class AvrTableEmulator:
 
     def __init__(self, params: TableParams | None = None, *, trigger_hz: float | None = None,
                  substeps: int = 2, poll_s: float = 0.001, max_lag_s: float = 0.25):
-        self.sim = AvrTableSim(params, substeps=substeps)
+        # ``params`` is the table's physics; the firmware has its header's numbers.
+        self.sim = AvrTableSim(params, substeps=substeps, same_firmware_params=False)
         self.lock = threading.RLock()
         self.poll_s = poll_s
         self.max_lag_s = max_lag_s

@@ -32,6 +32,11 @@ def register(subparsers) -> None:
     p.add_argument("--workpiece-inertia", type=float, default=d.mechanics.workpiece_inertia, metavar="KG_M2",
                    help="workpiece inertia about the table axis (default %(default)s)")
     p.add_argument("--no-feedforward", action="store_true", help="run the velocity loop as a bare PID")
+    p.add_argument("--firmware", choices=("python", "avr"), default="python",
+                   help="python: the firmware core (default); avr: the C firmware of hardware/avr/ on a "
+                        "simulated ATmega2560 (simavr), paced to the wall clock, on a pty.  The AVR's numbers "
+                        "are compiled in (hardware/avr/table_params.h): --speed, --accel and --no-feedforward "
+                        "need a regenerated header there; --workpiece-inertia changes only the physics")
     p.set_defaults(func=_run)
 
 
@@ -52,5 +57,25 @@ def _run(args: argparse.Namespace) -> int:
                            feedforward=not args.no_feedforward),
         mechanics=replace(d.mechanics, workpiece_inertia=args.workpiece_inertia),
     )
+    if args.firmware == "avr":
+        return _run_avr(args, d, params)
     emu = TableEmulator(params, tcp_port=args.tcp, host=args.host, trigger_hz=args.trigger_hz)
     return run_emulator(emu)
+
+
+def _run_avr(args: argparse.Namespace, d: TableParams, params: TableParams) -> int:
+    from .avr_table import AvrTableEmulator, run_avr_emulator
+
+    if args.tcp is not None:
+        raise ValueError("--tcp: the AVR firmware is served on a pty only (its UART); drop --tcp or use "
+                         "--firmware python")
+    compiled = [flag for flag, changed in (
+        ("--speed", args.speed != d.controller.default_speed_deg_s),
+        ("--accel", args.accel != d.controller.default_accel_deg_s2),
+        ("--no-feedforward", args.no_feedforward)) if changed]
+    if compiled:
+        raise ValueError(f"{', '.join(compiled)}: compiled into the AVR firmware; change TableParams, run "
+                         "`python -m scancell.hardware.avr_header` and `make -C hardware/avr`, or use "
+                         "--firmware python")
+    emu = AvrTableEmulator(params, trigger_hz=args.trigger_hz)
+    return run_avr_emulator(emu)

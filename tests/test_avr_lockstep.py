@@ -69,3 +69,43 @@ def test_rewinding_the_context_is_refused():
     system.get_input_port(2).FixValue(ctx2, [0.0, 0.0])
     with pytest.raises(RuntimeError, match="one forward simulation"):
         sim2.AdvanceTo(0.005)
+
+
+def test_cli_table_emulator_firmware_avr_prints_its_pty_and_moves():
+    import subprocess
+    import sys
+    import time
+
+    from scancell.hardware.table_client import RotaryTableClient
+    from scancell.units import deg_to_rad, rad_to_deg
+
+    proc = subprocess.Popen([sys.executable, "-m", "scancell.cli", "table-emulator", "--firmware", "avr",
+                             "--trigger-hz", "50"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        path = proc.stdout.readline().strip()
+        assert path.startswith("/dev/pts/"), (path, proc.stderr.read() if proc.poll() is not None else "")
+        with RotaryTableClient(path) as table:
+            table.set_speed(deg_to_rad(90.0))
+            table.set_acceleration(deg_to_rad(720.0))
+            table.move_to(deg_to_rad(5.0))  # ~0.17 s, then the 0.01 deg stop window
+            time.sleep(0.4)
+            assert table.latched_position() > 0.0  # the periodic trigger latched a moving table
+            assert abs(rad_to_deg(table.position()) - 5.0) <= 0.011
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=10) == 0
+
+
+def test_cli_refuses_options_compiled_into_the_avr_firmware():
+    import argparse
+
+    from scancell.hardware import cli
+
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers())
+    args = parser.parse_args(["table-emulator", "--firmware", "avr", "--speed", "10", "--no-feedforward"])
+    with pytest.raises(ValueError, match="--speed, --no-feedforward: compiled into the AVR firmware.*avr_header"):
+        args.func(args)
+    args = parser.parse_args(["table-emulator", "--firmware", "avr", "--tcp", "0"])
+    with pytest.raises(ValueError, match="--tcp"):
+        args.func(args)
