@@ -106,6 +106,8 @@ def _load_lib():
             "sc_spi_reads": (u64, [vp]),
             "sc_lost": (u64, [vp]),
             "sc_read_ram": (i32, [vp, ctypes.c_uint32, u8p, i32]),
+            "sc_write_ram": (i32, [vp, ctypes.c_uint32, ctypes.c_char_p, i32]),
+            "sc_ramend": (ctypes.c_uint32, [vp]),
             "sc_state": (i32, [vp]),
         }
         for name, (res, args) in sigs.items():
@@ -237,6 +239,25 @@ class AvrFirmware:
     @property
     def spi_reads(self) -> int:
         return self._lib.sc_spi_reads(self._h)
+
+    def read_bytes(self, addr: int, n: int) -> bytes:
+        buf = (ctypes.c_uint8 * n)()
+        if self._lib.sc_read_ram(self._h, addr, buf, n) != n:
+            raise RuntimeError(f"cannot read {n} bytes at 0x{addr:x}")
+        return bytes(buf)
+
+    def write_bytes(self, addr: int, data: bytes) -> None:
+        if self._lib.sc_write_ram(self._h, addr, data, len(data)) != len(data):
+            raise RuntimeError(f"cannot write {len(data)} bytes at 0x{addr:x}")
+
+    @property
+    def ramend(self) -> int:
+        return self._lib.sc_ramend(self._h)
+
+    @property
+    def stack_pointer(self) -> int:
+        sp = self.read_bytes(0x5D, 2)  # SPL, SPH (data space)
+        return sp[0] | sp[1] << 8
 
     def read(self, name: str, signed: bool = True) -> int:
         """A firmware global (by its C name) from the simulated SRAM."""

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from _avr_support import require_avr
-from test_table_conformance import POSITION, doc_reply
+from _avr_support import exchange as _exchange, fuzz_items, require_avr, run_fuzz
+from test_table_conformance import POSITION
 
 from scancell.units import deg_to_rad, rad_to_deg
 
@@ -29,70 +29,11 @@ def _sim():
     return AvrTableSim()
 
 
-def _exchange(sim, lines: list[bytes], n_replies: int, max_s: float = 5.0) -> list[bytes]:
-    sim.send(b"".join(lines))
-    buf = b""
-    for _ in range(round(max_s / sim.dt)):
-        sim.step()
-        buf += sim.receive()
-        if buf.count(b"\r") >= n_replies:
-            break
-    got = buf.split(b"\r")
-    assert got[-1] == b"" and len(got) == n_replies + 1, (lines, buf)
-    return got[:-1]
-
-
-def _fuzz_items(rng: np.random.Generator, n: int) -> list[tuple[str, bytes]]:
-    """Valid commands (random op, number, tag), binary garbage, LF-terminated and
-    over-long lines, in proportions fixed here (not tuned on the firmware)."""
-    items = []
-    for _ in range(n):
-        r = rng.random()
-        tag = b"" if rng.random() < 0.3 else b"#%d" % rng.integers(0, 256)
-        if r < 0.55:
-            op = b"HLPRSA"[rng.integers(0, 6):][:1]
-            if op in (b"H", b"L"):
-                body = op + tag
-            else:
-                m = int(rng.integers(-300_000, 1_000_000))
-                body = op + f"{'-' if m < 0 else ''}{abs(m) // 1000}.{abs(m) % 1000:03d}".encode() + tag
-            items.append(("valid", body))
-        elif r < 0.85:
-            g = rng.integers(0, 256, rng.integers(1, 20), dtype=np.uint8).tobytes()
-            g = g.replace(b"\r", b"").replace(b"\n", b"") or b"?"
-            items.append(("garbage", g))
-        elif r < 0.95:
-            items.append(("lf", b"S%d%s" % (rng.integers(1, 90), tag)))
-        else:
-            items.append(("long", b"P" + b"9" * int(rng.integers(16, 60))))
-    return items
-
-
 def test_ten_thousand_fuzzed_lines_each_answered_as_documented():
     sim = _sim()
-    rng = np.random.default_rng(20261215)
-    items = _fuzz_items(rng, 10_000)
-    target = 0
     assert _exchange(sim, [b"P0#1\r"], 1) == [b"PK#1"]
     ticks0 = sim.read("g_ticks")
-    checked = 0
-    for start in range(0, len(items), 20):  # a host that reads its replies: 20 lines in flight
-        batch = items[start:start + 20]
-        wire = [body + (b"\n" if kind == "lf" else b"\r") for kind, body in batch]
-        for (kind, body), line in zip(batch, _exchange(sim, wire, len(batch))):
-            if kind == "lf":
-                assert line == b"?E5"
-            elif kind == "long":
-                assert line == b"?E4"
-            else:
-                want, target = doc_reply(body, target)
-                if isinstance(want, tuple):
-                    assert line[:1] == want[1] and line.endswith(want[2]), (body, line)
-                    assert POSITION.match(line[1:len(line) - len(want[2])]), (body, line)
-                else:
-                    assert line == want, (kind, body, line)
-            checked += 1
-    assert checked == 10_000
+    target = run_fuzz(sim, fuzz_items(np.random.default_rng(20261215), 10_000))
     # No reset (the tick counter only grew), nothing dropped, no overlong tick.
     assert sim.read("g_ticks") > ticks0 + 5_000
     assert sim.read("g_rx_dropped") == 0 and sim.read("g_tx_dropped") == 0

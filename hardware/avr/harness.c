@@ -410,4 +410,12 @@ int sc_read_ram(harness_t *h, uint32_t addr, uint8_t *buf, int n) {
     return n;
 }
 
+int sc_write_ram(harness_t *h, uint32_t addr, const uint8_t *buf, int n) {
+    if (addr + (uint32_t)n > (uint32_t)h->avr->ramend + 1) return 0;
+    memcpy(h->avr->data + addr, buf, (size_t)n);
+    return n;
+}
+
+uint32_t sc_ramend(harness_t *h) { return h->avr->ramend; }
+
 int sc_state(harness_t *h) { return h->avr->state; }

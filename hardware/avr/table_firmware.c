@@ -200,11 +200,22 @@ static inline int32_t clamp32(int64_t v, int32_t lim) {
     return (int32_t)v;
 }
 
-/* Reference of segment s at dtau_q16 ticks after its start. */
+ALWAYS_INLINE int64_t shl8_64(int32_t v) { /* (int64) v << 8 */
+    q64_t r;
+    r.b[0] = 0;
+    memcpy(r.b + 1, &v, 4);
+    r.b[5] = r.b[6] = r.b[7] = v < 0 ? 0xFF : 0;
+    return r.q;
+}
+
+/* Reference of segment s at dtau_q16 ticks after its start (dtau < 4 ticks: a
+ * segment boundary inside the last tick, or a plan that started a tick or two late):
+ * 32-bit products only, Q16 / Q24 intermediates (2^-16 count). */
 static void seg_eval(const seg_t *s, uint32_t dtau_q16, int64_t *x, int64_t *v) {
-    int32_t dt2_q16 = sar16_32((int64_t)((uint64_t)dtau_q16 * dtau_q16));
-    *x = s->x_q24 + sar8_64((int64_t)s->v_q16 * (int64_t)dtau_q16) + (sar16_64((int64_t)s->a_q24 * dt2_q16) >> 1);
-    *v = (int64_t)s->v_q16 * 256 + sar16_64((int64_t)s->a_q24 * (int64_t)dtau_q16);
+    int32_t dt = (int32_t)dtau_q16;
+    int32_t dt2_q16 = mul_q16(dt, dt);
+    *x = s->x_q24 + shl8_64(mul_q16(s->v_q16, dt)) + (int64_t)(mul_q16(s->a_q24, dt2_q16) >> 1);
+    *v = shl8_64(s->v_q16) + mul_q16(s->a_q24, dt);
 }
 
 static inline void set_pwm(int16_t duty) {
