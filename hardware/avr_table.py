@@ -337,6 +337,16 @@ class AvrTableSim:
     def cycle_at(self, t: float) -> int:
         return self.c0 + round(t * F_CPU)
 
+    def power_up_at(self, table_angle: float) -> None:
+        """Put the table at ``table_angle`` (rad) before any command, as if turned
+        there by hand after power-up (the counter was cleared at 0): the firmware
+        then reads that angle at rest.  Its filtered speed sees the jump for a few
+        ticks; the ticks run here until it has decayed."""
+        self.plant.set_angle(table_angle)
+        self.plant.motor_speed = 0.0
+        self._feed_encoder(self.cycle)
+        self.step(50)
+
     def _feed_encoder(self, cycle: int) -> None:
         p = self.plant
         self.fw.set_encoder(p.motor_angle * self._cpr, p.motor_speed * self._cpr / F_CPU, cycle)
@@ -571,4 +581,8 @@ def run_avr_emulator(emu: AvrTableEmulator, out=sys.stdout) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+    sim = emu.sim
+    print(f"served {sim.time:.1f} s of AVR time; fell behind and skipped {emu.skipped_s:.2f} s; "
+          f"bytes dropped (RX ring full) {sim.read('g_rx_dropped')}, replies dropped (TX ring full) "
+          f"{sim.read('g_tx_dropped')}, overlong ticks {sim.read('g_isr_overruns')}", file=out, flush=True)
     return 0

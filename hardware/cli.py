@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
+from scancell.units import deg_to_rad
+
 from .table_params import TableParams
 
 
@@ -32,6 +34,8 @@ def register(subparsers) -> None:
     p.add_argument("--workpiece-inertia", type=float, default=d.mechanics.workpiece_inertia, metavar="KG_M2",
                    help="workpiece inertia about the table axis (default %(default)s)")
     p.add_argument("--no-feedforward", action="store_true", help="run the velocity loop as a bare PID")
+    p.add_argument("--start-angle", type=float, default=0.0, metavar="DEG",
+                   help="table angle at power-up, deg (the encoder reads it at rest; default %(default)s)")
     p.add_argument("--firmware", choices=("python", "avr"), default="python",
                    help="python: the firmware core (default); avr: the C firmware of hardware/avr/ on a "
                         "simulated ATmega2560 (simavr), paced to the wall clock, on a pty.  The AVR's numbers "
@@ -46,6 +50,8 @@ def _run(args: argparse.Namespace) -> int:
     d = TableParams()
     if args.trigger_hz is not None and args.trigger_hz <= 0:
         raise ValueError("--trigger-hz must be > 0")
+    if not abs(args.start_angle) <= d.controller.max_position_deg:
+        raise ValueError(f"--start-angle must be within +-{d.controller.max_position_deg} deg, got {args.start_angle}")
     ctrl = d.controller
     if not 0 < args.speed <= ctrl.max_speed_deg_s:
         raise ValueError(f"--speed must be in (0, {ctrl.max_speed_deg_s}]")
@@ -60,6 +66,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.firmware == "avr":
         return _run_avr(args, d, params)
     emu = TableEmulator(params, tcp_port=args.tcp, host=args.host, trigger_hz=args.trigger_hz)
+    if args.start_angle:
+        sim = emu.sim
+        sim.plant.set_angle(deg_to_rad(args.start_angle))
+        sim.state = sim.controller.initial_state(sim.plant.counts)
     return run_emulator(emu)
 
 
@@ -78,4 +88,6 @@ def _run_avr(args: argparse.Namespace, d: TableParams, params: TableParams) -> i
                          "`python -m scancell.hardware.avr_header` and `make -C hardware/avr`, or use "
                          "--firmware python")
     emu = AvrTableEmulator(params, trigger_hz=args.trigger_hz)
+    if args.start_angle:
+        emu.sim.power_up_at(deg_to_rad(args.start_angle))
     return run_avr_emulator(emu)
