@@ -194,6 +194,24 @@ ALWAYS_INLINE int32_t mul_q16(int32_t a, int32_t g) {
     return (int32_t)r;
 }
 
+/* Multiplication by a constant gain G >= 0 (< 2^23), as (a * G) >> 16 rounded: G is
+ * split at compile time into a 15-bit mantissa and a shift, G ~ GM * 2^GS (relative
+ * error < 2^-15, the Q24 gains' own resolution), so the product is two 16 x 16
+ * hardware multiplications (a's halves by GM) instead of four. */
+#define GAIN_S(g) ((g) < 32767L ? 0 : (g) < 65534L ? 1 : (g) < 131068L ? 2 : (g) < 262136L ? 3 : \
+                   (g) < 524272L ? 4 : (g) < 1048544L ? 5 : (g) < 2097088L ? 6 : (g) < 4194176L ? 7 : 8)
+#define GAIN_M(g) ((int16_t)(((g) + ((1L << GAIN_S(g)) >> 1)) >> GAIN_S(g)))
+#define MULG(a, g) mul_gain((a), GAIN_M(g), GAIN_S(g))
+
+ALWAYS_INLINE int32_t mul_gain(int32_t a, int16_t m, uint8_t s) {
+    int16_t ah = (int16_t)(a >> 16);
+    uint16_t al = (uint16_t)a;
+    int32_t hi = (int32_t)ah * m;
+    uint32_t lo = (uint32_t)al * (uint16_t)m;
+    /* (hi 2^16 + lo) / 2^(16-s) = hi 2^s + lo / 2^(16-s), exactly; rounded on lo. */
+    return (int32_t)(((uint32_t)hi << s) + ((lo + (1UL << (15 - s))) >> (16 - s)));
+}
+
 static inline int32_t clamp32(int64_t v, int32_t lim) {
     if (v > lim) return lim;
     if (v < -lim) return -lim;
@@ -252,7 +270,7 @@ ISR(TIMER1_COMPA_vect, ISR_NOBLOCK) {
     g_in_tick = 1;
     int32_t counts = encoder_read();
     int32_t diff = clamp32((int64_t)counts - g_counts, 20000);
-    g_speed_q16 += mul_q16(ALPHA_V_Q16, (diff << 16) - g_speed_q16);
+    g_speed_q16 += MULG((diff << 16) - g_speed_q16, ALPHA_V_Q16);
     g_counts = counts;
     uint32_t ticks = ++g_ticks;
 
@@ -309,24 +327,25 @@ ISR(TIMER1_COMPA_vect, ISR_NOBLOCK) {
             }
             g_settle++;
         }
-        int32_t kp, ki, kd;
-        if (ar != 0) {
-            kp = RAMP_KP_Q24; ki = RAMP_KI_Q24; kd = RAMP_KD_Q24;
-        } else {
-            kp = CRUISE_KP_Q24; ki = CRUISE_KI_Q24; kd = CRUISE_KD_Q24;
-        }
         int32_t vr16 = sar8_32(vr + (1L << 7));
         int64_t dx = xr - x_q24; /* Q24; as Q8 below, clamped at 2^20 counts (384 deg) */
         if (dx > (1LL << 44)) dx = 1LL << 44;
         else if (dx < -(1LL << 44)) dx = -(1LL << 44);
-        int32_t e = vr16 + mul_q16(sar16_32(dx), KPOS_Q24) - g_speed_q16;
-        g_dfilt_q16 += mul_q16(ALPHA_D_Q16, (e - g_eprev_q16) - g_dfilt_q16);
+        int32_t e = vr16 + MULG(sar16_32(dx), KPOS_Q24) - g_speed_q16;
+        g_dfilt_q16 += MULG((e - g_eprev_q16) - g_dfilt_q16, ALPHA_D_Q16);
         g_eprev_q16 = e;
-        int32_t u = mul_q16(kp, e) + mul_q16(kd, g_dfilt_q16);
-        if (vr != 0) {
-            u += mul_q16(FF_V_Q24, vr16) + (vr > 0 ? FF_C_Q24 : -FF_C_Q24) + mul_q16(ar >> 8, FF_A_Q24);
+        int32_t u, di;
+        if (ar != 0) { /* ramping gain set */
+            u = MULG(e, RAMP_KP_Q24) + MULG(g_dfilt_q16, RAMP_KD_Q24);
+            di = MULG(e, RAMP_KI_Q24);
+        } else { /* cruising gain set */
+            u = MULG(e, CRUISE_KP_Q24) + MULG(g_dfilt_q16, CRUISE_KD_Q24);
+            di = MULG(e, CRUISE_KI_Q24);
         }
-        int32_t inew = g_iterm_q24 + mul_q16(ki, e);
+        if (vr != 0) {
+            u += MULG(vr16, FF_V_Q24) + (vr > 0 ? FF_C_Q24 : -FF_C_Q24) + MULG(ar >> 8, FF_A_Q24);
+        }
+        int32_t inew = g_iterm_q24 + di;
         if (inew > ILIM_Q24) inew = ILIM_Q24;
         else if (inew < -ILIM_Q24) inew = -ILIM_Q24;
         int32_t un = u + inew;
