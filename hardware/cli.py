@@ -7,6 +7,7 @@ import math
 from dataclasses import replace
 
 from scancell import limits
+from scancell.units import deg_to_rad
 
 from .table_params import TableParams
 
@@ -66,6 +67,13 @@ def register(subparsers) -> None:
                    default=d.mechanics.workpiece_inertia, metavar="KG_M2",
                    help=f"workpiece inertia about the table axis, in [{lo:g}, {hi:g}] (default %(default)s)")
     p.add_argument("--no-feedforward", action="store_true", help="run the velocity loop as a bare PID")
+    p.add_argument("--start-angle", type=float, default=0.0, metavar="DEG",
+                   help="table angle at power-up, deg (the encoder reads it at rest; default %(default)s)")
+    p.add_argument("--firmware", choices=("python", "avr"), default="python",
+                   help="python: the firmware core (default); avr: the C firmware of hardware/avr/ on a "
+                        "simulated ATmega2560 (simavr), paced to the wall clock, on a pty.  The AVR's numbers "
+                        "are compiled in (hardware/avr/table_params.h): --speed, --accel and --no-feedforward "
+                        "need a regenerated header there; --workpiece-inertia changes only the physics")
     p.set_defaults(func=_run)
 
 
@@ -73,6 +81,10 @@ def _run(args: argparse.Namespace) -> int:
     from .emulator import TableEmulator, run_emulator
 
     d = TableParams()
+    if args.trigger_hz is not None and args.trigger_hz <= 0:
+        raise ValueError("--trigger-hz must be > 0")
+    if not abs(args.start_angle) <= d.controller.max_position_deg:
+        raise ValueError(f"--start-angle must be within +-{d.controller.max_position_deg} deg, got {args.start_angle}")
     ctrl = d.controller
     params = replace(
         d,
@@ -80,8 +92,34 @@ def _run(args: argparse.Namespace) -> int:
                            feedforward=not args.no_feedforward),
         mechanics=replace(d.mechanics, workpiece_inertia=args.workpiece_inertia),
     )
+    if args.firmware == "avr":
+        return _run_avr(args, d, params)
     try:
         emu = TableEmulator(params, tcp_port=args.tcp, host=args.host, trigger_hz=args.trigger_hz)
     except OSError as err:
         raise ValueError(f"--tcp {args.tcp} on {args.host}: cannot listen ({err.strerror})") from None
+    if args.start_angle:
+        sim = emu.sim
+        sim.plant.set_angle(deg_to_rad(args.start_angle))
+        sim.state = sim.controller.initial_state(sim.plant.counts)
     return run_emulator(emu)
+
+
+def _run_avr(args: argparse.Namespace, d: TableParams, params: TableParams) -> int:
+    from .avr_table import AvrTableEmulator, run_avr_emulator
+
+    if args.tcp is not None:
+        raise ValueError("--tcp: the AVR firmware is served on a pty only (its UART); drop --tcp or use "
+                         "--firmware python")
+    compiled = [flag for flag, changed in (
+        ("--speed", args.speed != d.controller.default_speed_deg_s),
+        ("--accel", args.accel != d.controller.default_accel_deg_s2),
+        ("--no-feedforward", args.no_feedforward)) if changed]
+    if compiled:
+        raise ValueError(f"{', '.join(compiled)}: compiled into the AVR firmware; change TableParams, run "
+                         "`python -m scancell.hardware.avr_header` and `make -C hardware/avr`, or use "
+                         "--firmware python")
+    emu = AvrTableEmulator(params, trigger_hz=args.trigger_hz)
+    if args.start_angle:
+        emu.sim.power_up_at(deg_to_rad(args.start_angle))
+    return run_avr_emulator(emu)
