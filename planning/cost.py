@@ -2,12 +2,15 @@
 
 C_acc  = sum over steps k = 0..n-2 of  k_a*a_k^2 + k_w*omega_k^2          (Eq. 5)
 C_gray = sum over locations j = 0..n-1 of  1 - f_R(theta_j, j)              (Eq. 6)
-C_path = C_acc + C_gray (+ c_pause per pause, see CostWeights)             (Eq. 7)
+C_path = C_acc + C_gray (+ pause_cost per pause)                          (Eq. 7)
 
 Locations are 0-based: location 0 is scanned at the start angle, so its grey term
 is the same for every plan from that start.  f_R is the map's interpolated lookup
 at the continuous angle; a location on black adds 1 (and is reported).  A pause
-step holds no acceleration (accel = 0 there) and costs c_pause.
+step holds no acceleration (accel = 0 there, so it still pays k_w*omega^2 of the
+speed it stops from) and costs ``pause_cost``: c_pause plus c_turn per radian the
+table turns (theta[k+1] - theta[k]).  Every planner that pauses (Ray Shooting's
+Algorithm 1, the optimum's pause edges, the policy) is priced by these two functions.
 """
 
 from __future__ import annotations
@@ -37,6 +40,11 @@ def step_costs(accel, omega, weights: CostWeights):
     return weights.k_a * np.square(accel) + weights.k_w * np.square(omega)
 
 
+def pause_cost(turn, weights: CostWeights):
+    """What a pause costs beyond its step's k_w*omega^2: c_pause + c_turn*|turn| (rad)."""
+    return weights.c_pause + weights.c_turn * np.abs(turn)
+
+
 def path_cost(traj, cmap, weights: CostWeights | None = None) -> PathCost:
     weights = weights or CostWeights()
     if traj.n != cmap.n_locations:
@@ -47,7 +55,7 @@ def path_cost(traj, cmap, weights: CostWeights | None = None) -> PathCost:
     return PathCost(
         c_acc=c_acc,
         c_gray=float(np.sum(1.0 - f)),
-        c_pause=weights.c_pause * len(traj.pauses),
+        c_pause=float(np.sum(pause_cost(np.diff(traj.theta)[list(traj.pauses)], weights))),
         n_black=int(np.count_nonzero(~cmap.inrange(traj.theta, j))),
         min_value=float(f.min()),
     )

@@ -1,4 +1,5 @@
-"""The exact optimum of the discretized planning problem (docs/system.md, Eq. 8).
+"""The optimum of the discretized planning problem (docs/system.md, Eq. 8), pauses
+included, and the cost-to-go tables of the closed-loop policy.
 
 Discretization: a **consistent state lattice**.  Snapping each step's motion to the
 nearest angle cell (the plain reading of Eq. 8) gives paths that disagree with their
@@ -9,24 +10,31 @@ own accelerations; here every lattice edge *is* an exact Eq. 3-4 step:
     angle      theta = theta0 + omega0 * t * dt + u * d_theta,  d_theta = d_omega * dt / 2
 
 so a step (u, q) --m--> (u + 2q + m, q + m) lands on a node (u mod n_theta wraps).
-The returned trajectory is rebuilt from the chosen accelerations with
-``TableTrajectory.integrate`` and scored by ``path_cost``; its cost is the DP optimum.
 
-What it costs in resolution: d_theta, d_omega and the acceleration step d_omega/dt
-are tied.  With the default limits (30 deg/s, 60 deg/s^2, dt = 0.1 s) and
-``speed_steps=15``: d_omega = 2 deg/s, d_theta = 0.1 deg (3600 angle nodes),
-accelerations in steps of 20 deg/s^2 (7 levels).  The angle lattice is finer than
-any map; the coarse part is the acceleration, so a planner with continuous
-accelerations can undercut the lattice optimum by a few % when k_a is large;
-``refine`` (on by default) removes most of that with the smoothing pass, which
-keeps the trajectory exact, off black and within the limits (docs/planners.md).
+**Pause edges** (Algorithm 1's pause, priced by ``cost.pause_cost``): from any node
+of layer t the scan stops, the table turns to any angle and stops, and the scan
+resumes at rest at layer t+1.  The edge costs what the scorer charges for that
+step: k_w*omega^2 (the step's smoothness term with a = 0), ``c_pause`` plus
+``c_turn`` per radian turned, plus the landing cell's grey cost.  Relaxing all of
+them is a min over the layer (per landing angle) and a circular 1-D L1 distance
+transform for the turn cost: O(S*N) per layer beside the 2*m_max+1 shifts of the
+motion edges.  Pauses need the rest speed on the lattice (omega0 a multiple of
+d_omega: a scan starts at rest); otherwise the plan has none and ``info`` says so.
+
+The lattice optimum is exact **on the lattice** (equal to scipy's Dijkstra on the
+same graph, ``lattice_graph``), but its accelerations come in steps of d_omega/dt
+(20 deg/s^2 at the defaults, dt = 0.1 s).  ``plan_optimal`` then refines it in
+continuous accelerations (``planning.refine``: convex QPs in the plan's corridor,
+never raising the cost) and can report a certified lower bound on the continuous
+problem (``planning.lower_bound``), so the remaining gap is a measured number.
 
 Solver: the graph is layered in time, so dynamic programming layer by layer is
 Dijkstra's optimum.  In sheared coordinates phi = u - 2*q*t the edge of
-acceleration m moves phi by -m*(2t+1) whatever q is, so one layer is 2*m_max+1
-shifted minima of the whole (speed, angle) array.  The cost-to-come of every layer
-is kept (float64, or float32 above a memory budget) and the path is backtracked by
-re-deriving each step's best predecessor.
+acceleration m moves phi by -m*(2t+1) whatever q is.  The forward pass keeps two
+layers of cost-to-come (float64) and one int8 decision per node (the acceleration
+step m, or ``PAUSE``), L*S*N bytes; the path is read back from the decisions.
+``cost_to_go`` is the backward pass: V_t(q, u) of every layer, float32, in natural
+angle coordinates, for the online policy (``planning.optimal_policy``).
 """
 
 from __future__ import annotations
@@ -35,22 +43,11 @@ import math
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
-from scancell.planning.cost import step_costs
-from scancell.planning.smoothing import smooth
+from scancell.planning.cost import path_cost, step_costs
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start
-
-try:  # the layer recursion as compiled loops: ~3-5x the numpy form (bench/planners.py)
-    import numba
-except ImportError:  # pragma: no cover
-    numba = None
-
-# Refinement: the lattice's accelerations come in steps of d_omega/dt (20 deg/s^2 by
-# default), which a planner with continuous accelerations can undercut by a few %.
-# The smoothing pass (windows of +-3..30 steps) spreads them out without moving the
-# path outside each window or raising the cost: measured, it closes that gap.
-REFINE_WINDOWS = (3, 8, 15, 30)
 
 
 @dataclass(frozen=True)
@@ -114,86 +111,194 @@ def _node_costs(cmap, theta0: float, lat: Lattice) -> np.ndarray:
     """(n_layers, n_theta): grey cost 1 - f of every lattice angle, inf on black."""
     t = np.arange(cmap.n_locations)
     theta = theta0 + lat.omega0 * t[:, None] * lat.dt + np.arange(lat.n_theta)[None, :] * lat.d_theta
-    ok = cmap.inrange(theta, t[:, None])
-    return np.where(ok, 1.0 - cmap.lookup(theta, t[:, None]), np.inf)
+    f = cmap.lookup(theta, t[:, None])
+    return np.where(f > 0.0, 1.0 - f, np.inf)
 
 
-def _dp_layers_numpy(node_cost, speed_cost, accel_cost, q, M, cost_to_come):
-    """Fill cost_to_come[1:] layer by layer (sheared coordinates, see the module)."""
-    n_layers, S, N = cost_to_come.shape
-    phi = np.arange(N)
-    D = cost_to_come[0].astype(float)
-    doubled = np.empty((S, 2 * N))
-    tmp = np.empty((S, N))
-    for t in range(n_layers - 1):
-        np.add(D, speed_cost[:, None], out=doubled[:, :N])
-        doubled[:, N:] = doubled[:, :N]
-        best = np.full((S, N), np.inf)
-        for m in range(-M, M + 1):
-            r = (m * (2 * t + 1)) % N
-            lo, hi = max(0, m), S + min(0, m)  # target speed rows; sources are rows - m
-            if hi <= lo:
+PAUSE = -128  # the int8 decision code of a pause edge
+
+
+@numba.njit(cache=True)
+def _l1_transform(E, Ei, c):
+    """In place: E[u] <- min_v E[v] + c * circular_distance(u, v) (Ei follows the argmin);
+    c = 0: every entry becomes the minimum (a free turn reaches every angle)."""
+    N = E.shape[0]
+    if c <= 0.0:
+        k = np.argmin(E)
+        e, ei = E[k], Ei[k]
+        E[:] = e
+        Ei[:] = ei
+        return
+    for lap in range(2):
+        for i in range(N):
+            u, p = i, i - 1 if i > 0 else N - 1
+            if E[p] + c < E[u]:
+                E[u] = E[p] + c
+                Ei[u] = Ei[p]
+    for lap in range(2):
+        for i in range(N - 1, -1, -1):
+            u, p = i, i + 1 if i < N - 1 else 0
+            if E[p] + c < E[u]:
+                E[u] = E[p] + c
+                Ei[u] = Ei[p]
+
+
+@numba.njit(cache=True)
+def _pause_sources(D, speed_cost, q_min, t, c_pause, turn_cell, E, Ei):
+    """E[u] = cheapest pause that lands at angle node u (natural coordinates) from layer
+    t's costs D (sheared), Ei its source (q_index * N + phi)."""
+    S, N = D.shape
+    E[:] = np.inf
+    for qs in range(S):
+        off = (2 * (q_min + qs) * t) % N
+        c = speed_cost[qs] + c_pause
+        for ph in range(N):
+            u = ph + off
+            if u >= N:
+                u -= N
+            v = D[qs, ph] + c
+            if v < E[u]:
+                E[u] = v
+                Ei[u] = qs * N + ph
+    _l1_transform(E, Ei, turn_cell)
+
+
+@numba.njit(cache=True)
+def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_cell, D, arg, psrc):
+    """Forward DP over all layers.  D (S, N) holds layer 0's cost-to-come on entry and
+    the last layer's on exit; arg[t] (S, N) int8 the decision into layer t (m or PAUSE);
+    psrc[t] (N,) the pause source of landing angle u.  rest < 0: no pause edges."""
+    L, N = node_cost.shape
+    S = D.shape[0]
+    B = np.empty((S, N))
+    E = np.empty(N)
+    Ei = np.zeros(N, dtype=np.int64)
+    for t in range(L - 1):
+        B[:, :] = np.inf
+        A = arg[t + 1]
+        for qs in range(S):
+            row = D[qs]
+            reach = False
+            for ph in range(N):
+                if row[ph] < np.inf:
+                    reach = True
+                    break
+            if not reach:  # unreachable speed (early layers)
                 continue
-            out = tmp[lo:hi]
-            np.add(doubled[lo - m : hi - m, r : r + N], accel_cost[m + M], out=out)
-            np.minimum(best[lo:hi], out, out=best[lo:hi])
-        u = (phi[None, :] + 2 * q[:, None] * (t + 1)) % N
-        best += node_cost[t + 1][u]
-        D = best
-        cost_to_come[t + 1] = D
-
-
-if numba is not None:
-
-    @numba.njit(cache=True)
-    def _dp_layers_numba(node_cost, speed_cost, accel_cost, q_min, M, cost_to_come):
-        """The same recursion as _dp_layers_numpy, as loops; skips unreachable speed rows."""
-        n_layers, S, N = cost_to_come.shape
-        D = np.empty((S, N))
-        B = np.empty((S, N))
-        D[:, :] = cost_to_come[0]
-        for t in range(n_layers - 1):
-            B[:, :] = np.inf
-            for qs in range(S):
-                row = D[qs]
-                if row.min() == np.inf:  # unreachable speed (early layers)
+            for m in range(-M, M + 1):
+                qd = qs + m
+                if qd < 0 or qd >= S:
                     continue
-                for m in range(-M, M + 1):
-                    qd = qs + m
-                    if qd < 0 or qd >= S:
-                        continue
-                    c = speed_cost[qs] + accel_cost[m + M]
-                    r = (m * (2 * t + 1)) % N
-                    dst = B[qd]
-                    for ph in range(N - r):
-                        v = row[ph + r] + c
-                        if v < dst[ph]:
-                            dst[ph] = v
-                    for ph in range(N - r, N):
-                        v = row[ph + r - N] + c
-                        if v < dst[ph]:
-                            dst[ph] = v
-            for qd in range(S):
-                off = (2 * (q_min + qd) * (t + 1)) % N
-                for ph in range(N):
-                    u = ph + off
-                    if u >= N:
-                        u -= N
-                    B[qd, ph] += node_cost[t + 1, u]
-            D, B = B, D
-            cost_to_come[t + 1] = D
+                c = speed_cost[qs] + accel_cost[m + M]
+                r = (m * (2 * t + 1)) % N
+                dst = B[qd]
+                ad = A[qd]
+                for ph in range(N - r):
+                    v = row[ph + r] + c
+                    if v < dst[ph]:
+                        dst[ph] = v
+                        ad[ph] = m
+                for ph in range(N - r, N):
+                    v = row[ph + r - N] + c
+                    if v < dst[ph]:
+                        dst[ph] = v
+                        ad[ph] = m
+        if rest >= 0:
+            _pause_sources(D, speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
+            off = (2 * (q_min + rest) * (t + 1)) % N
+            for u in range(N):
+                ph = u - off
+                if ph < 0:
+                    ph += N
+                if E[u] < B[rest, ph]:
+                    B[rest, ph] = E[u]
+                    A[rest, ph] = PAUSE
+                    psrc[t + 1, u] = Ei[u]
+        for qd in range(S):
+            off = (2 * (q_min + qd) * (t + 1)) % N
+            for ph in range(N):
+                u = ph + off
+                if u >= N:
+                    u -= N
+                B[qd, ph] += node_cost[t + 1, u]
+        D[:, :] = B
+
+
+@numba.njit(cache=True)
+def _backward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_cell, V):
+    """Backward DP: V[t, q, u] (natural angle coordinates, float32 store) = the cheapest
+    cost from node (q, u) of layer t to the end, not counting layer t's own grey cost.
+    rest < 0: no pause edges."""
+    L, N = node_cost.shape
+    S = V.shape[1]
+    W = np.zeros((S, N))  # V of layer t+1 plus its node cost (float64 while computing)
+    Vt = np.empty((S, N))
+    P = np.empty(N)
+    Pi = np.zeros(N, dtype=np.int64)
+    V[L - 1] = 0.0
+    for t in range(L - 2, -1, -1):
+        for qd in range(S):
+            for u in range(N):
+                W[qd, u] = np.float64(V[t + 1, qd, u]) + node_cost[t + 1, u]
+        if rest >= 0:
+            for u in range(N):
+                P[u] = W[rest, u]
+                Pi[u] = u
+            _l1_transform(P, Pi, turn_cell)
+        for qs in range(S):
+            q = q_min + qs
+            row = Vt[qs]
+            row[:] = np.inf
+            for m in range(-M, M + 1):
+                qd = qs + m
+                if qd < 0 or qd >= S:
+                    continue
+                c = speed_cost[qs] + accel_cost[m + M]
+                r = (2 * q + m) % N  # u -> u + 2q + m
+                src = W[qd]
+                for u in range(N - r):
+                    v = src[u + r] + c
+                    if v < row[u]:
+                        row[u] = v
+                for u in range(N - r, N):
+                    v = src[u + r - N] + c
+                    if v < row[u]:
+                        row[u] = v
+            if rest >= 0:
+                c = speed_cost[qs] + c_pause
+                for u in range(N):
+                    v = P[u] + c
+                    if v < row[u]:
+                        row[u] = v
+        for qs in range(S):
+            for u in range(N):
+                V[t, qs, u] = Vt[qs, u]
+
+
+def _rest_index(lat: Lattice) -> int:
+    """Index of the rest speed omega = 0 on the lattice, or -1 if it is not a node."""
+    q = -lat.omega0 / lat.d_omega
+    qi = int(round(q))
+    return qi - lat.q_min if abs(q - qi) < 1e-9 and lat.q_min <= qi <= lat.q_max else -1
 
 
 def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,
                  weights: CostWeights | None = None, speed_steps: int = 15, n_theta: int | None = None,
-                 m_max: int | None = None, memory_budget: float = 512e6, refine: bool = True,
-                 use_numba: bool = True) -> TableTrajectory:
-    """The minimum-cost pause-free trajectory on the state lattice (exact DP), then,
-    with ``refine``, the continuous refinement of ``REFINE_WINDOWS``.
+                 m_max: int | None = None, pauses: bool = True, refine: bool = True,
+                 policy_start: bool = True, lower_bound: bool = False) -> TableTrajectory:
+    """The minimum-cost trajectory on the state lattice (exact DP, pause edges
+    included unless ``pauses=False``), then, with ``refine``, its refinement in
+    continuous accelerations (``planning.refine``; with ``policy_start`` the
+    closed-loop policy's rollout is refined too and the cheaper result kept: the
+    refinement is local to a corridor), and with ``lower_bound`` a certified lower
+    bound of the continuous problem (``planning.lower_bound``).  So the result is
+    the exact lattice optimum improved continuously, *not* a proven continuous
+    optimum; ``lower_bound`` measures how far from one it can be at most.
 
-    Raises ValueError on bad input (see ``check_start``) and when no pause-free
-    lattice path crosses the map.  ``info`` holds the lattice, the DP cost
-    (``dp_cost``, the exact lattice optimum), the lattice trajectory and the times.
+    Raises ValueError on bad input (see ``check_start``) and when no lattice path
+    crosses the map.  ``info``: ``lattice``, ``lattice_cost`` (the exact lattice
+    optimum), ``lattice_trajectory``, ``refined_cost``, ``lower_bound`` (if asked),
+    ``pauses_possible``, and the times.
     """
     limits = limits or TableLimits()
     weights = weights or CostWeights()
@@ -204,52 +309,128 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     n_layers = cmap.n_locations
     N, S, M = lat.n_theta, lat.n_speeds, lat.m_max
     node_cost = _node_costs(cmap, theta0, lat)
-    q = np.arange(lat.q_min, lat.q_max + 1)
     speed_cost = step_costs(0.0, lat.speeds, weights)  # k_w*omega^2 of the source speed
     accel_cost = step_costs(lat.accels, 0.0, weights)  # k_a*a^2, index m + M
+    rest = _rest_index(lat) if pauses else -1
 
-    dtype = np.float64 if n_layers * N * S * 8 <= memory_budget else np.float32
-    cost_to_come = np.empty((n_layers, S, N), dtype=dtype)
-    cost_to_come[0] = np.inf
-    cost_to_come[0, -lat.q_min, 0] = node_cost[0, 0]  # start: u = 0, q = 0 -> phi = 0
-    if use_numba and numba is not None:
-        _dp_layers_numba(node_cost, speed_cost, accel_cost, lat.q_min, M, cost_to_come)
-    else:
-        _dp_layers_numpy(node_cost, speed_cost, accel_cost, q, M, cost_to_come)
-
-    final = cost_to_come[-1]
-    if not np.isfinite(final).any():
-        raise ValueError("no pause-free path crosses the map on this lattice (the table cannot avoid black "
-                         "within its limits); use a planner with pauses (Ray Shooting / Algorithm 1)")
-    qi, ph = np.unravel_index(int(np.argmin(final)), final.shape)
-    ms = np.empty(n_layers - 1, dtype=np.int64)
-    m_range = np.arange(-M, M + 1)
+    D = np.full((S, N), np.inf)
+    D[-lat.q_min, 0] = node_cost[0, 0]  # start: u = 0, q = 0 -> phi = 0
+    arg = np.zeros((n_layers, S, N), dtype=np.int8)
+    psrc = np.zeros((n_layers, N), dtype=np.int32) if rest >= 0 else np.zeros((1, 1), dtype=np.int32)
+    _forward(node_cost, speed_cost, accel_cost, lat.q_min, M, rest, weights.c_pause,
+             weights.c_turn * lat.d_theta, D, arg, psrc)
+    if not np.isfinite(D).any():
+        why = ("" if rest >= 0 else " without pauses (the start speed is not on the lattice's speed grid, "
+               "so no pause edge lands at rest)")
+        raise ValueError(f"no lattice path crosses the map{why}: the table cannot avoid black within its limits")
+    qi, ph = (int(v) for v in np.unravel_index(int(np.argmin(D)), D.shape))
+    lattice_cost = float(D[qi, ph])
+    ms = np.zeros(n_layers - 1)
+    landing = {}  # step k -> landing angle node u (natural coordinates)
     for t in range(n_layers - 1, 0, -1):
-        src_q = qi - m_range
-        src_phi = (ph + m_range * (2 * t - 1)) % N
-        valid = (src_q >= 0) & (src_q < S)
-        cand = np.full(m_range.shape, np.inf)
-        sq = src_q[valid]
-        cand[valid] = cost_to_come[t - 1][sq, src_phi[valid]] + speed_cost[sq] + accel_cost[valid]
-        k = int(np.argmin(cand))
-        ms[t - 1] = m_range[k]
-        qi, ph = src_q[k], src_phi[k]
+        m = int(arg[t, qi, ph])
+        if m == PAUSE:
+            u = (ph + 2 * (lat.q_min + qi) * t) % N
+            landing[t - 1] = u
+            qi, ph = divmod(int(psrc[t, u]), N)
+        else:
+            ms[t - 1] = m
+            qi, ph = qi - m, (ph + m * (2 * t - 1)) % N
     accel = ms * (lat.d_omega / lat.dt)
+    traj = _integrate_with_landings(theta0, omega0, accel, cmap.dt, lat, landing)
+    traj.planner = "optimal"
     elapsed = time.perf_counter() - t_start
-    traj = TableTrajectory.integrate(theta0, omega0, accel, cmap.dt, planner="optimal")
-    info = dict(lattice=lat, dp_cost=float(final.min()), dp_time=elapsed, nodes=lat.n_nodes(n_layers),
-                store_dtype=np.dtype(dtype).name, lattice_trajectory=traj)
+    info = dict(lattice=lat, lattice_cost=lattice_cost, lattice_time=elapsed, nodes=lat.n_nodes(n_layers),
+                lattice_trajectory=traj, pauses_possible=rest >= 0, decision_bytes=arg.nbytes)
+    refined_cost = path_cost(traj, cmap, weights).c_path
     if refine:
-        traj = smooth(traj, cmap, limits, weights, half_windows=REFINE_WINDOWS)
+        from scancell.planning.refine import refine_plan
+
+        t_refine = time.perf_counter()
+        starts = {"lattice": traj}
+        if policy_start:
+            # A second corridor: the closed-loop policy's rollout (cost-to-go on a
+            # coarser lattice, continuous actions) sometimes finds a cheaper one.
+            from scancell.planning.optimal_policy import plan_policy
+
+            starts["policy"] = plan_policy(cmap, theta0, omega0, limits, weights)
+        refined = {name: refine_plan(tr, cmap, limits, weights) for name, tr in starts.items()}
+        costs = {name: path_cost(tr, cmap, weights).c_path for name, tr in refined.items()}
+        best = min(costs, key=costs.get)
+        traj = refined[best]
         traj.planner = "optimal"
+        refined_cost = costs[best]
+        info.update(refine=traj.info["refine"], refine_time=time.perf_counter() - t_refine, refined_from=best,
+                    refined_costs=costs)
+    info.update(refined_cost=refined_cost)
+    if lower_bound:
+        from scancell.planning.lower_bound import continuous_lower_bound
+
+        info.update(lower_bound=continuous_lower_bound(cmap, theta0, omega0, limits, weights))
     traj.info = dict(info, time=time.perf_counter() - t_start)
     return traj
 
 
-def lattice_graph(cmap, theta0: float, lat: Lattice, weights: CostWeights | None = None):
+def _integrate_with_landings(theta0, omega0, accel, dt, lat: Lattice, landing: dict) -> TableTrajectory:
+    """Eq. 3-4 with pauses that land on lattice angle nodes; each landing angle is the
+    representative nearest the angle the pause starts from (the shortest turn)."""
+    pause_thetas = {}
+    traj = TableTrajectory.integrate(theta0, omega0, accel, dt)
+    for k in sorted(landing):
+        t = k + 1
+        node = theta0 + lat.omega0 * t * lat.dt + landing[k] * lat.d_theta
+        delta = (node - traj.theta[k] + math.pi) % math.tau - math.pi
+        pause_thetas[k] = float(traj.theta[k] + delta)
+        traj = TableTrajectory.integrate(theta0, omega0, accel, dt, pause_thetas)
+    return traj
+
+
+@dataclass
+class CostToGo:
+    """The backward DP of a map on a lattice in natural coordinates (angle origin 0,
+    speeds multiples of d_omega, rest included): ``V[t, q, u]`` (float32) is the
+    cheapest cost from table angle u*d_theta at speed speeds[q] at location t to the
+    end, not counting location t's own grey cost; inf where no path exists.
+    ``landing[t, u]``: the cost of resuming at rest at angle u of location t
+    (node cost + V), used to price a pause into layer t."""
+
+    lattice: Lattice
+    V: np.ndarray
+    node_cost: np.ndarray
+    time: float
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.V.nbytes + self.node_cost.nbytes)
+
+
+def cost_to_go(cmap, limits: TableLimits | None = None, weights: CostWeights | None = None,
+               speed_steps: int = 10, n_theta: int | None = None, m_max: int | None = None,
+               pauses: bool = True) -> CostToGo:
+    """V_j(theta, omega) for every location (see ``CostToGo``); memory
+    4*L*S*N bytes (float32) plus the node costs (float32)."""
+    limits = limits or TableLimits()
+    weights = weights or CostWeights()
+    t0 = time.perf_counter()
+    lat = make_lattice(cmap.dt, limits, 0.0, speed_steps, n_theta, m_max)
+    node_cost = _node_costs(cmap, 0.0, lat)
+    speed_cost = step_costs(0.0, lat.speeds, weights)
+    accel_cost = step_costs(lat.accels, 0.0, weights)
+    V = np.empty((cmap.n_locations, lat.n_speeds, lat.n_theta), dtype=np.float32)
+    rest = _rest_index(lat) if pauses else -1
+    _backward(node_cost, speed_cost, accel_cost, lat.q_min, lat.m_max, rest, weights.c_pause,
+              weights.c_turn * lat.d_theta, V)
+    return CostToGo(lattice=lat, V=V, node_cost=node_cost.astype(np.float32), time=time.perf_counter() - t0)
+
+
+def lattice_graph(cmap, theta0: float, lat: Lattice, weights: CostWeights | None = None, pauses: bool = True):
     """The same lattice as an explicit directed graph (natural coordinates), for
-    scipy's Dijkstra.  Node id = (t*S + q_index)*N + u.  Returns (csr, source,
-    start_cost): the optimum is start_cost + min over the last layer's distances."""
+    scipy's Dijkstra.  Node id = (t*S + q_index)*N + u.  Pause edges go through one
+    ring of N "turning" nodes per layer (node -> ring(u): k_w*omega^2 + c_pause;
+    ring(u) <-> ring(u+-1): c_turn * d_theta; ring(u) -> rest node (t+1, u): its grey
+    cost; with c_turn = 0 one hub per layer instead), so the graph prices a pause as
+    ``cost.pause_cost`` does.  Returns (csr,
+    source, start_cost): the optimum is start_cost + min over the last layer."""
     import scipy.sparse as sp
 
     weights = weights or CostWeights()
@@ -260,7 +441,16 @@ def lattice_graph(cmap, theta0: float, lat: Lattice, weights: CostWeights | None
     accel_cost = step_costs(lat.accels, 0.0, weights)
     q = np.arange(lat.q_min, lat.q_max + 1)
     u = np.arange(N)
+    rest = _rest_index(lat) if pauses else -1
+    n_lattice = n_layers * S * N
     rows, cols, vals = [], [], []
+
+    def edges(src, dst, w):
+        keep = np.isfinite(w)
+        rows.append(np.broadcast_to(src, w.shape)[keep])
+        cols.append(np.broadcast_to(dst, w.shape)[keep])
+        vals.append(w[keep])
+
     for t in range(n_layers - 1):
         for m in range(-M, M + 1):
             qi = np.arange(max(0, -m), min(S, S - m))  # sources whose q + m stays in range
@@ -269,26 +459,32 @@ def lattice_graph(cmap, theta0: float, lat: Lattice, weights: CostWeights | None
             uu = np.broadcast_to(u[None, :], (qi.size, N))
             u_next = (uu + 2 * q[qi][:, None] + m) % N
             w = node_cost[t + 1][u_next] + speed_cost[qi][:, None] + accel_cost[m + M]
-            keep = np.isfinite(w)
-            src = (t * S + qi[:, None]) * N + uu
-            dst = ((t + 1) * S + (qi[:, None] + m)) * N + u_next
-            rows.append(src[keep])
-            cols.append(dst[keep])
-            vals.append(w[keep])
-    n_nodes = n_layers * S * N
-    rows = np.concatenate(rows)
-    graph = sp.csr_matrix((np.concatenate(vals), (rows, np.concatenate(cols))), shape=(n_nodes, n_nodes))
+            edges((t * S + qi[:, None]) * N + uu, ((t + 1) * S + (qi[:, None] + m)) * N + u_next, w)
+        if rest >= 0:
+            # free turns: one hub per layer (ring node u = 0) reaches every landing angle
+            ring = n_lattice + t * N + (u if weights.c_turn > 0 else 0 * u)
+            for qs in range(S):
+                edges((t * S + qs) * N + u, ring, np.full(N, speed_cost[qs] + weights.c_pause))
+            if weights.c_turn > 0:
+                turn = np.full(N, weights.c_turn * lat.d_theta)
+                edges(ring, n_lattice + t * N + (u + 1) % N, turn)
+                edges(ring, n_lattice + t * N + (u - 1) % N, turn)
+            edges(ring, ((t + 1) * S + rest) * N + u, node_cost[t + 1].copy())
+    n_nodes = n_lattice + n_layers * N
+    graph = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_nodes, n_nodes))
     source = (0 * S + (-lat.q_min)) * N + 0
     return graph, source, float(node_cost[0, 0])
 
 
-def dijkstra_optimum(cmap, theta0: float, lat: Lattice, weights: CostWeights | None = None, graph=None):
+def dijkstra_optimum(cmap, theta0: float, lat: Lattice, weights: CostWeights | None = None, graph=None,
+                     pauses: bool = True):
     """Optimal cost by scipy.sparse.csgraph.dijkstra on ``lattice_graph`` (reference)."""
     from scipy.sparse.csgraph import dijkstra
 
     if graph is None:
-        graph = lattice_graph(cmap, theta0, lat, weights)
+        graph = lattice_graph(cmap, theta0, lat, weights, pauses)
     csr, source, start_cost = graph
     dist = dijkstra(csr, directed=True, indices=source)
-    n_last = lat.n_theta * lat.n_speeds
-    return start_cost + float(np.min(dist[-n_last:]))
+    n_layers = cmap.n_locations
+    last = dist[(n_layers - 1) * lat.n_speeds * lat.n_theta: n_layers * lat.n_speeds * lat.n_theta]
+    return start_cost + float(np.min(last))

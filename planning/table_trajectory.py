@@ -59,15 +59,18 @@ class CostWeights:
 
     c_pause is what one pause (Algorithm 1) costs: the scan stops, so it is priced
     like many steps on a dark cell; a path with a pause never looks cheaper than a
-    pause-free path merely because the pause "teleported" the table.
+    pause-free path merely because the pause "teleported" the table.  c_turn (per
+    radian, default 0: the paper charges the pause, not its turn) prices the turn
+    made during a pause; ``cost.pause_cost`` is the one definition.
     """
 
     k_a: float = 10.0
     k_w: float = 1.0
     c_pause: float = 50.0
+    c_turn: float = 0.0
 
     def __post_init__(self):
-        for name in ("k_a", "k_w", "c_pause"):
+        for name in ("k_a", "k_w", "c_pause", "c_turn"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"cost weight {name} must be a finite number >= 0, got {v!r}")

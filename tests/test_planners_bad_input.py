@@ -63,18 +63,21 @@ def test_all_black_column_is_an_error(planner):
         RayShootingStepper(cmap)
 
 
-def test_optimum_without_a_pause_free_path_is_an_error_but_ray_shooting_pauses():
+def test_optimum_pauses_where_no_motion_gets_through_and_says_why_when_it_cannot():
     # A wall at location 10 with one free cell 180 deg away: the table cannot get there
-    # in 1 s, so no pause-free path exists; Ray Shooting must pause there and say so.
+    # in 1 s, so no pause-free path exists; both planners pause there.
     v = np.full((36, 30), 0.8)
     v[:, 10] = 0.0
     v[18, 10] = 0.8
     cmap = ConfigurationMap.from_array(v, dt=0.1)
-    with pytest.raises(ValueError, match="no pause-free path"):
-        plan_optimal(cmap, 0.0, 0.0)
+    opt = plan_optimal(cmap, 0.0, 0.0)
+    assert len(opt.pauses) == 1 and cmap.inrange(opt.theta, np.arange(30)).all()
     traj = plan_ray_shooting(cmap, 0.0, 0.0)
     assert 9 in traj.pauses and cmap.inrange(traj.theta[10], 10)
     assert cmap.inrange(traj.theta, np.arange(30)).all()
+    # started moving at a speed off the lattice's speed grid, no pause edge lands at rest
+    with pytest.raises(ValueError, match="without pauses"):
+        plan_optimal(cmap, 0.0, 0.0123)
 
 
 def test_stepper_rejects_bad_measurements_and_pauses_from_black():

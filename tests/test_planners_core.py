@@ -72,18 +72,21 @@ def _small_map(seed, n_angles=24, n_loc=14, black=0.25):
 def test_optimum_equals_scipy_dijkstra_on_small_graphs(seed):
     cmap = _small_map(seed)
     omega0 = [0.0, 0.37, -0.9][seed % 3]
+    weights = CostWeights(c_pause=3.0, c_turn=[0.0, 0.7][seed % 2])  # cheap pauses: some plans take them
+    lat = make_lattice(cmap.dt, SMALL_LIMITS, omega0, speed_steps=4)
+    pauses = abs(omega0 / lat.d_omega - round(omega0 / lat.d_omega)) < 1e-9  # rest on the speed grid
+    assert pauses == (omega0 == 0.0)
     try:
-        traj = plan_optimal(cmap, 0.0, omega0, SMALL_LIMITS, speed_steps=4, refine=False)
+        traj = plan_optimal(cmap, 0.0, omega0, SMALL_LIMITS, weights, speed_steps=4, refine=False)
     except ValueError:
-        lat = make_lattice(cmap.dt, SMALL_LIMITS, omega0, speed_steps=4)
-        assert not np.isfinite(dijkstra_optimum(cmap, 0.0, lat))
+        assert not np.isfinite(dijkstra_optimum(cmap, 0.0, lat, weights, pauses=pauses))
         return
-    lat = traj.info["lattice"]
+    assert traj.info["pauses_possible"] == pauses
     assert lat.n_theta * lat.n_speeds * cmap.n_locations > 1000
-    ref = dijkstra_optimum(cmap, 0.0, lat)
-    cost = path_cost(traj, cmap).c_path
+    ref = dijkstra_optimum(cmap, 0.0, lat, weights, pauses=pauses)
+    cost = path_cost(traj, cmap, weights).c_path
     assert cost == pytest.approx(ref, rel=1e-9)
-    assert traj.info["dp_cost"] == pytest.approx(ref, rel=1e-9)  # the DP's own value, start included
+    assert traj.info["lattice_cost"] == pytest.approx(ref, rel=1e-9)  # the DP's own value, start included
 
 
 def test_optimum_trajectory_is_exact_and_off_black():
@@ -95,15 +98,7 @@ def test_optimum_trajectory_is_exact_and_off_black():
         om_x, a_x = traj.limit_excess(TableLimits())
         assert om_x <= 1 + 1e-9 and a_x <= 1 + 1e-9
         assert cmap.inrange(traj.theta, np.arange(cmap.n_locations)).all()
-        assert path_cost(traj, cmap).c_path == pytest.approx(traj.info["dp_cost"], rel=1e-9)
-
-
-def test_float32_storage_gives_the_same_optimum():
-    cmap, theta0 = random_map(4, n_angles=72, n_locations=60)
-    a = plan_optimal(cmap, theta0, 0.0, refine=False)
-    b = plan_optimal(cmap, theta0, 0.0, memory_budget=0, refine=False)
-    assert b.info["store_dtype"] == "float32"
-    assert path_cost(b, cmap).c_path == pytest.approx(path_cost(a, cmap).c_path, rel=1e-5)
+        assert path_cost(traj, cmap).c_path == pytest.approx(traj.info["lattice_cost"], rel=1e-9)
 
 
 def test_optimum_beats_random_feasible_lattice_paths():
@@ -128,14 +123,74 @@ def test_refinement_only_lowers_the_lattice_cost():
         traj = plan_optimal(cmap, theta0, 0.0)
         lattice = traj.info["lattice_trajectory"]
         assert path_cost(traj, cmap).c_path <= path_cost(lattice, cmap).c_path + 1e-9
-        assert path_cost(lattice, cmap).c_path == pytest.approx(traj.info["dp_cost"], rel=1e-9)
+        assert path_cost(lattice, cmap).c_path == pytest.approx(traj.info["lattice_cost"], rel=1e-9)
         assert max(traj.motion_errors()) < 1e-9
         assert cmap.inrange(traj.theta, np.arange(cmap.n_locations)).all()
 
 
-def test_numba_and_numpy_dp_agree():
-    cmap, theta0 = random_map(8, n_angles=90, n_locations=60)
-    a = plan_optimal(cmap, theta0, 0.2, refine=False, use_numba=True)
-    b = plan_optimal(cmap, theta0, 0.2, refine=False, use_numba=False)
-    assert a.info["dp_cost"] == pytest.approx(b.info["dp_cost"], rel=1e-12)
-    np.testing.assert_allclose(a.theta, b.theta, atol=1e-9)
+def _walls(free_at_deg, wall_locations, n_loc=60, n_angles=72, value=0.8):
+    """A uniform map with full black walls, each with a single free cell."""
+    v = np.full((n_angles, n_loc), value)
+    for j, deg in zip(wall_locations, free_at_deg):
+        v[:, j] = 0.0
+        v[int(round(deg / 360 * n_angles)) % n_angles, j] = value
+    return ConfigurationMap.from_array(v, dt=0.1)
+
+
+@pytest.mark.parametrize("walls", [((180,), (10,)), ((180, 0, 180), (10, 25, 40))], ids=["1 pause", "3 pauses"])
+def test_optimum_pauses_where_the_map_needs_it(walls):
+    """Walls 1.5 s apart whose only free cell is 180 deg from the last: no motion
+    within the limits gets there (180 deg takes > 6 s), so each wall costs a pause."""
+    from scancell.planning.ray_shooting import plan_ray_shooting
+
+    cmap = _walls(*walls)
+    traj = plan_optimal(cmap, 0.0, 0.0)
+    assert len(traj.pauses) == len(walls[0])
+    bounds = (0,) + walls[1]
+    for lo, hi in zip(bounds[:-1], bounds[1:]):  # one pause before each wall, after the last one
+        assert sum(lo <= k < hi for k in traj.pauses) == 1, traj.pauses
+    assert cmap.inrange(traj.theta, np.arange(cmap.n_locations)).all()
+    assert max(traj.motion_errors()) < 1e-9
+    for k in traj.pauses:
+        assert traj.omega[k + 1] == 0.0 and traj.accel[k] == 0.0
+    rs = plan_ray_shooting(cmap, 0.0, 0.0)
+    assert len(rs.pauses) >= len(walls[0])
+    c_opt, c_rs = path_cost(traj, cmap).c_path, path_cost(rs, cmap).c_path
+    assert c_opt <= c_rs + 1e-9
+    assert path_cost(traj.info["lattice_trajectory"], cmap).c_path == pytest.approx(traj.info["lattice_cost"], rel=1e-9)
+
+
+def test_pause_with_a_turn_cost_takes_the_short_way_and_is_priced_once():
+    cmap = _walls((90,), (10,), n_loc=30)
+    w = CostWeights(c_turn=2.0)
+    traj = plan_optimal(cmap, 0.0, 0.0, weights=w, refine=False)
+    (k,) = traj.pauses
+    turn = traj.theta[k + 1] - traj.theta[k]
+    assert abs(turn) <= np.pi
+    c = path_cost(traj, cmap, w)
+    assert c.c_pause == pytest.approx(w.c_pause + w.c_turn * abs(turn))
+    assert c.c_path == pytest.approx(traj.info["lattice_cost"], rel=1e-9)
+
+
+def reversal_map(n_loc=140, n_angles=360, width_deg=12.0, amplitude_deg=45.0):
+    """Black everywhere but a corridor that turns +amplitude and back (the table must
+    reverse), lighter along its centre line."""
+    j = np.arange(n_loc)
+    centre = amplitude_deg * np.sin(np.pi * j / (n_loc - 1))  # 0 -> +A -> 0 deg
+    ang = np.arange(n_angles) * 360.0 / n_angles
+    d = np.abs((ang[:, None] - centre[None, :] + 180.0) % 360.0 - 180.0)
+    v = np.where(d <= width_deg / 2, 1.0 - 0.8 * d / width_deg, 0.0)
+    return ConfigurationMap.from_array(v, dt=0.1)
+
+
+def test_optimum_reverses_the_table_where_the_corridor_turns_back():
+    from scancell.planning.ray_shooting import plan_ray_shooting
+
+    cmap = reversal_map()
+    traj = plan_optimal(cmap, 0.0, 0.0)
+    assert not traj.pauses
+    assert cmap.inrange(traj.theta, np.arange(cmap.n_locations)).all()
+    assert traj.omega.max() > np.deg2rad(10) and traj.omega.min() < -np.deg2rad(10)  # out and back
+    assert np.rad2deg(traj.theta.max()) > 35
+    rs = plan_ray_shooting(cmap, 0.0, 0.0)
+    assert path_cost(traj, cmap).c_path <= path_cost(rs, cmap).c_path + 1e-9

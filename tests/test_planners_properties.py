@@ -46,8 +46,8 @@ def test_every_planner_is_valid_on_random_maps(seed, omega_frac, planner):
     omega0 = omega_frac * LIMITS.omega_max
     try:
         traj = PLANNERS[planner](cmap, theta0, omega0)
-    except ValueError as err:  # only the optimum may find no pause-free lattice path
-        assert planner == "optimal" and "no pause-free path" in str(err)
+    except ValueError as err:  # only the optimum, started off its speed grid (no pause edges)
+        assert planner == "optimal" and "without pauses" in str(err)
         return
     check_valid(traj, cmap, theta0, omega0)
     if planner != "ray_shooting":
@@ -62,9 +62,8 @@ def test_optimum_is_cheapest(seed):
     rs = plan_ray_shooting(cmap, theta0, 0.0)
     costs["smoothed"] = path_cost(smooth(rs, cmap), cmap).c_path
     costs["local_maxima"] = path_cost(plan_local_maxima(cmap, theta0, 0.0), cmap).c_path
-    # Discretization: the lattice quantizes a to 20 deg/s^2 steps; allow 1 %.
-    for name, c in costs.items():
-        assert costs["optimal"] <= c * 1.01, (name, costs)
+    for name, c in costs.items():  # the refined optimum, pauses included, is the cheapest
+        assert costs["optimal"] <= c + 1e-9, (name, costs)
 
 
 def test_ray_shooting_online_steps_reproduce_the_plan():

@@ -1,0 +1,264 @@
+"""A closed-loop optimal policy: the backward DP's cost-to-go, used online.
+
+Once per map, ``optimal.cost_to_go`` computes V_j(theta, omega) on a state lattice
+(float32; memory 4 * n_locations * n_speeds * n_angles bytes, stated by
+``OptimalPolicyStepper.table_bytes`` and bounded by ``OptimalPolicyParams.max_table_bytes``:
+the lattice is coarsened until the tables fit).  Online, at the *measured*
+continuous state (theta, omega) of location k, every candidate acceleration a
+(``n_actions`` spread over what the limits allow from omega, plus a = 0) is scored
+
+    k_a a^2 + k_w omega^2 + (1 - f(theta', k+1)) + V_{k+1}(theta', omega')
+
+with (theta', omega') from Eq. 3-4 and V interpolated bilinearly in (omega, theta)
+(nodes with no path hold a large finite cost, so states near black are avoided
+rather than poisoning the interpolation); a next state on black is not a candidate.
+A pause (the scan stops, the table turns to the best landing angle of location k+1
+and stops) costs ``k_w omega^2 + pause_cost(turn) + grey + V_{k+1}(rest)``, priced
+by the same ``cost.pause_cost``; the policy pauses when that is cheaper than every
+motion, or when every motion lands on black.
+
+Because it decides from the measured state, it needs no plan to follow: a start off
+the lattice, a table that lags its commands, or a stale measurement only change the
+state it decides from.  ``OptimalPolicyStepper.step`` has the interface of
+``RayShootingStepper.step`` (returns a ``RayStep``; holds no state that changes).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from scancell.planning.configuration_map import map_value
+from scancell.planning.optimal import cost_to_go, make_lattice
+from scancell.planning.ray_shooting import RayStep
+from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start, step
+
+# V at nodes with no path to the end (inf in the DP) is stored as this finite cost.
+NO_PATH = np.float32(1e7)
+
+
+@dataclass(frozen=True)
+class OptimalPolicyParams:
+    """Settings of the closed-loop policy.
+
+    speed_steps: lattice speed cells from 0 to omega_max of the cost-to-go tables
+    (10: 3 deg/s at the default limits; dt = 0.1 s gives 2400 angle nodes).
+    n_actions: accelerations tried per step (evenly over the feasible range, plus 0).
+    horizon: steps each candidate acceleration is held (a ray, as in Ray Shooting)
+    before V prices the state reached; 1 = the plain one-step lookahead on V.
+    max_table_bytes: the tables' memory bound; speed_steps is lowered until they fit.
+    """
+
+    speed_steps: int = 10
+    n_actions: int = 41
+    horizon: int = 8
+    pauses: bool = True
+    max_table_bytes: float = 400e6
+
+    def __post_init__(self):
+        if self.speed_steps < 2 or self.n_actions < 3 or self.horizon < 1:
+            raise ValueError(f"speed_steps must be >= 2, n_actions >= 3 and horizon >= 1, got "
+                             f"{self.speed_steps}, {self.n_actions}, {self.horizon}")
+        if not self.max_table_bytes > 0:
+            raise ValueError(f"max_table_bytes must be > 0, got {self.max_table_bytes!r}")
+
+
+@numba.njit(cache=True)
+def _interp_v(Vt, theta, omega, d_theta, d_omega, q_min):
+    """Bilinear interpolation of one layer V[q, u] at continuous (theta, omega)."""
+    S, N = Vt.shape
+    qf = omega / d_omega - q_min
+    if qf < 0.0:
+        qf = 0.0
+    if qf > S - 1:
+        qf = S - 1.0
+    q0 = min(int(math.floor(qf)), S - 2) if S > 1 else 0
+    wq = qf - q0 if S > 1 else 0.0
+    uf = theta / d_theta
+    fl = math.floor(uf)
+    wu = uf - fl
+    u0 = int(fl) % N
+    u1 = (u0 + 1) % N
+    q1 = q0 + 1 if S > 1 else 0
+    return ((1 - wq) * ((1 - wu) * Vt[q0, u0] + wu * Vt[q0, u1])
+            + wq * ((1 - wu) * Vt[q1, u0] + wu * Vt[q1, u1]))
+
+
+@numba.njit(cache=True)
+def _decide(values, map_d_theta, V, theta, omega, k, horizon, dt, a_max, omega_max, k_a, k_w,
+            d_theta, d_omega, q_min, n_actions, out_costs):
+    """Score the candidate accelerations, each held for ``horizon`` steps (stopping at
+    the speed limit) and then priced by V; a candidate whose first step lands on black
+    is out, one that hits black later pays NO_PATH.  Returns (best index or -1, accel)."""
+    lo = max(-a_max, (-omega_max - omega) / dt)
+    hi = min(a_max, (omega_max - omega) / dt)
+    if hi < lo:  # measured above the speed limit: brake as hard as allowed
+        lo = hi = -a_max if omega > 0 else a_max
+    L = V.shape[0]
+    h_end = min(k + horizon, L - 1)
+    best, best_c, best_a = -1, np.inf, 0.0
+    for i in range(n_actions + 1):
+        a0 = 0.0 if i == n_actions else lo + (hi - lo) * i / (n_actions - 1)
+        if a0 < lo or a0 > hi:
+            out_costs[i] = np.inf
+            continue
+        th, om, c = theta, omega, 0.0
+        first_ok = True
+        for j in range(k + 1, h_end + 1):
+            om_next = min(max(om + a0 * dt, -omega_max), omega_max)
+            a = (om_next - om) / dt
+            c += k_a * a * a + k_w * om * om
+            th = th + om * dt + a * (0.5 * dt * dt)
+            om = om_next
+            f = map_value(values, map_d_theta, th, j)
+            if f <= 0.0:
+                if j == k + 1:
+                    first_ok = False
+                else:
+                    c += NO_PATH
+                break
+            c += 1.0 - f
+            if j == h_end:
+                c += _interp_v(V[j], th, om, d_theta, d_omega, q_min)
+        if not first_ok:
+            out_costs[i] = np.inf
+            continue
+        out_costs[i] = c
+        if c < best_c:
+            best, best_c, best_a = i, c, a0
+    return best, best_a
+
+
+class OptimalPolicyStepper:
+    """The closed-loop policy (module docstring): ``step(k, theta, omega)`` -> RayStep."""
+
+    def __init__(self, cmap, limits: TableLimits | None = None, weights: CostWeights | None = None,
+                 params: OptimalPolicyParams | None = None):
+        self.cmap = cmap
+        self.limits = limits or TableLimits()
+        self.weights = weights or CostWeights()
+        self.params = params or OptimalPolicyParams()
+        all_black = np.flatnonzero(cmap.black.all(axis=0))
+        if all_black.size:
+            raise ValueError(f"every table angle is black at location(s) {all_black[:10].tolist()}: no plan can pass")
+        t0 = time.perf_counter()
+        ss = self.params.speed_steps
+        need = np.inf
+        while ss >= 2:
+            try:
+                lat = make_lattice(cmap.dt, self.limits, 0.0, ss)
+            except ValueError:  # too coarse for the acceleration limit
+                break
+            need = 4 * cmap.n_locations * lat.n_theta * (lat.n_speeds + 1) + 8 * cmap.n_locations * lat.n_theta
+            if need <= self.params.max_table_bytes:
+                break
+            ss -= 1
+        if need > self.params.max_table_bytes:
+            raise ValueError(f"the policy tables need {need / 1e6:.1f} MB even at the coarsest lattice, above "
+                             f"max_table_bytes {self.params.max_table_bytes / 1e6:.0f} MB")
+        self.tables = cost_to_go(cmap, self.limits, self.weights, speed_steps=ss, pauses=self.params.pauses)
+        lat = self.tables.lattice
+        V = self.tables.V
+        np.minimum(V, NO_PATH, out=V)
+        self._values = np.ascontiguousarray(cmap.values)
+        # Pause landing per location: the best angle node to resume at rest (node cost + V).
+        rest = -lat.q_min
+        self._landing = (self.tables.node_cost + V[:, rest, :]).astype(np.float64)  # (L, N)
+        self._landing_best = np.argmin(self._landing, axis=1)
+        self.table_time = time.perf_counter() - t0
+
+    @property
+    def table_bytes(self) -> int:
+        return self.tables.nbytes + self._landing.nbytes
+
+    def pause_option(self, k: int, theta: float, omega: float) -> tuple[float, float]:
+        """(cost, landing angle) of pausing after location k."""
+        lat, w = self.tables.lattice, self.weights
+        land = self._landing[k + 1]
+        if w.c_turn > 0.0:
+            node = np.arange(lat.n_theta) * lat.d_theta
+            turn = np.abs((node - theta + math.pi) % math.tau - math.pi)
+            total = land + w.c_turn * turn
+            u = int(np.argmin(total))
+            c = float(total[u])
+        else:
+            u = int(self._landing_best[k + 1])
+            c = float(land[u])
+        target = u * lat.d_theta
+        target = theta + ((target - theta + math.pi) % math.tau - math.pi)
+        return c + w.k_w * omega * omega + w.c_pause, target
+
+    def step(self, k: int, theta: float, omega: float) -> RayStep:
+        if not (0 <= k < self.cmap.n_locations - 1):
+            raise ValueError(f"step index k={k} outside 0..{self.cmap.n_locations - 2}")
+        if not (np.isfinite(theta) and np.isfinite(omega)):
+            raise ValueError(f"measured table state must be finite, got theta={theta!r}, omega={omega!r}")
+        theta, omega = float(theta), float(omega)
+        lat, w, lim = self.tables.lattice, self.weights, self.limits
+        costs = np.empty(self.params.n_actions + 1)
+        best, a = _decide(self._values, self.cmap.d_theta, self.tables.V, theta, omega, k, self.params.horizon,
+                          self.cmap.dt,
+                          lim.accel_max, lim.omega_max, w.k_a, w.k_w, lat.d_theta, lat.d_omega, lat.q_min,
+                          self.params.n_actions, costs)
+        best_cost = costs[best] if best >= 0 else np.inf
+        if self.params.pauses:
+            p_cost, target = self.pause_option(k, theta, omega)
+            if p_cost < best_cost or best < 0:
+                return RayStep(0.0, target, 0.0, True, best, costs)
+        elif best < 0:
+            from scancell.planning.ray_shooting import fallback_angle
+
+            return RayStep(0.0, fallback_angle(self.cmap, theta, k + 1), 0.0, True, best, costs)
+        dt = self.cmap.dt
+        return RayStep(a, theta + omega * dt + a * (0.5 * dt * dt), omega + a * dt, False, best, costs)
+
+
+def plan_policy(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,
+                weights: CostWeights | None = None, params: OptimalPolicyParams | None = None,
+                stepper: OptimalPolicyStepper | None = None, measure=None, disturb=None) -> TableTrajectory:
+    """The policy run over the whole map from (theta0, omega0), the table following
+    each decision exactly (Eq. 3-4 from its true state).  ``measure(k, theta, omega)
+    -> (theta, omega)``, if given, is what the policy sees instead of the true state
+    (noise, a stale or lagging reading); ``disturb(k, theta, omega) -> (theta, omega)``
+    perturbs the true state after each motion step (a table that does not do exactly
+    what it was told).  The executed states are returned, with the *commanded*
+    accelerations in ``accel`` (what the planner asked for; a disturbance's own
+    speed change is not charged to it), so ``path_cost`` scores the executed angles
+    and speeds and the planner's commands."""
+    limits = limits or TableLimits()
+    theta0, omega0 = float(theta0), float(omega0)
+    check_start(cmap, theta0, omega0, limits)
+    stepper = stepper or OptimalPolicyStepper(cmap, limits, weights, params)
+    t0 = time.perf_counter()
+    n = cmap.n_locations
+    accel = np.zeros(n - 1)
+    thetas, omegas = np.empty(n), np.empty(n)
+    thetas[0], omegas[0] = theta0, omega0
+    pauses = []
+    th, om = theta0, omega0
+    om_max = limits.omega_max
+    for k in range(n - 1):
+        seen = (th, om) if measure is None else measure(k, th, om)
+        s = stepper.step(k, *seen)
+        if s.paused:
+            pauses.append(k)
+            th, om = s.theta_next, 0.0
+        else:
+            # the decided acceleration, from the true state, within the speed limit
+            a = (min(max(om + s.accel * cmap.dt, -om_max), om_max) - om) / cmap.dt
+            accel[k] = a
+            th, om = step(th, om, a, cmap.dt)
+            if disturb is not None:
+                th, om = disturb(k, th, om)
+                om = min(max(om, -om_max), om_max)
+        thetas[k + 1], omegas[k + 1] = th, om
+    elapsed = time.perf_counter() - t0
+    traj = TableTrajectory(theta=thetas, omega=omegas, accel=accel, dt=cmap.dt, pauses=tuple(pauses),
+                           planner="optimal_policy")
+    traj.info.update(time=elapsed, time_per_step=elapsed / max(n - 1, 1), table_time=stepper.table_time,
+                     table_bytes=stepper.table_bytes)
+    return traj

@@ -1,0 +1,93 @@
+"""The closed-loop optimal policy (cost-to-go tables used online) and the certified
+lower bound of the continuous problem."""
+
+import numpy as np
+import pytest
+
+from scancell.planning.cost import path_cost
+from scancell.planning.lower_bound import continuous_lower_bound
+from scancell.planning.optimal import plan_optimal
+from scancell.planning.optimal_policy import OptimalPolicyParams, OptimalPolicyStepper, plan_policy
+from scancell.planning.random_maps import random_map
+from scancell.planning.ray_shooting import plan_ray_shooting
+from scancell.planning.table_trajectory import TableLimits
+from tests.test_planners_core import _walls, reversal_map
+from tests.test_planners_properties import check_valid
+
+
+@pytest.mark.parametrize("seed", [3, 9])
+def test_policy_plan_is_valid_and_near_the_optimum(seed):
+    cmap, theta0 = random_map(seed, n_angles=120, n_locations=150)
+    opt = path_cost(plan_optimal(cmap, theta0, 0.0), cmap).c_path
+    pol = plan_policy(cmap, theta0, 0.0)
+    check_valid(pol, cmap, theta0, 0.0)
+    assert opt <= path_cost(pol, cmap).c_path <= 1.15 * opt
+
+
+def test_policy_pauses_where_the_map_needs_it_and_survives_off_lattice_starts():
+    cmap = _walls((180, 0, 180), (10, 25, 40))
+    stepper = OptimalPolicyStepper(cmap)
+    pol = plan_policy(cmap, 0.0, 0.0, stepper=stepper)
+    assert len(pol.pauses) == 3
+    check_valid(pol, cmap, 0.0, 0.0)
+    # a start off the lattice (angle and speed between nodes) and moving
+    off = plan_policy(cmap, 0.0123, 0.0377, stepper=stepper)
+    check_valid(off, cmap, 0.0123, 0.0377)
+    assert len(off.pauses) == 3
+
+
+def test_policy_follows_the_corridor_back_and_rejects_bad_measurements():
+    cmap = reversal_map()
+    stepper = OptimalPolicyStepper(cmap)
+    pol = plan_policy(cmap, 0.0, 0.0, stepper=stepper)
+    check_valid(pol, cmap, 0.0, 0.0)
+    assert not pol.pauses and pol.omega.min() < -np.deg2rad(5)
+    with pytest.raises(ValueError, match="finite"):
+        stepper.step(3, np.nan, 0.0)
+    with pytest.raises(ValueError, match="step index"):
+        stepper.step(cmap.n_locations - 1, 0.0, 0.0)
+    a, b = stepper.step(5, 0.1, 0.2), stepper.step(5, 0.1, 0.2)  # no state changes between calls
+    assert a.accel == b.accel and a.theta_next == b.theta_next
+
+
+def test_policy_under_measurement_noise_stays_off_black_and_close():
+    cmap, theta0 = random_map(4, n_angles=120, n_locations=150)
+    stepper = OptimalPolicyStepper(cmap)
+    clean = path_cost(plan_policy(cmap, theta0, 0.0, stepper=stepper), cmap).c_path
+    rng = np.random.default_rng(0)
+    noisy = plan_policy(cmap, theta0, 0.0, stepper=stepper,
+                        measure=lambda k, th, om: (th, om + np.deg2rad(0.5) * rng.standard_normal()))
+    assert cmap.inrange(noisy.theta, np.arange(cmap.n_locations)).all()
+    assert path_cost(noisy, cmap).c_path <= 1.25 * clean  # it reacts to noise it cannot tell from motion
+    pushed = plan_policy(cmap, theta0, 0.0, stepper=stepper,
+                         disturb=lambda k, th, om: (th, om + np.deg2rad(0.5) * rng.standard_normal()))
+    assert cmap.inrange(pushed.theta, np.arange(cmap.n_locations)).all()
+    assert path_cost(pushed, cmap).c_path <= 1.10 * clean
+
+
+def test_table_memory_bound_coarsens_the_lattice_or_says_why():
+    cmap, _ = random_map(1, n_angles=90, n_locations=100)
+    big = OptimalPolicyStepper(cmap)
+    small = OptimalPolicyStepper(cmap, params=OptimalPolicyParams(max_table_bytes=big.table_bytes / 3))
+    assert small.table_bytes <= big.table_bytes / 3 + 1
+    with pytest.raises(ValueError, match="max_table_bytes"):
+        OptimalPolicyStepper(cmap, params=OptimalPolicyParams(max_table_bytes=1000))
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_lower_bound_is_below_every_plan(seed):
+    cmap, theta0 = random_map(seed, n_angles=90, n_locations=100)
+    lb = continuous_lower_bound(cmap, theta0, 0.0)
+    opt = plan_optimal(cmap, theta0, 0.0)
+    rs = plan_ray_shooting(cmap, theta0, 0.0)
+    costs = [opt.info["refined_cost"], opt.info["lattice_cost"], path_cost(rs, cmap).c_path]
+    assert 0 < lb <= min(costs)
+    assert lb >= 0.7 * opt.info["refined_cost"]  # a bound that says something
+    # finer bins give a bound at least as high (the cells nest)
+    assert continuous_lower_bound(cmap, theta0, 0.0, angle_bins=4 * 90, speed_bins=120) >= lb - 1e-9
+
+
+def test_lower_bound_on_pause_maps_counts_the_pauses():
+    cmap = _walls((180, 0, 180), (10, 25, 40))
+    lb = continuous_lower_bound(cmap, 0.0, 0.0, TableLimits())
+    assert 3 * 50.0 <= lb <= path_cost(plan_optimal(cmap, 0.0, 0.0), cmap).c_path
