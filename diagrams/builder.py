@@ -22,7 +22,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, LogVectorOut
 
 from scancell import units
 from scancell.diagrams import table_contract as TC
-from scancell.diagrams.scenario import LcmTable, RayShooting, Scenario, SerialTable, SimTable
+from scancell.diagrams.scenario import LcmTable, OptimalPolicy, RayShooting, Scenario, SerialTable, SimTable
 from scancell.hardware.table_params import ControllerParams, TableParams
 from scancell.models import cell as C
 from scancell.models.loader import add_scan_cell
@@ -320,6 +320,17 @@ def _ray_shooting(p: _Parts, config: RayShooting):
     stepper = RayShootingStepper(p.prepared.cmap, limits,
                                  params=RayShootingParams(lookahead=config.lookahead, n_rays=config.n_rays))
     return p.builder.AddNamedSystem("planner", RayShootingPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
+
+
+@planner_factory(OptimalPolicy)
+def _optimal_policy(p: _Parts, config: OptimalPolicy):
+    from scancell.diagrams.policy_planner_system import OptimalPolicyPlannerSystem
+    from scancell.planning.optimal_policy import OptimalPolicyStepper
+    from scancell.planning.table_trajectory import TableLimits
+
+    limits = TableLimits(omega_max=p.scenario.omega_max, accel_max=p.scenario.accel_max)
+    stepper = OptimalPolicyStepper(p.prepared.cmap, limits, params=config.params())
+    return p.builder.AddNamedSystem("planner", OptimalPolicyPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
 
 
 def add_planner(p: _Parts, table):

@@ -100,7 +100,9 @@ class RayShooting:
     n_rays: int = 21
 
 
-Planner = typing.Union[RayShooting]
+from scancell.diagrams.policy_planner_system import OptimalPolicy  # noqa: E402  (the policy's config)
+
+Planner = typing.Union[RayShooting, OptimalPolicy]
 
 
 @dc.dataclass
@@ -197,6 +199,9 @@ class Scenario:
                 bad("planner.lookahead", f"must be in [1, 10000], got {self.planner.lookahead}")
             if not (3 <= self.planner.n_rays <= 1001):
                 bad("planner.n_rays", f"must be in [3, 1001], got {self.planner.n_rays}")
+        if isinstance(self.planner, OptimalPolicy):
+            for field_name, why in self.planner.problems():
+                bad(field_name, why)
         finite_in("plant_config.time_step", self.plant_config.time_step, 1e-5, 0.01)
         lay = self.layout
         if len(lay.table_xy_mm) != 2:
