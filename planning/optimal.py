@@ -275,6 +275,27 @@ def _backward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_c
                 V[t, qs, u] = Vt[qs, u]
 
 
+@numba.njit(cache=True)
+def interp_v(Vt, theta, omega, d_theta, d_omega, q_min):
+    """Bilinear interpolation of one layer V[q, u] at continuous (theta, omega)."""
+    S, N = Vt.shape
+    qf = omega / d_omega - q_min
+    if qf < 0.0:
+        qf = 0.0
+    if qf > S - 1:
+        qf = S - 1.0
+    q0 = min(int(math.floor(qf)), S - 2) if S > 1 else 0
+    wq = qf - q0 if S > 1 else 0.0
+    uf = theta / d_theta
+    fl = math.floor(uf)
+    wu = uf - fl
+    u0 = int(fl) % N
+    u1 = (u0 + 1) % N
+    q1 = q0 + 1 if S > 1 else 0
+    return ((1 - wq) * ((1 - wu) * Vt[q0, u0] + wu * Vt[q0, u1])
+            + wq * ((1 - wu) * Vt[q1, u0] + wu * Vt[q1, u1]))
+
+
 def _rest_index(lat: Lattice) -> int:
     """Index of the rest speed omega = 0 on the lattice, or -1 if it is not a node."""
     q = -lat.omega0 / lat.d_omega

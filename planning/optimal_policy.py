@@ -33,7 +33,7 @@ import numba
 import numpy as np
 
 from scancell.planning.configuration_map import map_value
-from scancell.planning.optimal import cost_to_go, make_lattice
+from scancell.planning.optimal import cost_to_go, interp_v, make_lattice
 from scancell.planning.ray_shooting import RayStep
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start, step
 
@@ -65,27 +65,6 @@ class OptimalPolicyParams:
                              f"{self.speed_steps}, {self.n_actions}, {self.horizon}")
         if not self.max_table_bytes > 0:
             raise ValueError(f"max_table_bytes must be > 0, got {self.max_table_bytes!r}")
-
-
-@numba.njit(cache=True)
-def _interp_v(Vt, theta, omega, d_theta, d_omega, q_min):
-    """Bilinear interpolation of one layer V[q, u] at continuous (theta, omega)."""
-    S, N = Vt.shape
-    qf = omega / d_omega - q_min
-    if qf < 0.0:
-        qf = 0.0
-    if qf > S - 1:
-        qf = S - 1.0
-    q0 = min(int(math.floor(qf)), S - 2) if S > 1 else 0
-    wq = qf - q0 if S > 1 else 0.0
-    uf = theta / d_theta
-    fl = math.floor(uf)
-    wu = uf - fl
-    u0 = int(fl) % N
-    u1 = (u0 + 1) % N
-    q1 = q0 + 1 if S > 1 else 0
-    return ((1 - wq) * ((1 - wu) * Vt[q0, u0] + wu * Vt[q0, u1])
-            + wq * ((1 - wu) * Vt[q1, u0] + wu * Vt[q1, u1]))
 
 
 @numba.njit(cache=True)
@@ -123,7 +102,7 @@ def _decide(values, map_d_theta, V, theta, omega, k, horizon, dt, a_max, omega_m
                 break
             c += 1.0 - f
             if j == h_end:
-                c += _interp_v(V[j], th, om, d_theta, d_omega, q_min)
+                c += interp_v(V[j], th, om, d_theta, d_omega, q_min)
         if not first_ok:
             out_costs[i] = np.inf
             continue

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from scancell.planning.configuration_map import map_value, map_values
+from scancell.planning.optimal import cost_to_go, interp_v
 from scancell.planning.table_trajectory import (
     CostWeights,
     TableLimits,
@@ -65,6 +66,11 @@ class RayShootingParams:
     c_big: float = 10.0
     growing_penalty: bool = True
     use_numba: bool = True
+    # Option (not the paper's): price the state where a surviving ray ends by the
+    # backward DP's cost-to-go on a coarse lattice (``optimal.cost_to_go``), so the
+    # rays see past their lookahead (e.g. which way round an obstacle is shorter).
+    terminal_value: bool = False
+    value_speed_steps: int = 10
 
     def __post_init__(self):
         if self.lookahead < 1 or self.n_rays < 1:
@@ -111,7 +117,9 @@ def ray_costs_numpy(values, d_theta, theta, omega, rays, k, h, dt, omega_max, we
 if numba is not None:
 
     @numba.njit(cache=True)
-    def _ray_costs_numba(values, d_theta, theta, omega, rays, k, h, dt, omega_max, k_a, k_w, c_big, growing, out):
+    def _ray_costs_numba(values, d_theta, theta, omega, rays, k, h, dt, omega_max, k_a, k_w, c_big, growing, out,
+                         V, v_d_theta, v_d_omega, v_q_min):
+        use_v = V.shape[0] > 1
         for i in range(rays.shape[0]):
             th = theta
             om = omega
@@ -120,12 +128,17 @@ if numba is not None:
                 om_next = min(max(om + rays[i] * dt, -omega_max), omega_max)
                 a = (om_next - om) / dt
                 smooth_cost = k_a * a * a + k_w * om * om
+                th_prev, om_prev = th, om
                 th, om = _step_nb(th, om, a, dt)
                 f = map_value(values, d_theta, th, k + 1 + s)
                 if f <= 0.0:  # hit black (the rule of inrange)
                     c += c_big * (h - s) if growing else c_big
+                    if use_v:  # the rest of the map from the last state off black
+                        c += interp_v(V[k + s], th_prev, om_prev, v_d_theta, v_d_omega, v_q_min)
                     break
                 c += smooth_cost + 1.0 - f
+                if use_v and s == h - 1:
+                    c += interp_v(V[k + h], th, om, v_d_theta, v_d_omega, v_q_min)
             out[i] = c
 
 
@@ -162,6 +175,12 @@ class RayShootingStepper:
         all_black = np.flatnonzero(cmap.black.all(axis=0))
         if all_black.size:
             raise ValueError(f"every table angle is black at location(s) {all_black[:10].tolist()}: no plan can pass")
+        self._V, self._v_lat = np.zeros((1, 1, 1), dtype=np.float32), (1.0, 1.0, 0)
+        if self.params.terminal_value:
+            tables = cost_to_go(cmap, self.limits, self.weights, speed_steps=self.params.value_speed_steps)
+            self._V = np.minimum(tables.V, np.float32(1e7))  # no-path nodes: large and finite
+            lat = tables.lattice
+            self._v_lat = (lat.d_theta, lat.d_omega, lat.q_min)
 
     def ray_costs(self, k: int, theta: float, omega: float, with_angles: bool = False):
         """evalpath of every ray from location k over locations k+1..min(k+p, n-1)."""
@@ -170,10 +189,19 @@ class RayShootingStepper:
         if self._numba and not with_angles:
             costs = np.empty(len(self.rays))  # per call: no scratch shared between callers
             _ray_costs_numba(self._values, self.cmap.d_theta, theta, omega, self.rays, k, h, self.cmap.dt,
-                             lim.omega_max, w.k_a, w.k_w, p.c_big, p.growing_penalty, costs)
+                             lim.omega_max, w.k_a, w.k_w, p.c_big, p.growing_penalty, costs, self._V, *self._v_lat)
             return costs
         costs, angles = ray_costs_numpy(self._values, self.cmap.d_theta, theta, omega, self.rays, k, h,
                                         self.cmap.dt, lim.omega_max, w, p.c_big, p.growing_penalty)
+        if self._V.shape[0] > 1:
+            acc = saturated_rays(omega, self.rays, h, self.cmap.dt, lim.omega_max)
+            _, om = rollout(theta, omega, acc, self.cmap.dt)
+            th_all = np.concatenate([np.full((len(self.rays), 1), theta), angles], axis=1)
+            om_all = np.concatenate([np.full((len(self.rays), 1), omega), om], axis=1)
+            ok = self.cmap.inrange(angles, np.arange(k + 1, k + 1 + h)[None, :])
+            for i in range(len(self.rays)):
+                s = int(np.argmin(ok[i])) if not ok[i].all() else h  # states alive: 0..s
+                costs[i] += interp_v(self._V[k + s], th_all[i, s], om_all[i, s], *self._v_lat)
         return (costs, angles) if with_angles else costs
 
     def step(self, k: int, theta: float, omega: float) -> RayStep:

@@ -91,3 +91,18 @@ def test_lower_bound_on_pause_maps_counts_the_pauses():
     cmap = _walls((180, 0, 180), (10, 25, 40))
     lb = continuous_lower_bound(cmap, 0.0, 0.0, TableLimits())
     assert 3 * 50.0 <= lb <= path_cost(plan_optimal(cmap, 0.0, 0.0), cmap).c_path
+
+
+def test_ray_shooting_with_a_terminal_value_matches_numpy_and_is_valid():
+    from scancell.planning.ray_shooting import RayShootingParams, RayShootingStepper
+
+    cmap, theta0 = random_map(6, n_angles=120, n_locations=150)
+    params = RayShootingParams(terminal_value=True, lookahead=15)
+    a = RayShootingStepper(cmap, params=params)
+    b = RayShootingStepper(cmap, params=RayShootingParams(terminal_value=True, lookahead=15, use_numba=False))
+    for k, th, om in ((0, theta0, 0.0), (40, theta0 + 0.3, -0.2), (140, theta0, 0.1)):
+        np.testing.assert_allclose(a.ray_costs(k, th, om), b.ray_costs(k, th, om), rtol=1e-9)
+    traj = plan_ray_shooting(cmap, theta0, 0.0, params=params)
+    check_valid(traj, cmap, theta0, 0.0)
+    # the cost-to-go makes the rays see past their lookahead: not worse than plain here
+    assert path_cost(traj, cmap).c_path <= path_cost(plan_ray_shooting(cmap, theta0, 0.0), cmap).c_path * 1.02
