@@ -138,22 +138,39 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "compare",
         help="compare the table planners on a suite of maps (table + PNG plots)",
-        description=("Run every table planner (optimum, Ray Shooting, local maxima, Algorithm 1 alone) "
-                     "on the pattern maps of the cell and seeded random maps, score each plan with the "
-                     "one path cost, and write compare.txt, compare.json and PNG figures."),
+        description=("Run every table planner (optimum with pauses, its lattice form, the closed-loop policy, "
+                     "Ray Shooting and its options, local maxima, Algorithm 1 alone) on a suite of maps, score "
+                     "each plan with the one path cost against the optimum and a certified lower bound, and "
+                     "write compare.txt, compare.json and PNG figures.  The 'unseen' suite (default) is a "
+                     "generator the planners were not tuned on: 3 sizes, 10-40 %% forbidden, maps that need "
+                     "pauses, corridors that turn the table back."),
     )
     p.add_argument("--out", default="out/compare", metavar="DIR", help="output directory (table, JSON, PNG)")
-    p.add_argument("--maps", type=int, default=20, help="number of seeded random maps (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first random map")
-    p.add_argument("--no-patterns", action="store_true", help="skip the predefined-pattern maps of the cell")
+    p.add_argument("--suite", choices=("unseen", "random"), default="unseen",
+                   help="unseen: 3 sizes x --per-size maps; random: pattern maps + --maps random maps")
+    p.add_argument("--per-size", type=int, default=12, help="unseen suite: maps per size (default 12: 36 maps)")
+    p.add_argument("--maps", type=int, default=20, help="random suite: number of seeded random maps (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed offset of the suite")
+    p.add_argument("--no-patterns", action="store_true", help="random suite: skip the pattern maps of the cell")
     p.add_argument("--angles", type=int, default=120, help="table angles of the pattern maps (default 120)")
-    p.add_argument("--plots", type=int, default=3, help="random maps to draw (default 3)")
+    p.add_argument("--plots", type=int, default=3, help="maps to draw (default 3)")
+    p.add_argument("--no-lower-bound", action="store_true", help="skip the certified lower bound per map")
+    p.add_argument("--no-robustness", action="store_true",
+                   help="skip the closed-loop policy runs from a disturbed start with speed noise")
+    p.add_argument("--figures", metavar="DIR", default=None,
+                   help="also draw the paper's Fig. 4, 5, 7, 8 into DIR (e.g. docs/figures)")
     p.set_defaults(func=_compare)
 
 
 def _compare(args) -> int:
     from scancell.planning.compare import run_compare
 
-    run_compare(args.out, n_maps=args.maps, seed=args.seed, patterns=not args.no_patterns,
-                n_angles=args.angles, n_plots=args.plots)
+    run_compare(args.out, suite=args.suite, n_maps=args.maps, seed=args.seed, patterns=not args.no_patterns,
+                n_angles=args.angles, n_plots=args.plots, per_size=args.per_size,
+                lower_bound=not args.no_lower_bound, robustness=not args.no_robustness)
+    if args.figures:
+        from scancell.planning.plots import paper_figures
+
+        for f in paper_figures(args.figures):
+            print(f"wrote {f}")
     return 0

@@ -1,9 +1,13 @@
 """The planner comparison (``scancell compare``): every planner on a suite of maps,
-scored by the one ``path_cost``, a table per planner, the paper's findings checked,
-and PNG figures (map with paths, Fig. 7 motion, Fig. 8 rays).
+scored by the one ``path_cost`` against the optimum, with a certified lower bound of
+the continuous problem per map, a table per planner (median / p90 / worst ratio to
+the optimum, pauses, peak |a|, time per step), the paper's findings checked, and
+PNG figures.
 
-The suite is the predefined patterns on the default cell (``pattern_maps``, the one
-place the real map builder is plugged in) plus seeded random maps.
+Suites: ``unseen`` (``suite_maps.unseen_suite``: three sizes, 10-40 % forbidden,
+maps that need pauses, reversal corridors; a generator the planners were not tuned
+on) and ``random`` (the predefined patterns on the default cell, ``pattern_maps``,
+the one place the real map builder is plugged in, plus seeded ``random_maps``).
 """
 
 from __future__ import annotations
@@ -16,14 +20,22 @@ import numpy as np
 
 from scancell.planning.baselines import plan_local_maxima, plan_still
 from scancell.planning.cost import path_cost
+from scancell.planning.lower_bound import continuous_lower_bound
 from scancell.planning.optimal import plan_optimal
+from scancell.planning.optimal_policy import OptimalPolicyStepper, plan_policy
 from scancell.planning.random_maps import random_map
-from scancell.planning.ray_shooting import plan_ray_shooting
+from scancell.planning.ray_shooting import RayShootingParams, plan_ray_shooting
 from scancell.planning.smoothing import smooth
 from scancell.planning.table_trajectory import CostWeights, TableLimits
-from scancell.units import rad_to_deg
+from scancell.units import deg_to_rad, rad_to_deg
 
-PLANNER_NAMES = ("optimal", "ray_shooting", "ray_shooting+smoothed", "local_maxima", "still")
+# The real-time option that lowers Ray Shooting's gap most (measured, docs/planners.md).
+RS_VALUE = RayShootingParams(terminal_value=True, lookahead=15)
+# The paper's evalpath rule for a ray that hits black: a constant C_big.
+RS_PAPER_PENALTY = RayShootingParams(growing_penalty=False)
+PLANNER_NAMES = ("optimal", "optimal_lattice", "policy", "ray_shooting", "ray_shooting+value",
+                 "ray_shooting_paper_penalty", "ray_shooting+smoothed", "local_maxima", "still")
+ONLINE = {"policy", "ray_shooting", "ray_shooting+value", "ray_shooting_paper_penalty", "still"}
 
 
 def pattern_maps(n_angles: int = 120, progress: bool = False):
@@ -49,8 +61,15 @@ def pattern_maps(n_angles: int = 120, progress: bool = False):
     return out
 
 
-def build_suite(n_random: int = 20, seed: int = 0, patterns: bool = True, n_angles: int = 120,
-                random_shape=(180, 300)):
+def build_suite(kind: str = "unseen", n_random: int = 20, seed: int = 0, patterns: bool = True,
+                n_angles: int = 120, random_shape=(180, 300), per_size: int = 12):
+    """[(name, cmap, theta0)] of the ``unseen`` or ``random`` suite (module docstring)."""
+    if kind == "unseen":
+        from scancell.planning.suite_maps import unseen_suite
+
+        return unseen_suite(seed=9000 + seed, per_size=per_size)
+    if kind != "random":
+        raise ValueError(f"unknown suite {kind!r}: choose 'unseen' or 'random'")
     suite = pattern_maps(n_angles) if patterns else []
     for i in range(n_random):
         cmap, theta0 = random_map(seed + i, n_angles=random_shape[0], n_locations=random_shape[1])
@@ -61,13 +80,23 @@ def build_suite(n_random: int = 20, seed: int = 0, patterns: bool = True, n_angl
 def run_planners(cmap, theta0, limits, weights, record_rays=()):
     """{name: trajectory or the ValueError it raised} for every planner."""
     out = {}
-    for name, fn in (("optimal", plan_optimal), ("ray_shooting", plan_ray_shooting),
-                     ("local_maxima", plan_local_maxima), ("still", plan_still)):
-        kw = dict(record_rays=record_rays) if name == "ray_shooting" else {}
+    calls = (("optimal", plan_optimal, {}),
+             ("policy", plan_policy, {}),
+             ("ray_shooting", plan_ray_shooting, dict(record_rays=record_rays)),
+             ("ray_shooting+value", plan_ray_shooting, dict(params=RS_VALUE)),
+             ("ray_shooting_paper_penalty", plan_ray_shooting, dict(params=RS_PAPER_PENALTY)),
+             ("local_maxima", plan_local_maxima, {}),
+             ("still", plan_still, {}))
+    for name, fn, kw in calls:
         try:
             out[name] = fn(cmap, theta0, 0.0, limits=limits, weights=weights, **kw)
         except ValueError as err:
             out[name] = err
+    opt = out["optimal"]
+    if not isinstance(opt, Exception):
+        lat = opt.info["lattice_trajectory"]
+        lat.info = dict(time=opt.info["lattice_time"])
+        out["optimal_lattice"] = lat
     rs = out["ray_shooting"]
     if not isinstance(rs, Exception):
         t0 = time.perf_counter()
@@ -80,13 +109,15 @@ def run_planners(cmap, theta0, limits, weights, record_rays=()):
 def score(traj, cmap, limits, weights) -> dict:
     c = path_cost(traj, cmap, weights)
     om_x, a_x = traj.limit_excess(limits)
+    a = np.delete(traj.accel, list(traj.pauses)) if traj.pauses else traj.accel
+    elapsed = float(traj.info.get("time", np.nan))
     return dict(c_path=c.c_path, c_acc=c.c_acc, c_gray=c.c_gray, pauses=len(traj.pauses), min_f=c.min_value,
-                n_black=c.n_black, peak_a_deg=float(rad_to_deg(np.max(np.abs(traj.accel), initial=0.0))),
+                n_black=c.n_black, peak_a_deg=float(rad_to_deg(np.max(np.abs(a), initial=0.0))),
                 peak_jerk_deg=float(rad_to_deg(traj.jerk_peak())), omega_excess=om_x, accel_excess=a_x,
-                time=float(traj.info.get("time", np.nan)))
+                time=elapsed, time_per_step=elapsed / max(traj.n - 1, 1))
 
 
-def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, log=print):
+def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, lower_bound: bool = True, log=print):
     limits, weights = limits or TableLimits(), weights or CostWeights()
     rows = []
     for i, (name, cmap, theta0) in enumerate(suite):
@@ -96,9 +127,15 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
         trajs = run_planners(cmap, theta0, limits, weights, record_rays=rays_at)
         opt = trajs["optimal"]
         opt_cost = None if isinstance(opt, Exception) else path_cost(opt, cmap, weights).c_path
+        lb = None
+        if lower_bound:
+            t0 = time.perf_counter()
+            lb = continuous_lower_bound(cmap, theta0, 0.0, limits, weights)
+            rows.append(dict(map=name, planner="lower_bound", c_path=lb, time=time.perf_counter() - t0,
+                             shape=list(cmap.values.shape)))
         for planner in PLANNER_NAMES:
             tr = trajs.get(planner)
-            row = dict(map=name, planner=planner)
+            row = dict(map=name, planner=planner, shape=list(cmap.values.shape))
             if tr is None:
                 continue  # smoothing of a plan that failed
             if isinstance(tr, Exception):
@@ -106,12 +143,16 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
             else:
                 row.update(score(tr, cmap, limits, weights))
                 row["ratio"] = row["c_path"] / opt_cost if opt_cost else np.nan
+                if lb:
+                    row["over_lower_bound"] = row["c_path"] / lb
             rows.append(row)
         if log:
-            rs = next(r for r in rows[-len(PLANNER_NAMES):] if r["planner"] == "ray_shooting")
-            log(f"  {name:16s} {cmap.n_angles}x{n}  optimum "
-                + ("infeasible" if opt_cost is None else f"{opt_cost:8.2f} ({opt.info['time']:.2f} s)")
-                + f"  ray shooting {rs.get('c_path', np.nan):8.2f} pauses {rs.get('pauses', '-')}")
+            got = {r["planner"]: r for r in rows if r["map"] == name}
+            lb_txt = f"  lower bound {lb:8.2f}" if lb else ""
+            log(f"  {name:32s} optimum " + ("infeasible" if opt_cost is None else
+                                            f"{opt_cost:8.2f} ({opt.info['time']:.1f} s)") + lb_txt
+                + "  ratio RS {:.3f}  RS+V {:.3f}  policy {:.3f}".format(
+                    *(got.get(p, {}).get("ratio", np.nan) for p in ("ray_shooting", "ray_shooting+value", "policy"))))
         if want_plot:
             _plots(plot_dir, name, cmap, trajs)
     return rows
@@ -121,34 +162,38 @@ def _plots(out, name, cmap, trajs):
     from scancell.planning.plots import plot_map, plot_motion, plot_rays
 
     stem = name.replace("/", "_")
-    ok = {k: v for k, v in trajs.items() if not isinstance(v, Exception) and k != "ray_shooting+smoothed"}
+    ok = {k: v for k, v in trajs.items() if not isinstance(v, Exception)
+          and k in ("optimal", "policy", "ray_shooting", "ray_shooting+value", "local_maxima")}
     plot_map(cmap, ok, file=Path(out) / f"{stem}_map.png", title=f"{name}: planned table paths")
-    motion = {k: ok[k] for k in ("optimal", "ray_shooting") if k in ok}
-    if "ray_shooting+smoothed" in trajs:
-        motion["ray_shooting+smoothed"] = trajs["ray_shooting+smoothed"]
+    motion = {k: ok[k] for k in ("optimal", "ray_shooting", "local_maxima") if k in ok}
     plot_motion(motion, Path(out) / f"{stem}_motion.png", title=f"{name}: table motion (Fig. 7)")
     if "ray_shooting" in ok and ok["ray_shooting"].info.get("rays"):
         plot_rays(cmap, ok["ray_shooting"], Path(out) / f"{stem}_rays.png", title=name)
 
 
+def _stats(values):
+    v = np.asarray([x for x in values if np.isfinite(x)])
+    if not v.size:
+        return np.nan, np.nan, np.nan
+    return float(np.median(v)), float(np.percentile(v, 90)), float(v.max())
+
+
 def summarize(rows) -> tuple[str, dict]:
-    """The per-planner table and the paper's findings (dict)."""
-    lines = [f"{'planner':24s} {'maps':>4s} {'C_path/opt':>17s} {'C_acc':>10s} {'C_gray':>9s} {'pauses':>6s} "
-             f"{'min f_R':>7s} {'peak|a|':>9s} {'peak|da|':>9s} {'time ms':>8s}",
-             f"{'':24s} {'':>4s} {'median   worst':>17s} {'median':>10s} {'median':>9s} {'total':>6s} "
-             f"{'min':>7s} {'deg/s2':>9s} {'deg/s2':>9s} {'median':>8s}"]
+    """The per-planner table and the findings (dict)."""
+    lines = [f"{'planner':28s} {'maps':>4s} {'C_path / optimum':>24s} {'pauses':>6s} {'peak|a|':>8s} "
+             f"{'min f_R':>7s} {'ms/step':>8s} {'total s':>8s}",
+             f"{'':28s} {'':>4s} {'median     p90   worst':>24s} {'total':>6s} {'deg/s2':>8s} "
+             f"{'min':>7s} {'median':>8s} {'median':>8s}"]
     by = {p: [r for r in rows if r["planner"] == p and "c_path" in r] for p in PLANNER_NAMES}
     for p, rs in by.items():
         if not rs:
             continue
-        ratio = np.array([r["ratio"] for r in rs])
-        ratio = ratio[np.isfinite(ratio)]
-        med = lambda k: float(np.median([r[k] for r in rs]))  # noqa: E731
-        lines.append(f"{p:24s} {len(rs):4d} {np.median(ratio) if ratio.size else np.nan:8.3f} "
-                     f"{ratio.max() if ratio.size else np.nan:8.3f} {med('c_acc'):10.3g} {med('c_gray'):9.2f} "
-                     f"{sum(r['pauses'] for r in rs):6d} {min(r['min_f'] for r in rs):7.3f} "
-                     f"{max(r['peak_a_deg'] for r in rs):9.1f} {max(r['peak_jerk_deg'] for r in rs):9.1f} "
-                     f"{1000 * med('time'):8.1f}")
+        med, p90, worst = _stats([r["ratio"] for r in rs])
+        lines.append(f"{p:28s} {len(rs):4d} {med:8.3f} {p90:7.3f} {worst:7.3f} "
+                     f"{sum(r['pauses'] for r in rs):6d} {max(r['peak_a_deg'] for r in rs):8.1f} "
+                     f"{min(r['min_f'] for r in rs):7.3f} "
+                     f"{1000 * float(np.median([r['time_per_step'] for r in rs])):8.3f} "
+                     f"{float(np.median([r['time'] for r in rs])):8.3f}")
     errors = [r for r in rows if "error" in r]
     for r in errors:
         lines.append(f"  {r['planner']} on {r['map']}: {r['error']}")
@@ -158,68 +203,131 @@ def summarize(rows) -> tuple[str, dict]:
         vb = {r["map"]: r[key] for r in by[b]}
         return [(va[m], vb[m]) for m in va if m in vb]
 
-    others = [r for r in rows if "ratio" in r and r["planner"] != "optimal" and np.isfinite(r["ratio"])]
-    rs_ratio = [r["ratio"] for r in by["ray_shooting"] if np.isfinite(r.get("ratio", np.nan))]
+    others = [r for r in rows if "ratio" in r and r["planner"] not in ("optimal",) and np.isfinite(r["ratio"])]
     acc = pair("local_maxima", "ray_shooting", "c_acc")
     jerk = pair("ray_shooting", "ray_shooting+smoothed", "peak_jerk_deg")
     lm = by["local_maxima"]
+    gap = [r["over_lower_bound"] for r in by["optimal"] if "over_lower_bound" in r]
+    gap_lat = [r["over_lower_bound"] for r in by["optimal_lattice"] if "over_lower_bound" in r]
+    rs_planned = {r["map"] for r in by["ray_shooting"]}
     findings = dict(
         maps=len({r["map"] for r in rows}),
         optimum_infeasible=[r["map"] for r in rows if r["planner"] == "optimal" and "error" in r],
+        optimum_raised_where_ray_shooting_planned=[r["map"] for r in rows if r["planner"] == "optimal"
+                                                   and "error" in r and r["map"] in rs_planned],
         optimum_beaten=[(r["map"], r["planner"], r["ratio"]) for r in others if r["ratio"] < 1.0 - 1e-9],
         min_ratio_others=min((r["ratio"] for r in others), default=np.nan),
-        ray_shooting_ratio_median=float(np.median(rs_ratio)) if rs_ratio else np.nan,
-        ray_shooting_ratio_worst=float(np.max(rs_ratio)) if rs_ratio else np.nan,
-        ray_shooting_pauses=sum(r["pauses"] for r in by["ray_shooting"]),
-        still_pauses=sum(r["pauses"] for r in by["still"]),
+        ratio={p: dict(zip(("median", "p90", "worst"), _stats([r["ratio"] for r in by[p]]))) for p in by if by[p]},
+        refined_over_lower_bound=dict(zip(("median", "p90", "worst"), _stats(gap))),
+        lattice_over_lower_bound=dict(zip(("median", "p90", "worst"), _stats(gap_lat))),
+        pauses={p: sum(r["pauses"] for r in by[p]) for p in by if by[p]},
         local_maxima_cacc_over_ray_shooting_median=float(np.median([a / max(b, 1e-12) for a, b in acc])) if acc else np.nan,
         local_maxima_excess_speed_max=max((r["omega_excess"] for r in lm), default=np.nan),
         local_maxima_excess_accel_max=max((r["accel_excess"] for r in lm), default=np.nan),
         smoothing_peak_jerk_before_after_median=(float(np.median([a for a, _ in jerk])),
                                                  float(np.median([b for _, b in jerk]))) if jerk else None,
-        smoothing_lowered_peak_jerk_on=sum(b < a for a, b in jerk),
     )
     lines.append("")
     lines.append(f"findings over {findings['maps']} maps:")
-    lines.append(f"  Ray Shooting / optimum: median {findings['ray_shooting_ratio_median']:.3f}, worst "
-                 f"{findings['ray_shooting_ratio_worst']:.3f}; pauses {findings['ray_shooting_pauses']} "
-                 f"(Algorithm 1 alone: {findings['still_pauses']})")
-    lines.append(f"  no optimum (all-black column, or no pause-free lattice path) on: "
-                 f"{findings['optimum_infeasible'] or 'none'}")
+    for p in ("ray_shooting", "ray_shooting+value", "ray_shooting_paper_penalty", "policy"):
+        if p in findings["ratio"]:
+            s = findings["ratio"][p]
+            lines.append(f"  {p} / optimum: median {s['median']:.3f}, p90 {s['p90']:.3f}, worst {s['worst']:.3f}")
+    g, gl = findings["refined_over_lower_bound"], findings["lattice_over_lower_bound"]
+    lines.append(f"  gap to the certified lower bound: refined optimum median {g['median']:.4f}, worst {g['worst']:.4f};"
+                 f" lattice optimum median {gl['median']:.4f}, worst {gl['worst']:.4f}")
+    lines.append(f"  no optimum on: {findings['optimum_infeasible'] or 'none'}; raised where Ray Shooting planned: "
+                 f"{findings['optimum_raised_where_ray_shooting_planned'] or 'never'}")
     lines.append(f"  optimum <= every other planner: {'yes' if not findings['optimum_beaten'] else 'NO'}; "
                  f"smallest other/optimum ratio {findings['min_ratio_others']:.4f}")
     for m, p, r in findings["optimum_beaten"]:
-        lines.append(f"    beaten on {m} by {p}: ratio {r:.4f} (lattice discretization)")
+        lines.append(f"    beaten on {m} by {p}: ratio {r:.4f}")
     lines.append(f"  local maxima C_acc / Ray Shooting C_acc: median "
                  f"{findings['local_maxima_cacc_over_ray_shooting_median']:.3g}; local maxima breaks the limits "
                  f"by up to {findings['local_maxima_excess_speed_max']:.1f}x speed, "
                  f"{findings['local_maxima_excess_accel_max']:.1f}x acceleration")
     if jerk:
         b, a = findings["smoothing_peak_jerk_before_after_median"]
-        lines.append(f"  smoothing: peak |da| median {b:.2f} -> {a:.2f} deg/s^2, lower on "
-                     f"{findings['smoothing_lowered_peak_jerk_on']}/{len(jerk)} maps")
+        lines.append(f"  smoothing Ray Shooting: peak |da| median {b:.2f} -> {a:.2f} deg/s^2")
     return "\n".join(lines), findings
 
 
-def run_compare(out, n_maps: int = 20, seed: int = 0, patterns: bool = True, n_angles: int = 120,
-                n_plots: int = 3, log=print) -> dict:
+def policy_robustness(suite, limits=None, weights=None, noise_deg_s: float = 0.5, start_deg: float = 1.0,
+                      seed: int = 0, log=print) -> list[dict]:
+    """The closed-loop policy run offline from a disturbed start (angle + up to
+    ``start_deg``, speed 1 deg/s) with speed noise of ``noise_deg_s`` (rms, each step)
+    on the table's true speed ("pushed") or on its measurement only ("measured"),
+    against the offline optimum from the undisturbed start."""
+    limits, weights = limits or TableLimits(), weights or CostWeights()
+    rng = np.random.default_rng(seed)
+    rows = []
+    for name, cmap, theta0 in suite:
+        opt = path_cost(plan_optimal(cmap, theta0, 0.0, limits, weights), cmap, weights).c_path
+        stepper = OptimalPolicyStepper(cmap, limits, weights)
+        th0 = theta0
+        for _ in range(20):  # a disturbed start that is still allowed
+            cand = theta0 + deg_to_rad(rng.uniform(-start_deg, start_deg))
+            if cmap.inrange(cand, 0):
+                th0 = cand
+                break
+        om0 = deg_to_rad(1.0)
+        noise = lambda k, th, om: (th, om + deg_to_rad(noise_deg_s) * rng.standard_normal())  # noqa: E731
+        row = dict(map=name, optimum=opt, tables_s=stepper.table_time, table_mb=stepper.table_bytes / 1e6)
+        for kind, kw in (("clean", {}), ("pushed", dict(disturb=noise)), ("measured", dict(measure=noise))):
+            tr = plan_policy(cmap, th0 if kind != "clean" else theta0, om0 if kind != "clean" else 0.0,
+                             limits, weights, stepper=stepper, **kw)
+            c = path_cost(tr, cmap, weights)
+            row[kind] = c.c_path / opt
+            row[f"{kind}_black"] = c.n_black
+            row[f"{kind}_ms_per_step"] = 1000 * tr.info["time_per_step"]
+        rows.append(row)
+        if log:
+            log(f"  {name:32s} policy/optimum clean {row['clean']:.3f}  pushed {row['pushed']:.3f}  "
+                f"measured {row['measured']:.3f}  tables {row['tables_s']:.2f} s {row['table_mb']:.0f} MB")
+    return rows
+
+
+def run_compare(out, suite: str = "unseen", n_maps: int = 20, seed: int = 0, patterns: bool = True,
+                n_angles: int = 120, n_plots: int = 3, per_size: int = 12, lower_bound: bool = True,
+                robustness: bool = True, log=print) -> dict:
     """The whole ``scancell compare``: build the suite, run every planner, write
-    compare.txt, compare.json and the PNG figures into ``out``; returns the findings."""
-    if n_maps < 0 or n_angles < 2:
-        raise ValueError(f"the number of random maps must be >= 0 (got {n_maps}) and of angles >= 2 (got {n_angles})")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    log("building the suite ...")
-    suite = build_suite(n_maps, seed, patterns=patterns, n_angles=n_angles)
-    if not suite:
+    compare.txt, compare.json and the PNG figures into ``out`` (a fresh run folder,
+    swapped in whole); returns the findings."""
+    from scancell.atomic import run_folder
+
+    if n_maps < 0 or n_angles < 2 or per_size < 1:
+        raise ValueError(f"the number of random maps must be >= 0 (got {n_maps}), of angles >= 2 (got {n_angles}) "
+                         f"and of maps per size >= 1 (got {per_size})")
+    log(f"building the {suite} suite ...")
+    maps = build_suite(suite, n_maps, seed, patterns=patterns, n_angles=n_angles, per_size=per_size)
+    if not maps:
         raise ValueError("empty suite: ask for at least one random map or the pattern maps")
-    n_pattern = sum(not name.startswith("random") for name, *_ in suite)
-    log(f"planning on {len(suite)} maps ...")
-    rows = compare(suite, plot_dir=out, n_plots=n_pattern + n_plots, log=log)
-    table, findings = summarize(rows)
-    log("\n" + table)
-    (out / "compare.txt").write_text(table + "\n")
-    (out / "compare.json").write_text(json.dumps(dict(rows=rows, findings=findings), indent=1, default=float))
+    n_pattern = sum(not name.startswith(("random", "unseen")) for name, *_ in maps)
+    with run_folder(out, replace_note=log) as run:
+        log(f"planning on {len(maps)} maps ...")
+        rows = compare(maps, plot_dir=run.staging, n_plots=n_pattern + n_plots, lower_bound=lower_bound, log=log)
+        table, findings = summarize(rows)
+        robust = []
+        if robustness:
+            log("closed-loop policy from a disturbed start with speed noise ...")
+            robust = policy_robustness(maps, log=log)
+            for kind in ("clean", "pushed", "measured"):
+                v = [r[kind] for r in robust]
+                findings[f"policy_{kind}_over_optimum"] = dict(zip(("median", "p90", "worst"), _stats(v)))
+                findings[f"policy_{kind}_on_black"] = int(sum(r[f"{kind}_black"] for r in robust))
+            findings["policy_tables_s"] = _stats([r["tables_s"] for r in robust])
+            findings["policy_ms_per_step_worst"] = max(r["pushed_ms_per_step"] for r in robust)
+            table += "\n  closed-loop policy (offline, disturbed start, 0.5 deg/s speed noise) / optimum:"
+            for kind in ("clean", "pushed", "measured"):
+                s = findings[f"policy_{kind}_over_optimum"]
+                table += (f"\n    {kind:9s} median {s['median']:.3f}, p90 {s['p90']:.3f}, worst {s['worst']:.3f}, "
+                          f"on black {findings[f'policy_{kind}_on_black']}")
+            table += (f"\n    tables median {findings['policy_tables_s'][0]:.2f} s (worst "
+                      f"{findings['policy_tables_s'][2]:.2f} s); per-step decision worst "
+                      f"{findings['policy_ms_per_step_worst']:.3f} ms (median over a run)")
+        log("\n" + table)
+        (run.path("compare.txt")).write_text(table + "\n")
+        (run.path("compare.json")).write_text(json.dumps(dict(rows=rows, robustness=robust, findings=findings),
+                                                          indent=1, default=float))
     log(f"\nwrote {out}/compare.txt, compare.json and PNG figures")
     return findings
-
