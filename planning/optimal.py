@@ -167,44 +167,49 @@ def _pause_sources(D, speed_cost, q_min, t, c_pause, turn_cell, E, Ei):
 def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_cell, D, arg, psrc):
     """Forward DP over all layers.  D (S, N) holds layer 0's cost-to-come on entry and
     the last layer's on exit; arg[t] (S, N) int8 the decision into layer t (m or PAUSE);
-    psrc[t] (N,) the pause source of landing angle u.  rest < 0: no pause edges."""
+    psrc[t] (N,) the pause source of landing angle u.  rest < 0: no pause edges.
+    Per target row the 2*M+1 sources are read from rows stored twice over (no modulo
+    in the inner loop) and each node is written once."""
     L, N = node_cost.shape
     S = D.shape[0]
+    D2 = np.empty((S, 2 * N))
     B = np.empty((S, N))
     E = np.empty(N)
     Ei = np.zeros(N, dtype=np.int64)
+    reach = np.zeros(S, dtype=np.bool_)
+    src_q = np.zeros(2 * M + 1, dtype=np.int64)
+    src_r = np.zeros(2 * M + 1, dtype=np.int64)
+    src_m = np.zeros(2 * M + 1, dtype=np.int64)
+    src_c = np.zeros(2 * M + 1)
+    for qs in range(S):
+        D2[qs, :N] = D[qs]
+        D2[qs, N:] = D[qs]
     for t in range(L - 1):
-        B[:, :] = np.inf
-        A = arg[t + 1]
         for qs in range(S):
-            row = D[qs]
-            reach = False
+            reach[qs] = False
             for ph in range(N):
-                if row[ph] < np.inf:
-                    reach = True
+                if D2[qs, ph] < np.inf:
+                    reach[qs] = True
                     break
-            if not reach:  # unreachable speed (early layers)
-                continue
+        A = arg[t + 1]
+        for qd in range(S):
+            brow = B[qd]
+            arow = A[qd]
+            brow[:] = np.inf
             for m in range(-M, M + 1):
-                qd = qs + m
-                if qd < 0 or qd >= S:
+                qs = qd - m
+                if qs < 0 or qs >= S or not reach[qs]:
                     continue
                 c = speed_cost[qs] + accel_cost[m + M]
                 r = (m * (2 * t + 1)) % N
-                dst = B[qd]
-                ad = A[qd]
-                for ph in range(N - r):
-                    v = row[ph + r] + c
-                    if v < dst[ph]:
-                        dst[ph] = v
-                        ad[ph] = m
-                for ph in range(N - r, N):
-                    v = row[ph + r - N] + c
-                    if v < dst[ph]:
-                        dst[ph] = v
-                        ad[ph] = m
+                src = D2[qs, r:r + N]
+                for ph in range(N):
+                    v = src[ph] + c
+                    if v < brow[ph]:
+                        brow[ph] = v
+                        arow[ph] = m
         if rest >= 0:
-            _pause_sources(D, speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
+            _pause_sources(D2[:, :N], speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
             off = (2 * (q_min + rest) * (t + 1)) % N
             for u in range(N):
                 ph = u - off
@@ -214,14 +219,17 @@ def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_ce
                     B[rest, ph] = E[u]
                     A[rest, ph] = PAUSE
                     psrc[t + 1, u] = Ei[u]
+        nc = node_cost[t + 1]
         for qd in range(S):
             off = (2 * (q_min + qd) * (t + 1)) % N
-            for ph in range(N):
-                u = ph + off
-                if u >= N:
-                    u -= N
-                B[qd, ph] += node_cost[t + 1, u]
-        D[:, :] = B
+            row = D2[qd]
+            brow = B[qd]
+            for ph in range(N - off):
+                row[ph] = brow[ph] + nc[ph + off]
+            for ph in range(N - off, N):
+                row[ph] = brow[ph] + nc[ph + off - N]
+            row[N:] = row[:N]
+    D[:, :] = D2[:, :N]
 
 
 @numba.njit(cache=True)
