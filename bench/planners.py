@@ -1,120 +1,164 @@
-"""Planner benchmarks, one run, both sides and the ratio printed.
+"""Planner benchmarks, one run, both sides and the ratio printed.  Every case states
+its limits.
 
-- exact optimum (our layered DP) at the paper's 100 angles x 100 steps x 100 speeds,
-  and at 360 x 1000 x 65 speeds with a +-10-step speed-change neighbourhood
-  (21 accelerations), time and peak memory;
-- scipy.sparse.csgraph.dijkstra on the same explicit graphs (graph build not
-  counted), at 100^3 and at the largest 360-angle graph that fits in ~4 GB;
-- Ray Shooting on 1000 locations (numba; first call = compile or cache load).
+- the optimum (layered DP with pause edges; decisions int8, two layers of float64)
+  at the table's real limits (30 deg/s, 60 deg/s^2) with dt = 0.1 and 0.2 s, on
+  360 x 480 (the default scan's size) and 360 x 5000 (a long scan): time and peak
+  memory (each large case in its own process, its max RSS reported);
+- scipy.sparse.csgraph.dijkstra on the same explicit graph (pause edges included;
+  graph build not counted) where it fits in memory: the first 40 steps of the
+  360-angle case at the real limits, and the paper's 100 angles x 100 steps x 101
+  speeds (limits chosen to give exactly that lattice: its top speed is ~3600 deg/s);
+- the closed-loop policy: cost-to-go tables (time, memory) and the per-step decision;
+- Ray Shooting (paper defaults and the +value option), time per step.
 
-The graph sizes are the benchmark: the limits are chosen so the lattice has exactly
-those sizes (d_omega = 2*d_theta/dt, omega_max = K*d_omega, a_max = 10*d_omega/dt).
-Run: .venv/bin/python bench/planners.py
+Run: .venv/bin/python bench/planners.py   (figures on a shared machine are pessimistic)
 """
 
 from __future__ import annotations
 
+import json
 import resource
+import subprocess
+import sys
 import time
-import tracemalloc
 
 import numpy as np
 
 from scancell.planning.cost import path_cost
 from scancell.planning.optimal import dijkstra_optimum, lattice_graph, make_lattice, plan_optimal
 from scancell.planning.random_maps import random_map
-from scancell.planning.ray_shooting import plan_ray_shooting
 from scancell.planning.table_trajectory import TableLimits
+from scancell.units import rad_to_deg
 
-DT = 0.1
-
-
-def lattice_limits(n_theta: int, half_speeds: int, m: int) -> TableLimits:
-    d_omega = 2 * (2 * np.pi / n_theta) / DT
-    return TableLimits(omega_max=half_speeds * d_omega * (1 + 1e-9), accel_max=m * d_omega / DT * (1 + 1e-9))
+REAL = TableLimits()  # 30 deg/s, 60 deg/s^2
 
 
-def ours(cmap, theta0, limits, n_theta, repeat=1):
-    times = []
-    for i in range(repeat):
-        if i == 0:
-            tracemalloc.start()
-        t = time.perf_counter()
-        traj = plan_optimal(cmap, theta0, 0.0, limits, n_theta=n_theta, refine=False)
+def limits_text(limits: TableLimits, dt: float) -> str:
+    return (f"omega_max {rad_to_deg(limits.omega_max):.4g} deg/s, accel_max {rad_to_deg(limits.accel_max):.4g} deg/s^2, "
+            f"dt {dt:g} s")
+
+
+def _optimum_case(n_angles: int, n_loc: int, dt: float) -> dict:
+    """Run in a child process: the optimum's DP on one map, time and max RSS."""
+    cmap, theta0 = random_map(1, n_angles=n_angles, n_locations=n_loc, dt=dt)
+    warm = random_map(2, n_angles=36, n_locations=10, dt=dt)[0]
+    plan_optimal(warm, 0.0, 0.0, refine=False)  # numba cache load
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    times, cpu = [], []
+    for _ in range(3 if n_loc <= 1000 else 1):
+        t, c = time.perf_counter(), time.process_time()
+        traj = plan_optimal(cmap, theta0, 0.0, REAL, refine=False)
         times.append(time.perf_counter() - t)
-        if i == 0:
-            _, peak = tracemalloc.get_traced_memory()
-            tracemalloc.stop()
-    return traj, min(times), peak
+        cpu.append(time.process_time() - c)
+    lat = traj.info["lattice"]
+    return dict(time=min(times), cpu=min(cpu), dtype=traj.info["layer_dtype"], rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rss0_gb=rss0 / 1e6,
+                nodes=lat.n_nodes(n_loc), n_theta=lat.n_theta, speeds=lat.n_speeds, accels=2 * lat.m_max + 1,
+                cost=path_cost(traj, cmap).c_path, pauses=len(traj.pauses))
 
 
-def scipy_side(cmap, theta0, lat):
+def optimum_case(n_angles, n_loc, dt, target_s=None):
+    out = subprocess.run([sys.executable, __file__, "--case", str(n_angles), str(n_loc), str(dt)],
+                         capture_output=True, text=True, check=True)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: lattice {r['n_theta']} angles x {r['speeds']} speeds x "
+          f"{r['accels']} accelerations = {r['nodes']:,} nodes")
+    verdict = "" if target_s is None else (f"   target <= {target_s:g} s: wall {'ok' if r['time'] <= target_s else 'MISSED'}"
+                                           f", CPU {'ok' if r['cpu'] <= target_s else 'MISSED'}")
+    print(f"    optimum (DP, pauses included) {r['time']:7.3f} s wall, {r['cpu']:.3f} s CPU ({r['dtype']} layers)"
+          f"   process max RSS {r['rss_gb']:.2f} GB "
+          f"(before the DP {r['rss0_gb']:.2f} GB)   {r['pauses']} pauses{verdict}")
+    return r
+
+
+def versus_scipy(label, cmap, theta0, limits, n_theta=None):
+    plan_optimal(cmap, theta0, 0.0, limits, n_theta=n_theta, refine=False)
+    t = time.perf_counter()
+    traj = plan_optimal(cmap, theta0, 0.0, limits, n_theta=n_theta, refine=False)
+    ours = time.perf_counter() - t
+    lat = traj.info["lattice"]
     t = time.perf_counter()
     graph = lattice_graph(cmap, theta0, lat)
     build = time.perf_counter() - t
     t = time.perf_counter()
-    cost = dijkstra_optimum(cmap, theta0, lat, graph=graph)
+    ref = dijkstra_optimum(cmap, theta0, lat, graph=graph)
     solve = time.perf_counter() - t
-    return cost, build, solve, graph[0].nnz
+    print(f"  {label}: {limits_text(limits, cmap.dt)}; {lat.n_theta} angles x {cmap.n_locations} steps x "
+          f"{lat.n_speeds} speeds = {lat.n_nodes(cmap.n_locations):,} nodes, {2 * lat.m_max + 1} accelerations")
+    print(f"    ours   layered DP       {ours:8.3f} s   cost {traj.info['lattice_cost']:.6f}")
+    print(f"    scipy  dijkstra         {solve:8.3f} s   ({graph[0].nnz:,} edges incl. pause edges; build {build:.1f} s "
+          f"not counted)   cost {ref:.6f}")
+    same = abs(ref - traj.info["lattice_cost"]) <= 1e-9 * ref
+    print(f"    ratio  scipy / ours     {solve / ours:8.1f} x   same optimum: {same}   target >= 20x: "
+          f"{'ok' if solve / ours >= 20 else 'MISSED'}")
 
 
-def case(label, n_angles, n_loc, half_speeds, m, with_scipy=True, ours_only_check=None):
-    cmap, theta0 = random_map(1, n_angles=n_angles, n_locations=n_loc, dt=DT)
-    limits = lattice_limits(n_angles, half_speeds, m)
-    traj, t_ours, peak = ours(cmap, theta0, limits, n_angles, repeat=3 if n_loc * n_angles <= 1e5 else 1)
-    lat = traj.info["lattice"]
-    print(f"{label}: {lat.n_theta} angles x {n_loc} steps x {lat.n_speeds} speeds = {lat.n_nodes(n_loc):,} nodes, "
-          f"{2 * lat.m_max + 1} accelerations")
-    print(f"  ours   layered DP     {t_ours:8.3f} s   peak traced memory {peak / 1e6:7.1f} MB   "
-          f"cost {path_cost(traj, cmap).c_path:.6f}")
-    if with_scipy:
-        cost, build, solve, nnz = scipy_side(cmap, theta0, lat)
-        print(f"  scipy  dijkstra       {solve:8.3f} s   ({nnz:,} edges; graph build {build:.1f} s not counted)   "
-              f"cost {cost:.6f}")
-        print(f"  ratio  scipy / ours   {solve / t_ours:8.1f} x   same optimum: "
-              f"{abs(cost - path_cost(traj, cmap).c_path) < 1e-6 * cost}")
-    return t_ours, peak
+def policy_case(n_angles, n_loc, dt):
+    from scancell.planning.optimal_policy import OptimalPolicyStepper, plan_policy
+
+    cmap, theta0 = random_map(1, n_angles=n_angles, n_locations=n_loc, dt=dt)
+    OptimalPolicyStepper(random_map(2, n_angles=36, n_locations=10, dt=dt)[0])  # numba cache load
+    st = OptimalPolicyStepper(cmap)
+    tr = plan_policy(cmap, theta0, 0.0, stepper=st)
+    per = []
+    th, om = theta0, 0.0
+    for k in range(0, n_loc - 1):
+        t = time.perf_counter()
+        s = st.step(k, th, om)
+        per.append(time.perf_counter() - t)
+        th, om = s.theta_next, s.omega_next
+    per = np.array(per) * 1000
+    lat = st.tables.lattice
+    print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: tables {st.table_time:.3f} s (target <= 0.5 s: "
+          f"{'ok' if st.table_time <= 0.5 else 'MISSED'}), {st.table_bytes / 1e6:.0f} MB float32 "
+          f"({lat.n_theta} angles x {lat.n_speeds} speeds x {n_loc} locations)")
+    print(f"    decision per step: median {np.median(per):.3f} ms, p99 {np.percentile(per, 99):.3f} ms, worst "
+          f"{per.max():.3f} ms (target <= 0.2 ms: {'ok' if np.percentile(per, 99) <= 0.2 else 'MISSED'} at p99); "
+          f"{len(tr.pauses)} pauses")
+
+
+def ray_shooting_case():
+    from scancell.planning.ray_shooting import RayShootingParams, plan_ray_shooting
+
+    cmap, theta0 = random_map(2, n_angles=360, n_locations=1000, dt=0.1)
+    for label, params in (("paper defaults (p = 45, 21 rays)", RayShootingParams()),
+                          ("+value option (p = 15, V at 10 speed steps)", RayShootingParams(terminal_value=True,
+                                                                                           lookahead=15)),
+                          ("numpy form of the defaults", RayShootingParams(use_numba=False))):
+        plan_ray_shooting(cmap, theta0, 0.0, params=params)
+        runs = []
+        for _ in range(3):
+            tr = plan_ray_shooting(cmap, theta0, 0.0, params=params)
+            runs.append(tr.info["time"])
+        print(f"  {label}: {min(runs) * 1000:7.1f} ms for 999 steps = {min(runs) / 999 * 1000:.3f} ms/step "
+              f"({limits_text(REAL, 0.1)}; 360 x 1000){' (tables included)' if params.terminal_value else ''}")
 
 
 def main():
-    print("== exact optimum")
-    from scancell.planning.configuration_map import ConfigurationMap
-
-    warm = ConfigurationMap.from_array(np.full((36, 10), 0.5), DT)
-    t = time.perf_counter()
-    plan_optimal(warm, 0.0, 0.0, refine=False)
-    print(f"first call (numba compile or cache load of the DP kernel): {time.perf_counter() - t:.2f} s")
-    case("paper's resolution", 100, 100, 50, 10)
-    t, peak = case("large", 360, 1000, 32, 10, with_scipy=False)
-    print(f"  targets: <= 3 s ({'ok' if t <= 3 else 'MISSED'}), peak <= 1 GB ({'ok' if peak <= 1e9 else 'MISSED'})")
-    # The explicit graph is ~ 40 bytes per edge while built; 150 layers of the large
-    # lattice (72M edges) is the largest that fits in ~4 GB.
-    case("large, first 150 steps (largest explicit graph in ~4 GB)", 360, 150, 32, 10)
-    print(f"  process max RSS so far {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6:.2f} GB")
-
-    print("== Ray Shooting, 1000 locations, default limits and settings")
-    cmap, theta0 = random_map(2, n_angles=360, n_locations=1000, dt=DT)
-    t = time.perf_counter()
-    plan_ray_shooting(cmap, theta0, 0.0)
-    first = time.perf_counter() - t
-    runs = []
-    for _ in range(5):
-        tr = plan_ray_shooting(cmap, theta0, 0.0)
-        runs.append(tr.info["time"])
-    print(f"  numba  {min(runs) * 1000:7.1f} ms total (best of 5; median {np.median(runs) * 1000:.1f} ms), "
-          f"{len(tr.pauses)} pauses; first call {first * 1000:.0f} ms (numba compile or cache load)")
-    from scancell.planning.ray_shooting import RayShootingParams
-
-    tr_np = plan_ray_shooting(cmap, theta0, 0.0, params=RayShootingParams(use_numba=False))
-    print(f"  numpy  {tr_np.info['time'] * 1000:7.1f} ms total   ratio numpy / numba "
-          f"{tr_np.info['time'] / min(runs):.1f} x   target <= 50 ms: {'ok' if min(runs) <= 0.05 else 'MISSED'}")
-    try:
-        opt = plan_optimal(cmap, theta0, 0.0)
-        print(f"  (default lattice optimum on the same map: {opt.info['time']:.2f} s, "
-              f"Ray Shooting / optimum cost {path_cost(tr, cmap).c_path / path_cost(opt, cmap).c_path:.3f})")
-    except ValueError as err:
-        print(f"  (default lattice optimum on the same map: {err})")
+    print("== the optimum at the table's real limits (each case in its own process)")
+    optimum_case(360, 480, 0.2, target_s=0.3)
+    optimum_case(360, 480, 0.1, target_s=0.3)
+    r = optimum_case(360, 5000, 0.2, target_s=3.0)
+    print(f"    memory target <= 1 GB: {'ok' if r['rss_gb'] <= 1.0 else 'MISSED'}")
+    r = optimum_case(360, 5000, 0.1, target_s=3.0)
+    print(f"    memory target <= 1 GB: {'ok' if r['rss_gb'] <= 1.0 else 'MISSED'}")
+    print("== beside scipy's Dijkstra on the same graph (where the explicit graph fits)")
+    cmap, theta0 = random_map(1, n_angles=360, n_locations=40, dt=0.2)
+    versus_scipy("360 angles x first 40 steps at the real limits", cmap, theta0, REAL)
+    cmap, theta0 = random_map(1, n_angles=100, n_locations=100, dt=0.1)
+    d_omega = 2 * (2 * np.pi / 100) / 0.1
+    paper = TableLimits(omega_max=50 * d_omega * (1 + 1e-9), accel_max=10 * d_omega / 0.1 * (1 + 1e-9))
+    versus_scipy("the paper's 100 x 100 x 101 (a different problem: limits set to give that lattice)",
+                 cmap, theta0, paper, n_theta=100)
+    print("== closed-loop policy")
+    policy_case(360, 480, 0.2)
+    policy_case(360, 480, 0.1)
+    print("== Ray Shooting")
+    ray_shooting_case()
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 5 and sys.argv[1] == "--case":
+        print(json.dumps(_optimum_case(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]))))
+    else:
+        main()

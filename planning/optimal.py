@@ -116,6 +116,10 @@ def _node_costs(cmap, theta0: float, lat: Lattice) -> np.ndarray:
 
 
 PAUSE = -128  # the int8 decision code of a pause edge
+# Above this many lattice nodes the forward pass keeps its two layers in float32
+# (the decisions may then differ from float64's on near-ties, within ~1e-6 relative);
+# the path's cost is always re-scored in float64 by path_cost.
+SINGLE_ABOVE_NODES = 20_000_000
 
 
 @numba.njit(cache=True)
@@ -172,9 +176,9 @@ def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_ce
     in the inner loop) and each node is written once."""
     L, N = node_cost.shape
     S = D.shape[0]
-    D2 = np.empty((S, 2 * N))
-    B = np.empty((S, N))
-    E = np.empty(N)
+    D2 = np.empty((S, 2 * N), dtype=D.dtype)
+    B = np.empty((S, N), dtype=D.dtype)
+    E = np.empty(N, dtype=D.dtype)
     Ei = np.zeros(N, dtype=np.int64)
     reach = np.zeros(S, dtype=np.bool_)
     src_q = np.zeros(2 * M + 1, dtype=np.int64)
@@ -314,7 +318,7 @@ def _rest_index(lat: Lattice) -> int:
 def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,
                  weights: CostWeights | None = None, speed_steps: int = 15, n_theta: int | None = None,
                  m_max: int | None = None, pauses: bool = True, refine: bool = True,
-                 policy_start: bool = True, lower_bound: bool = False) -> TableTrajectory:
+                 policy_start: bool = True, lower_bound: bool = False, single: bool | None = None) -> TableTrajectory:
     """The minimum-cost trajectory on the state lattice (exact DP, pause edges
     included unless ``pauses=False``), then, with ``refine``, its refinement in
     continuous accelerations (``planning.refine``; with ``policy_start`` the
@@ -342,18 +346,22 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     accel_cost = step_costs(lat.accels, 0.0, weights)  # k_a*a^2, index m + M
     rest = _rest_index(lat) if pauses else -1
 
-    D = np.full((S, N), np.inf)
+    if single is None:  # float32 layers above 20 M nodes: ~1.6x faster (bench/planners.py)
+        single = lat.n_nodes(n_layers) > SINGLE_ABOVE_NODES
+    dtype = np.float32 if single else np.float64
+    node_cost, speed_cost, accel_cost = (x.astype(dtype) for x in (node_cost, speed_cost, accel_cost))
+    D = np.full((S, N), np.inf, dtype=dtype)
     D[-lat.q_min, 0] = node_cost[0, 0]  # start: u = 0, q = 0 -> phi = 0
     arg = np.zeros((n_layers, S, N), dtype=np.int8)
     psrc = np.zeros((n_layers, N), dtype=np.int32) if rest >= 0 else np.zeros((1, 1), dtype=np.int32)
-    _forward(node_cost, speed_cost, accel_cost, lat.q_min, M, rest, weights.c_pause,
-             weights.c_turn * lat.d_theta, D, arg, psrc)
+    _forward(node_cost, speed_cost, accel_cost, lat.q_min, M, rest, dtype(weights.c_pause),
+             dtype(weights.c_turn * lat.d_theta), D, arg, psrc)
     if not np.isfinite(D).any():
         why = ("" if rest >= 0 else " without pauses (the start speed is not on the lattice's speed grid, "
                "so no pause edge lands at rest)")
         raise ValueError(f"no lattice path crosses the map{why}: the table cannot avoid black within its limits")
     qi, ph = (int(v) for v in np.unravel_index(int(np.argmin(D)), D.shape))
-    lattice_cost = float(D[qi, ph])
+    dp_value = float(D[qi, ph])
     ms = np.zeros(n_layers - 1)
     landing = {}  # step k -> landing angle node u (natural coordinates)
     for t in range(n_layers - 1, 0, -1):
@@ -369,8 +377,10 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     traj = _integrate_with_landings(theta0, omega0, accel, cmap.dt, lat, landing)
     traj.planner = "optimal"
     elapsed = time.perf_counter() - t_start
-    info = dict(lattice=lat, lattice_cost=lattice_cost, lattice_time=elapsed, nodes=lat.n_nodes(n_layers),
-                lattice_trajectory=traj, pauses_possible=rest >= 0, decision_bytes=arg.nbytes)
+    lattice_cost = path_cost(traj, cmap, weights).c_path if single else dp_value
+    info = dict(lattice=lat, lattice_cost=lattice_cost, dp_value=dp_value, lattice_time=elapsed,
+                nodes=lat.n_nodes(n_layers), lattice_trajectory=traj, pauses_possible=rest >= 0,
+                decision_bytes=arg.nbytes, layer_dtype=np.dtype(dtype).name)
     refined_cost = path_cost(traj, cmap, weights).c_path
     if refine:
         from scancell.planning.refine import refine_plan

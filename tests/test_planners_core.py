@@ -194,3 +194,12 @@ def test_optimum_reverses_the_table_where_the_corridor_turns_back():
     assert np.rad2deg(traj.theta.max()) > 35
     rs = plan_ray_shooting(cmap, 0.0, 0.0)
     assert path_cost(traj, cmap).c_path <= path_cost(rs, cmap).c_path + 1e-9
+
+
+def test_float32_layers_find_the_same_path_cost():
+    cmap, theta0 = random_map(4, n_angles=72, n_locations=60)
+    a = plan_optimal(cmap, theta0, 0.0, refine=False, single=False)
+    b = plan_optimal(cmap, theta0, 0.0, refine=False, single=True)
+    assert a.info["layer_dtype"] == "float64" and b.info["layer_dtype"] == "float32"
+    assert b.info["lattice_cost"] == pytest.approx(path_cost(b, cmap).c_path, rel=1e-12)  # re-scored in float64
+    assert b.info["lattice_cost"] == pytest.approx(a.info["lattice_cost"], rel=1e-5)
