@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from scancell.diagrams.cli import add_scenario_arguments
+
 
 def scenario_program(scenario, simulate: bool = False, progress: bool = False):
     """The ScanProgram of a scenario: planned offline (Ray Shooting on its
@@ -23,23 +25,23 @@ def scenario_program(scenario, simulate: bool = False, progress: bool = False):
         if not result.completed:
             raise ValueError("the simulated scan did not complete: nothing to export")
         return export.program_from_simulation(result.t, result.q, result.theta, result.plan_t, result.plan,
-                                              cell.prepared.path.dt, scenario.flags, limits, cell.prepared.theta0)
+                                              cell.prepared.path.dt, scenario.flags, limits, cell.prepared.theta0,
+                                              layout=scenario.cell_layout)
     prepared = prepare_scan(scenario, progress=progress)
-    params = RayShootingParams(lookahead=scenario.planner.lookahead, n_rays=scenario.planner.n_rays)
+    planner = scenario.planner
+    params = RayShootingParams(**{k: getattr(planner, k) for k in ("lookahead", "n_rays") if hasattr(planner, k)})
     traj = plan_ray_shooting(prepared.cmap, prepared.theta0, 0.0, limits=limits, params=params)
-    return export.program_from_plan(prepared.path, traj, scenario.flags, limits, resume_time=RESUME_TIME,
-                                    q4_prev=float(prepared.q0[3]))
+    return export.program_from_plan(prepared.path, traj, scenario.flags, limits, layout=scenario.cell_layout,
+                                    resume_time=RESUME_TIME, q4_prev=float(prepared.q0[3]))
 
 
 def _run(args) -> int:
     from scancell import export
-    from scancell.diagrams.scenario import load_scenario
+    from scancell.diagrams.cli import scenario_from_args
 
-    scenario = load_scenario(args.scenario)
-    if args.max_locations is not None:
-        if args.max_locations < 2:
-            raise ValueError(f"--max-locations must be >= 2, got {args.max_locations}")
-        scenario.max_locations = args.max_locations
+    if args.max_locations is not None and args.max_locations < 2:
+        raise ValueError(f"--max-locations must be >= 2, got {args.max_locations}")
+    scenario = scenario_from_args(args)
     program = scenario_program(scenario, simulate=args.simulate, progress=not args.quiet)
     print(export.write(program, args.format, args.out))
     return 0
@@ -55,12 +57,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "of the probe with the scan's configuration flags, one straight-line motion per location at "
             "the scan's speed, the table driven through its serial protocol at each location "
             "(docs/export.md)."))
-    p.add_argument("--scenario", required=True, metavar="FILE", help="scenario YAML (see scenarios/)")
     p.add_argument("--format", required=True, choices=("csv", "ros", "vplus"), help="what to write")
     p.add_argument("--out", required=True, metavar="FILE", help="the file to write (replaced atomically)")
     p.add_argument("--simulate", action="store_true",
                    help="export the simulated scan (the whole diagram) instead of the offline plan")
-    p.add_argument("--max-locations", type=int, default=None, metavar="N",
-                   help="only the first N locations (default: the whole scan)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_scenario_arguments(p, overrides=("max_locations",))
     p.set_defaults(func=_run)

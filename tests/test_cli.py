@@ -51,7 +51,7 @@ def test_help_of_every_subcommand(command, capsys):
     sub = _subparsers()[command]
     assert sub.description, f"scancell {command} --help has no description"
     for action in sub._actions:
-        if action.option_strings and action.default not in (None, False, argparse.SUPPRESS) and action.help:
+        if action.option_strings and action.default not in (None, False, [], argparse.SUPPRESS) and action.help:
             # An option with a default says what it is (argparse's %(default)s or words).
             assert "default" in action.help or "%(default)" in action.help, (command, action.option_strings)
 
