@@ -380,10 +380,21 @@ def add_visualization(p: _Parts, meshcat):
     from pydrake.visualization import ApplyVisualizationConfig
 
     ApplyVisualizationConfig(p.scenario.visualization, p.builder, p.lcm_buses, p.plant, p.scene_graph, meshcat)
-    # Look at the cell from the front-left, a little above the table.
-    meshcat.SetCameraPose(camera_in_world=[1.25, -1.0, 0.85], target_in_world=[0.3, 0.0, 0.25])
+    from scancell.diagrams.scan_visualizer import frame_cell
+
+    frame_cell(meshcat, p.scenario.cell_layout)  # the camera on the cell, filling the view
     visualizers = [s for s in p.builder.GetSystems() if isinstance(s, MeshcatVisualizer)]
     return visualizers[0] if visualizers else None
+
+
+def add_scan_visualization(p: _Parts, meshcat, table, planner, probe=None):
+    """The scan in Meshcat beside the cell (diagrams/scan_visualizer.py), when one is served."""
+    if meshcat is None:
+        return None
+    from scancell.diagrams.scan_visualizer import add_scan_visualizer
+
+    return add_scan_visualizer(p.builder, meshcat, p.plant, p.prepared.path, p.idx.arm_q, table, planner, probe,
+                               layout=p.scenario.cell_layout)
 
 
 def add_probe(p: _Parts, table, trigger):
@@ -422,6 +433,7 @@ def build_diagram(scenario: Scenario, prepared: PreparedScan | None = None, mesh
     loggers = add_loggers(p, table, planner)  # state, measured table angle, planner phase
     visualizer = add_visualization(p, meshcat)  # Meshcat, when one is served
     probe_sys = add_probe(p, table, trigger) if probe else None  # the laser probe (scan runs)
+    add_scan_visualization(p, meshcat, table, planner, probe_sys)  # path, laser, cloud, table angles
     diagram = p.builder.Build()
     diagram.set_name(f"scancell_{scenario.workpiece}")
     return CellDiagram(scenario=scenario, prepared=prepared, diagram=diagram, plant=p.plant,

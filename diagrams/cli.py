@@ -98,9 +98,9 @@ def simulate_command(args) -> int:
     out = Path(args.out)
     meshcat = None
     if args.meshcat or args.html:
-        from pydrake.geometry import Meshcat, MeshcatParams
+        from scancell.diagrams.scan_visualizer import make_meshcat
 
-        meshcat = Meshcat(MeshcatParams(host="localhost"))
+        meshcat = make_meshcat(serve=args.meshcat)  # quiet when it only records
         if args.meshcat:
             print(f"meshcat: {meshcat.web_url()}")
     print(f"scenario {scenario_label(args)}: {scenario.workpiece} workpiece, !{type(scenario.table).__name__}, "

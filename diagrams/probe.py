@@ -44,6 +44,7 @@ of profiles costs O(1) per trigger.
     - probe.depth_image
     output_ports:
     - probe.num_profiles
+    - probe.profiles
 """
 
 from __future__ import annotations
@@ -113,6 +114,18 @@ class _Memory:
         return self.head.n if self.head is not None else 0
 
 
+def profiles_after(memory, count: int) -> list:
+    """The profiles of a ``probe.profiles`` value after the first ``count``, in order
+    (walks back only over the new ones: O(new))."""
+    out = []
+    node = memory.head
+    while node is not None and node.n > count:
+        out.append(node.profile)
+        node = node.prev
+    out.reverse()
+    return out
+
+
 class LaserProbe(LeafSystem):
     """Depth line -> profiles in P on each trigger (module docstring)."""
 
@@ -128,6 +141,10 @@ class LaserProbe(LeafSystem):
         mem_index = self.DeclareAbstractState(AbstractValue.Make(_Memory()))
         self._mem = int(mem_index)
         self.DeclareVectorOutputPort("probe.num_profiles", 1, self._calc_count, {self.abstract_state_ticket(mem_index)})
+        # The profiles so far, for viewers (an immutable linked list: see profiles_after).
+        self.DeclareAbstractOutputPort("probe.profiles", lambda: AbstractValue.Make(_Memory()),
+                                       lambda c, o: o.set_value(c.get_abstract_state(self._mem).get_value()),
+                                       {self.abstract_state_ticket(mem_index)})
         if config.periodic:
             self.DeclarePeriodicUnrestrictedUpdateEvent(config.acquisition_period, config.acquisition_offset, self._on_tick)
         self.DeclareForcedUnrestrictedUpdateEvent(self._on_forced)

@@ -19,15 +19,22 @@ from pathlib import Path
 import numpy as np
 
 
-def simulate_scan(scenario, progress: bool = True):
+def simulate_scan(scenario, progress: bool = True, meshcat=None, html=None):
     """Runs the scenario's diagram with the probe; a ScanRun with the profiles and
-    the true table angle at each acquisition (from the state log)."""
+    the true table angle at each acquisition (from the state log).  With a ``meshcat``
+    the scan is drawn live (path, laser, growing cloud); ``html``: also recorded."""
     from scancell.diagrams.builder import build_diagram
     from scancell.diagrams.scanning import ScanRun
     from scancell.diagrams.simulate import run_simulation
 
-    cell = build_diagram(scenario, probe=True)
+    cell = build_diagram(scenario, probe=True, meshcat=meshcat)
+    if html:
+        cell.visualizer.StartRecording()
     result = run_simulation(cell, progress=progress)
+    if html:
+        from scancell.diagrams.scan_visualizer import write_recording
+
+        write_recording(cell, html)
     profiles = cell.probe.profiles(result.context)
     theta_true = np.interp([p.time for p in profiles], result.t, result.theta)
     run = ScanRun(profiles, scenario.workpiece, None, None,
@@ -62,17 +69,28 @@ def run(args) -> int:
         scan, config = kinematic_run(scenario)
         mode = "kinematic scan (arm at the IK of each location, Ray Shooting table angles)"
     else:
-        scan, cell = simulate_scan(scenario, progress=not args.quiet)
+        meshcat = None
+        if args.meshcat or args.html:
+            from scancell.diagrams.scan_visualizer import make_meshcat
+
+            meshcat = make_meshcat(serve=args.meshcat)
+            if args.meshcat:
+                print(f"meshcat: {meshcat.web_url()}")
+        scan, cell = simulate_scan(scenario, progress=not args.quiet, meshcat=meshcat, html=args.html)
         config = cell.probe.config
         # Scanned side: the locations of the path (the whole path was visited).
         scan.path = cell.prepared.path
         mode = f"simulation ({scan.timing['sim_time_s']:.1f} s simulated in {scan.timing['sim_wall_s']:.1f} s)"
     if not scan.profiles:
         raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
+    if (args.meshcat or args.html) and args.kinematic:
+        print("note: --meshcat/--html draw the simulated scan; --kinematic has no diagram to draw")
     res = evaluate(scan, config.line)
     lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s"] + summary_lines(res)
     print("\n".join(lines))
     files = write_outputs(res, out, stem="cloud", extra_lines=lines[:1])
+    if args.html and not args.kinematic:
+        files.append(args.html)
     print("wrote:")
     for f in files:
         print(f"  {f}")
@@ -112,5 +130,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
     p.add_argument("--adaptive", action="store_true",
                    help="the scenario's path as the predefined pass, then an adaptive round (kinematic): coverage before/after")
+    p.add_argument("--meshcat", action="store_true",
+                   help="serve the scan live in Meshcat: the path on the table, the laser, the cloud as it grows")
+    p.add_argument("--html", metavar="FILE",
+                   help="write a self-contained Meshcat recording of the scan (HTML) to FILE")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
