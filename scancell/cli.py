@@ -13,13 +13,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from scancell import demo, export_cli
+from scancell import cell_cli, demo
 from scancell.diagrams import cli as diagrams_cli
 from scancell.hardware import cli as hardware_cli
 from scancell.planning import cli as planning_cli
 
 # The rooms' command modules, in the order --help lists them.
-_COMMAND_MODULES = (demo, planning_cli, hardware_cli, diagrams_cli, export_cli)
+_COMMAND_MODULES = (demo, planning_cli, hardware_cli, diagrams_cli, cell_cli)
 
 
 def build_parser() -> argparse.ArgumentParser:

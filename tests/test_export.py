@@ -12,7 +12,7 @@ import pytest
 
 from scancell import export, units
 from scancell.diagrams.scenario import load_scenario
-from scancell.export_cli import scenario_program
+from scancell.cell_cli import scenario_program
 from scancell.hardware import protocol as pr
 from scancell.models import cell as C
 from scancell.planning import kinematics as K

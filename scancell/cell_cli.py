@@ -1,4 +1,6 @@
-"""``scancell export``: a scenario's scan as files for the real cell (scancell.export)."""
+"""Commands for the people who run a real cell: ``scancell export`` (a scan as files for
+the robot and the table, scancell.export) and ``scancell inspect`` (the configuration
+map explored in Meshcat, scancell.diagrams.inspect)."""
 
 from __future__ import annotations
 
@@ -47,7 +49,56 @@ def _run(args) -> int:
     return 0
 
 
+def _inspect(args) -> int:
+    from scancell import units
+    from scancell.diagrams.builder import prepare_scan
+    from scancell.diagrams.cli import scenario_from_args
+    from scancell.diagrams.inspect import MapInspector
+    from scancell.diagrams.scan_visualizer import make_meshcat
+    from scancell.planning.ray_shooting import plan_ray_shooting
+    from scancell.planning.table_trajectory import TableLimits
+
+    scenario = scenario_from_args(args)
+    prepared = prepare_scan(scenario, progress=not args.quiet)
+    n = len(prepared.path)
+    if not 0 <= args.location < n:
+        raise ValueError(f"--location must be in 0..{n - 1} (the scan has {n} locations), got {args.location}")
+    limits = TableLimits(omega_max=scenario.omega_max, accel_max=scenario.accel_max)
+    plan = plan_ray_shooting(prepared.cmap, prepared.theta0, 0.0, limits=limits)
+    theta = units.deg_to_rad(args.angle) if args.angle is not None else float(plan.theta[args.location])
+    meshcat = make_meshcat(serve=not args.html)
+    inspector = MapInspector(scenario, prepared, meshcat, plan=plan)
+    rep = inspector.show(theta, args.location)
+    print("\n".join(rep.lines()))
+    if args.html:
+        from scancell.atomic import write_text
+
+        write_text(args.html, meshcat.StaticHtml())
+        print(f"wrote {args.html}")
+        return 0
+    print(f"inspect: {meshcat.web_url()}  (sliders: table angle, location; the Quit button or Ctrl-C ends)")
+    inspector.run(theta, args.location)
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "inspect", help="explore a scan's configuration map in Meshcat: the arm at each cell, f_R and its factors",
+        description=(
+            "Build the scenario's configuration map and show it in Meshcat beside the cell: move the "
+            "'table angle' and 'location' sliders and the table turns, the arm takes the IK of that location "
+            "(the scan's flags), the map marks the cell, the readouts give f_R and its factors (IK, joint "
+            "range, wrist, clearance, smallest distance) and every pair of bodies closer than the clearance "
+            "margin is drawn between its closest points -- why a cell is dark.  With --html, write the view "
+            "of one cell as a self-contained HTML file and exit."))
+    p.add_argument("--location", type=int, default=0, metavar="K", help="the location to show first (default 0)")
+    p.add_argument("--angle", type=float, default=None, metavar="DEG",
+                   help="the table angle to show first (default: the Ray Shooting plan's angle at that location)")
+    p.add_argument("--html", metavar="FILE", help="write the view of that cell as a static HTML file and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_scenario_arguments(p, overrides=("max_locations",))
+    p.set_defaults(func=_inspect)
+
     p = sub.add_parser(
         "export", help="write a scan as a program for the real cell: joint CSV, ROS JointTrajectory, Adept V+",
         description=(
