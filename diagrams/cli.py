@@ -132,8 +132,7 @@ def simulate_command(args) -> int:
               f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
     if not args.no_check:
         chk = check_trajectory(cell, result)
-        print(f"logged trajectory ({chk.n_samples} samples): min clearance {chk.min_clearance * 1e3:.1f} mm "
-              f"(at t = {chk.worst_sample_time:.2f} s), smallest joint-limit margin "
+        print(f"logged trajectory ({chk.n_samples} samples): {chk.clearance_text()}, smallest joint-limit margin "
               f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
     for f in files:
         print(f"wrote {f}")

@@ -118,14 +118,26 @@ def run_simulation(cell: CellDiagram, duration: float | None = None, progress: b
 class TrajectoryCheck:
     """The executed trajectory against the arm's limits and the cell's geometry."""
 
-    min_clearance: float  # smallest signed distance over the logged samples (m)
+    min_clearance: float  # smallest signed distance of the arm or the probe over the logged samples (m)
     worst_sample_time: float
     joint_margin: np.ndarray  # (6,) smallest distance to a joint limit (rad); < 0 = outside
     n_samples: int
+    # Separately (m): the arm's links against anything, the probe body against anything
+    # (its designed gap to the part is the stand-off minus the body: 60 mm by default).
+    arm_clearance: float = float("inf")
+    probe_clearance: float = float("inf")
+
+    def clearance_text(self) -> str:
+        return (f"clearance: arm {self.arm_clearance * 1e3:.1f} mm, probe body {self.probe_clearance * 1e3:.1f} mm "
+                f"(capped at {CHECK_DISTANCE * 1e3:.0f})")
 
     @property
     def ok(self) -> bool:
         return self.min_clearance > 0.0 and bool(np.all(self.joint_margin >= 0.0))
+
+
+# Distances are computed up to this (m): beyond it a clearance reads "capped".
+CHECK_DISTANCE = 0.10
 
 
 def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1) -> TrajectoryCheck:
@@ -136,11 +148,16 @@ def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1
 
     q = result.q[::every]
     theta = result.theta[::every]
-    d = min_distances(q, theta, max_distance=0.05, workpiece=cell.scenario.workpiece, layout=cell.scenario.cell_layout)
+    # Pairs with the probe body first, then the arm's links (a probe-arm pair is the probe's).
+    groups = ({"probe_body"}, {"base_link", *(f"link{i}" for i in range(1, 7))})
+    d = min_distances(q, theta, max_distance=CHECK_DISTANCE, workpiece=cell.scenario.workpiece,
+                      layout=cell.scenario.cell_layout, groups=groups)
     margin = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q).min(axis=0)
-    i = int(np.argmin(d))
-    return TrajectoryCheck(min_clearance=float(d[i]), worst_sample_time=float(result.t[::every][i]),
-                           joint_margin=margin, n_samples=len(q))
+    dm = d.min(axis=1)
+    i = int(np.argmin(dm))
+    return TrajectoryCheck(min_clearance=float(dm[i]), worst_sample_time=float(result.t[::every][i]),
+                           joint_margin=margin, n_samples=len(q), arm_clearance=float(d[:, 1].min()),
+                           probe_clearance=float(d[:, 0].min()))
 
 
 def write_outputs(cell: CellDiagram, result: SimulationResult, out, check: TrajectoryCheck | None = None) -> list:

@@ -80,7 +80,10 @@ class TableBridge:
             self.session, self.last_seq, self.error = msg.session, 0, ""
             self.trigger_count = msg.trigger_count
             self.sessions += 1
-            self.log(f"session {msg.session:x}: executing its batches")
+            # Numbered in arrival order; the random 62-bit id shortened to its last 4 hex
+            # digits (enough to tell runs apart in a log).
+            self.log(f"session {self.sessions} (a new simulation, id ...{msg.session & 0xFFFF:04x}): "
+                     "executing its batches")
         try:
             if batch.seq != self.last_seq:
                 self.last_seq = batch.seq

@@ -114,21 +114,36 @@ class CollisionChecker:
         x[self._table_idx] = theta
         return x
 
-    def min_distance(self, q, theta, max_distance: float) -> np.ndarray:
-        """(N,) smallest signed distance, capped at max_distance, for q (N, 6), theta (N,)."""
+    def min_distance(self, q, theta, max_distance: float, groups=None) -> np.ndarray:
+        """(N,) smallest signed distance, capped at max_distance, for q (N, 6), theta (N,).
+
+        ``groups``: a sequence of body-name sets; then (N, len(groups)), the smallest
+        distance per group, a pair counting in the first group that holds one of its
+        bodies (pairs in no group are left out)."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
         theta = np.broadcast_to(np.asarray(theta, dtype=float), q.shape[:1])
-        out = np.full(q.shape[0], float(max_distance))
+        out = np.full((q.shape[0], len(groups) if groups else 1), float(max_distance))
+        group_of = {}
         x = self._x.copy()
         for k in range(q.shape[0]):
             x[self._arm_idx] = q[k]
             x[self._table_idx] = theta[k]
             self.plant.SetPositions(self._pc, x)
-            pairs = self._port.Eval(self._sc).ComputeSignedDistancePairwiseClosestPoints(max_distance)
-            for p in pairs:
-                if p.distance < out[k]:
-                    out[k] = p.distance
-        return out
+            qo = self._port.Eval(self._sc)
+            for p in qo.ComputeSignedDistancePairwiseClosestPoints(max_distance):
+                g = 0
+                if groups:
+                    key = (p.id_A, p.id_B)
+                    if key not in group_of:
+                        insp = qo.inspector()
+                        names = {self.plant.GetBodyFromFrameId(insp.GetFrameId(i)).name() for i in key}
+                        group_of[key] = next((n for n, s in enumerate(groups) if names & set(s)), None)
+                    g = group_of[key]
+                    if g is None:
+                        continue
+                if p.distance < out[k, g]:
+                    out[k, g] = p.distance
+        return out if groups else out[:, 0]
 
     def penetrating_pairs(self, q, theta) -> list:
         """Names of the bodies in contact at one configuration (for messages and checks)."""
@@ -153,15 +168,16 @@ def _worker_init(workpiece, layout):
 
 
 def _worker_run(args):
-    q, theta, max_distance = args
-    return _WORKER.min_distance(q, theta, max_distance)
+    q, theta, max_distance, groups = args
+    return _WORKER.min_distance(q, theta, max_distance, groups)
 
 
 def min_distances(q, theta, max_distance: float, workpiece: str | None = "cylinder",
                   layout: CellLayout = DEFAULT_LAYOUT, workers: int | None = None, progress: bool = False,
-                  checker: CollisionChecker | None = None) -> np.ndarray:
+                  checker: CollisionChecker | None = None, groups=None) -> np.ndarray:
     """Signed distances for many configurations, split over worker processes (each
-    with its own plant), capped at max_distance.  ``workers=1`` runs in-process."""
+    with its own plant), capped at max_distance.  ``workers=1`` runs in-process.
+    ``groups``: per body group (``CollisionChecker.min_distance``), shape (N, groups)."""
     q = np.asarray(q, dtype=float).reshape(-1, 6)
     theta = np.broadcast_to(np.asarray(theta, dtype=float), q.shape[:1])
     n = q.shape[0]
@@ -174,11 +190,11 @@ def min_distances(q, theta, max_distance: float, workpiece: str | None = "cylind
         from tqdm import tqdm
 
         bar = tqdm(total=n, desc="collision", unit="cfg", leave=False)
-    out = np.empty(n)
+    out = np.empty((n, len(groups)) if groups else n)
     if workers <= 1:
         checker = checker or CollisionChecker(workpiece, layout)
         for c in chunks:
-            out[c] = checker.min_distance(q[c], theta[c], max_distance)
+            out[c] = checker.min_distance(q[c], theta[c], max_distance, groups)
             if bar:
                 bar.update(len(c))
     else:
@@ -187,7 +203,7 @@ def min_distances(q, theta, max_distance: float, workpiece: str | None = "cylind
         # fork: the workers need no re-import and start in ~ms; they only call Drake.
         ctx = mp.get_context("fork")
         with ctx.Pool(workers, initializer=_worker_init, initargs=(workpiece, layout)) as pool:
-            results = pool.imap(_worker_run, [(q[c], theta[c], max_distance) for c in chunks])
+            results = pool.imap(_worker_run, [(q[c], theta[c], max_distance, groups) for c in chunks])
             for c, r in zip(chunks, results):
                 out[c] = r
                 if bar:

@@ -124,7 +124,7 @@ def _simulate_default(out: Path, path, cmap, n_steps: int) -> list:
           f"({result.sim_time / result.wall_time:.1f}x real time), pauses {len(result.pauses)}")
     print(f"      table executed vs planned: max {units.rad_to_deg(np.abs(err).max()):.3f} deg, "
           f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
-    print(f"      logged trajectory: min clearance {chk.min_clearance * 1e3:.1f} mm, smallest joint-limit margin "
+    print(f"      logged trajectory: {chk.clearance_text()}, smallest joint-limit margin "
           f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
     files += _point_cloud(cell, result, out / "scan")
     return files
