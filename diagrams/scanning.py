@@ -257,8 +257,11 @@ def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = 60000
     fig = plt.figure(figsize=(10, 5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=0.2, c=p[:, 2], cmap="viridis")
-    ax.set_xlabel("x mm"), ax.set_ylabel("y mm"), ax.set_zlabel("z mm")
-    ax.set_box_aspect(np.ptp(p, axis=0) + 1e-9)
+    ax.set_xlabel("x mm"), ax.set_ylabel("y mm")
+    # Room for the z label beside its ticks (a tall part's box fills the panel).
+    ax.set_zlabel("z mm", labelpad=14)
+    ax.tick_params(axis="z", pad=6)
+    ax.set_box_aspect(np.ptp(p, axis=0) + 1e-9, zoom=0.85)
     ax2 = fig.add_subplot(1, 2, 2)
     ax2.scatter(p[:, 0], p[:, 1], s=0.2, c=p[:, 2], cmap="viridis")
     ax2.set_aspect("equal"), ax2.set_xlabel("x mm"), ax2.set_ylabel("y mm"), ax2.set_title("top view")

@@ -46,6 +46,8 @@ def plot_map_cylinder(cmap, paths=None, file=None, title: str | None = None, vie
     fig.suptitle(title or "configuration map on its cylinder (angle around, location index up; black = forbidden)",
                  fontsize=10)
     fig.tight_layout()
+    scale = plt.cm.ScalarMappable(cmap="gray", norm=plt.Normalize(0.0, 1.0))
+    fig.colorbar(scale, ax=fig.axes, shrink=0.6, pad=0.02, label="f_R (0 = forbidden, 1 = free)")
     if file is None:
         return fig
     file = Path(file)

@@ -42,8 +42,10 @@ def plot_map(cmap, paths=None, file=None, title: str | None = None, ax=None, pau
         fig, ax = plt.subplots(figsize=(10, 4.5))
     n_ang, n_loc = cmap.values.shape
     d = rad_to_deg(cmap.d_theta)
-    ax.imshow(cmap.values, cmap="gray", vmin=0.0, vmax=1.0, origin="lower", aspect="auto",
-              interpolation="nearest", extent=(-0.5, n_loc - 0.5, -d / 2, 360.0 - d / 2))
+    image = ax.imshow(cmap.values, cmap="gray", vmin=0.0, vmax=1.0, origin="lower", aspect="auto",
+                      interpolation="nearest", extent=(-0.5, n_loc - 0.5, -d / 2, 360.0 - d / 2))
+    ax.figure.colorbar(image, ax=ax, pad=0.01, fraction=0.04, label="f_R (0 = forbidden, 1 = free)")
+    _time_axis(ax, cmap.dt, top_label="time [s]", to_top=lambda k: k * cmap.dt, to_bottom=lambda s: s / cmap.dt)
     for i, (name, path) in enumerate((paths or {}).items()):
         theta = getattr(path, "theta", path)
         colour = PATH_COLOURS[i % len(PATH_COLOURS)]
@@ -65,6 +67,14 @@ def plot_map(cmap, paths=None, file=None, title: str | None = None, ax=None, pau
     return ax
 
 
+def _time_axis(ax, dt, top_label, to_top, to_bottom):
+    """A second x axis on top: the same samples in other units (time <-> location)."""
+    if dt and dt > 0:
+        top = ax.secondary_xaxis("top", functions=(to_top, to_bottom))
+        top.set_xlabel(top_label, fontsize=9)
+    return ax
+
+
 def _save(fig, file):
     file = Path(file)
     file.parent.mkdir(parents=True, exist_ok=True)
@@ -75,21 +85,24 @@ def _save(fig, file):
 
 
 def plot_motion(trajectories: dict, file, title: str | None = None):
-    """theta(t), omega(t), a(t) of each trajectory (the paper's Fig. 7), in degrees."""
+    """theta(t), omega(t), a(t) of each trajectory (the paper's Fig. 7), in degrees,
+    over time in seconds (the location index on a second axis on top)."""
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    dt = 0.0
     for i, (name, tr) in enumerate(trajectories.items()):
         c = PATH_COLOURS[i % len(PATH_COLOURS)]
-        k = np.arange(tr.n)
-        axes[0].plot(k, rad_to_deg(tr.theta), color=c, label=name)
-        axes[1].plot(k, rad_to_deg(tr.omega), color=c)
-        axes[2].step(k[:-1], rad_to_deg(tr.accel), where="post", color=c)
+        t = tr.times
+        dt = tr.dt
+        axes[0].plot(t, rad_to_deg(tr.theta), color=c, label=name)
+        axes[1].plot(t, rad_to_deg(tr.omega), color=c)
+        axes[2].step(t[:-1], rad_to_deg(tr.accel), where="post", color=c)
     axes[0].set_ylabel("angle [deg]")
     axes[1].set_ylabel("speed [deg/s]")
     axes[2].set_ylabel("accel. [deg/s²]")
-    axes[2].set_xlabel("location (time step)")
+    axes[2].set_xlabel("time [s]")
+    _time_axis(axes[0], dt, top_label="location", to_top=lambda s: s / dt, to_bottom=lambda k: k * dt)
     axes[0].legend(fontsize=8)
-    if title:
-        axes[0].set_title(title)
+    fig.suptitle(title or "table motion: angle, speed and acceleration of each plan")
     return _save(fig, file)
 
 
