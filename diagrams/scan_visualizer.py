@@ -116,7 +116,7 @@ class ScanVisualizer(LeafSystem):
 
     def _draw_cloud(self, context, t):
         from scancell.diagrams.probe import profiles_after
-        from scancell.planning.alignment import align_profiles
+        from scancell.scanning.alignment import align_profiles
 
         memory = self._profiles.Eval(context)
         k = 0

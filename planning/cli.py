@@ -1,4 +1,4 @@
-"""Planning subcommands: ``scancell ik`` and ``scancell map``."""
+"""Planning subcommands: ``scancell ik``, ``map``, ``compare`` and ``layout``."""
 
 from __future__ import annotations
 
@@ -39,10 +39,15 @@ def _ik(args) -> int:
 def load_or_make_path(args):
     """The scan path of a command: --path FILE (CSV or NPZ), else the predefined
     --pattern for --workpiece."""
-    from scancell.planning.scan_paths import load_or_make_path
+    from scancell.planning.scan_paths import ScanPath, predefined_path
 
-    return load_or_make_path(path_file=getattr(args, "path", None), workpiece=args.workpiece, pattern=args.pattern,
-                             standoff=units.mm_to_m(args.standoff), dt=args.dt)
+    standoff = units.mm_to_m(args.standoff)
+    if getattr(args, "path", None):
+        f = str(args.path)
+        path = ScanPath.load_npz(f) if f.endswith(".npz") else ScanPath.load_csv(f, dt=args.dt)
+        path.workpiece = path.workpiece or args.workpiece
+        return path
+    return predefined_path(args.workpiece, args.pattern, standoff=standoff, dt=args.dt or 0.2)
 
 
 def _map(args) -> int:
@@ -94,14 +99,8 @@ def add_path_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """The planning room's commands: ik, map, compare."""
-    from scancell.planning import compare
+    from scancell.planning import kinematics as K
 
-    _register_ik_and_map(sub)
-    compare.register(sub)
-
-
-def _register_ik_and_map(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "ik",
         help="closed-form IK of one location: the valid branches with their V+ flags",
@@ -132,11 +131,41 @@ def _register_ik_and_map(sub: argparse._SubParsersAction) -> None:
     add_path_arguments(p)
     p.add_argument("--out", default="out/map", metavar="DIR", help="output folder (default out/map)")
     p.add_argument("--angles", type=int, default=360, help="number of table angles over 360 deg (default 360)")
-    p.add_argument("--flags", default="RIGHTY ABOVE NOFLIP",
-                   help="arm configuration flags, or 'best' for the branch with the most free area (default RIGHTY ABOVE NOFLIP)")
+    p.add_argument("--flags", default=K.DEFAULT_FLAGS,
+                   help="arm configuration flags, or 'best' for the branch with the most free area "
+                        "(default %(default)s)")
     p.add_argument("--margin", type=float, default=20.0, metavar="MM", help="clearance margin for f_R = 1 (default 20 mm)")
     p.add_argument("--exponent", type=float, default=0.2, help="joint-range shape exponent e of Eq. 1 (default 0.2)")
     p.add_argument("--no-collision", action="store_true", help="kinematic factors only (no SceneGraph)")
     p.add_argument("--workers", type=int, default=None, help="processes for the collision queries (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_map)
+
+    p = sub.add_parser(
+        "compare",
+        help="compare the table planners on a suite of maps (table + PNG plots)",
+        description=("Run every table planner (the exact optimum, Ray Shooting, Ray Shooting + smoothing, "
+                     "local maxima, Algorithm 1 alone) on the configuration maps of the predefined scan "
+                     "patterns and on seeded random maps; score each with the one path cost (Eq. 5-7), "
+                     "check the paper's findings, and write a table (TXT), the figures (JSON) and plots (PNG)."),
+    )
+    p.add_argument("--out", default="out/compare", metavar="DIR",
+                   help="output folder: table, JSON, PNG (default out/compare)")
+    p.add_argument("--maps", type=int, default=20, metavar="N", help="number of seeded random maps (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first random map (default 0)")
+    p.add_argument("--no-patterns", action="store_true", help="skip the predefined-pattern maps of the cell")
+    p.add_argument("--angles", type=int, default=120, help="table angles of the pattern maps (default 120)")
+    p.add_argument("--plots", type=int, default=3, help="random maps to draw (default 3)")
+    p.set_defaults(func=_compare)
+
+    from scancell.planning import layout_cli
+
+    layout_cli.register(sub)
+
+
+def _compare(args) -> int:
+    from scancell.planning.compare import run_compare
+
+    run_compare(args.out, n_maps=args.maps, seed=args.seed, patterns=not args.no_patterns,
+                n_angles=args.angles, n_plots=args.plots)
+    return 0

@@ -16,14 +16,47 @@ Continuous angles, one convention for every planner and scorer:
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from scancell.atomic import atomic_path
 
-TWO_PI = 2.0 * np.pi
+
+@numba.njit(cache=True, inline="always")
+def map_value(values, d_theta, theta, j):
+    """THE map lookup with the black-cell rule, for one continuous angle: f(theta, j)
+    interpolated linearly between the two neighbouring angle cells (wrapping), and 0
+    when the cell nearest to theta is black.  So ``map_value > 0 <=> in range``
+    (with the nearest cell v0 > 0 and weight w <= 1/2, the interpolant is >= v0/2).
+    The numba planners call it per sample; ``ConfigurationMap.lookup`` and
+    ``inrange`` are it over arrays."""
+    n_ang = values.shape[0]
+    u = theta / d_theta
+    if values[int(np.rint(u)) % n_ang, j] <= 0.0:
+        return 0.0
+    fl = np.floor(u)
+    w = u - fl
+    i0 = int(fl) % n_ang
+    return (1.0 - w) * values[i0, j] + w * values[(i0 + 1) % n_ang, j]
+
+
+@numba.njit(cache=True)
+def _map_values(values, d_theta, theta, j, out):
+    for k in range(theta.shape[0]):
+        out[k] = map_value(values, d_theta, theta[k], j[k])
+
+
+def map_values(values, d_theta, theta, j) -> np.ndarray:
+    """``map_value`` over broadcast arrays theta and j (any shapes)."""
+    theta, j = np.broadcast_arrays(np.asarray(theta, dtype=float), np.asarray(j, dtype=np.int64))
+    out = np.empty(theta.shape)
+    _map_values(np.ascontiguousarray(values), float(d_theta), np.ascontiguousarray(theta).reshape(-1),
+                np.ascontiguousarray(j).reshape(-1), out.reshape(-1))
+    return out
 
 
 @dataclass
@@ -39,7 +72,7 @@ class ConfigurationMap:
     path: object = None
 
     def __post_init__(self):
-        v = np.asarray(self.values, dtype=float)
+        v = np.ascontiguousarray(self.values, dtype=float)
         if v.ndim != 2 or v.shape[0] < 2 or v.shape[1] < 1:
             raise ValueError(f"configuration map values must be (n_angles>=2, n_locations>=1), got shape {v.shape}")
         if not np.all(np.isfinite(v)):
@@ -67,7 +100,7 @@ class ConfigurationMap:
 
     @property
     def d_theta(self) -> float:
-        return TWO_PI / self.n_angles
+        return math.tau / self.n_angles
 
     @property
     def angles(self) -> np.ndarray:
@@ -86,24 +119,20 @@ class ConfigurationMap:
         """Index of the angle cell nearest to theta (wrapping)."""
         return np.rint(np.asarray(theta, dtype=float) / self.d_theta).astype(np.int64) % self.n_angles
 
-    def brightest_angle(self, j: int = 0) -> float:
-        """The table angle of the brightest cell of location ``j`` (the first, if tied)."""
-        return float(self.angles[int(np.argmax(self.values[:, j]))])
-
     def inrange(self, theta, j) -> np.ndarray:
         """True where the cell nearest to theta at location j is not black."""
-        return self.values[self.cell_index(theta), np.asarray(j)] > 0.0
+        return self.lookup(theta, j) > 0.0
 
     def lookup(self, theta, j) -> np.ndarray:
-        """f(theta, j): linear interpolation in theta (wrapping), 0 off range."""
-        j = np.asarray(j)
-        u = np.asarray(theta, dtype=float) / self.d_theta
-        i0 = np.floor(u)
-        w = u - i0
-        i0 = i0.astype(np.int64) % self.n_angles
-        i1 = (i0 + 1) % self.n_angles
-        f = (1.0 - w) * self.values[i0, j] + w * self.values[i1, j]
-        return np.where(self.inrange(theta, j), f, 0.0)
+        """f(theta, j): linear interpolation in theta (wrapping), 0 off range
+        (``map_value`` over arrays)."""
+        out = map_values(self.values, self.d_theta, theta, j)
+        return out if out.ndim else out[()]
+
+    def brightest_angle(self, j: int = 0) -> float:
+        """The angle of the lightest cell of location j (the first if tied): the
+        default start angle of a scan."""
+        return float(int(np.argmax(self.values[:, j])) * self.d_theta)
 
     # -- files -----------------------------------------------------------------------
     def save(self, file) -> Path:
@@ -140,11 +169,13 @@ class ConfigurationMap:
 # -- building a map from the cell ------------------------------------------------------
 def build_configuration_map(path, workpiece: str | None = None, layout=None, params=None,
                             n_angles: int = 360, workers: int | None = None, progress: bool = True,
-                            q4_prev: float = 0.0) -> ConfigurationMap:
+                            q4_prev: float = 0.0, checker=None) -> ConfigurationMap:
     """f_R of every (table angle, location) cell of a scan path on the cell.
 
     Batched: one IK call for all cells; SceneGraph distance queries only where the
-    kinematic factors are > 0, spread over worker processes.  ``meta`` records the
+    kinematic factors are > 0, spread over worker processes (or all on ``checker``,
+    an existing ``value.CollisionChecker`` of this workpiece and layout, reused by
+    callers that build many maps on one cell).  ``meta`` records the
     parameters, the flags used, the cell counts and the build times.
     """
     import time
@@ -159,7 +190,7 @@ def build_configuration_map(path, workpiece: str | None = None, layout=None, par
     if not (isinstance(n_angles, (int, np.integer)) and n_angles >= 2):
         raise ValueError(f"n_angles must be an integer >= 2, got {n_angles!r}")
     t0 = time.perf_counter()
-    theta = np.arange(n_angles) * (TWO_PI / n_angles)
+    theta = np.arange(n_angles) * (math.tau / n_angles)
     X_WF = K.flange_target(path.X_TP[None, :, :, :], theta[:, None], layout)
     q_all, valid_all = K.ik(X_WF, q4_prev=q4_prev, check=False)
     if str(params.flags).strip().lower() == "best":
@@ -181,7 +212,8 @@ def build_configuration_map(path, workpiece: str | None = None, layout=None, par
         n_queries = len(ii)
         if n_queries:
             d = V.min_distances(q[ii, jj], theta[ii], params.clearance_margin, workpiece=workpiece,
-                                layout=layout, workers=workers, progress=progress)
+                                layout=layout, workers=1 if checker is not None else workers,
+                                progress=progress, checker=checker)
             values = f_kin.copy()
             values[ii, jj] *= V.clearance_factor(d, params.clearance_margin)
         t_col = time.perf_counter() - t1

@@ -46,8 +46,8 @@ def test_motion_plot_is_over_seconds_with_locations_on_top_and_titled(monkeypatc
 
 
 def test_cloud_plot_z_label_is_clear_of_its_ticks(monkeypatch, tmp_path):
-    from scancell.diagrams import scanning
-    from scancell.planning.point_cloud import PointCloud
+    from scancell.scanning import evaluation as scanning
+    from scancell.scanning.point_cloud import PointCloud
 
     captured = []
     real_close = plt.close
