@@ -93,6 +93,11 @@ def run(args) -> int:
     print("wrote:")
     for f in files:
         print(f"  {f}")
+    if args.meshcat and not args.kinematic:
+        try:
+            input(f"meshcat is serving the scan at {meshcat.web_url()}; press Enter to quit ")
+        except EOFError:  # no terminal (a script, CI): nothing to wait for
+            pass
     return 0
 
 

@@ -126,10 +126,14 @@ class TrajectoryCheck:
     # (its designed gap to the part is the stand-off minus the body: 60 mm by default).
     arm_clearance: float = float("inf")
     probe_clearance: float = float("inf")
+    arm_pair: str = ""  # the bodies of the closest pair, e.g. "link2 - link4"
+    probe_pair: str = ""
 
     def clearance_text(self) -> str:
-        return (f"clearance: arm {self.arm_clearance * 1e3:.1f} mm, probe body {self.probe_clearance * 1e3:.1f} mm "
-                f"(capped at {CHECK_DISTANCE * 1e3:.0f})")
+        def one(d, pair):
+            return f"{d * 1e3:.1f} mm ({pair})" if pair else f">= {CHECK_DISTANCE * 1e3:.0f} mm"
+
+        return f"clearance: arm {one(self.arm_clearance, self.arm_pair)}, probe body {one(self.probe_clearance, self.probe_pair)}"
 
     @property
     def ok(self) -> bool:
@@ -144,7 +148,7 @@ def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1
     """Joint limits and clearance of every logged sample, by the plant's own
     SceneGraph signed-distance queries (batched over worker processes)."""
     from scancell.models import cell as C
-    from scancell.planning.value import min_distances
+    from scancell.planning.value import CollisionChecker, min_distances
 
     q = result.q[::every]
     theta = result.theta[::every]
@@ -154,10 +158,17 @@ def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1
                       layout=cell.scenario.cell_layout, groups=groups)
     margin = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q).min(axis=0)
     dm = d.min(axis=1)
+    # Name the closest pair of each group at its worst sample (one query each).
+    checker = CollisionChecker(cell.scenario.workpiece, cell.scenario.cell_layout)
+    names = []
+    for g, group in enumerate(groups):
+        k = int(np.argmin(d[:, g]))
+        pair = checker.closest_pair(q[k], theta[k], CHECK_DISTANCE, group) if d[k, g] < CHECK_DISTANCE else None
+        names.append(f"{pair[1]} - {pair[2]}" if pair else "")
     i = int(np.argmin(dm))
     return TrajectoryCheck(min_clearance=float(dm[i]), worst_sample_time=float(result.t[::every][i]),
                            joint_margin=margin, n_samples=len(q), arm_clearance=float(d[:, 1].min()),
-                           probe_clearance=float(d[:, 0].min()))
+                           probe_clearance=float(d[:, 0].min()), probe_pair=names[0], arm_pair=names[1])
 
 
 def write_outputs(cell: CellDiagram, result: SimulationResult, out, check: TrajectoryCheck | None = None) -> list:

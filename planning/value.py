@@ -145,6 +145,20 @@ class CollisionChecker:
                     out[k, g] = p.distance
         return out if groups else out[:, 0]
 
+    def closest_pair(self, q, theta, max_distance: float, group=None):
+        """(distance, body A, body B) of the closest pair at one configuration, among
+        the pairs with a body in ``group`` (a set of body names; None: all); None if
+        no such pair is within max_distance."""
+        self.plant.SetPositions(self._pc, self.positions(q, theta))
+        qo = self._port.Eval(self._sc)
+        insp = qo.inspector()
+        best = None
+        for p in qo.ComputeSignedDistancePairwiseClosestPoints(max_distance):
+            a, b = (self.plant.GetBodyFromFrameId(insp.GetFrameId(i)).name() for i in (p.id_A, p.id_B))
+            if (group is None or {a, b} & set(group)) and (best is None or p.distance < best[0]):
+                best = (float(p.distance), a, b)
+        return best
+
     def penetrating_pairs(self, q, theta) -> list:
         """Names of the bodies in contact at one configuration (for messages and checks)."""
         self.plant.SetPositions(self._pc, self.positions(q, theta))

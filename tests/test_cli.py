@@ -59,9 +59,10 @@ def test_help_of_every_subcommand(command, capsys):
 @pytest.mark.parametrize("command", COMMANDS)
 def test_bad_invocations_of_every_subcommand_are_usage_errors(command, capsys):
     code, _, err = _run([command, "--no-such-option"], capsys)
-    # A usage error: unknown option, or a required one missing first.
-    assert code == 2 and "error:" in err and "usage: scancell" in err and "Traceback" not in err
-    assert "--no-such-option" in err or "required" in err
+    # A usage error of the subcommand itself (its own usage line): unknown option, or a
+    # required one missing first.
+    assert code == 2 and f"scancell {command}: error:" in err and f"usage: scancell {command}" in err
+    assert "Traceback" not in err and ("--no-such-option" in err or "required" in err)
     sub = _subparsers()[command]
     positionals = [a for a in sub._actions if not a.option_strings]
     required = [a for a in sub._actions if a.option_strings and a.required]

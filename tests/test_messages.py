@@ -32,6 +32,10 @@ def test_clearance_per_group_is_the_minimum_over_that_groups_pairs():
         assert grouped[k, 0] == probe and grouped[k, 1] == arm
         assert min(grouped[k]) >= all_pairs[k]  # pairs of neither group (table vs part) are left out
     assert np.any(grouped[:, 0] != grouped[:, 1])
+    # The closest pair of a group is named, at the distance the group reports.
+    k = int(np.argmin(grouped[:, 0]))
+    d, a, b = checker.closest_pair(q[k], theta[k], 0.1, {"probe_body"})
+    assert d == grouped[k, 0] and "probe_body" in (a, b)
 
 
 def test_a_recording_only_meshcat_is_quiet_and_a_served_one_says_where(caplog):
