@@ -37,6 +37,29 @@ def scenario_program(scenario, simulate: bool = False, progress: bool = False):
                                     resume_time=RESUME_TIME, q4_prev=float(prepared.q0[3]))
 
 
+def program_from_run(scenario, file):
+    """The ScanProgram of a finished run: ``scancell simulate``'s trajectories.npz (a
+    simulation, or a run with a real table); the flags, layout and limits are the
+    scenario's.  The start turn goes to the angle measured at the first location."""
+    import numpy as np
+
+    from scancell import export
+    from scancell.planning.table_trajectory import TableLimits
+
+    try:
+        with np.load(file) as z:
+            run = {k: z[k] for k in ("t", "q", "theta", "plan_t", "plan", "dt")}
+    except (OSError, ValueError, KeyError) as err:
+        raise ValueError(f"{file}: not a trajectories.npz of 'scancell simulate' ({err})") from None
+    if len(run["plan_t"]) == 0:
+        raise ValueError(f"{file}: the run has no planner steps: nothing was scanned")
+    limits = TableLimits(omega_max=scenario.omega_max, accel_max=scenario.accel_max)
+    program = export.program_from_simulation(run["t"], run["q"], run["theta"], run["plan_t"], run["plan"],
+                                             float(run["dt"]), scenario.flags, limits, float(run["plan"][0, 1]),
+                                             layout=scenario.cell_layout)
+    return export.ScanProgram(**{**program.__dict__, "source": f"executed ({file})"})
+
+
 def _run(args) -> int:
     from scancell import export
     from scancell.diagrams.cli import scenario_from_args
@@ -44,7 +67,12 @@ def _run(args) -> int:
     if args.max_locations is not None and args.max_locations < 2:
         raise ValueError(f"--max-locations must be >= 2, got {args.max_locations}")
     scenario = scenario_from_args(args)
-    program = scenario_program(scenario, simulate=args.simulate, progress=not args.quiet)
+    if args.trajectories:
+        if args.simulate:
+            raise ValueError("--trajectories exports a run that is done: use it without --simulate")
+        program = program_from_run(scenario, args.trajectories)
+    else:
+        program = scenario_program(scenario, simulate=args.simulate, progress=not args.quiet)
     print(export.write(program, args.format, args.out))
     return 0
 
@@ -112,6 +140,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="FILE", help="the file to write (replaced atomically)")
     p.add_argument("--simulate", action="store_true",
                    help="export the simulated scan (the whole diagram) instead of the offline plan")
+    p.add_argument("--trajectories", metavar="NPZ",
+                   help="export a finished run instead: the trajectories.npz that 'scancell simulate' wrote "
+                        "(a simulation or a run with a real table); give its scenario too")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_scenario_arguments(p, overrides=("max_locations",))
     p.set_defaults(func=_run)

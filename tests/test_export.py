@@ -191,3 +191,24 @@ def test_the_table_commands_of_the_vplus_program_are_acknowledged_by_the_table(p
             port.write(line.encode("ascii") + b"\r")
             got.append(port.read_until(b"\r").rstrip(b"\r").decode("ascii"))
     assert got == [ack for _, ack in lines]
+
+
+def test_export_of_a_finished_run_reads_simulates_npz(tmp_path, capsys):
+    """simulate's trajectories.npz -> the same joint trajectory as the run logged."""
+    from scancell import cli
+
+    sim = tmp_path / "sim"
+    assert cli.main(["simulate", "--scenario-name", "Default", "--max-locations", "6", "--out", str(sim), "--quiet",
+                     "--no-check"]) == 0
+    out = tmp_path / "run.csv"
+    assert cli.main(["export", "--scenario-name", "Default", "--max-locations", "6", "--trajectories",
+                     str(sim / "trajectories.npz"), "--format", "csv", "--out", str(out)]) == 0
+    assert "executed (" in capsys.readouterr().out
+    t, P = export.read_csv(out.read_text())
+    with np.load(sim / "trajectories.npz") as z:
+        keep = np.concatenate([[True], np.diff(z["t"]) > 0])
+        np.testing.assert_array_equal(P, np.column_stack([z["q"], z["theta"]])[keep])
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.zeros(3))
+    assert cli.main(["export", "--trajectories", str(bad), "--format", "csv", "--out", str(tmp_path / "b.csv")]) == 1
+    assert "not a trajectories.npz" in capsys.readouterr().err
