@@ -12,7 +12,7 @@ import pytest
 
 from scancell import export, units
 from scancell.diagrams.scenario import load_scenario
-from scancell.export_cli import scenario_program
+from scancell.cell_cli import scenario_program
 from scancell.hardware import protocol as pr
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
@@ -24,7 +24,7 @@ def simulated():
     from scancell.diagrams.simulate import run_simulation
     from scancell.planning.table_trajectory import TableLimits
 
-    scenario = load_scenario(data="max_locations: 8")
+    scenario = load_scenario(scenario_text="{max_locations: 8}")
     cell = build_diagram(scenario)
     result = run_simulation(cell, progress=False)
     assert result.completed
@@ -36,7 +36,7 @@ def simulated():
 
 @pytest.fixture(scope="module")
 def planned():
-    scenario = load_scenario(data="max_locations: 40")
+    scenario = load_scenario(scenario_text="{max_locations: 40}")
     return scenario, scenario_program(scenario)
 
 
@@ -149,9 +149,10 @@ def test_export_command_writes_each_format_and_bad_input_names_the_problem(tmp_p
     from scancell import cli
 
     f = tmp_path / "scenario.yaml"
-    f.write_text("max_locations: 12\n")
+    f.write_text("max_locations: 30\n")
     for fmt, name in (("csv", "a.csv"), ("ros", "a.yaml"), ("vplus", "a.v2")):
-        assert cli.main(["export", "--scenario", str(f), "--format", fmt, "--out", str(tmp_path / name), "--quiet"]) == 0
+        assert cli.main(["export", "--scenario", str(f), "--format", fmt, "--out", str(tmp_path / name), "--quiet",
+                         "--max-locations", "12"]) == 0
         assert (tmp_path / name).stat().st_size > 0
     assert "V+ program, 12 locations" in capsys.readouterr().out
     assert cli.main(["export", "--scenario", str(f), "--format", "csv", "--out", str(tmp_path / "b.csv"),
@@ -173,3 +174,41 @@ def load_program_stub():
     joints = export.JointTrajectory(np.array([0.0, 0.2]), np.zeros((2, 7)), np.zeros((2, 7)))
     steps = (export.turn_commands(0.0, lim), export.step_commands(0.0, 0.0, 0.0, lim), export.end_commands(0.0, 0.0, lim))
     return export.ScanProgram(joints, X, np.zeros(2), steps, "RIGHTY ABOVE NOFLIP", K.X_FP(), 0.2)
+
+
+def test_the_table_commands_of_the_vplus_program_are_acknowledged_by_the_table(planned):
+    """Every table line of the program, sent over a pseudo-terminal to the table
+    emulator (the firmware core behind the serial protocol), gets exactly the reply the
+    program expects -- so on a real cell ``scan.tbl`` never halts on a good run."""
+    import serial
+
+    from scancell.hardware.emulator import TableEmulator
+
+    lines = export.parse_vplus(export.vplus_text(planned[1]))["table"]
+    with TableEmulator() as emu, serial.serial_for_url(emu.url, timeout=2.0) as port:
+        got = []
+        for line, _ in lines:
+            port.write(line.encode("ascii") + b"\r")
+            got.append(port.read_until(b"\r").rstrip(b"\r").decode("ascii"))
+    assert got == [ack for _, ack in lines]
+
+
+def test_export_of_a_finished_run_reads_simulates_npz(tmp_path, capsys):
+    """simulate's trajectories.npz -> the same joint trajectory as the run logged."""
+    from scancell import cli
+
+    sim = tmp_path / "sim"
+    assert cli.main(["simulate", "--scenario-name", "Default", "--max-locations", "6", "--out", str(sim), "--quiet",
+                     "--no-check"]) == 0
+    out = tmp_path / "run.csv"
+    assert cli.main(["export", "--scenario-name", "Default", "--max-locations", "6", "--trajectories",
+                     str(sim / "trajectories.npz"), "--format", "csv", "--out", str(out)]) == 0
+    assert "executed (" in capsys.readouterr().out
+    t, P = export.read_csv(out.read_text())
+    with np.load(sim / "trajectories.npz") as z:
+        keep = np.concatenate([[True], np.diff(z["t"]) > 0])
+        np.testing.assert_array_equal(P, np.column_stack([z["q"], z["theta"]])[keep])
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.zeros(3))
+    assert cli.main(["export", "--trajectories", str(bad), "--format", "csv", "--out", str(tmp_path / "b.csv")]) == 1
+    assert "not a trajectories.npz" in capsys.readouterr().err

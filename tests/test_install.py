@@ -49,7 +49,7 @@ def test_the_wheel_is_the_one_imported_and_ships_the_scenarios(installed):
     out = _run([str(py), "-c", (
         "import json, scancell, scancell.models.loader as L; from scancell import resources as R;"
         "print(json.dumps({'pkg': scancell.__file__, 'urdf': str(L.MODELS_DIR / 'scan_cell.urdf'),"
-        "'names': R.scenario_names(), 'default': str(R.scenario_file('scancell.yaml'))}))")], cwd=work, env=env)
+        "'names': R.scenario_names(), 'default': str(R.scenario_file())}))")], cwd=work, env=env)
     info = json.loads(out.stdout)
     for key in ("pkg", "urdf", "default"):
         assert Path(info[key]).is_relative_to(site), (key, info[key])
@@ -61,7 +61,7 @@ def test_the_installed_command_line_runs_a_short_scan_from_a_packaged_scenario(i
     py, scancell, site, work, env = installed
     r = _run([str(scancell), "ik", "--", "-100", "0", "200", "0", "180", "0"], cwd=work, env=env)
     assert "RIGHTY" in r.stdout
-    # The packaged named scenarios, found without any path.
+    # The packaged named scenarios, found without a path (the wheel's package data).
     r = _run([str(scancell), "simulate", "--scenario-name", "Default", "--max-locations", "6", "--no-check",
               "--quiet", "--out", str(work / "sim")], cwd=work, env=env)
     assert "scan completed" in r.stdout or "completed" in r.stdout, r.stdout
