@@ -28,7 +28,7 @@ def dask_bench():
     out = {}
     for w in (1, 2):
         t0 = time.perf_counter()
-        with LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None) as cl, Client(cl) as c:
+        with LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=":0") as cl, Client(cl) as c:
             out[f"start_{w}"] = time.perf_counter() - t0
             c.submit(noop, -1).result()
             t = time.perf_counter(); fs = [c.submit(noop, i, pure=False) for i in range(500)]

@@ -48,7 +48,7 @@ def on_cluster(n_workers, tasks, config, folder):
     from distributed import Client, LocalCluster, as_completed
 
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         t_start = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -81,11 +81,16 @@ def main():
     same = ([L.dumps(L.scores_only(r)) for r in res[1]["records"]]
             == [L.dumps(L.scores_only(r)) for r in res[2]["records"]])
     task_t = np.array([r["time_task_s"] for r in res[1]["records"]])
+    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
     print(f"\n{'workers':>7} {'start s':>8} {'warm s':>7} {'wall s':>7} {'tasks/s':>8} {'noop ms':>8}")
     for w, r in res.items():
         print(f"{w:>7} {r['start']:8.2f} {r['warm']:7.2f} {r['wall']:7.2f} {len(tasks) / r['wall']:8.3f} "
               f"{r['noop'] * 1e3:8.2f}")
     speedup = res[1]["wall"] / res[2]["wall"]
+    share = {w: sum(x["cpu_task_s"] for x in r["records"]) / sum(x["time_task_s"] for x in r["records"])
+             for w, r in res.items()}
+    print(f"CPU share a worker got while running a task (CPU / wall inside it): 1 worker {share[1]:.0%}, "
+          f"2 workers {share[2]:.0%} each (100% = a core of its own; less = the machine's other jobs)")
     print(f"speed-up 2 workers / 1 worker: {speedup:.2f}x (target >= 1.7x: {'met' if speedup >= 1.7 else 'NOT met'}); "
           f"scores identical on 1 and 2 workers: {same}")
     per_task_wall = res[1]["wall"] / len(tasks)

@@ -65,6 +65,9 @@ def _layout(args) -> int:
     from scancell.planning import layout_engine as E
     from scancell.planning import layout_study as L
 
+    for name, lo in (("workers", 1), ("retries", 0), ("top", 0), ("samples", 0)):
+        if getattr(args, name) < lo:
+            raise ValueError(f"--{name} must be >= {lo}, got {getattr(args, name)}")
     out = Path(args.out)
     config = L.StudyConfig(n_angles=args.angles, dt=args.dt, standoff=units.mm_to_m(args.standoff),
                            max_locations=args.max_locations, flags=args.flags,

@@ -62,11 +62,11 @@ def worker_checker(layout, workpiece):
 
 def run_task(task: L.Task, config: L.StudyConfig) -> dict:
     """One task on this process (any worker, or the serial engine)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     checker, reused = worker_checker(task.setup.layout(), task.workpiece)
     rec = L.evaluate_task(task, config, checker)
     rec.update(worker=f"{os.uname().nodename}:{os.getpid()}", checker_reused=reused,
-               time_task_s=time.perf_counter() - t0)
+               time_task_s=time.perf_counter() - t0, cpu_task_s=time.process_time() - c0)
     return rec
 
 
@@ -217,7 +217,17 @@ def run_study(tasks, config: L.StudyConfig, results_file, scheduler: str | None 
         if scheduler == "serial":
             run.engine, run.n_workers = "serial", 1
             for t in pending:
-                finished(task_fn(t, config))
+                for attempt in range(retries + 1):  # as the engine does: retries, then an error line
+                    try:
+                        rec = task_fn(t, config)
+                        break
+                    except Exception as err:  # noqa: BLE001 -- any task failure is recorded, not fatal
+                        rec, last = None, err
+                if rec is None:
+                    results.add_error(t.key, f"{type(last).__name__}: {last}")
+                    bar.write(f"task {t.key} failed after {retries} retries: {type(last).__name__}: {last}")
+                else:
+                    finished(rec)
         elif pending:
             _run_dask(pending, config, scheduler, n_workers, retries, task_fn, finished, results, run, bar)
     finally:
@@ -240,7 +250,7 @@ def _run_dask(pending, config, scheduler, n_workers, retries, task_fn, finished,
         run.engine = f"dask {scheduler}"
     else:
         logging.getLogger("distributed").setLevel(logging.ERROR)
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
         client = Client(cluster)
         run.engine = f"dask LocalCluster({n_workers} workers)"

@@ -47,7 +47,7 @@ from scancell.models import cell as C
 CLEARANCE_CAP = 0.100
 # Fields of a task record that describe the run, not the result (left out when two
 # runs of a study are compared).
-RUN_FIELDS = ("time_map_s", "time_plan_s", "time_task_s", "worker", "checker_reused")
+RUN_FIELDS = ("time_map_s", "time_plan_s", "time_task_s", "cpu_task_s", "worker", "checker_reused")
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,19 @@ def file_keys(results_file):
 
 
 @pytest.fixture(scope="module")
+def cluster():
+    """One LocalCluster of 2 worker processes for the engine tests (start-up and the
+    workers' imports paid once)."""
+    import logging
+
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=logging.ERROR) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
 def serial(tmp_path_factory):
     run = E.serial_reference(TASKS, CONFIG, tmp_path_factory.mktemp("serial") / "results.jsonl")
     assert run.complete and run.n_computed == len(TASKS)
@@ -86,9 +99,9 @@ def test_a_turned_part_turns_the_map():
 
 
 # -- the engine -----------------------------------------------------------------------------
-def test_local_cluster_equals_serial(serial, tmp_path):
-    run = E.run_study(TASKS, CONFIG, tmp_path / "results.jsonl", n_workers=2, progress=False)
-    assert run.engine == "dask LocalCluster(2 workers)" and run.complete
+def test_local_cluster_equals_serial(serial, cluster, tmp_path):
+    run = E.run_study(TASKS, CONFIG, tmp_path / "results.jsonl", scheduler=cluster.scheduler_address, progress=False)
+    assert run.n_workers == 2 and run.complete
     assert canonical(run.records) == canonical(serial.records)
     assert len({r["worker"] for r in run.records}) == 2  # both workers took tasks
     assert sorted(file_keys(tmp_path / "results.jsonl")) == sorted(t.key for t in TASKS)
@@ -99,7 +112,7 @@ def test_local_cluster_equals_serial(serial, tmp_path):
 def test_worker_killed_mid_study_completes_with_every_task_once(serial, tmp_path):
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
             Client(cluster) as client:
         killed = []
 
@@ -120,19 +133,19 @@ def test_worker_killed_mid_study_completes_with_every_task_once(serial, tmp_path
 def test_failed_task_is_retried(serial, tmp_path):
     tasks = TASKS[:4]
     run = E.run_study(tasks, CONFIG, tmp_path / "results.jsonl", n_workers=2, progress=False, retries=1,
-                      task_fn=E.FailOnce(str(tmp_path)))
-    assert run.complete and run.n_failed == 0
+                      task_fn=E.FailOnce(str(tmp_path)))  # the default engine: its own LocalCluster
+    assert run.engine == "dask LocalCluster(2 workers)" and run.complete and run.n_failed == 0
     assert sorted(os.listdir(tmp_path)) == sorted([t.engine_key for t in tasks] + ["results.jsonl"])
     assert canonical(run.records) == canonical(serial.records[:4])
     # With no retries the injected fault is recorded, and the next run retries it.
-    run0 = E.run_study(TASKS[4:6], CONFIG, tmp_path / "r0.jsonl", n_workers=1, progress=False, retries=0,
+    run0 = E.run_study(TASKS[4:6], CONFIG, tmp_path / "r0.jsonl", scheduler="serial", progress=False, retries=0,
                        task_fn=E.FailOnce(str(tmp_path)))
     assert run0.n_failed == 2 and not run0.complete
     run1 = E.run_study(TASKS[4:6], CONFIG, tmp_path / "r0.jsonl", scheduler="serial", progress=False)
     assert run1.complete and run1.n_computed == 2
 
 
-def test_interrupted_study_resumes_without_recomputing(serial, tmp_path):
+def test_interrupted_study_resumes_without_recomputing(serial, cluster, tmp_path):
     f = tmp_path / "results.jsonl"
 
     def interrupt(rec, run):
@@ -140,12 +153,12 @@ def test_interrupted_study_resumes_without_recomputing(serial, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        E.run_study(TASKS, CONFIG, f, n_workers=2, progress=False, on_result=interrupt)
+        E.run_study(TASKS, CONFIG, f, scheduler=cluster.scheduler_address, progress=False, on_result=interrupt)
     done = file_keys(f)
     assert len(done) == 5
     with open(f, "ab") as fh:  # a result torn by a kill mid-write
         fh.write(b'{"key": "x450_y0_z100_yaw0_off0|cylinder|cyl')
-    run = E.run_study(TASKS, CONFIG, f, n_workers=2, progress=False)
+    run = E.run_study(TASKS, CONFIG, f, scheduler=cluster.scheduler_address, progress=False)
     assert run.n_resumed == 5 and run.n_computed == len(TASKS) - 5 and run.n_torn == 1
     keys = file_keys(f)
     assert keys[:5] == done and sorted(keys) == sorted(t.key for t in TASKS)
