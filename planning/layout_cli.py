@@ -12,9 +12,12 @@ from scancell import units
 
 def parse_values(text: str, name: str, allow_range: bool = False) -> tuple:
     """'400' -> (400,), '350,450,550' -> the list, 'A:B:N' -> N values from A to B;
-    with ``allow_range`` also 'A:B' -> the interval (A, B) (Latin hypercube)."""
+    with ``allow_range`` (Latin hypercube) 'A:B' and 'A:B:N' are the interval (A, B)."""
     parts = text.split(":")
     try:
+        if len(parts) == 3 and allow_range:
+            int(parts[2])
+            return ("range", float(parts[0]), float(parts[1]))
         if len(parts) == 3:
             n = int(parts[2])
             if n < 1:
@@ -144,7 +147,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Tasks run on a Dask LocalCluster (or --scheduler ADDRESS); results stream into OUT/results.jsonl, "
             "so an interrupted study resumes where it stopped (same command). Writes tasks.csv, layouts.csv "
             "(ranked), heatmap.png and the best setup as scenario files for 'scancell simulate'. "
-            "Values: V, V1,V2,... or A:B:N (N values from A to B); with --samples, ranges A:B; "
+            "Values: V, V1,V2,... or A:B:N (N values from A to B); with --samples, ranges A:B (A:B:N counts as A:B); "
             "a value starting with - needs the = form: --table-y=-150:150:5."
         ),
     )
