@@ -76,9 +76,9 @@ def test_ray_shooting_online_steps_reproduce_the_plan():
     for k in range(cmap.n_locations - 1):
         s = stepper.step(k, th, om)
         th, om = s.theta_next, s.omega_next
-        assert th == plan.theta[k + 1] and om == plan.omega[k + 1]
         if s.paused:
             pauses.append(k)
+        assert th == plan.theta[k + 1] and om == plan.omega[k + 1]
     assert tuple(pauses) == plan.pauses
 
 
