@@ -168,7 +168,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-locations", type=int, default=0, metavar="N", help="first N locations of each path (default all)")
     p.add_argument("--dt", type=float, default=0.2, metavar="S", help="time step per location (default 0.2 s)")
     p.add_argument("--standoff", type=float, default=150.0, metavar="MM", help="probe stand-off (default 150)")
-    p.add_argument("--flags", default="RIGHTY ABOVE NOFLIP", help="arm configuration flags of the scans")
+    p.add_argument("--flags", default="RIGHTY ABOVE NOFLIP", help="arm configuration flags of the scans (default %(default)s)")
     p.add_argument("--margin", type=float, default=20.0, metavar="MM", help="clearance margin of f_R (default 20 mm)")
     p.add_argument("--no-optimal", action="store_true", help="plan Ray Shooting only (the optimum is the slow part)")
     p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")

@@ -110,21 +110,27 @@ def test_local_cluster_equals_serial(serial, cluster, tmp_path):
 
 
 def test_worker_killed_mid_study_completes_with_every_task_once(serial, tmp_path):
-    from distributed import Client, LocalCluster
+    import logging
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
-            Client(cluster) as client:
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=logging.CRITICAL) as cluster:
         killed = []
 
         def kill_a_worker(rec, run):
-            if not killed:
-                pid = sorted(client.run(os.getpid).values())[0]
+            if not killed:  # after the first result: SIGKILL one worker process
+                pid = min(n.pid for n in cluster.workers.values())
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
 
         run = E.run_study(TASKS, CONFIG, tmp_path / "results.jsonl", scheduler=cluster.scheduler_address,
                           progress=False, on_result=kill_a_worker)
-    assert killed and run.complete and run.n_computed == len(TASKS)
+        # The nanny restarts the killed worker; let it come back before the cluster
+        # closes (a close during the restart can time out on a loaded machine).
+        cluster.wait_for_workers(2, timeout=120)
+        assert killed[0] not in {n.pid for n in cluster.workers.values()}
+    assert run.complete and run.n_computed == len(TASKS)
     keys = file_keys(tmp_path / "results.jsonl")
     assert sorted(keys) == sorted(t.key for t in TASKS)  # each exactly once
     assert canonical(run.records) == canonical(serial.records)
