@@ -36,6 +36,16 @@ _CHECKERS: "collections.OrderedDict" = collections.OrderedDict()
 _STATS = {"built": 0, "reused": 0}
 
 
+def _in_dask_worker() -> bool:
+    try:
+        from distributed import get_worker
+
+        get_worker()
+        return True
+    except (ImportError, ValueError):
+        return False
+
+
 def worker_checker(layout, workpiece):
     """This process's CollisionChecker for (layout, workpiece), built on first use.
     Returns (checker, reused)."""
@@ -46,9 +56,9 @@ def worker_checker(layout, workpiece):
         return _CHECKERS[key], True
     from scancell.planning.value import CollisionChecker
 
-    if not _STATS["built"]:
+    if not _STATS["built"] and _in_dask_worker():
         # One engine thread per core: numba's parallel IK kernel must not spread over
-        # the cores the other workers use.
+        # the cores the other workers use (the serial engine keeps the process's own).
         import numba
 
         numba.set_num_threads(1)
