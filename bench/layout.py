@@ -1,8 +1,8 @@
 """Layout study on Dask distributed: throughput with 1 and 2 workers, engine overhead,
 and a projection to a catalogue-sized study.  One run measures every side.
 
-- the same tasks (8 setups x 2 scans: the cylinder helix cut to its first 120
-  locations, the whole mold cavity scan; 72-angle maps, optimum + Ray Shooting) on
+- the same tasks (8 setups x 3 scans: the cylinder's helix and top, each cut to its
+  first 120 locations, the whole mold cavity scan; 72-angle maps, optimum + Ray Shooting) on
   a LocalCluster of 1 and of 2 worker processes (one thread each), workers warmed
   first (imports, numba caches), cluster start-up timed apart;
 - per-task engine overhead: wall time per task on 1 worker minus the task's own time
@@ -72,9 +72,9 @@ def main():
     config = L.StudyConfig(n_angles=72, max_locations=40 if args.quick else 120)
     xs = [0.35, 0.55] if args.quick else [0.35, 0.42, 0.49, 0.56]
     setups = L.grid_setups(xs, [-0.08, 0.08], [0.10])
-    tasks = L.make_tasks(setups, [("cylinder", "cylinder"), ("mold", "mold")])
-    print(f"{len(tasks)} tasks: {len(setups)} setups x 2 scans (cylinder helix first {config.max_locations} "
-          f"locations, mold cavity 59), maps {config.n_angles} angles, optimum + Ray Shooting")
+    tasks = L.make_tasks(setups, [("cylinder", "cylinder"), ("cylinder", "planar"), ("mold", "mold")])
+    print(f"{len(tasks)} tasks: {len(setups)} setups x 3 scans (cylinder helix and top, first {config.max_locations} "
+          f"locations; mold cavity 59), maps {config.n_angles} angles, optimum + Ray Shooting")
     print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (shared machine)")
     with tempfile.TemporaryDirectory() as folder:
         res = {w: on_cluster(w, tasks, config, folder) for w in (1, 2)}
@@ -109,6 +109,10 @@ def main():
         tb.append(time.perf_counter() - t0)
     print(f"CollisionChecker build (generated URDF -> plant + SceneGraph): median {np.median(tb) * 1e3:.1f} ms, "
           f"worst {max(tb) * 1e3:.1f} ms per cell")
+    for w, r in res.items():
+        n = sum(bool(x["checker_reused"]) for x in r["records"])
+        print(f"plants reused from the worker cache, {w} worker(s): {n} of {len(tasks)} tasks "
+              f"(the cylinder's 2 scans share a cell when they land on one worker)")
 
     # Full-size tasks in this process, for the projection.
     full_cfg = L.StudyConfig(n_angles=72)
