@@ -93,6 +93,8 @@ def main():
           f"2 workers {share[2]:.0%} each (100% = a core of its own; less = the machine's other jobs)")
     print(f"speed-up 2 workers / 1 worker: {speedup:.2f}x (target >= 1.7x: {'met' if speedup >= 1.7 else 'NOT met'}); "
           f"scores identical on 1 and 2 workers: {same}")
+    print(f"  (an estimate, not the target figure: at equal CPU share per worker the speed-up would be "
+          f"{speedup * share[1] / share[2]:.2f}x; the two differ only when other jobs take the cores)")
     per_task_wall = res[1]["wall"] / len(tasks)
     overhead = per_task_wall - task_t.mean()
     print(f"task own time (inside the worker): median {np.median(task_t):.3f} s, worst {task_t.max():.3f} s; "
