@@ -111,6 +111,21 @@ def profile_locations(run: ScanRun, layout=DEFAULT_LAYOUT) -> np.ndarray:
     return cKDTree(key(run.path.X_TP)).query(key(X))[1]
 
 
+CEILING_SAMPLE_SPACING = 0.002
+
+
+def coverage_of_visible(mesh, points, model, radius: float = COVERAGE_RADIUS, progress: bool = False) -> dict:
+    """{'visible_share': share of the exposed surface the probe could see at all,
+    'coverage_of_visible': share of that the cloud covers} (2 mm samples)."""
+    from scancell.scanning.visibility import visible_samples
+
+    samples, normals, _ = mesh.sample(CEILING_SAMPLE_SPACING, seed=1)
+    vis = visible_samples(mesh, samples, normals, model, progress=progress)
+    _, covered = coverage(points, samples, radius)
+    return {"visible_share": float(vis.mean()),
+            "coverage_of_visible": float(covered[vis].mean()) if vis.any() else 0.0}
+
+
 def _steps(progress: bool, total: int):
     from tqdm import tqdm
 
@@ -118,11 +133,13 @@ def _steps(progress: bool, total: int):
 
 
 def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE_RADIUS, whole_part: bool = False,
-             unlatched: bool = True, model=None, progress: bool = False) -> dict:
+             unlatched: bool = True, model=None, progress: bool = False, ceiling: bool = False) -> dict:
     """Accuracy (latched and un-latched), coverage of the exposed surface (all but the
     face on the table) and of the scanned side, per pass and in total (see module
     docstring).  ``model``: the probe model (for the noise at the scan's median
-    range and incidence)."""
+    range and incidence); ``ceiling`` (needs ``model``): also the share of the
+    exposed surface the probe could see at all (``scanning.visibility``) and the
+    coverage of that."""
     t0 = time.perf_counter()
     bar = _steps(progress, 6)
     mesh = SurfaceMesh.of_workpiece(run.workpiece)
@@ -158,6 +175,8 @@ def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE
             for k, v in (p.lost or {}).items():
                 lost[k] = lost.get(k, 0) + v
         res["lost_points"] = lost
+    if ceiling and model is not None:
+        res.update(coverage_of_visible(mesh, cloud.points, model, radius, progress=progress))
     bar.set_postfix_str("scanned side"), bar.update()
     if run.path is not None and not whole_part:
         ok = run.reachable if run.reachable is not None else np.ones(len(run.path), bool)
@@ -209,6 +228,9 @@ def summary_lines(res: dict) -> list:
                    f"{res['coverage_scanned_side']:.1%} within {mm(res['coverage_radius']):g} mm of a point")
     out.append(f"  coverage of the exposed surface (all but the face on the table): {res['coverage_part']:.2%} "
                f"within {mm(res['coverage_radius']):g} mm of a point")
+    if "visible_share" in res:
+        out.append(f"  the probe can see {res['visible_share']:.2%} of the exposed surface at all (from anywhere "
+                   f"above the table); the scan covers {res['coverage_of_visible']:.2%} of that")
     if "noise_at_median" in res:
         nm = res["noise_at_median"]
         out.append(f"  probe noise at the scan's median range {mm(nm['depth']):.1f} mm and incidence "

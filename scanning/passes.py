@@ -32,7 +32,8 @@ from scancell import units
 from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT
 from scancell.planning import kinematics as K
-from scancell.planning.scan_paths import ScanPath, _frames_from_view, cylinder_pattern, planar_pattern, predefined_path
+from scancell.planning.scan_paths import (ScanPath, _frames_from_view, cylinder_pattern, planar_pattern, predefined_path,
+                                         sphere_pattern)
 
 # Spacing of the probe locations along a pass (m): the profile spacing on the part,
 # below twice the coverage radius (2 mm), so a band scanned evenly counts as covered.
@@ -150,10 +151,13 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("top, raster", _disc_raster(r, h, standoff, step))]
     elif wp.kind == "sphere":
         (r,) = wp.size
-        spiral = predefined_path(workpiece, "sphere", standoff=standoff, dt=dt)
-        lat = units.deg_to_rad(-32.0)
+        # From near the pole (the cap is seen from every azimuth) to below the
+        # equator, 20 deg of latitude a turn (the line spans ~33 deg), step-spaced.
+        spiral = sphere_pattern(r, standoff=standoff, turns=4.5, per_turn=int(round(2 * np.pi * r / step)),
+                                lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt)
+        lat = units.deg_to_rad(-20.0)
         n_ring = int(round(2 * np.pi * r * np.cos(lat) / step))
-        band = _ring(r + r * np.sin(lat), r, 5.0, n_ring, standoff, dt, target_radius=r * np.cos(lat))
+        band = _ring(r + r * np.sin(lat), r, 10.0, n_ring, standoff, dt, target_radius=r * np.cos(lat))
         passes = [make("upper spiral", spiral.X_TP), make("low band", band[::-1])]
     elif wp.kind in ("box", "mold"):
         sx, sy, h = wp.size[0], wp.size[1], wp.height
@@ -185,10 +189,11 @@ def _slerp(R0, R1, s):
     return R0 @ (np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k))
 
 
-def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT) -> np.ndarray:
+def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT, via_z: float | None = None) -> np.ndarray:
     """Locations (k, 4, 4) strictly between the probe poses X_a and X_b (in T): back
     off ``retreat`` along -z_P, the flange in a straight line while the orientation
-    turns (slerp), in again; steps no longer than TRANSFER_STEP / TRANSFER_TURN_DEG."""
+    turns (slerp) -- or, with ``via_z``, up to that height, across and down -- in
+    again; steps no longer than TRANSFER_STEP / TRANSFER_TURN_DEG."""
     X_a, X_b = np.asarray(X_a, dtype=float), np.asarray(X_b, dtype=float)
     off = layout.probe_standoff
     fa = X_a[:3, 3] - off * X_a[:3, 2]  # flanges
@@ -202,8 +207,17 @@ def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT)
     s_out = np.arange(1, n_out + 1) / n_out
     flanges.append(fa + np.outer(s_out, ra - fa))
     rots.append(np.broadcast_to(X_a[:3, :3], (n_out, 3, 3)))
-    s_mid = np.arange(1, n_mid) / n_mid
-    flanges.append(ra + np.outer(s_mid, rb - ra))
+    if via_z is None:
+        s_mid = np.arange(1, n_mid) / n_mid
+        flanges.append(ra + np.outer(s_mid, rb - ra))
+    else:  # a polyline ra -> above ra -> above rb -> rb, walked at even arc length
+        corners = np.array([ra, [ra[0], ra[1], via_z], [rb[0], rb[1], via_z], rb])
+        seg = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        n_mid = max(n_mid, int(np.ceil(arc[-1] / TRANSFER_STEP)))
+        s_mid = np.arange(1, n_mid) / n_mid
+        a = s_mid * arc[-1]
+        flanges.append(np.column_stack([np.interp(a, arc, corners[:, i]) for i in range(3)]))
     rots.append(_slerp(X_a[:3, :3], X_b[:3, :3], s_mid))
     s_in = np.arange(0, n_out) / n_out
     flanges.append(rb + np.outer(s_in, fb - rb))
@@ -212,14 +226,30 @@ def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT)
     return K.make_transform(R, F + off * R[:, :, 2])
 
 
-def join(plan: ScanPlan, layout=DEFAULT_LAYOUT):
+# A straight transfer whose probe body (its axis, flange to window, 60 mm across)
+# comes this close to the part goes over it instead, the flange this high above the top.
+TRANSFER_CLEARANCE = 0.05
+TRANSFER_HEIGHT = 0.08
+
+
+def join(plan: ScanPlan, layout=DEFAULT_LAYOUT, mesh=None):
     """(one ScanPath over every pass with transfers between, labels (n,): the pass
-    index of each location, -1 on transfers)."""
+    index of each location, -1 on transfers).  A straight transfer whose probe
+    body would pass within TRANSFER_CLEARANCE of the part (``mesh``, default the
+    workpiece's) goes over it instead (TRANSFER_HEIGHT)."""
+    from scancell.scanning.point_cloud import SurfaceMesh
+
+    mesh = mesh or SurfaceMesh.of_workpiece(plan.workpiece)
+    top = float(mesh.vertices[:, 2].max())
     X, labels = [], []
     first = plan.passes[0].path
     for k, p in enumerate(plan.passes):
         if k:
             T = transfer(X[-1][-1], p.path.X_TP[0], layout)
+            flange = T[:, :3, 3] - layout.probe_standoff * T[:, :3, 2]
+            body = np.concatenate([flange + s * T[:, :3, 2] for s in np.linspace(0.0, layout.probe_box[2], 4)])
+            if mesh.distances(body).min() < TRANSFER_CLEARANCE:
+                T = transfer(X[-1][-1], p.path.X_TP[0], layout, via_z=top + layout.probe_standoff + TRANSFER_HEIGHT)
             X.append(T)
             labels.append(np.full(len(T), -1))
         X.append(p.path.X_TP)
