@@ -114,7 +114,7 @@ class ControllerParams:
     default_accel_deg_s2: float = 60.0
     max_speed_deg_s: float = 90.0  # no-load table speed is ~100 deg/s at 12 V
     max_accel_deg_s2: float = 720.0  # well under the ~9000 deg/s^2 stall-torque limit
-    max_position_deg: float = 99999.9  # |P target|: ~278 turns, far from counter overflow
+    max_position_deg: float = 99999.999  # |P target|: ~278 turns, far from counter overflow
 
     @property
     def dt(self) -> float:
@@ -170,6 +170,11 @@ class TableParams:
     def load_inertia(self) -> float:
         """Table + workpiece, table side."""
         return self.mechanics.table_inertia + self.mechanics.workpiece_inertia
+
+    @property
+    def reflected_inertia(self) -> float:
+        """Everything on the table axis, table side: N^2 (rotor + gears) + table + part."""
+        return self.gear_ratio**2 * self.motor_side_inertia + self.load_inertia
 
     @property
     def total_motor_inertia(self) -> float:

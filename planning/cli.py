@@ -1,4 +1,4 @@
-"""Planning subcommands: ``scancell ik`` and ``scancell map``."""
+"""Planning subcommands: ``scancell ik``, ``scancell map`` and ``scancell compare``."""
 
 from __future__ import annotations
 
@@ -9,10 +9,13 @@ import numpy as np
 from scancell import units
 
 
+_LOCATION_FIELDS = ("X", "Y", "Z", "YAW", "PITCH", "ROLL")
+
+
 def _ik(args) -> int:
     from scancell.planning import kinematics as K
 
-    loc = np.array(args.location, dtype=float)
+    loc = np.array([getattr(args, name.lower()) for name in _LOCATION_FIELDS], dtype=float)
     X_TP = K.location_to_transform(loc)
     theta = units.deg_to_rad(args.table_angle)
     X_WF = X_TP if args.flange else K.flange_target(X_TP, theta)
@@ -96,6 +99,8 @@ def add_path_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from scancell.planning import kinematics as K
+
     p = sub.add_parser(
         "ik",
         help="closed-form IK of one location: the valid branches with their V+ flags",
@@ -105,8 +110,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "with its configuration flags (RIGHTY/LEFTY ABOVE/BELOW NOFLIP/FLIP)."
         ),
     )
-    p.add_argument("location", nargs=6, type=float, metavar=("X", "Y", "Z", "YAW", "PITCH", "ROLL"),
-                   help="mm and degrees (Z-Y-Z Euler, as in V+)")
+    # Six named positionals, not nargs=6 with a tuple metavar: argparse cannot format a
+    # tuple metavar of a positional on Python 3.10/3.11 (--help and usage errors crash).
+    for name, unit in zip(_LOCATION_FIELDS, ("mm",) * 3 + ("deg (Z-Y-Z Euler, as in V+)",) * 3):
+        p.add_argument(name.lower(), type=float, metavar=name, help=f"{name} in {unit}")
     p.add_argument("--table-angle", type=float, default=0.0, metavar="DEG", help="table angle (default 0)")
     p.add_argument("--flange", action="store_true",
                    help="the location is the flange pose in the arm base frame (no table, no probe)")
@@ -124,11 +131,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_path_arguments(p)
     p.add_argument("--out", default="out/map", metavar="DIR", help="output folder (default out/map)")
     p.add_argument("--angles", type=int, default=360, help="number of table angles over 360 deg (default 360)")
-    p.add_argument("--flags", default="RIGHTY ABOVE NOFLIP",
-                   help="arm configuration flags, or 'best' for the branch with the most free area")
+    p.add_argument("--flags", default=K.DEFAULT_FLAGS,
+                   help="arm configuration flags, or 'best' for the branch with the most free area "
+                        "(default %(default)s)")
     p.add_argument("--margin", type=float, default=20.0, metavar="MM", help="clearance margin for f_R = 1 (default 20 mm)")
     p.add_argument("--exponent", type=float, default=0.2, help="joint-range shape exponent e of Eq. 1 (default 0.2)")
     p.add_argument("--no-collision", action="store_true", help="kinematic factors only (no SceneGraph)")
     p.add_argument("--workers", type=int, default=None, help="processes for the collision queries (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_map)
+
+    p = sub.add_parser(
+        "compare",
+        help="compare the table planners on a suite of maps (table + PNG plots)",
+        description=("Run every table planner (the exact optimum, Ray Shooting, Ray Shooting + smoothing, "
+                     "local maxima, Algorithm 1 alone) on the configuration maps of the predefined scan "
+                     "patterns and on seeded random maps; score each with the one path cost (Eq. 5-7), "
+                     "check the paper's findings, and write a table (TXT), the figures (JSON) and plots (PNG)."),
+    )
+    p.add_argument("--out", default="out/compare", metavar="DIR",
+                   help="output folder: table, JSON, PNG (default out/compare)")
+    p.add_argument("--maps", type=int, default=20, metavar="N", help="number of seeded random maps (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first random map (default 0)")
+    p.add_argument("--no-patterns", action="store_true", help="skip the predefined-pattern maps of the cell")
+    p.add_argument("--angles", type=int, default=120, help="table angles of the pattern maps (default 120)")
+    p.add_argument("--plots", type=int, default=3, help="random maps to draw (default 3)")
+    p.set_defaults(func=_compare)
+
+
+def _compare(args) -> int:
+    from scancell.planning.compare import run_compare
+
+    run_compare(args.out, n_maps=args.maps, seed=args.seed, patterns=not args.no_patterns,
+                n_angles=args.angles, n_plots=args.plots)
+    return 0
