@@ -102,6 +102,86 @@ def run_adaptive(scenario, out: Path) -> int:
     return 0
 
 
+def plan_scan_command(args) -> int:
+    """``scancell plan-scan``: the whole-part scan of a workpiece (module docstring of
+    scanning/passes.py): passes proposed, joined by transfers, mapped and planned;
+    then (unless --plan-only) scanned in the whole-cell simulation (or --kinematic),
+    aligned, merged and evaluated, optionally followed by adaptive rounds."""
+    from scancell import units
+    from scancell.atomic import run_folder
+    from scancell.diagrams import scanning as S
+    from scancell.diagrams.cli import scenario_from_args
+    from scancell.diagrams.probe import LaserProbeConfig
+    from scancell.scanning import evaluation as E
+    from scancell.scanning.passes import plan_lines, propose_passes
+    from scancell.scanning.probe_model import ProbeModel
+
+    t0 = time.perf_counter()
+    scenario = scenario_from_args(args)
+    workpiece = args.workpiece or scenario.workpiece
+    scenario.workpiece = workpiece
+    step = units.mm_to_m(args.step_mm) if args.step_mm else (S_KINEMATIC_STEP if args.kinematic else S_SIM_STEP)
+    plan = propose_passes(workpiece, standoff=units.mm_to_m(scenario.standoff_mm), dt=scenario.dt_s, step=step)
+    say = (lambda *a: None) if args.quiet else print
+    planned = S.plan_scan(plan, n_angles=args.angles or scenario.map_angles, flags=scenario.flags,
+                          progress=not args.quiet)
+    traj = planned.traj
+    lines = [f"{workpiece}: whole-part scan, {len(plan.passes)} passes, locations {units.m_to_mm(step):g} mm apart"]
+    lines += plan_lines(plan, planned.labels)
+    lines.append(f"  map {planned.cmap.n_angles} x {planned.cmap.n_locations}, free {planned.cmap.free_fraction():.0%}; "
+                 f"Ray Shooting: start {units.rad_to_deg(planned.theta0):.1f} deg, pauses {len(traj.pauses)}, "
+                 f"peak |omega| {units.rad_to_deg(abs(traj.omega).max()):.1f} deg/s; planned in "
+                 f"{time.perf_counter() - t0:.1f} s")
+    print("\n".join(lines))
+    with run_folder(Path(args.out), replace_note=None if args.quiet else print) as out:
+        files = [planned.path.save_npz(out.path("scan_path.npz"))]
+        np.savetxt(out.path("scan_path_labels.csv"), planned.labels, fmt="%d", header="pass (-1: transfer)",
+                   comments="")
+        files.append(out.path("scan_path_labels.csv"))
+        if args.plan_only:
+            say("wrote:\n" + "\n".join(f"  {f}" for f in files))
+            return 0
+        model = ProbeModel()
+        if args.kinematic:
+            config = LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz)
+            run = S.kinematic_plan_scan(planned, config, flags=scenario.flags)
+            mode = "kinematic scan (the arm at the IK of each location, the planned table angles)"
+            line = config.line
+        else:
+            run, cell, result = S.simulated_plan_scan(planned, scenario, progress=not args.quiet)
+            line = cell.probe.config.line
+            mode = (f"simulation ({result.sim_time:.1f} s simulated in {result.wall_time:.1f} s, "
+                    f"{result.sim_time / max(result.wall_time, 1e-9):.1f}x real time, "
+                    f"{'completed' if result.completed else 'NOT completed'})")
+        if not run.profiles:
+            raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
+        rounds = []
+        if args.adaptive_rounds and not args.kinematic:
+            ad = S.adaptive_rounds(workpiece, [run], scenario, max_rounds=args.adaptive_rounds, model=model,
+                                   progress=not args.quiet)
+            rounds = ad["rounds"]
+            run = E.ScanRun(ad["profiles"], workpiece, None, None)
+        res = E.evaluate(run, line, model=model, progress=not args.quiet, ceiling=True)
+        out_lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s in all"] + E.summary_lines(res)
+        for r in rounds:
+            out_lines.append(f"  adaptive round {r['round']}: coverage {r['coverage']:.2%} of the exposed surface, "
+                             f"{r['coverage_of_visible']:.2%} of what the probe can see"
+                             + (f" ({r['passes']} passes, {r['locations']} locations, {r['profiles']} profiles)"
+                                if r["round"] else " (the predefined passes)"))
+        print("\n".join(out_lines))
+        files += E.write_outputs(res, out.staging, stem="cloud", extra_lines=lines + out_lines[:1] + out_lines[-len(rounds):]
+                                 if rounds else lines + out_lines[:1])
+    say("wrote:\n" + "\n".join(f"  {Path(args.out) / Path(f).name}" for f in files))
+    return 0
+
+
+# Location spacing along a pass: a kinematic scan takes one profile per location
+# (below twice the coverage radius); the simulation takes profiles at the trigger's
+# rate in between (25 Hz at 0.2 s a location: 5 profiles per 6 mm).
+S_KINEMATIC_STEP = 0.003
+S_SIM_STEP = 0.006
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scan", help="scan the workpiece with the simulated laser probe: point cloud, accuracy, coverage",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -114,3 +194,25 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the scenario's path as the predefined pass, then an adaptive round (kinematic): coverage before/after")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
+
+    q = sub.add_parser("plan-scan", help="scan the whole part: passes joined by transfers, planned, simulated, merged",
+                       description=plan_scan_command.__doc__ + "\n\nPasses per workpiece: cylinder = low band + helix "
+                       "+ top raster; sphere = spiral + low band; block = top + two wall bands; mold = those + "
+                       "the cavity.  Writes the joined path (NPZ + pass labels CSV), the merged cloud (PLY, NPZ), "
+                       "pictures (cloud, coverage) and a summary (TXT, JSON): per pass and in total points, "
+                       "RMS/p99/max distance to the rendered surface, coverage of the exposed surface and of "
+                       "what the probe can see at all.",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_scenario_arguments(q, overrides=())
+    q.add_argument("--workpiece", metavar="W", help="cylinder, sphere, block or mold (default: the scenario's)")
+    q.add_argument("--out", default="out/plan_scan", metavar="DIR",
+                   help="output folder, replaced whole by this run (default out/plan_scan)")
+    q.add_argument("--step-mm", type=float, metavar="MM",
+                   help="location spacing along a pass (default 6 mm simulated, 3 mm --kinematic)")
+    q.add_argument("--angles", type=int, metavar="N", help="table angles of the configuration map (default: scenario's)")
+    q.add_argument("--plan-only", action="store_true", help="propose, join and plan; do not scan")
+    q.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
+    q.add_argument("--adaptive-rounds", type=int, default=0, metavar="N",
+                   help="after the passes, up to N adaptive rounds in the simulation (until coverage stops improving)")
+    q.add_argument("--quiet", action="store_true", help="no progress bars")
+    q.set_defaults(func=plan_scan_command)

@@ -252,3 +252,123 @@ def simulated_plan_scan(planned: PlannedScan, scenario, progress: bool = True, m
                   {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true,
                   labels=planned.labels, pass_names=planned.plan.names)
     return run, cell, result
+
+
+# -- adaptive rounds through the dynamic simulation ---------------------------------------
+def _renumbered(profiles, start: int) -> list:
+    return [replace(p, index=start + i) for i, p in enumerate(profiles)]
+
+
+def plan_reachable(plan, n_angles: int, flags: str, progress: bool = False, layout=DEFAULT_LAYOUT, tries: int = 8):
+    """``plan_scan``, dropping the passes next to a location (a transfer) that no
+    table angle reaches, until the rest plans: (PlannedScan or None, dropped names)."""
+    from scancell.scanning.passes import ScanPlan
+
+    dropped = []
+    passes = list(plan.passes)
+    for _ in range(tries):
+        if not passes:
+            return None, dropped
+        try:
+            return plan_scan(ScanPlan(plan.workpiece, passes), n_angles, flags, progress, layout), dropped
+        except ValueError as err:
+            text = str(err)
+            if "out of reach" not in text:
+                raise
+            # "... (first J, pass K) ...": drop the pass after the failing transfer (or K).
+            import re
+
+            k = int(re.search(r"pass (-?\d+)", text).group(1))
+            j = int(re.search(r"first (\d+)", text).group(1))
+            if k < 0:  # a transfer: drop the pass it leads to
+                from scancell.scanning.passes import join
+
+                _, labels = join(ScanPlan(plan.workpiece, passes), layout)
+                after = labels[j:][labels[j:] >= 0]
+                k = int(after[0]) if len(after) else len(passes) - 1
+            dropped.append(passes.pop(k).name)
+    return None, dropped
+
+
+def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, min_gain: float = 0.002,
+                    n_angles: int = 72, tilts_deg=(0.0, 25.0, 45.0), region_size: float = 0.03,
+                    max_regions: int | None = 12, radius: float = COVERAGE_RADIUS, model=None,
+                    progress: bool = False, layout=DEFAULT_LAYOUT) -> dict:
+    """Adaptive scanning in the dynamic simulation: after the scans ``runs`` (ScanRuns),
+    rounds of (find the surface the probe could see but nobody measured; aim sweeps at
+    it; keep the sweeps whose locations a configuration map can reach; join them into
+    one plan with transfers; plan the table; simulate it in the whole-cell diagram with
+    the probe and the latch; merge) until coverage gains less than ``min_gain`` or
+    ``max_rounds``.  Returns {'rounds': [per round: regions, passes, locations,
+    profiles, coverage, coverage_of_visible], 'runs': every ScanRun, 'visible': mask}."""
+    from scancell.planning.configuration_map import build_configuration_map
+    from scancell.planning.value import ValueParams
+    from scancell.scanning import adaptive as A
+    from scancell.scanning.passes import ScanPass, ScanPlan
+    from scancell.scanning.probe_model import ProbeModel
+    from scancell.scanning.visibility import visible_samples
+    from scancell.planning.scan_paths import ScanPath
+
+    model = model or ProbeModel()
+    mesh = SurfaceMesh.of_workpiece(workpiece)
+    samples, normals, _ = mesh.sample(SURFACE_SAMPLE_SPACING)
+    visible = visible_samples(mesh, samples, normals, model, progress=progress)
+    runs = list(runs)
+
+    def merged_profiles():
+        out = []
+        for r in runs:
+            out += _renumbered(r.profiles, len(out))
+        return out
+
+    def cover():
+        cloud = align_profiles(merged_profiles(), "latched", layout)
+        c, covered = coverage(cloud.points, samples, radius)
+        return c, covered, float(covered[visible].mean()) if visible.any() else 0.0
+
+    c, covered, cv = cover()
+    rounds = [{"round": 0, "coverage": c, "coverage_of_visible": cv, "profiles": sum(len(r.profiles) for r in runs)}]
+    for k in range(1, max_rounds + 1):
+        regions = A.missed_regions(samples, normals, covered | ~visible, region_size)
+        regions.sort(key=lambda r: -len(r["indices"]))
+        regions = regions[:max_regions] if max_regions else regions
+        sweeps = []
+        for j, reg in enumerate(regions):
+            for tilt, (X, targets) in A.region_sweeps(reg, tilts_deg, standoff=scenario.standoff_mm / 1e3,
+                                                      layout=layout).items():
+                ok = ~A.occluded(X, targets, mesh.triangles, layout)
+                if ok.sum() >= 1:
+                    sweeps.append((j, tilt, X[ok]))
+        if not sweeps:
+            break
+        X_all = np.concatenate([s[2] for s in sweeps])
+        owner = np.repeat(np.arange(len(sweeps)), [len(s[2]) for s in sweeps])
+        cand = ScanPath(X_all, dt=scenario.dt_s, standoff=scenario.standoff_mm / 1e3, workpiece=workpiece)
+        cmap = build_configuration_map(cand, workpiece=workpiece, params=ValueParams(flags=scenario.flags),
+                                       n_angles=n_angles, progress=progress, layout=layout)
+        free = cmap.values.max(axis=0) > 0
+        # Per region the tilt with the most reachable locations, its reachable run.
+        best = {}
+        for i, (j, tilt, X) in enumerate(sweeps):
+            reach = free[owner == i]
+            if reach.any() and (j not in best or reach.sum() > best[j][0]):
+                best[j] = (int(reach.sum()), X[reach], tilt)
+        passes = [ScanPass(f"round {k}: region {j + 1} ({tilt:g} deg)",
+                           ScanPath(X, dt=scenario.dt_s, standoff=scenario.standoff_mm / 1e3, workpiece=workpiece))
+                  for j, (_, X, tilt) in enumerate(best.values())]
+        if not passes:
+            break
+        planned, dropped = plan_reachable(ScanPlan(workpiece, passes), n_angles, scenario.flags, progress, layout)
+        if planned is None:
+            break
+        run, _, result = simulated_plan_scan(planned, scenario, progress=progress)
+        runs.append(run)
+        c_new, covered, cv = cover()
+        rounds.append({"round": k, "regions": len(regions), "passes": len(planned.plan.passes), "dropped": dropped,
+                       "locations": len(planned.path), "profiles": len(run.profiles), "coverage": c_new,
+                       "coverage_of_visible": cv, "sim_time_s": result.sim_time, "wall_s": result.wall_time})
+        gain = c_new - c
+        c = c_new
+        if gain < min_gain:
+            break
+    return {"rounds": rounds, "runs": runs, "visible_share": float(visible.mean()), "profiles": merged_profiles()}

@@ -262,6 +262,10 @@ class SurfaceMesh:
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64)
         self.faces = np.ascontiguousarray(self.faces, dtype=np.int64)
         self._aabb = None
+        T = self.triangles
+        n = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+        self._normals = n / np.linalg.norm(n, axis=1, keepdims=True)
+        self._normals.setflags(write=False)
 
     @classmethod
     def of_workpiece(cls, workpiece: str) -> "SurfaceMesh":
@@ -291,9 +295,8 @@ class SurfaceMesh:
         return 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1)
 
     def face_normals(self) -> np.ndarray:
-        T = self.triangles
-        n = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
-        return n / np.linalg.norm(n, axis=1, keepdims=True)
+        """Unit outward normals (m, 3) (computed once; read-only)."""
+        return self._normals
 
     def closest(self, points):
         """(distance (n,), triangle index (n,), closest point (n, 3)): exact, libigl's
