@@ -18,7 +18,7 @@ what a scan is worth is ``scancell.scanning.evaluation``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -140,7 +140,7 @@ def adaptive_scan(workpiece: str, first_path, config=None, n_angles: int = 72, r
     regions = regions[:max_regions] if max_regions else regions
     cands, owner, tilt_of = [], [], []
     for k, reg in enumerate(regions):
-        for tilt, (X, targets) in A.region_sweeps(reg, tilts_deg, standoff=first_path.standoff, layout=layout).items():
+        for (tilt, _), (X, targets) in A.region_sweeps(reg, tilts_deg, standoff=first_path.standoff, layout=layout).items():
             ok = ~A.occluded(X, targets, mesh.triangles, layout)
             if ok.any():
                 cands.append(X[ok])
@@ -197,27 +197,45 @@ class PlannedScan:
     cmap: object
     traj: object
     theta0: float
+    # Pass locations left out (no table angle reaches them), by pass name.
+    dropped: dict = field(default_factory=dict)
 
 
 def plan_scan(plan, n_angles: int = 360, flags: str = "RIGHTY ABOVE NOFLIP", progress: bool = False,
-              layout=DEFAULT_LAYOUT, limits=None) -> PlannedScan:
+              layout=DEFAULT_LAYOUT, limits=None, tries: int = 4) -> PlannedScan:
     """One configuration map over every location of the plan (passes and transfers)
-    and one Ray Shooting plan of the table through it."""
+    and one Ray Shooting plan of the table through it.  Pass locations no table
+    angle reaches are left out (counted in ``dropped``) and the passes re-joined; a
+    transfer that stays out of reach is an error naming it."""
     from scancell.planning.configuration_map import build_configuration_map
     from scancell.planning.ray_shooting import plan_ray_shooting
     from scancell.planning.value import ValueParams
-    from scancell.scanning.passes import join
+    from scancell.scanning.passes import ScanPass, ScanPlan, join
 
-    path, labels = join(plan, layout)
-    cmap = build_configuration_map(path, workpiece=plan.workpiece, params=ValueParams(flags=flags), n_angles=n_angles,
-                                   progress=progress, layout=layout)
-    never = cmap.values.max(axis=0) <= 0
-    if never.any():
-        raise ValueError(f"{plan.workpiece} scan plan: {int(never.sum())} locations (first {int(np.argmax(never))}, "
-                         f"pass {labels[np.argmax(never)]}) are out of reach at every table angle")
+    dropped = {}
+    for attempt in range(tries):
+        path, labels = join(plan, layout)
+        cmap = build_configuration_map(path, workpiece=plan.workpiece, params=ValueParams(flags=flags),
+                                       n_angles=n_angles, progress=progress, layout=layout)
+        never = cmap.values.max(axis=0) <= 0
+        if not never.any():
+            break
+        in_pass = never & (labels >= 0)
+        if not in_pass.any() or attempt == tries - 1:
+            j = int(np.argmax(never))
+            raise ValueError(f"{plan.workpiece} scan plan: {int(never.sum())} locations (first {j}, "
+                             f"pass {labels[j]}) are out of reach at every table angle")
+        passes = []
+        for k, p in enumerate(plan.passes):
+            bad = in_pass[labels == k]
+            if bad.any():
+                dropped[p.name] = dropped.get(p.name, 0) + int(bad.sum())
+            if (~bad).any():
+                passes.append(ScanPass(p.name, replace(p.path, X_TP=p.path.X_TP[~bad])))
+        plan = ScanPlan(plan.workpiece, passes)
     theta0 = float(cmap.angles[int(np.argmax(cmap.values[:, 0]))])
     traj = plan_ray_shooting(cmap, theta0, 0.0, limits=limits)
-    return PlannedScan(plan, path, labels, cmap, traj, theta0)
+    return PlannedScan(plan, path, labels, cmap, traj, theta0, dropped)
 
 
 def kinematic_plan_scan(planned: PlannedScan, config=None, layout=DEFAULT_LAYOUT, flags: str = "RIGHTY ABOVE NOFLIP",
@@ -334,9 +352,10 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
         regions = regions[:max_regions] if max_regions else regions
         sweeps = []
         for j, reg in enumerate(regions):
-            for tilt, (X, targets) in A.region_sweeps(reg, tilts_deg, standoff=scenario.standoff_mm / 1e3,
-                                                      layout=layout).items():
+            for (tilt, _), (X, targets) in A.region_sweeps(reg, tilts_deg, standoff=scenario.standoff_mm / 1e3,
+                                                           layout=layout).items():
                 ok = ~A.occluded(X, targets, mesh.triangles, layout)
+                ok[ok] = ~A.camera_blind(X[ok], targets[ok], reg["normal"], mesh, model, layout)
                 if ok.sum() >= 1:
                     sweeps.append((j, tilt, X[ok]))
         if not sweeps:

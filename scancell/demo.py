@@ -21,6 +21,11 @@ from scancell import units
 from scancell.atomic import atomic_path, write_text
 
 
+# Location spacing of the default scan's passes: the simulated probe takes profiles at
+# the trigger's 25 Hz between locations (5 per 6 mm at 0.2 s a location).
+SIM_PASS_STEP = 0.006
+
+
 def _step(k, n, text):
     print(f"[{k}/{n}] {text}", flush=True)
 
@@ -34,7 +39,7 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
     from scancell.planning.optimal import plan_optimal
     from scancell.planning.plots import plot_map, plot_motion
     from scancell.planning.ray_shooting import plan_ray_shooting
-    from scancell.planning.scan_paths import predefined_path
+    from scancell.scanning.passes import join, plan_lines, propose_passes
 
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -47,8 +52,13 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
           f"{plant.num_actuators()} actuators (table gear ratio "
           f"{plant.GetJointActuatorByName('table_motor').default_gear_ratio():g})")
 
-    path = predefined_path("cylinder")
-    _step(2, n_steps, f"closed-form IK of the default scan ({len(path)} locations, helix around the cylinder)")
+    # The default scan: the whole cylinder, its passes joined by transfers (scanning.passes).
+    plan = propose_passes("cylinder", step=SIM_PASS_STEP)
+    path, labels = join(plan)
+    _step(2, n_steps, f"closed-form IK of the default scan ({len(path)} locations: the whole cylinder in "
+                      f"{len(plan.passes)} passes)")
+    for line in plan_lines(plan, labels):
+        print(f"    {line}")
     flags = K.ConfigFlags.parse(K.DEFAULT_FLAGS)
     for deg in (0, 90, 180, 270):
         X_WF = K.flange_target(path.X_TP, units.deg_to_rad(deg))
@@ -83,7 +93,7 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
     files.append(_write_trajectory_csv(plans["ray shooting"], out / "table_trajectory_ray_shooting.csv"))
     files.append(_write_trajectory_csv(plans["optimum"], out / "table_trajectory_optimum.csv"))
 
-    files += _simulate_default(out, path, cmap, n_steps)
+    files += _simulate_default(out, path, cmap, n_steps, labels, plan.names)
 
     print(f"done in {time.perf_counter() - t_start:.1f} s; wrote:")
     for f in files:
@@ -91,7 +101,7 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
     return files
 
 
-def _simulate_default(out: Path, path, cmap, n_steps: int) -> list:
+def _simulate_default(out: Path, path, cmap, n_steps: int, labels=None, pass_names=None) -> list:
     import math
 
     from pydrake.geometry import Meshcat, MeshcatParams
@@ -126,21 +136,23 @@ def _simulate_default(out: Path, path, cmap, n_steps: int) -> list:
           f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
     print(f"      logged trajectory: min clearance {chk.min_clearance * 1e3:.1f} mm, smallest joint-limit margin "
           f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
-    files += _point_cloud(cell, result, out / "scan")
+    files += _point_cloud(cell, result, out / "scan", labels, pass_names)
     return files
 
 
-def _point_cloud(cell, result, out: Path) -> list:
+def _point_cloud(cell, result, out: Path, labels=None, pass_names=None) -> list:
     """The probe's profiles aligned with the latched arm pose and table angle."""
     from scancell.scanning.evaluation import ScanRun, evaluate, summary_lines, write_outputs
+    from scancell.scanning.probe_model import ProbeModel
 
     profiles = cell.probe.profiles(result.context)
     if not profiles:
         raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
     theta_true = np.interp([p.time for p in profiles], result.t, result.theta)
     run = ScanRun(profiles, cell.scenario.workpiece, cell.prepared.path, None,
-                  {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true)
-    res = evaluate(run, cell.probe.config.line)
+                  {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true,
+                  labels=labels, pass_names=pass_names)
+    res = evaluate(run, cell.probe.config.line, model=cell.probe.config.model or ProbeModel(), progress=True)
     for line in summary_lines(res):
         print(f"      {line}")
     return write_outputs(res, out, stem="cloud")

@@ -1,6 +1,7 @@
 """Adaptive scanning: find the surface a scan missed and aim new locations at it.
 
-Pure numpy (no Drake).  Steps (the loop itself is ``diagrams.scanning.adaptive_scan``):
+Pure numpy (no Drake).  Steps (the loops are ``diagrams.scanning.adaptive_scan`` and
+``adaptive_rounds``):
 
 1. ``missed_regions``: the uncovered surface samples, grouped by a grid cell of
    ``region_size`` and by the face direction (the dominant axis of the normal), so a
@@ -8,8 +9,8 @@ Pure numpy (no Drake).  Steps (the loop itself is ``diagrams.scanning.adaptive_s
 2. ``region_sweeps``: per region and per tilt, a short sweep of probe locations at the
    stand-off: the view along the region's normal tilted toward +z (from above, where
    the arm is), the laser line along the region's longer extent, stepping across it.
-3. ``occluded``: a sweep location whose beam to its target crosses the part first is
-   dropped (ray-triangle test on the workpiece mesh).
+3. ``occluded`` / ``camera_blind``: a sweep location whose laser beam to its target
+   crosses the part first, or whose camera does not see the target, is dropped.
 The caller keeps what the configuration map says is reachable, plans and scans.
 """
 
@@ -69,9 +70,10 @@ def _tilted_view(normal, tilt):
 
 def region_sweeps(region, tilts_deg=(0.0, 25.0, 45.0), step: float = 0.003, standoff: float = 0.150,
                   layout=DEFAULT_LAYOUT):
-    """{tilt_deg: (X_TP (k, 4, 4), targets (k, 3))}: a sweep across the region's
-    minor extent through its mean, aimed at points on the face, laser line along the
-    region's major direction."""
+    """{(tilt_deg, flip): (X_TP (k, 4, 4), targets (k, 3))}: a sweep across the
+    region's minor extent through its mean, aimed at points on the face, laser line
+    along the region's major direction (flip -1: reversed, so the probe's camera is
+    on the other side of the laser plane)."""
     lo, hi = region["minor_extent"]
     s = np.arange(lo, hi + 1e-9, step) if hi - lo > step else np.array([0.5 * (lo + hi)])
     targets = region["mean"] + np.outer(s, region["minor"])
@@ -81,11 +83,12 @@ def region_sweeps(region, tilts_deg=(0.0, 25.0, 45.0), step: float = 0.003, stan
     out = {}
     for tilt in tilts_deg:
         z = _tilted_view(n, units.deg_to_rad(tilt))
-        x = region["major"] - (region["major"] @ z) * z
-        x /= np.linalg.norm(x)
-        R = np.column_stack([x, np.cross(z, x), z])
-        p = targets - (standoff - layout.probe_standoff) * z
-        out[float(tilt)] = (K.make_transform(np.broadcast_to(R, (len(p), 3, 3)), p), targets)
+        for flip in (1.0, -1.0):  # the line either way: the camera on one side or the other
+            x = flip * (region["major"] - (region["major"] @ z) * z)
+            x /= np.linalg.norm(x)
+            R = np.column_stack([x, np.cross(z, x), z])
+            p = targets - (standoff - layout.probe_standoff) * z
+            out[(float(tilt), flip)] = (K.make_transform(np.broadcast_to(R, (len(p), 3, 3)), p), targets)
     return out
 
 
@@ -112,7 +115,20 @@ def ray_hits(origins, targets, triangles, eps: float = 1e-6) -> np.ndarray:
 
 
 def occluded(X_TP, targets, triangles, layout=DEFAULT_LAYOUT) -> np.ndarray:
-    """Sweep locations whose beam from the camera (at the flange) to the target is
-    blocked by the part."""
+    """Sweep locations whose laser beam from the emitter (at the flange) to the
+    target is blocked by the part."""
     flange = X_TP[:, :3, 3] - layout.probe_standoff * X_TP[:, :3, 2]
     return ray_hits(flange, targets, triangles)
+
+
+def camera_blind(X_TP, targets, normal, mesh, model, layout=DEFAULT_LAYOUT) -> np.ndarray:
+    """Sweep locations whose camera (``model.baseline`` across the laser plane) does
+    not see the target (``probe_model.camera_sees``)."""
+    from scancell.scanning.probe_model import camera_sees
+
+    cam = np.einsum("nij,j->ni", X_TP[:, :3, :3], model.camera_in_P(layout.probe_standoff)) + X_TP[:, :3, 3]
+    out = np.ones(len(X_TP), dtype=bool)
+    nrm = np.broadcast_to(np.asarray(normal, dtype=float), (len(X_TP), 3))
+    for i in range(len(X_TP)):  # one camera per location: a few rays each
+        out[i] = ~camera_sees(targets[i : i + 1], nrm[i : i + 1], cam[i], mesh, model.los_tolerance)[0]
+    return out

@@ -12,7 +12,8 @@ surface (all but the face on the table):
   (the probe looking nearly level);
 - block: a raster over the top, two bands along the walls;
 - mold: the rim (raster over the top), the outer walls (two bands), the inner walls
-  and the cavity floor (the cavity pattern); adaptive rounds fill what is left.
+  (two bands from inside), the cavity floor (two rasters, the probe turned half a
+  turn between them); adaptive rounds fill what is left.
 
 ``join(plan)`` joins the passes into one path with transfer locations between them
 (``transfer``: back off along the view, move the flange in a straight line while
@@ -32,7 +33,7 @@ from scancell import units
 from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT
 from scancell.planning import kinematics as K
-from scancell.planning.scan_paths import (ScanPath, _frames_from_view, cylinder_pattern, planar_pattern, predefined_path,
+from scancell.planning.scan_paths import (ScanPath, _frames_from_view, cylinder_pattern, planar_pattern,
                                          sphere_pattern)
 
 # Spacing of the probe locations along a pass (m): the profile spacing on the part,
@@ -165,8 +166,24 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
         low, high = _wall_bands(sx, sy, (0.3 * h, 0.75 * h), 35.0, standoff, step=step)
         passes = [make("top", top.X_TP), make("walls, high band", high), make("walls, low band", low)]
         if wp.kind == "mold":
-            cavity = predefined_path(workpiece, "mold", standoff=standoff, dt=dt)
-            passes.append(make("cavity walls and floor", cavity.X_TP))
+            _, _, depth, wall, floor = wp.size
+            cx, cy = sx - 2 * wall, sy - 2 * wall
+            # The inner walls from inside, 25 mm clear of the corners (nearer, the probe
+            # meets the next wall), two bands: the high one tilted 40 deg down into the
+            # wall, the low one 50 deg (flatter, the probe body would dip under the rim).
+            (high,) = _wall_bands(cx, cy, (floor + 0.75 * (depth - floor),), 40.0, standoff, inward=True,
+                                  margin=0.025, step=step)
+            (low,) = _wall_bands(cx, cy, (floor + 0.3 * (depth - floor),), 50.0, standoff, inward=True,
+                                 margin=0.025, step=step)
+            passes += [make("cavity walls, high band", high), make("cavity walls, low band", low)]
+            # The floor: rasters with the camera on either side of the laser plane (one
+            # side's wall hides the floor beside it from the camera).
+            # From 180 mm (in the 100-200 mm range): the probe body stays above the rim.
+            fl = planar_pattern(cx, cy, floor, standoff=0.180, line_spacing=RASTER_SPACING, step=step,
+                                margin=0.015, dt=dt).X_TP
+            flipped = fl[::-1].copy()
+            flipped[:, :3, :2] *= -1.0  # the probe turned half a turn about its view
+            passes += [make("cavity floor", fl), make("cavity floor, turned", flipped)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
     return ScanPlan(workpiece, passes)
