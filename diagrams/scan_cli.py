@@ -55,6 +55,10 @@ def run(args) -> int:
     scenario = scenario_from_args(args)
     out = Path(args.out)
     t0 = time.perf_counter()
+    plan_cfg = getattr(scenario, "scan_plan", None)  # the whole-part scan (scanning.passes.WholePartScan)
+    if plan_cfg is not None and not args.adaptive:
+        return whole_part_scan(scenario, out, step_mm=plan_cfg.step_mm, kinematic=args.kinematic,
+                               adaptive_rounds=plan_cfg.adaptive_rounds, quiet=args.quiet)
     if args.adaptive:
         return run_adaptive(scenario, out)
     if args.kinematic:
@@ -107,24 +111,34 @@ def plan_scan_command(args) -> int:
     scanning/passes.py): passes proposed, joined by transfers, mapped and planned;
     then (unless --plan-only) scanned in the whole-cell simulation (or --kinematic),
     aligned, merged and evaluated, optionally followed by adaptive rounds."""
+    from scancell.diagrams.cli import scenario_from_args
+
+    scenario = scenario_from_args(args)
+    scenario.workpiece = args.workpiece or scenario.workpiece
+    return whole_part_scan(scenario, Path(args.out), step_mm=args.step_mm, kinematic=args.kinematic,
+                           adaptive_rounds=args.adaptive_rounds, angles=args.angles, plan_only=args.plan_only,
+                           quiet=args.quiet)
+
+
+def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinematic: bool = False,
+                    adaptive_rounds: int = 0, angles: int | None = None, plan_only: bool = False,
+                    quiet: bool = False) -> int:
+    """The work of ``plan-scan`` (and of ``scan`` on a scenario with ``scan_plan``)."""
     from scancell import units
     from scancell.atomic import run_folder
     from scancell.diagrams import scanning as S
-    from scancell.diagrams.cli import scenario_from_args
     from scancell.diagrams.probe import LaserProbeConfig
     from scancell.scanning import evaluation as E
     from scancell.scanning.passes import plan_lines, propose_passes
     from scancell.scanning.probe_model import ProbeModel
 
     t0 = time.perf_counter()
-    scenario = scenario_from_args(args)
-    workpiece = args.workpiece or scenario.workpiece
-    scenario.workpiece = workpiece
-    step = units.mm_to_m(args.step_mm) if args.step_mm else (S_KINEMATIC_STEP if args.kinematic else S_SIM_STEP)
+    workpiece = scenario.workpiece
+    step = units.mm_to_m(step_mm) if step_mm else (S_KINEMATIC_STEP if kinematic else S_SIM_STEP)
     plan = propose_passes(workpiece, standoff=units.mm_to_m(scenario.standoff_mm), dt=scenario.dt_s, step=step)
-    say = (lambda *a: None) if args.quiet else print
-    planned = S.plan_scan(plan, n_angles=args.angles or scenario.map_angles, flags=scenario.flags,
-                          progress=not args.quiet)
+    say = (lambda *a: None) if quiet else print
+    planned = S.plan_scan(plan, n_angles=angles or scenario.map_angles, flags=scenario.flags,
+                          progress=not quiet)
     traj = planned.traj
     lines = [f"{workpiece}: whole-part scan, {len(plan.passes)} passes, locations {units.m_to_mm(step):g} mm apart"]
     lines += plan_lines(plan, planned.labels)
@@ -133,22 +147,22 @@ def plan_scan_command(args) -> int:
                  f"peak |omega| {units.rad_to_deg(abs(traj.omega).max()):.1f} deg/s; planned in "
                  f"{time.perf_counter() - t0:.1f} s")
     print("\n".join(lines))
-    with run_folder(Path(args.out), replace_note=None if args.quiet else print) as out:
+    with run_folder(out_dir, replace_note=None if quiet else print) as out:
         files = [planned.path.save_npz(out.path("scan_path.npz"))]
         np.savetxt(out.path("scan_path_labels.csv"), planned.labels, fmt="%d", header="pass (-1: transfer)",
                    comments="")
         files.append(out.path("scan_path_labels.csv"))
-        if args.plan_only:
-            say("wrote:\n" + "\n".join(f"  {f}" for f in files))
+        if plan_only:
+            say("wrote:\n" + "\n".join(f"  {out.final(Path(f).name)}" for f in files))
             return 0
         model = ProbeModel()
-        if args.kinematic:
+        if kinematic:
             config = LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz)
             run = S.kinematic_plan_scan(planned, config, flags=scenario.flags)
             mode = "kinematic scan (the arm at the IK of each location, the planned table angles)"
             line = config.line
         else:
-            run, cell, result = S.simulated_plan_scan(planned, scenario, progress=not args.quiet)
+            run, cell, result = S.simulated_plan_scan(planned, scenario, progress=not quiet)
             line = cell.probe.config.line
             mode = (f"simulation ({result.sim_time:.1f} s simulated in {result.wall_time:.1f} s, "
                     f"{result.sim_time / max(result.wall_time, 1e-9):.1f}x real time, "
@@ -156,12 +170,12 @@ def plan_scan_command(args) -> int:
         if not run.profiles:
             raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
         rounds = []
-        if args.adaptive_rounds and not args.kinematic:
-            ad = S.adaptive_rounds(workpiece, [run], scenario, max_rounds=args.adaptive_rounds, model=model,
-                                   progress=not args.quiet)
+        if adaptive_rounds and not kinematic:
+            ad = S.adaptive_rounds(workpiece, [run], scenario, max_rounds=adaptive_rounds, model=model,
+                                   progress=not quiet)
             rounds = ad["rounds"]
             run = E.ScanRun(ad["profiles"], workpiece, None, None)
-        res = E.evaluate(run, line, model=model, progress=not args.quiet, ceiling=True)
+        res = E.evaluate(run, line, model=model, progress=not quiet, ceiling=True)
         out_lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s in all"] + E.summary_lines(res)
         for r in rounds:
             out_lines.append(f"  adaptive round {r['round']}: coverage {r['coverage']:.2%} of the exposed surface, "
@@ -171,7 +185,7 @@ def plan_scan_command(args) -> int:
         print("\n".join(out_lines))
         files += E.write_outputs(res, out.staging, stem="cloud", extra_lines=lines + out_lines[:1] + out_lines[-len(rounds):]
                                  if rounds else lines + out_lines[:1])
-    say("wrote:\n" + "\n".join(f"  {Path(args.out) / Path(f).name}" for f in files))
+    say("wrote:\n" + "\n".join(f"  {out_dir / Path(f).name}" for f in files))
     return 0
 
 

@@ -121,3 +121,17 @@ def test_latched_beats_unlatched_on_the_block(block_scan):
     lat, unl = res["latched"]["rendered"]["rms"], res["unlatched"]["rendered"]["rms"]
     assert unl >= 5 * lat, (lat, unl)
     assert res["unlatched"]["alignment"]["rms"] >= 100 * res["latched"]["alignment"]["rms"]
+
+
+def test_plan_scan_command_plans_and_names_bad_input(tmp_path, capsys):
+    from scancell.cli import main
+
+    assert main(["plan-scan", "--workpiece", "block", "--plan-only", "--angles", "18", "--quiet",
+                 "--out", str(tmp_path / "plan")]) == 0
+    out = capsys.readouterr().out
+    assert "pass 1: top" in out and "transfers:" in out
+    labels = np.loadtxt(tmp_path / "plan" / "scan_path_labels.csv", skiprows=1)
+    assert set(np.unique(labels)) == {-1, 0, 1, 2}
+    assert main(["plan-scan", "--workpiece", "vase", "--plan-only", "--out", str(tmp_path / "bad")]) == 1
+    assert "unknown workpiece 'vase'" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
