@@ -122,7 +122,12 @@ def _disc_raster(radius, top_z, standoff, step=STEP):
     return _frames_from_view(pts, np.tile([0.0, 0.0, -1.0], (n, 1)), np.tile([0.0, 1.0, 0.0], (n, 1)), standoff)
 
 
-def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=0.0, step=STEP):
+# Ends of a pass this far inside an edge: a laser line exactly on an edge straddles
+# it and gives no return (probe_model), so the last profile goes just inside.
+EDGE_MARGIN = 0.0015
+
+
+def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP):
     """Passes along the four vertical walls of a box (outer walls, or the inner walls
     of a cavity with ``inward``), one band per height, counter-clockwise; the view
     into the wall tilted down by ``tilt_deg``, the laser line in the vertical plane."""
@@ -137,7 +142,8 @@ def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margi
             n_out = np.array([cx, cy, 0.0]) / np.hypot(cx, cy)  # the wall's outward normal
             if inward:
                 n_out = -n_out
-            s = np.arange(-half + margin, half - margin + 1e-9, step)
+            n = int(np.ceil((2 * (half - margin)) / step)) + 1  # ends exactly at the margins
+            s = np.linspace(-half + margin, half - margin, n)
             pts = np.column_stack([cx + s * dx, cy + s * dy, np.full(len(s), z)])
             view = -np.cos(t) * n_out + np.sin(t) * np.array([0.0, 0.0, -1.0])
             poses.append(_frames_from_view(pts, np.tile(view, (len(s), 1)), np.tile([0.0, 0.0, 1.0], (len(s), 1)),
@@ -179,7 +185,8 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
         passes = [make("upper spiral", spiral.X_TP), make("low band", band[::-1])]
     elif wp.kind in ("box", "mold"):
         sx, sy, h = wp.size[0], wp.size[1], wp.height
-        top = planar_pattern(sx, sy, h, standoff=standoff, line_spacing=RASTER_SPACING, step=step, margin=0.0, dt=dt)
+        top = planar_pattern(sx, sy, h, standoff=standoff, line_spacing=RASTER_SPACING, step=step, margin=EDGE_MARGIN,
+                             dt=dt)
         low, high = _wall_bands(sx, sy, (0.3 * h, 0.75 * h), 35.0, standoff, step=step)
         passes = [make("top", top.X_TP), make("walls, high band", high), make("walls, low band", low)]
         if wp.kind == "mold":

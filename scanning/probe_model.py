@@ -83,18 +83,6 @@ class Measurement:
     lost: dict
 
 
-def incidence_and_normals(points_T, emitter_T, mesh):
-    """(incidence (n,) rad, outward normals (n, 3)) of surface points lit from
-    ``emitter_T`` (3,): the angle between the reversed beam and the normal of the
-    closest mesh triangle."""
-    _, tri, _ = mesh.closest(points_T)
-    n = mesh.face_normals()[tri]
-    beam = points_T - emitter_T
-    beam /= np.linalg.norm(beam, axis=1, keepdims=True)
-    cos = np.clip(-np.einsum("ij,ij->i", beam, n), -1.0, 1.0)
-    return np.arccos(cos), n
-
-
 def camera_sees(points_T, normals, camera_T, mesh, tol: float) -> np.ndarray:
     """(n,) True where the point faces the camera and the camera's ray to it meets
     the part no earlier than ``tol`` short of it."""
@@ -110,13 +98,15 @@ def camera_sees(points_T, normals, camera_T, mesh, tol: float) -> np.ndarray:
     return out
 
 
-def edge_pixels(pixels, depth, normals, model: ProbeModel) -> np.ndarray:
+def edge_pixels(pixels, depth, normals, model: ProbeModel, into=None) -> np.ndarray:
     """(n,) True where a return is at a steep edge (module docstring): a neighbour
-    pixel without a return, a depth jump, or a crease to the neighbour."""
+    pixel without a return, a depth jump, or a crease to the neighbour.  With
+    ``into`` (a mask of m >= n entries, n of them True) the result is scattered onto
+    the True entries of an (m,) array."""
     n = len(pixels)
     edge = np.zeros(n, dtype=bool)
     if n == 0:
-        return edge
+        return edge if into is None else np.zeros(len(into), dtype=bool)
     gap = np.diff(pixels) != 1
     jump = np.abs(np.diff(depth)) > model.edge_jump
     crease = np.einsum("ij,ij->i", normals[1:], normals[:-1]) < np.cos(units.deg_to_rad(model.edge_angle_deg))
@@ -124,6 +114,10 @@ def edge_pixels(pixels, depth, normals, model: ProbeModel) -> np.ndarray:
     edge[:-1] |= bad
     edge[1:] |= bad
     edge[0] = edge[-1] = True  # the line's ends: the silhouette (or the fan's edge)
+    if into is not None:
+        out = np.zeros(len(into), dtype=bool)
+        out[np.asarray(into, dtype=bool)] = edge
+        return out
     return edge
 
 
@@ -131,33 +125,44 @@ def measure(points_P, pixels, X_TP, mesh, model: ProbeModel, standoff: float, se
     """The returns of one profile (module docstring).  ``points_P`` (n, 3): the lit
     surface points in P, exact (from the render), ordered by ``pixels``; ``X_TP``:
     the probe pose in the workpiece frame at the acquisition; ``mesh``: the part's
-    rendered surface in that frame (``SurfaceMesh``)."""
+    rendered surface in that frame (``SurfaceMesh``).
+
+    One ray per point, from the camera toward it: where it first meets the part at
+    the point (the camera sees it), the triangle it meets gives the normal for the
+    incidence and the edge tests; a point the camera does not see is lost whatever
+    its incidence (counted as ``camera``)."""
     p = np.asarray(points_P, dtype=float).reshape(-1, 3)
     pix = np.asarray(pixels, dtype=np.int64).reshape(-1)
     rng = np.random.default_rng([int(seed), int(index)])
-    empty = Measurement(np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0),
-                        {"incidence": 0, "camera": 0, "edge": 0, "dropout": 0})
+    lost = {"camera": 0, "incidence": 0, "edge": 0, "dropout": 0}
     if not len(p):
-        return empty
+        return Measurement(np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), lost)
     R, t = X_TP[:3, :3], X_TP[:3, 3]
     p_T = p @ R.T + t
     emitter_P = np.array([0.0, 0.0, -standoff])
-    emitter_T = R @ emitter_P + t
     camera_T = R @ model.camera_in_P(standoff) + t
-    depth = p[:, 2] + standoff
-    inc, nrm = incidence_and_normals(p_T, emitter_T, mesh)
-    edge = edge_pixels(pix, depth, nrm, model)
+    ray = p_T - camera_T
+    dist = np.linalg.norm(ray, axis=1)
+    ray /= dist[:, None]
+    tri, t_hit = mesh.first_hits(np.broadcast_to(camera_T, p_T.shape), ray)
+    seen = (tri >= 0) & (t_hit >= dist - model.los_tolerance)
+    nrm = mesh.face_normals()[np.maximum(tri, 0)]
+    seen &= np.einsum("ij,ij->i", ray, nrm) < 0  # the face turned toward the camera
+    beam_P = p - emitter_P
+    depth = beam_P[:, 2].copy()  # from the emitter, along z_P
+    beam_P /= np.linalg.norm(beam_P, axis=1, keepdims=True)
+    beam_T = beam_P @ R.T
+    inc = np.arccos(np.clip(-np.einsum("ij,ij->i", beam_T, nrm), -1.0, 1.0))
+    inc[~seen] = np.pi / 2  # unknown (not seen): no return anyway
+    edge = edge_pixels(pix[seen], depth[seen], nrm[seen], model, into=seen)
     a_max = units.deg_to_rad(model.max_incidence_deg)
     a0 = units.deg_to_rad(model.dropout_start_deg)
-    too_steep = inc > a_max
-    seen = camera_sees(p_T, nrm, camera_T, mesh, model.los_tolerance)
+    too_steep = seen & (inc > a_max)
     p_drop = np.clip((inc - a0) / max(a_max - a0, 1e-12), 0.0, 1.0)
     dropped = rng.random(len(p)) < p_drop
-    keep = ~too_steep & seen & ~edge & ~dropped
-    lost = {"incidence": int(too_steep.sum()), "camera": int((~too_steep & ~seen).sum()),
-            "edge": int((~too_steep & seen & edge).sum()), "dropout": int((~too_steep & seen & ~edge & dropped).sum())}
+    keep = seen & ~too_steep & ~edge & ~dropped
+    lost = {"camera": int((~seen).sum()), "incidence": int(too_steep.sum()),
+            "edge": int((seen & ~too_steep & edge).sum()), "dropout": int((seen & ~too_steep & ~edge & dropped).sum())}
     noise = rng.normal(0.0, 1.0, len(p)) * model.sigma(depth, np.minimum(inc, a_max))
-    beam = p - emitter_P
-    beam /= np.linalg.norm(beam, axis=1, keepdims=True)
-    noisy = p + noise[:, None] * beam
+    noisy = p + noise[:, None] * beam_P
     return Measurement(noisy[keep], pix[keep], depth[keep], inc[keep], lost)

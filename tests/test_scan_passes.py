@@ -52,13 +52,19 @@ def test_no_return_past_the_maximum_incidence_and_noise_grows():
     pts = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])  # in P: the floor, P on it
     flat = measure(pts, np.arange(101), _looking_down(-0.06), mesh, model, STANDOFF, 0, 7)
     assert len(flat.points_P) >= 95  # all but the line's ends (edges)
-    # Tilted past 65 deg (the floor seen at 70 deg): nothing.  (The points are kept on
-    # the floor: in P they move with the tilt.)
-    X = _looking_down(-0.06, 70.0)
-    pts_T = np.column_stack([x - 0.06, np.zeros_like(x), np.zeros_like(x)])
-    pts_P = (pts_T - X[:3, 3]) @ X[:3, :3]
-    steep = measure(pts_P, np.arange(101), X, mesh, model, STANDOFF, 0, 7)
-    assert len(steep.points_P) == 0 and steep.lost["incidence"] == 101
+    def tilted(deg):  # the same floor points, seen with the view tilted (points stay on the floor)
+        X = _looking_down(-0.06, deg)
+        pts_T = np.column_stack([x - 0.06, np.zeros_like(x), np.zeros_like(x)])
+        return measure((pts_T - X[:3, 3]) @ X[:3, :3], np.arange(101), X, mesh, model, STANDOFF, 0, 7)
+
+    # Past 65 deg: nothing.  The camera on the far side sees the floor at 70 + 22 deg:
+    # from behind, lost to the camera; on the near side at 48 deg, lost to incidence.
+    assert len(tilted(-70.0).points_P) == 0 and tilted(-70.0).lost["incidence"] == 101
+    assert len(tilted(70.0).points_P) == 0 and tilted(70.0).lost["camera"] == 101
+    # 60 deg: half way up the dropout ramp (55-65 deg): about half return.
+    half = tilted(-60.0)
+    assert 30 <= len(half.points_P) <= 70 and np.allclose(np.rad2deg(half.incidence), 60.0, atol=1.0)
+    assert len(tilted(-50.0).points_P) >= 95
     assert model.sigma(0.2, 0.0) > 1.7 * model.sigma(0.15, 0.0) > 1.7 * model.sigma(0.11, 0.0)
     assert model.sigma(0.15, np.deg2rad(60)) == pytest.approx(2 * model.sigma(0.15, 0.0))
     # Seeded per profile: the same index gives the same draws, another index others.
