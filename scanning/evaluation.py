@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -133,20 +133,31 @@ def _steps(progress: bool, total: int):
 
 
 def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE_RADIUS, whole_part: bool = False,
-             unlatched: bool = True, model=None, progress: bool = False, ceiling: bool = False) -> dict:
+             unlatched: bool = True, model=None, progress: bool = False, ceiling: bool = False,
+             keep_transfers: bool = False) -> dict:
     """Accuracy (latched and un-latched), coverage of the exposed surface (all but the
     face on the table) and of the scanned side, per pass and in total (see module
     docstring).  ``model``: the probe model (for the noise at the scan's median
     range and incidence); ``ceiling`` (needs ``model``): also the share of the
     exposed surface the probe could see at all (``scanning.visibility``) and the
-    coverage of that."""
+    coverage of that.  Profiles taken on the transfers between passes are left out
+    (the probe's data is not used while the arm travels between passes: the
+    fastest, least accurate motion of the scan) unless ``keep_transfers``."""
     t0 = time.perf_counter()
     bar = _steps(progress, 6)
+    on_transfer = 0
+    if run.labels is not None and run.path is not None and len(run.profiles) and not keep_transfers:
+        on = np.asarray(run.labels)[profile_locations(run, layout)] >= 0
+        on_transfer = int((~on).sum())
+        if on_transfer and on.any():
+            run = replace(run, profiles=[p for p, k in zip(run.profiles, on) if k],
+                          theta_true=None if run.theta_true is None else np.asarray(run.theta_true)[on])
     mesh = SurfaceMesh.of_workpiece(run.workpiece)
     cloud = align_profiles(run.profiles, "latched", layout)
     t_align = time.perf_counter() - t0
     bar.set_postfix_str("distances (latched)"), bar.update()
     res = {"workpiece": run.workpiece, "n_profiles": len(run.profiles), "n_points": len(cloud),
+           "transfer_profiles_left_out": on_transfer,
            "align_s": t_align, "points_per_s_aligned": len(cloud) / max(t_align, 1e-12), "sigma": line.sigma}
     d_lat = mesh.distances(cloud.points)
     res["latched"] = cloud_accuracy(cloud, mesh, run.workpiece, d_lat)
@@ -192,7 +203,8 @@ def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE
         pass_of_point = pass_of_profile[np.array([order[i] for i in cloud.profile])]
         names = run.pass_names or [f"pass {k + 1}" for k in range(int(np.max(run.labels)) + 1)]
         res["passes"] = []
-        for k, name in [(k, n) for k, n in enumerate(names)] + [(-1, "transfers")]:
+        rows = [(k, n) for k, n in enumerate(names)] + ([(-1, "transfers")] if keep_transfers else [])
+        for k, name in rows:
             sel = pass_of_point == k
             entry = {"name": name, "n_profiles": int((pass_of_profile == k).sum()), "n_points": int(sel.sum())}
             if sel.any():
@@ -210,8 +222,9 @@ def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE
 
 def summary_lines(res: dict) -> list:
     mm = units.m_to_mm
-    out = [f"{res['workpiece']}: {res['n_profiles']} profiles, {res['n_points']} points "
-           f"(noise sigma {mm(res['sigma']):.3f} mm along the beam)"]
+    out = [f"{res['workpiece']}: {res['n_profiles']} profiles, {res['n_points']} points"
+           + (f" ({res['transfer_profiles_left_out']} profiles on the transfers left out)"
+              if res.get("transfer_profiles_left_out") else "")]
     for key, label in (("latched", "latched  "), ("unlatched", "un-latched")):
         if key not in res:
             continue
