@@ -42,7 +42,6 @@ from scancell.hardware import protocol as pr
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
 IN_PORTS = (TF.COMMAND, TF.TRIGGER)
 OUT_PORTS = (TF.POSITION_MEASURED, TF.VELOCITY_MEASURED, TF.POSITION_LATCHED, TF.MOVING)
 MAX_DIFF_DEG, RMS_DIFF_DEG = 3.0, 2.0
