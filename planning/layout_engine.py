@@ -3,7 +3,7 @@
 - **Engine**: a ``distributed.LocalCluster`` (processes, one thread each) by default,
   or an existing cluster (``scheduler="tcp://host:8786"``), or ``"serial"`` (this
   process, the reference).  Each task is submitted under its own key
-  (``Task.engine_key``) with ``retries``: a task that raises is re-run; a task whose
+  (``Task.engine_key_for``: the task and the study's settings) with ``retries``: a task that raises is re-run; a task whose
   worker dies is re-run by the scheduler on another worker.
 - **Worker-local plants**: Drake objects are never pickled.  A task carries only
   plain dataclasses; on the worker, ``worker_checker`` builds the
@@ -266,10 +266,14 @@ def _run_dask(pending, config, scheduler, n_workers, retries, task_fn, finished,
         run.engine = f"dask LocalCluster({n_workers} workers)"
     try:
         run.n_workers = len(client.scheduler_info(n_workers=-1)["workers"]) if scheduler else n_workers
-        by_key = {t.engine_key: t for t in pending}
+        # Engine keys name the task and the study's settings: two studies sharing a
+        # cluster never take each other's results.
+        salt = L.dumps(config.to_dict())
+        keys = {t.key: t.engine_key_for(salt) for t in pending}
+        by_key = {keys[t.key]: t for t in pending}
         # Submitted in order, so that the patterns of one cell run close together (and
         # mostly on a worker that already holds its plant).
-        futures = [client.submit(task_fn, t, config, key=t.engine_key, retries=retries, pure=False)
+        futures = [client.submit(task_fn, t, config, key=keys[t.key], retries=retries, pure=False)
                    for t in pending]
         try:
             for fut in as_completed(futures):

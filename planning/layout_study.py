@@ -122,8 +122,12 @@ class Task:
 
     @property
     def engine_key(self) -> str:
-        """A short unique name for the engine (Dask keys)."""
-        return "layout-task-" + hashlib.sha1(self.key.encode()).hexdigest()[:20]
+        """A short unique name of the task (file names, engine keys)."""
+        return self.engine_key_for("")
+
+    def engine_key_for(self, salt: str) -> str:
+        """The task's name for the engine, unique per ``salt`` (the study's settings)."""
+        return "layout-task-" + hashlib.sha1((self.key + "\n" + salt).encode()).hexdigest()[:20]
 
 
 # -- the sweep --------------------------------------------------------------------------
