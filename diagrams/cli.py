@@ -112,8 +112,9 @@ def simulate_command(args) -> int:
           f"start at {units.rad_to_deg(cell.prepared.theta0):.1f} deg")
     if args.html:
         cell.visualizer.StartRecording()
-    result = run_simulation(cell, duration=args.duration, progress=not args.quiet)
-    files = write_outputs(cell, result, out)
+    result = run_simulation(cell, progress=not args.quiet)  # duration: scenario.duration_s
+    with run_folder(out) as run:  # a fresh folder, swapped in whole at the end
+        files = [out / f.name for f in write_outputs(cell, result, run.staging)]
     if args.html:
         cell.visualizer.StopRecording()
         cell.visualizer.PublishRecording()
