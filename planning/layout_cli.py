@@ -138,6 +138,7 @@ def _layout(args) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     from scancell.models.cell import WORKPIECES
     from scancell.planning.scan_paths import PATTERNS
+    from scancell.planning.value import ValueParams
 
     p = sub.add_parser(
         "layout",
@@ -171,7 +172,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dt", type=float, default=0.2, metavar="S", help="time step per location (default 0.2 s)")
     p.add_argument("--standoff", type=float, default=150.0, metavar="MM", help="probe stand-off (default 150)")
     p.add_argument("--flags", default=DEFAULT_FLAGS, help="arm configuration flags of the scans (default %(default)s)")
-    p.add_argument("--margin", type=float, default=20.0, metavar="MM", help="clearance margin of f_R (default 20 mm)")
+    p.add_argument("--margin", type=float, default=float(units.m_to_mm(ValueParams.clearance_margin)), metavar="MM",
+                   help="clearance margin of f_R (default %(default)g mm)")
     p.add_argument("--no-optimal", action="store_true", help="plan Ray Shooting only (the optimum is the slow part)")
     p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,

@@ -41,6 +41,8 @@ import numpy as np
 
 from scancell import units
 from scancell.models import cell as C
+from scancell.planning.kinematics import DEFAULT_FLAGS
+from scancell.planning.value import ValueParams
 
 # Clearance is measured up to this distance (m): a setup farther than this from any
 # contact along the whole plan scores the cap.
@@ -59,8 +61,8 @@ class StudyConfig:
     dt: float = 0.2
     standoff: float = 0.150
     max_locations: int = 0
-    flags: str = "RIGHTY ABOVE NOFLIP"
-    clearance_margin: float = 0.020
+    flags: str = DEFAULT_FLAGS
+    clearance_margin: float = ValueParams.clearance_margin
     optimal: bool = True
 
     def __post_init__(self):
@@ -234,7 +236,6 @@ def evaluate_task(task: Task, config: StudyConfig, checker) -> dict:
     from scancell.planning.cost import path_cost
     from scancell.planning.optimal import plan_optimal
     from scancell.planning.ray_shooting import plan_ray_shooting
-    from scancell.planning.value import ValueParams
 
     layout = task.setup.layout()
     if checker.layout != layout or checker.workpiece != task.workpiece:
