@@ -76,13 +76,17 @@ def test_bad_invocations_of_every_subcommand_are_usage_errors(command, capsys):
             assert "invalid" in err and "not-a-number" in err and "Traceback" not in err
 
 
-def test_ik_positional_location_help_and_errors_through_the_console_script():
+def test_ik_help_through_the_console_entry_point():
     """The historical crash: a tuple metavar on a positional (Python 3.10/3.11)."""
     exe = [sys.executable, "-m", "scancell.cli"]
     r = subprocess.run([*exe, "ik", "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "X Y Z YAW PITCH ROLL" in r.stdout, r.stderr
-    r = subprocess.run([*exe, "ik", "1", "2"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "required: Z, YAW, PITCH, ROLL" in r.stderr and "Traceback" not in r.stderr
-    r = subprocess.run([*exe, "ik", "--", "-100", "0", "200", "0", "180", "0"], capture_output=True, text=True,
-                       timeout=60)
-    assert r.returncode == 0 and "RIGHTY ABOVE NOFLIP" in r.stdout, r.stderr
+
+
+
+def test_ik_missing_numbers_and_a_real_solve(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["ik", "1", "2"])
+    assert exc.value.code == 2 and "required: Z, YAW, PITCH, ROLL" in capsys.readouterr().err
+    assert cli.main(["ik", "--", "-100", "0", "200", "0", "180", "0"]) == 0
+    assert "RIGHTY ABOVE NOFLIP" in capsys.readouterr().out

@@ -13,7 +13,7 @@ import pytest
 CHROMIUM_FLAGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
     "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
-    "--disable-quic", "--window-size=900,700",
+    "--disable-quic", "--window-size=640,480",
 ]
 
 
@@ -84,7 +84,7 @@ def test_recording_replays_in_chromium_and_frames_change_inside_the_cell(recordi
         lum = img.mean(axis=-1)
         sat = img.max(axis=-1) - img.min(axis=-1)
         cell |= (lum < 0.3) | (sat > 0.2) | (lum > 0.85)
-    cell[:40] = False
+    cell[:30] = False  # the controls bar
     assert cell.mean() > 0.05, f"the cell covers only {cell.mean():.1%} of the frame"
     ys, xs = np.nonzero(cell)
     box = (slice(ys.min(), ys.max() + 1), slice(xs.min(), xs.max() + 1))
