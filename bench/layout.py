@@ -1,8 +1,8 @@
 """Layout study on Dask distributed: throughput with 1 and 2 workers, engine overhead,
 and a projection to a catalogue-sized study.  One run measures every side.
 
-- the same tasks (8 setups x 2 scans: the cylinder helix cut to its first 120
-  locations, the whole mold cavity scan; 72-angle maps, optimum + Ray Shooting) on
+- the same tasks (8 setups x 3 scans: the cylinder's helix and top, each cut to its
+  first 120 locations, the whole mold cavity scan; 72-angle maps, optimum + Ray Shooting) on
   a LocalCluster of 1 and of 2 worker processes (one thread each), workers warmed
   first (imports, numba caches), cluster start-up timed apart;
 - per-task engine overhead: wall time per task on 1 worker minus the task's own time
@@ -48,7 +48,7 @@ def on_cluster(n_workers, tasks, config, folder):
     from distributed import Client, LocalCluster, as_completed
 
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         t_start = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -72,22 +72,29 @@ def main():
     config = L.StudyConfig(n_angles=72, max_locations=40 if args.quick else 120)
     xs = [0.35, 0.55] if args.quick else [0.35, 0.42, 0.49, 0.56]
     setups = L.grid_setups(xs, [-0.08, 0.08], [0.10])
-    tasks = L.make_tasks(setups, [("cylinder", "cylinder"), ("mold", "mold")])
-    print(f"{len(tasks)} tasks: {len(setups)} setups x 2 scans (cylinder helix first {config.max_locations} "
-          f"locations, mold cavity 59), maps {config.n_angles} angles, optimum + Ray Shooting")
+    tasks = L.make_tasks(setups, [("cylinder", "cylinder"), ("cylinder", "planar"), ("mold", "mold")])
+    print(f"{len(tasks)} tasks: {len(setups)} setups x 3 scans (cylinder helix and top, first {config.max_locations} "
+          f"locations; mold cavity 59), maps {config.n_angles} angles, optimum + Ray Shooting")
     print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (shared machine)")
     with tempfile.TemporaryDirectory() as folder:
         res = {w: on_cluster(w, tasks, config, folder) for w in (1, 2)}
     same = ([L.dumps(L.scores_only(r)) for r in res[1]["records"]]
             == [L.dumps(L.scores_only(r)) for r in res[2]["records"]])
     task_t = np.array([r["time_task_s"] for r in res[1]["records"]])
+    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
     print(f"\n{'workers':>7} {'start s':>8} {'warm s':>7} {'wall s':>7} {'tasks/s':>8} {'noop ms':>8}")
     for w, r in res.items():
         print(f"{w:>7} {r['start']:8.2f} {r['warm']:7.2f} {r['wall']:7.2f} {len(tasks) / r['wall']:8.3f} "
               f"{r['noop'] * 1e3:8.2f}")
     speedup = res[1]["wall"] / res[2]["wall"]
+    share = {w: sum(x["cpu_task_s"] for x in r["records"]) / sum(x["time_task_s"] for x in r["records"])
+             for w, r in res.items()}
+    print(f"CPU share a worker got while running a task (CPU / wall inside it): 1 worker {share[1]:.0%}, "
+          f"2 workers {share[2]:.0%} each (100% = a core of its own; less = the machine's other jobs)")
     print(f"speed-up 2 workers / 1 worker: {speedup:.2f}x (target >= 1.7x: {'met' if speedup >= 1.7 else 'NOT met'}); "
           f"scores identical on 1 and 2 workers: {same}")
+    print(f"  (an estimate, not the target figure: at equal CPU share per worker the speed-up would be "
+          f"{speedup * share[1] / share[2]:.2f}x; the two differ only when other jobs take the cores)")
     per_task_wall = res[1]["wall"] / len(tasks)
     overhead = per_task_wall - task_t.mean()
     print(f"task own time (inside the worker): median {np.median(task_t):.3f} s, worst {task_t.max():.3f} s; "
@@ -104,6 +111,10 @@ def main():
         tb.append(time.perf_counter() - t0)
     print(f"CollisionChecker build (generated URDF -> plant + SceneGraph): median {np.median(tb) * 1e3:.1f} ms, "
           f"worst {max(tb) * 1e3:.1f} ms per cell")
+    for w, r in res.items():
+        n = sum(bool(x["checker_reused"]) for x in r["records"])
+        print(f"plants reused from the worker cache, {w} worker(s): {n} of {len(tasks)} tasks "
+              f"(the cylinder's 2 scans share a cell when they land on one worker)")
 
     # Full-size tasks in this process, for the projection.
     full_cfg = L.StudyConfig(n_angles=72)

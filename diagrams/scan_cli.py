@@ -62,6 +62,10 @@ def run(args) -> int:
     scenario = scenario_from_args(args)
     out = Path(args.out)
     t0 = time.perf_counter()
+    plan_cfg = getattr(scenario, "scan_plan", None)  # the whole-part scan (scanning.passes.WholePartScan)
+    if plan_cfg is not None and not args.adaptive:
+        return whole_part_scan(scenario, out, step_mm=plan_cfg.step_mm, kinematic=args.kinematic,
+                               adaptive_rounds=plan_cfg.adaptive_rounds, quiet=args.quiet)
     if args.adaptive:
         return run_adaptive(scenario, out)
     if args.kinematic:
@@ -125,6 +129,96 @@ def run_adaptive(scenario, out: Path) -> int:
     return 0
 
 
+def plan_scan_command(args) -> int:
+    """``scancell plan-scan``: the whole-part scan of a workpiece (module docstring of
+    scanning/passes.py): passes proposed, joined by transfers, mapped and planned;
+    then (unless --plan-only) scanned in the whole-cell simulation (or --kinematic),
+    aligned, merged and evaluated, optionally followed by adaptive rounds."""
+    from scancell.diagrams.cli import scenario_from_args
+
+    scenario = scenario_from_args(args)
+    scenario.workpiece = args.workpiece or scenario.workpiece
+    return whole_part_scan(scenario, Path(args.out), step_mm=args.step_mm, kinematic=args.kinematic,
+                           adaptive_rounds=args.adaptive_rounds, angles=args.angles, plan_only=args.plan_only,
+                           quiet=args.quiet)
+
+
+def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinematic: bool = False,
+                    adaptive_rounds: int = 0, angles: int | None = None, plan_only: bool = False,
+                    quiet: bool = False) -> int:
+    """The work of ``plan-scan`` (and of ``scan`` on a scenario with ``scan_plan``)."""
+    from scancell import units
+    from scancell.atomic import run_folder
+    from scancell.diagrams import scanning as S
+    from scancell.diagrams.probe import LaserProbeConfig
+    from scancell.scanning import evaluation as E
+    from scancell.scanning.passes import plan_lines, propose_passes
+    from scancell.scanning.probe_model import ProbeModel
+
+    t0 = time.perf_counter()
+    workpiece = scenario.workpiece
+    step = units.mm_to_m(step_mm) if step_mm else (S_KINEMATIC_STEP if kinematic else S_SIM_STEP)
+    plan = propose_passes(workpiece, standoff=units.mm_to_m(scenario.standoff_mm), dt=scenario.dt_s, step=step)
+    say = (lambda *a: None) if quiet else print
+    planned = S.plan_scan(plan, n_angles=angles or scenario.map_angles, flags=scenario.flags,
+                          progress=not quiet)
+    traj = planned.traj
+    lines = [f"{workpiece}: whole-part scan, {len(plan.passes)} passes, locations {units.m_to_mm(step):g} mm apart"]
+    lines += plan_lines(plan, planned.labels)
+    lines.append(f"  map {planned.cmap.n_angles} x {planned.cmap.n_locations}, free {planned.cmap.free_fraction():.0%}; "
+                 f"Ray Shooting: start {units.rad_to_deg(planned.theta0):.1f} deg, pauses {len(traj.pauses)}, "
+                 f"peak |omega| {units.rad_to_deg(abs(traj.omega).max()):.1f} deg/s; planned in "
+                 f"{time.perf_counter() - t0:.1f} s")
+    print("\n".join(lines))
+    with run_folder(out_dir, replace_note=None if quiet else print) as out:
+        files = [planned.path.save_npz(out.path("scan_path.npz"))]
+        np.savetxt(out.path("scan_path_labels.csv"), planned.labels, fmt="%d", header="pass (-1: transfer)",
+                   comments="")
+        files.append(out.path("scan_path_labels.csv"))
+        if plan_only:
+            say("wrote:\n" + "\n".join(f"  {out.final(Path(f).name)}" for f in files))
+            return 0
+        model = ProbeModel()
+        if kinematic:
+            config = LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz)
+            run = S.kinematic_plan_scan(planned, config, flags=scenario.flags)
+            mode = "kinematic scan (the arm at the IK of each location, the planned table angles)"
+            line = config.line
+        else:
+            run, cell, result = S.simulated_plan_scan(planned, scenario, progress=not quiet)
+            line = cell.probe.config.line
+            mode = (f"simulation ({result.sim_time:.1f} s simulated in {result.wall_time:.1f} s, "
+                    f"{result.sim_time / max(result.wall_time, 1e-9):.1f}x real time, "
+                    f"{'completed' if result.completed else 'NOT completed'})")
+        if not run.profiles:
+            raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
+        rounds = []
+        if adaptive_rounds and not kinematic:
+            ad = S.adaptive_rounds(workpiece, [run], scenario, max_rounds=adaptive_rounds, model=model,
+                                   progress=not quiet)
+            rounds = ad["rounds"]
+            run = E.ScanRun(ad["profiles"], workpiece, None, None)
+        res = E.evaluate(run, line, model=model, progress=not quiet, ceiling=True)
+        out_lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s in all"] + E.summary_lines(res)
+        for r in rounds:
+            out_lines.append(f"  adaptive round {r['round']}: coverage {r['coverage']:.2%} of the exposed surface, "
+                             f"{r['coverage_of_visible']:.2%} of what the probe can see"
+                             + (f" ({r['passes']} passes, {r['locations']} locations, {r['profiles']} profiles)"
+                                if r["round"] else " (the predefined passes)"))
+        print("\n".join(out_lines))
+        files += E.write_outputs(res, out.staging, stem="cloud", extra_lines=lines + out_lines[:1] + out_lines[-len(rounds):]
+                                 if rounds else lines + out_lines[:1])
+    say("wrote:\n" + "\n".join(f"  {out_dir / Path(f).name}" for f in files))
+    return 0
+
+
+# Location spacing along a pass: a kinematic scan takes one profile per location
+# (below twice the coverage radius); the simulation takes profiles at the trigger's
+# rate in between (25 Hz at 0.2 s a location: 5 profiles per 6 mm).
+S_KINEMATIC_STEP = 0.003
+S_SIM_STEP = 0.006
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scan", help="scan the workpiece with the simulated laser probe: point cloud, accuracy, coverage",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -141,3 +235,25 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="write a self-contained Meshcat recording of the scan (HTML) to FILE")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
+
+    q = sub.add_parser("plan-scan", help="scan the whole part: passes joined by transfers, planned, simulated, merged",
+                       description=plan_scan_command.__doc__ + "\n\nPasses per workpiece: cylinder = low band + helix "
+                       "+ top raster; sphere = spiral + low band; block = top + two wall bands; mold = those + "
+                       "the cavity.  Writes the joined path (NPZ + pass labels CSV), the merged cloud (PLY, NPZ), "
+                       "pictures (cloud, coverage) and a summary (TXT, JSON): per pass and in total points, "
+                       "RMS/p99/max distance to the rendered surface, coverage of the exposed surface and of "
+                       "what the probe can see at all.",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_scenario_arguments(q, overrides=())
+    q.add_argument("--workpiece", metavar="W", help="cylinder, sphere, block or mold (default: the scenario's)")
+    q.add_argument("--out", default="out/plan_scan", metavar="DIR",
+                   help="output folder, replaced whole by this run (default out/plan_scan)")
+    q.add_argument("--step-mm", type=float, metavar="MM",
+                   help="location spacing along a pass (default 6 mm simulated, 3 mm --kinematic)")
+    q.add_argument("--angles", type=int, metavar="N", help="table angles of the configuration map (default: scenario's)")
+    q.add_argument("--plan-only", action="store_true", help="propose, join and plan; do not scan")
+    q.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
+    q.add_argument("--adaptive-rounds", type=int, default=0, metavar="N",
+                   help="after the passes, up to N adaptive rounds in the simulation (until coverage stops improving)")
+    q.add_argument("--quiet", action="store_true", help="no progress bars")
+    q.set_defaults(func=plan_scan_command)

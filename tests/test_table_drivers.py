@@ -6,8 +6,8 @@ The swap runs are ``scancell.diagrams.driver_swap.run_swap``, the harness
 bench/table_drivers.py prints, so the figures it prints are the ones asserted here.  Two measures (docs/drivers.md):
 
 - execution: each run's measured angle minus the angle planned one step before
-  (``tracking_errors``): sim ≈ 0.04°, serial and LCM ≈ 0.15–0.3° (H is rounded to
-  0.1°; the emulator's physics is not the plant's joint) — asserted < 0.6°;
+  (``tracking_errors``): sim ≈ 0.04°, serial and LCM ≈ 0.15–0.3° (the emulator's
+  physics is not the plant's joint; the figures were measured with H at 0.1°) — asserted < 0.6°;
 - agreement with the sim run: the angle at each location.  The online planner
   replans from the measured state each step, so small measurement differences
   grow into slightly different (equally valid) paths; a pure-sim run started
@@ -34,13 +34,13 @@ from scancell.diagrams.lcm_table import (LcmTableTranslator, batch_to_message, c
                                          message_to_batch, status_values)
 from scancell.diagrams.lcmtypes import table_command_t, table_status_t
 from scancell.diagrams.scenario import load_scenario
-from scancell.diagrams.serial_table import SerialTableSystem, TableDriverError, motion_from_readings
+from scancell.diagrams.serial_table import SerialTableSystem, TableDriverError
+from scancell.hardware.readings import motion_from_readings
 from scancell.diagrams.simulate import run_simulation
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
 
 ROOT = Path(__file__).resolve().parents[1]
-
 
 IN_PORTS = (TF.COMMAND, TF.TRIGGER)
 OUT_PORTS = (TF.POSITION_MEASURED, TF.VELOCITY_MEASURED, TF.POSITION_LATCHED, TF.MOVING)
