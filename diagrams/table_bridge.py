@@ -93,7 +93,8 @@ class TableBridge:
             self.refused += 1
             if self.refused & (self.refused - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
                 self.log(f"refused {self.refused} command message(s) without this run's token "
-                         f"(last: session {msg.session:x}, {msg.n} commands); token file {self.token_path}")
+                         f"(last: session id ...{msg.session & 0xFFFF:04x}, {msg.n} commands); "
+                         f"token file {self.token_path}")
             return
         if msg.session != self.session:
             self.session, self.last_seq, self.error = msg.session, 0, ""

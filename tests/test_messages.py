@@ -50,7 +50,7 @@ def test_a_recording_only_meshcat_is_quiet_and_a_served_one_says_where(caplog):
     assert m.web_url().startswith("http://localhost:")
 
 
-def test_table_bridge_names_sessions_by_number_and_a_short_id():
+def test_table_bridge_names_sessions_by_number_and_a_short_id(tmp_path, monkeypatch):
     """A new simulation's session is logged as 'session N (..., id ...abcd)', not 16 hex digits."""
     import io
 
@@ -60,15 +60,19 @@ def test_table_bridge_names_sessions_by_number_and_a_short_id():
     from scancell.hardware import protocol as pr
     from scancell.hardware.emulator import TableEmulator
 
+    monkeypatch.setenv("SCANCELL_TABLE_TOKEN_FILE", str(tmp_path / "bridge.token"))
     out = io.StringIO()
     with TableEmulator() as emu:
-        bridge = TableBridge(emu.url, lcm_url="memq://", out=out)
+        bridge = TableBridge(emu.url, lcm_url="memq://", channel_prefix="USERS_TEST_SESSIONS", out=out)
         try:
+            stranger = batch_to_message(TableCommandBatch(1, (pr.Command("S", 0.1),)), 0x77770000000A1B2, 0)
+            bridge._on_command(stranger.encode())  # no token: refused, named the same short way
             for session in (0x3A5F00000000BEEF, 0x1234567890ABCDEF):
                 msg = batch_to_message(TableCommandBatch(1, (pr.Command("S", 0.1),)), session, 0)
+                msg.token = bridge.token
                 bridge._on_command(msg.encode())
         finally:
             bridge.client.close()
     log = out.getvalue()
     assert "session 1 (a new simulation, id ...beef)" in log and "session 2 (a new simulation, id ...cdef)" in log
-    assert "3a5f00000000beef" not in log
+    assert "3a5f00000000beef" not in log and "session id ...a1b2" in log
