@@ -70,22 +70,36 @@ def test_recording_replays_in_chromium_and_frames_change_inside_the_cell(recordi
         pytest.fail("headless Chromium is needed for this test: install Debian's 'chromium' (.ci/system-deps)")
     import matplotlib.image as mpimg
 
-    shots = []
-    for ms in (1000, 3500):  # virtual time: the replay runs at the simulation's pace
-        shot = tmp / f"shot_{ms}.png"
+    def shot(ms: int):
+        png = tmp / f"shot_{ms}.png"
         subprocess.run([exe, *CHROMIUM_FLAGS, f"--virtual-time-budget={ms}", f"--user-data-dir={tmp / f'p{ms}'}",
-                        f"--screenshot={shot}", html.as_uri()], capture_output=True, timeout=120)
-        assert shot.exists(), "chromium wrote no screenshot"
-        shots.append(mpimg.imread(shot)[..., :3])
-    a, b = shots
-    # The cell's region: where either frame is not Meshcat's smooth grey background.
-    cell = np.zeros(a.shape[:2], dtype=bool)
-    for img in (a, b):
+                        f"--screenshot={png}", html.as_uri()], capture_output=True, timeout=300)
+        assert png.exists(), "chromium wrote no screenshot"
+        return mpimg.imread(png)[..., :3]
+
+    def changed(a, b):
+        return (np.abs(a - b).max(axis=-1) > 0.1).mean()
+
+    # Virtual time: the replay runs at the simulation's pace (the 4 s scan ends, then holds
+    # its last frame).  Under load a page may start late, so the later frame is taken
+    # again further on until it differs (a condition, not one fixed delay).
+    def cell_of(img):
+        """Where a frame is not Meshcat's smooth grey background (the cell's parts)."""
         lum = img.mean(axis=-1)
         sat = img.max(axis=-1) - img.min(axis=-1)
-        cell |= (lum < 0.3) | (sat > 0.2) | (lum > 0.85)
-    cell[:30] = False  # the controls bar
-    assert cell.mean() > 0.05, f"the cell covers only {cell.mean():.1%} of the frame"
+        cell = (lum < 0.3) | (sat > 0.2) | (lum > 0.85)
+        cell[:30] = False  # the controls bar
+        return cell
+
+    a = shot(1000)
+    for ms in (3500, 7000, 12000):
+        b = shot(ms)
+        if changed(a, b) > 0.005:
+            break
+    # Both frames show the cell (a page that had not rendered yet would "differ" too).
+    for name, img in (("early", a), ("late", b)):
+        assert cell_of(img).mean() > 0.05, f"the {name} frame shows only {cell_of(img).mean():.1%} of cell"
+    cell = cell_of(a) | cell_of(b)
     ys, xs = np.nonzero(cell)
     box = (slice(ys.min(), ys.max() + 1), slice(xs.min(), xs.max() + 1))
     diff = np.abs(a - b).max(axis=-1) > 0.1
