@@ -167,13 +167,27 @@ def test_trajectory_integrate_rejects_non_finite_input():
     (["--workpiece-inertia", "-1"], "argument --workpiece-inertia: -1 is outside [0, 10] kg m^2"),
     (["--workpiece-inertia", "nan"], "argument --workpiece-inertia: nan is outside"),
     (["--tcp", "70000"], "argument --tcp: 70000 is not a TCP port (0..65535"),
+    (["--tcp", "x"], "argument --tcp: not a port number: 'x'"),
     (["--speed", "inf"], "argument --speed: inf is outside (0, 90]"),
+    (["--accel", "0"], "argument --accel: 0 is outside (0, 720]"),
     (["--trigger-hz", "-5"], "argument --trigger-hz: -5 is outside"),
 ])
-def test_emulator_options_are_checked(args, message):
-    proc = subprocess.run([sys.executable, "-m", "scancell.cli", "table-emulator", *args],
+def test_emulator_options_are_checked(args, message, capsys):
+    import argparse
+
+    from scancell.hardware import cli
+
+    parser = argparse.ArgumentParser(prog="scancell")
+    cli.register(parser.add_subparsers(dest="command"))
+    with pytest.raises(SystemExit) as info:
+        parser.parse_args(["table-emulator", *args])
+    assert info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_emulator_option_error_from_the_command_line():
+    proc = subprocess.run([sys.executable, "-m", "scancell.cli", "table-emulator", "--workpiece-inertia", "-1"],
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+    assert proc.returncode == 2 and "--workpiece-inertia: -1 is outside [0, 10]" in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
 
 

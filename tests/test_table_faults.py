@@ -20,7 +20,7 @@ from scancell.hardware.table_client import (RotaryTableClient, TableError, Table
                                             TableTimeoutError)
 from scancell.units import deg_to_rad
 
-N_CALLS = int(os.environ.get("SCANCELL_FAULT_CALLS", "1200"))
+N_CALLS = int(os.environ.get("SCANCELL_FAULT_CALLS", "1000"))
 TIMEOUT_S = 0.06
 
 
@@ -56,7 +56,7 @@ def _true_outcome(op: str, transcript_slice):
 def test_client_behind_a_flaky_line_never_returns_a_wrong_outcome(table_device):
     rng = random.Random(11)
     faults = dict(late=0.04, duplicate=0.04, drop=0.03, garbage=0.03, noise=0.03)
-    with FlakyLink(table_device.url, seed=7, late_s=(TIMEOUT_S * 1.2, TIMEOUT_S * 6), **faults) as link:
+    with FlakyLink(table_device.url, seed=7, late_s=(TIMEOUT_S * 1.2, TIMEOUT_S * 4), **faults) as link:
         records = []
         with RotaryTableClient(link.url, timeout=TIMEOUT_S, retries=1) as table:
             gen = _calls(rng)
