@@ -6,8 +6,8 @@ The swap runs are ``scancell.diagrams.driver_swap.run_swap``, the harness
 bench/table_drivers.py prints, so the figures it prints are the ones asserted here.  Two measures (docs/drivers.md):
 
 - execution: each run's measured angle minus the angle planned one step before
-  (``tracking_errors``): sim ≈ 0.04°, serial and LCM ≈ 0.15–0.3° (the emulator's
-  physics is not the plant's joint; the figures were measured with H at 0.1°) — asserted < 0.6°;
+  (``tracking_errors``): sim ≈ 0.04°, serial and LCM ≈ 0.03–0.12° (the emulator's
+  physics is not the plant's joint; 0.15–0.3° with protocol v1's 0.1° H) — asserted < 0.6°;
 - agreement with the sim run: the angle at each location.  The online planner
   replans from the measured state each step, so small measurement differences
   grow into slightly different (equally valid) paths; a pure-sim run started
