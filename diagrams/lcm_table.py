@@ -34,6 +34,8 @@ command, a silent or vanished device) or when no new status has arrived for
 from __future__ import annotations
 
 import dataclasses as dc
+import hashlib
+import hmac
 import os
 import random
 import secrets
@@ -71,12 +73,13 @@ def now_us() -> int:
     return int(time.time() * 1e6)
 
 
-# -- the bridge's per-run token ---------------------------------------------------------------
+# -- the bridge's per-run key: commands are authenticated ----------------------------------
 TOKEN_FILE_ENV = "SCANCELL_TABLE_TOKEN_FILE"
+KEY_BYTES = 32
 
 
 def token_dir() -> Path:
-    """The user's private folder for token files: ``$XDG_RUNTIME_DIR/scancell`` or
+    """The user's private folder for key files: ``$XDG_RUNTIME_DIR/scancell`` or
     ``<tmp>/scancell-<uid>``, mode 0700 (refused if another user owns it or it is
     readable by others)."""
     base = os.environ.get("XDG_RUNTIME_DIR")
@@ -84,51 +87,76 @@ def token_dir() -> Path:
     d.mkdir(mode=0o700, parents=True, exist_ok=True)
     st = d.stat()
     if st.st_uid != os.getuid() or st.st_mode & 0o077:
-        raise ValueError(f"token folder {d} must belong to you with mode 0700 "
+        raise ValueError(f"key folder {d} must belong to you with mode 0700 "
                          f"(owner uid {st.st_uid}, mode {oct(st.st_mode & 0o777)}): fix or remove it")
     return d
 
 
 def token_file(prefix: str) -> Path:
-    """Where the bridge serving ``prefix`` keeps its token (``$SCANCELL_TABLE_TOKEN_FILE``
+    """Where the bridge serving ``prefix`` keeps its key (``$SCANCELL_TABLE_TOKEN_FILE``
     overrides)."""
     override = os.environ.get(TOKEN_FILE_ENV)
-    return Path(override) if override else token_dir() / f"{prefix}.token"
+    return Path(override) if override else token_dir() / f"{prefix}.key"
 
 
-def write_token(prefix: str) -> tuple[int, Path]:
-    """A fresh random token for a bridge run, written to its token file (in the
-    0700 folder, so only this user can read it)."""
-    token = secrets.randbits(63) or 1
+def write_key(prefix: str) -> tuple[bytes, Path]:
+    """A fresh random key for a bridge run, written (hex) to its key file in the 0700
+    folder, so only this user can read it."""
+    key = secrets.token_bytes(KEY_BYTES)
     path = token_file(prefix)
-    write_text(path, f"{token}\n")
-    return token, path
+    write_text(path, key.hex() + "\n")
+    return key, path
 
 
-def read_token(prefix: str) -> int:
-    """The token of the bridge serving ``prefix`` (ValueError naming the file)."""
+def read_key(prefix: str) -> bytes:
+    """The key of the bridge serving ``prefix`` (ValueError naming the file)."""
     path = token_file(prefix)
     try:
         text = path.read_text().strip()
     except OSError as err:
-        raise ValueError(f"table: !LcmTable: cannot read the bridge's token {path}: {err.strerror}: is "
+        raise ValueError(f"table: !LcmTable: cannot read the bridge's key {path}: {err.strerror}: is "
                          f"`scancell table-bridge --channel-prefix {prefix}` running as this user?") from None
-    if not text.isdigit() or not 0 < int(text) < 2**63:
-        raise ValueError(f"table: !LcmTable: token file {path}: not a token ({text[:20]!r})")
-    return int(text)
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != KEY_BYTES:
+        raise ValueError(f"table: !LcmTable: key file {path}: not a {KEY_BYTES}-byte hex key")
+    return key
 
 
-# -- translation (no transport) ---------------------------------------------------------------
+def _mac(msg: table_command_t, key: bytes) -> list[int]:
+    saved, msg.auth = msg.auth, [0] * KEY_BYTES
+    try:
+        digest = hmac.new(key, msg.encode(), hashlib.sha256).digest()
+    finally:
+        msg.auth = saved
+    return [b - 256 if b > 127 else b for b in digest]  # int8_t on the wire
+
+
+def sign(msg: table_command_t, key: bytes) -> table_command_t:
+    """Set ``msg.auth`` to its HMAC-SHA256 under ``key``."""
+    msg.auth = _mac(msg, key)
+    return msg
+
+
+def verify(msg: table_command_t, key: bytes) -> bool:
+    """Whether ``msg.auth`` is the HMAC of ``msg`` under ``key`` (constant time)."""
+    want = bytes(b & 0xFF for b in _mac(msg, key))
+    got = bytes(b & 0xFF for b in msg.auth)
+    return hmac.compare_digest(want, got)
+
+
 def batch_to_message(batch: TableCommandBatch, session: int, trigger_count: int,
-                     timestamp: int | None = None, token: int = 0) -> table_command_t:
+                     timestamp: int | None = None, key: bytes | None = None) -> table_command_t:
+    """The command message of a batch, signed with ``key`` if given."""
     msg = table_command_t()
     msg.timestamp = now_us() if timestamp is None else int(timestamp)
     msg.session, msg.seq, msg.trigger_count = int(session), int(batch.seq), int(trigger_count)
-    msg.token = int(token)
     msg.n = len(batch.commands)
     msg.ops = [ord(c.op) for c in batch.commands]
     msg.values = [0.0 if c.value is None else float(c.value) for c in batch.commands]
-    return msg
+    return sign(msg, key) if key is not None else msg
 
 
 def message_to_batch(msg: table_command_t) -> TableCommandBatch:
@@ -193,10 +221,10 @@ class LcmTableTranslator(LeafSystem):
     initialization (each simulation), so the bridge tells runs apart.
     """
 
-    def __init__(self, status_channel: str = "", lcm_url: str = "", token: int = 0):
+    def __init__(self, status_channel: str = "", lcm_url: str = "", key: bytes | None = None):
         super().__init__()
         self._where = f"table-bridge on {status_channel!r} ({lcm_url})"
-        self._token = int(token)  # the bridge's per-run token, carried by every command
+        self._key = key  # the bridge's per-run key: every command is signed with it
         self._mem = self.DeclareAbstractState(AbstractValue.Make(_LcmMemory()))
         self._command_port = self.DeclareAbstractInputPort(COMMAND, AbstractValue.Make(TableCommandBatch()))
         self._trigger_port = self.DeclareVectorInputPort(TRIGGER, 1)
@@ -215,7 +243,7 @@ class LcmTableTranslator(LeafSystem):
     def _calc_command(self, context, out):
         mem = context.get_abstract_state(self._mem).get_value()
         trig = int(self._trigger_port.Eval(context)[0])
-        out.set_value(batch_to_message(self._command_port.Eval(context), mem.session, trig, token=self._token))
+        out.set_value(batch_to_message(self._command_port.Eval(context), mem.session, trig, key=self._key))
 
     def _new_session(self, context, state):
         msg = self._status_port.Eval(context)
@@ -266,9 +294,9 @@ def add_lcm_table(builder: DiagramBuilder, config: LcmTable, lcm, where: str = "
         command_channel, table_command_t, lcm, publish_period=period, publish_offset=min(IO_LEAD_S, period / 4)))
     subscriber = sub.AddNamedSystem("status_subscriber", LcmSubscriberSystem.Make(status_channel, table_status_t, lcm))
     wait_for_status(lcm, subscriber, BRIDGE_WAIT_S, f"table-bridge on {status_channel!r} ({where})")
-    # The bridge wrote its token when it started: commands without it are refused.
-    token = read_token(config.channel_prefix)
-    translator = sub.AddNamedSystem("translator", LcmTableTranslator(status_channel, where, token))
+    # The bridge wrote its key when it started: commands not signed with it are refused.
+    key = read_key(config.channel_prefix)
+    translator = sub.AddNamedSystem("translator", LcmTableTranslator(status_channel, where, key))
     sub.Connect(subscriber.get_output_port(), translator.GetInputPort("lcm.status"))
     sub.Connect(translator.GetOutputPort("lcm.command"), publisher.get_input_port())
     for port in (COMMAND, TRIGGER):

@@ -8,11 +8,14 @@ is executed at once, its commands in order; a new trigger count reads ``L``), th
 read ``H``, estimate the speed (``hardware.readings.motion_from_readings``, the
 same estimator as ``!SerialTable``) and publish ``table_status_t``.
 
-Security: the bridge executes a command message only if it carries this run's
-token, a random number the bridge writes at start to a file only its user can read
-(``lcm_table.token_file``); the diagram reads it when it builds.  Anything else on
-the command channel (another process, another host's datagram, a replay of an old
-run) is counted (``refused``) and ignored.  See docs/drivers.md "Keeping the table's
+Security: the bridge executes a command message only if it is signed (HMAC-SHA256,
+``table_command_t.auth``) with this run's key, a random secret the bridge writes at
+start to a file only its user can read (``lcm_table.token_file``; the diagram reads
+it when it builds), and is not older than the last command it accepted.  Anything
+else on the command channel (another process, another host's datagram, a message
+recorded earlier and replayed) is counted (``refused``) and ignored.  The key itself
+never travels: any local process can join the multicast group and read the
+commands, but cannot sign one.  See docs/drivers.md "Keeping the table's
 LCM traffic on this machine" for what confines the traffic itself.
 
 Errors: a missing or silent device at start → ValueError naming the url (exit 1
@@ -31,7 +34,7 @@ import time
 
 from pydrake.lcm import DrakeLcm
 
-from scancell.diagrams.lcm_table import channels, make_status, message_to_batch, write_token
+from scancell.diagrams.lcm_table import channels, make_status, message_to_batch, verify, write_key
 from scancell.diagrams.lcmtypes import table_command_t
 from scancell.diagrams.scenario import DEFAULT_TABLE_LCM_URL
 from scancell.hardware.readings import motion_from_readings, trim_window
@@ -58,10 +61,11 @@ class TableBridge:
         except RuntimeError as err:
             self.client.close()
             raise ValueError(f"table-bridge --lcm-url {lcm_url!r}: {err}") from None
-        # This run's token: only a diagram that read it from the token file (this user)
-        # can command the table; other datagrams on the channel are counted and refused.
-        self.token, self.token_path = write_token(channel_prefix)
+        # This run's key: only a diagram that read it from the key file (this user) can
+        # sign commands; other datagrams on the channel are counted and refused.
+        self.key, self.token_path = write_key(channel_prefix)
         self.refused = 0
+        self.last_stamp = 0  # timestamp of the newest command accepted (older ones: replays)
         self.lcm.Subscribe(self.command_channel, self._on_command)
         self.session = 0
         self.last_seq = 0
@@ -89,12 +93,13 @@ class TableBridge:
             self.refused += 1
             self.log(f"refused a bad message on {self.command_channel}: {err}")
             return
-        if msg.token != self.token:
-            self.refused += 1
-            if self.refused & (self.refused - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
-                self.log(f"refused {self.refused} command message(s) without this run's token "
-                         f"(last: session {msg.session:x}, {msg.n} commands); token file {self.token_path}")
+        if not verify(msg, self.key):
+            self._refuse(msg, "not signed with this run's key")
             return
+        if msg.timestamp < self.last_stamp:
+            self._refuse(msg, "older than the last command accepted (a replay)")
+            return
+        self.last_stamp = msg.timestamp
         if msg.session != self.session:
             self.session, self.last_seq, self.error = msg.session, 0, ""
             self.trigger_count = msg.trigger_count
@@ -112,6 +117,12 @@ class TableBridge:
                 self.latched = self.client.latched_position()
         except TableError as err:
             self._failed(err)
+
+    def _refuse(self, msg, why: str) -> None:
+        self.refused += 1
+        if self.refused & (self.refused - 1) == 0:  # 1, 2, 4, 8, ...: no log flood
+            self.log(f"refused {self.refused} command message(s) so far; the last {why} "
+                     f"(session {msg.session:x}, {msg.n} commands); key file {self.token_path}")
 
     def _failed(self, err: TableError) -> None:
         if isinstance(err, TableDisconnectedError):
@@ -163,7 +174,7 @@ class TableBridge:
                      f"{self.statuses} status messages, {self.refused} command messages refused")
             self.client.close()
             try:
-                if self.token_path.read_text().strip() == str(self.token):
+                if self.token_path.read_text().strip() == self.key.hex():
                     self.token_path.unlink()
             except OSError:
                 pass

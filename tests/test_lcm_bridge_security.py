@@ -1,7 +1,7 @@
-"""The LCM bridge obeys only the run that holds its token: a forged command from
-another process (no token, a guessed one, a replayed message of an old run) is
-counted and refused, and the table does not move; the same batch with the token
-moves it."""
+"""The LCM bridge obeys only the run that holds its key: a forged command from
+another process (unsigned, signed with a guessed key, or a genuine message recorded
+earlier and replayed) is counted and refused, and the table does not move; the same
+batch signed with the key moves it."""
 
 from __future__ import annotations
 
@@ -10,9 +10,8 @@ import subprocess
 import sys
 import time
 
-import pytest
-
-from scancell.diagrams.lcm_table import batch_to_message, channels, read_token, token_file
+from scancell.diagrams.lcm_table import batch_to_message, channels, read_key, token_file, verify
+from scancell.diagrams.lcmtypes import table_command_t
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
 from scancell.hardware.emulator import TableEmulator
@@ -23,18 +22,25 @@ LCM_URL = f"udpm://239.255.76.67:{7950 + os.getpid() % 40}?ttl=0"
 PREFIX = f"SCANCELL_SECURITY_{os.getpid()}"
 
 FORGER = r"""
-import sys, time
+import os, sys, time
 from pydrake.lcm import DrakeLcm
 from scancell.diagrams.lcm_table import batch_to_message
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
 lcm = DrakeLcm(sys.argv[1])
 batch = TableCommandBatch(1, (pr.Command("S", 1.5), pr.Command("P", 1.5707963)))
-for i, token in enumerate([0, 1, 12345, 2**62]):
+sent = 0
+for i, key in enumerate([None, b"\0" * 32, os.urandom(32)]):  # unsigned, guessed keys
     for _ in range(5):
-        lcm.Publish(sys.argv[2], batch_to_message(batch, session=99 + i, trigger_count=0, token=token).encode(), time.time())
+        lcm.Publish(sys.argv[2], batch_to_message(batch, session=99 + i, trigger_count=0, key=key).encode(), time.time())
+        sent += 1
         time.sleep(0.01)
-print("sent 20")
+if len(sys.argv) > 3:  # a genuine message recorded earlier, replayed
+    for _ in range(5):
+        lcm.Publish(sys.argv[2], bytes.fromhex(sys.argv[3]), time.time())
+        sent += 1
+        time.sleep(0.01)
+print("sent", sent)
 """
 
 
@@ -54,6 +60,24 @@ def _stop(proc) -> str:
     return proc.communicate(timeout=20)[0]
 
 
+def _wait_target(emu, mdeg, timeout=5.0) -> int:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with emu.lock:
+            if emu.sim.state.target_mdeg == mdeg:
+                break
+        time.sleep(0.02)
+    with emu.lock:
+        return emu.sim.state.target_mdeg
+
+
+def _forge(command_channel, *extra) -> str:
+    proc = subprocess.run([sys.executable, "-c", FORGER, LCM_URL, command_channel, *extra],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.stdout.startswith("sent"), proc.stderr
+    return proc.stdout.strip()
+
+
 def test_forged_command_from_another_process_does_not_move_the_table():
     from pydrake.lcm import DrakeLcm
 
@@ -61,32 +85,32 @@ def test_forged_command_from_another_process_does_not_move_the_table():
     with TableEmulator(record=True) as emu:
         bridge = _start_bridge(emu.url)
         try:
-            token_path = token_file(PREFIX)
-            assert token_path.exists() and (token_path.parent.stat().st_mode & 0o077) == 0
-            forger = subprocess.run([sys.executable, "-c", FORGER, LCM_URL, command_channel],
-                                    capture_output=True, text=True, timeout=120)
-            assert forger.stdout.strip() == "sent 20", forger.stderr
+            key_path = token_file(PREFIX)
+            assert key_path.exists() and (key_path.parent.stat().st_mode & 0o077) == 0
+            assert _forge(command_channel) == "sent 15"
             time.sleep(0.5)
             with emu.lock:
                 assert emu.sim.state.target_mdeg == 0 and not emu.sim.state.moving
-            with emu.lock:
                 ops = {item.op for item, _ in emu.transcript}
             assert ops == {"H", "L"}, ops  # the bridge's own reads only: no S, no P reached the table
-            # The same batch with this run's token (what the diagram sends) is obeyed.
-            lcm = DrakeLcm(LCM_URL)
-            batch = TableCommandBatch(1, (pr.Command("S", 1.5), pr.Command("P", deg_to_rad(90.0))))
-            msg = batch_to_message(batch, session=7, trigger_count=0, token=read_token(PREFIX))
-            lcm.Publish(command_channel, msg.encode(), time.time())
-            deadline = time.monotonic() + 5.0
-            while time.monotonic() < deadline:
-                with emu.lock:
-                    if emu.sim.state.target_mdeg == 90_000:
-                        break
-                time.sleep(0.02)
-            with emu.lock:
-                assert emu.sim.state.target_mdeg == 90_000
+            # The same batch signed with this run's key (what the diagram sends) is obeyed.
+            lcm, key = DrakeLcm(LCM_URL), read_key(PREFIX)
+            first = batch_to_message(TableCommandBatch(1, (pr.Command("S", 1.5), pr.Command("P", deg_to_rad(90.0)))),
+                                     session=7, trigger_count=0, key=key)
+            assert verify(table_command_t.decode(first.encode()), key)
+            lcm.Publish(command_channel, first.encode(), time.time())
+            assert _wait_target(emu, 90_000) == 90_000
+            time.sleep(0.01)
+            second = batch_to_message(TableCommandBatch(2, (pr.Command("P", 0.0),)), session=7, trigger_count=0,
+                                      key=key)
+            lcm.Publish(command_channel, second.encode(), time.time())
+            assert _wait_target(emu, 0) == 0
+            # Another process replays the first (genuine, signed) message: refused.
+            assert _forge(command_channel, first.encode().hex()) == "sent 20"
+            time.sleep(0.5)
+            assert _wait_target(emu, 0, timeout=0.1) == 0
         finally:
             out = _stop(bridge)
-    assert "command message(s) without this run's token" in out, out
-    assert "20 command messages refused" in out, out
-    assert not token_path.exists()  # the bridge removed its token on exit
+    assert "not signed with this run's key" in out and "(a replay)" in out, out
+    assert "35 command messages refused" in out, out  # 15 forged + 20 (15 forged, 5 replays)
+    assert not key_path.exists()  # the bridge removed its key on exit

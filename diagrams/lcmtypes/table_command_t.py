@@ -23,11 +23,11 @@ class table_command_t(object):
     executes each (session, seq) batch once, its commands in order.
     """
 
-    __slots__ = ["timestamp", "session", "token", "seq", "trigger_count", "n", "ops", "values"]
+    __slots__ = ["timestamp", "session", "auth", "seq", "trigger_count", "n", "ops", "values"]
 
-    __typenames__ = ["int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int32_t", "int8_t", "double"]
+    __typenames__ = ["int64_t", "int64_t", "int8_t", "int64_t", "int64_t", "int32_t", "int8_t", "double"]
 
-    __dimensions__ = [None, None, None, None, None, None, ["n"], ["n"]]
+    __dimensions__ = [None, None, [32], None, None, None, ["n"], ["n"]]
 
     def __init__(self):
         self.timestamp = 0
@@ -39,12 +39,14 @@ class table_command_t(object):
         LCM Type: int64_t
         """
 
-        self.token = 0
+        self.auth = [ 0 for dim0 in range(32) ]
         """
-        The bridge's per-run secret (a random nonzero 63-bit number the bridge writes
-        to its token file, readable by its user only): the bridge executes a command
-        only if it carries this token; others are counted and refused.
-        LCM Type: int64_t
+        HMAC-SHA256 of this message (encoded with auth all zero) under the bridge's
+        per-run key, a random secret the bridge writes to a file only its user can
+        read.  The bridge executes a command only if auth verifies and its timestamp
+        is not older than the last one it accepted; others are counted and refused.
+        (A MAC, not the key itself: any local process can read the multicast group.)
+        LCM Type: int8_t[32]
         """
 
         self.seq = 0
@@ -82,7 +84,9 @@ class table_command_t(object):
         return buf.getvalue()
 
     def _encode_one(self, buf):
-        buf.write(struct.pack(">qqqqqi", self.timestamp, self.session, self.token, self.seq, self.trigger_count, self.n))
+        buf.write(struct.pack(">qq", self.timestamp, self.session))
+        buf.write(struct.pack('>32b', *self.auth[:32]))
+        buf.write(struct.pack(">qqi", self.seq, self.trigger_count, self.n))
         buf.write(struct.pack('>%db' % self.n, *self.ops[:self.n]))
         buf.write(struct.pack('>%dd' % self.n, *self.values[:self.n]))
 
@@ -99,7 +103,9 @@ class table_command_t(object):
     @staticmethod
     def _decode_one(buf):
         self = table_command_t()
-        self.timestamp, self.session, self.token, self.seq, self.trigger_count, self.n = struct.unpack(">qqqqqi", buf.read(44))
+        self.timestamp, self.session = struct.unpack(">qq", buf.read(16))
+        self.auth = struct.unpack('>32b', buf.read(32))
+        self.seq, self.trigger_count, self.n = struct.unpack(">qqi", buf.read(20))
         self.ops = struct.unpack('>%db' % self.n, buf.read(self.n))
         self.values = struct.unpack('>%dd' % self.n, buf.read(self.n * 8))
         return self
@@ -107,7 +113,7 @@ class table_command_t(object):
     @staticmethod
     def _get_hash_recursive(parents):
         if table_command_t in parents: return 0
-        tmphash = (0xc13ae2181e924c64) & 0xffffffffffffffff
+        tmphash = (0x715bf3b2d81e501f) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None
