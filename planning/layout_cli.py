@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+
+from scancell.planning.kinematics import DEFAULT_FLAGS
 import math
 
 import numpy as np
@@ -12,9 +14,12 @@ from scancell import units
 
 def parse_values(text: str, name: str, allow_range: bool = False) -> tuple:
     """'400' -> (400,), '350,450,550' -> the list, 'A:B:N' -> N values from A to B;
-    with ``allow_range`` also 'A:B' -> the interval (A, B) (Latin hypercube)."""
+    with ``allow_range`` (Latin hypercube) 'A:B' and 'A:B:N' are the interval (A, B)."""
     parts = text.split(":")
     try:
+        if len(parts) == 3 and allow_range:
+            int(parts[2])
+            return ("range", float(parts[0]), float(parts[1]))
         if len(parts) == 3:
             n = int(parts[2])
             if n < 1:
@@ -65,6 +70,9 @@ def _layout(args) -> int:
     from scancell.planning import layout_engine as E
     from scancell.planning import layout_study as L
 
+    for name, lo in (("workers", 1), ("retries", 0), ("top", 0), ("samples", 0)):
+        if getattr(args, name) < lo:
+            raise ValueError(f"--{name} must be >= {lo}, got {getattr(args, name)}")
     out = Path(args.out)
     config = L.StudyConfig(n_angles=args.angles, dt=args.dt, standoff=units.mm_to_m(args.standoff),
                            max_locations=args.max_locations, flags=args.flags,
@@ -141,7 +149,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Tasks run on a Dask LocalCluster (or --scheduler ADDRESS); results stream into OUT/results.jsonl, "
             "so an interrupted study resumes where it stopped (same command). Writes tasks.csv, layouts.csv "
             "(ranked), heatmap.png and the best setup as scenario files for 'scancell simulate'. "
-            "Values: V, V1,V2,... or A:B:N (N values from A to B); with --samples, ranges A:B; "
+            "Values: V, V1,V2,... or A:B:N (N values from A to B); with --samples, ranges A:B (A:B:N counts as A:B); "
             "a value starting with - needs the = form: --table-y=-150:150:5."
         ),
     )
@@ -162,7 +170,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-locations", type=int, default=0, metavar="N", help="first N locations of each path (default all)")
     p.add_argument("--dt", type=float, default=0.2, metavar="S", help="time step per location (default 0.2 s)")
     p.add_argument("--standoff", type=float, default=150.0, metavar="MM", help="probe stand-off (default 150)")
-    p.add_argument("--flags", default="RIGHTY ABOVE NOFLIP", help="arm configuration flags of the scans")
+    p.add_argument("--flags", default=DEFAULT_FLAGS, help="arm configuration flags of the scans (default %(default)s)")
     p.add_argument("--margin", type=float, default=20.0, metavar="MM", help="clearance margin of f_R (default 20 mm)")
     p.add_argument("--no-optimal", action="store_true", help="plan Ray Shooting only (the optimum is the slow part)")
     p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
