@@ -25,7 +25,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 # bench/ holds serial.py (a bench), which would shadow pyserial: drop the script's folder.
 sys.path = [p for p in sys.path if Path(p or ".").resolve() != ROOT / "bench"]
-sys.path.insert(0, str(ROOT / "tests"))  # the documented protocol model (doc_reply) and the fuzz generator
+sys.path.insert(0, str(ROOT / "tests"))  # the fuzz generator (the model: scancell.hardware.conformance)
 
 from scancell.hardware import avr_table  # noqa: E402
 from scancell.hardware.avr_table import ELF_PATH, F_CPU, AvrTableSim  # noqa: E402

@@ -175,12 +175,16 @@ class TableBridge:
         finally:
             self.log(f"stopped: {self.sessions} sessions, {self.batches} batches, {self.commands} commands, "
                      f"{self.statuses} status messages, {self.refused} command messages refused")
-            self.client.close()
-            try:
-                if self.token_path.read_text().strip() == self.key.hex():
-                    self.token_path.unlink()
-            except OSError:
-                pass
+            self.close()
+
+    def close(self) -> None:
+        """Close the serial port and remove this run's key file (if still ours)."""
+        self.client.close()
+        try:
+            if self.token_path.read_text().strip() == self.key.hex():
+                self.token_path.unlink()
+        except OSError:
+            pass
 
 
 def run_bridge(bridge: TableBridge) -> int:

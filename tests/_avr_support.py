@@ -66,24 +66,17 @@ def exchange(sim, lines: list[bytes], n_replies: int, max_s: float = 5.0) -> lis
 def run_fuzz(sim, items, batch: int = 20, target: int = 0, progress=None) -> int:
     """Stream ``items`` to the firmware ``batch`` lines at a time (a host that reads
     its replies) and check every reply against the documented model
-    (``test_table_conformance.doc_reply``); returns the model's final target (mdeg)."""
-    from test_table_conformance import POSITION, doc_reply
+    (``scancell.hardware.conformance.DocModel``, written from docs/protocol.md);
+    returns the model's final target (mdeg)."""
+    from scancell.hardware.conformance import DocModel, matches
 
+    model = DocModel(target)
     for start in range(0, len(items), batch):
         chunk = items[start:start + batch]
         wire = [body + (b"\n" if kind == "lf" else b"\r") for kind, body in chunk]
         for (kind, body), line in zip(chunk, exchange(sim, wire, len(chunk))):
-            if kind == "lf":
-                assert line == b"?E5", (body, line)
-            elif kind == "long":
-                assert line == b"?E4", (body, line)
-            else:
-                want, target = doc_reply(body, target)
-                if isinstance(want, tuple):
-                    assert line[:1] == want[1] and line.endswith(want[2]), (body, line)
-                    assert POSITION.match(line[1:len(line) - len(want[2])]), (body, line)
-                else:
-                    assert line == want, (kind, body, line)
+            want = model.reply(body, b"\n" if kind == "lf" else b"\r")
+            assert matches(want, line), (kind, body, line, want)
         if progress is not None:
             progress.update(len(chunk))
-    return target
+    return model.target

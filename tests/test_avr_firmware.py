@@ -2,7 +2,7 @@
 fuzz stream, faults, the counter range, and agreement with the Python core.
 
 The protocol expectations come from docs/protocol.md through the shared model in
-``test_table_conformance.doc_reply``; the device is driven at its UART (simavr's
+``scancell.hardware.conformance.DocModel``; the device is driven at its UART (simavr's
 baud-rate model) with the physics of hardware/plant.py.  The over-the-pty
 conformance suite runs on this firmware too (``table_device`` backend "avr").
 """

@@ -53,6 +53,7 @@ def test_a_recording_only_meshcat_is_quiet_and_a_served_one_says_where(caplog):
 def test_table_bridge_names_sessions_by_number_and_a_short_id():
     """A new simulation's session is logged as 'session N (..., id ...abcd)', not 16 hex digits."""
     import io
+    import os
 
     from scancell.diagrams.lcm_table import batch_to_message
     from scancell.diagrams.table_bridge import TableBridge
@@ -62,13 +63,13 @@ def test_table_bridge_names_sessions_by_number_and_a_short_id():
 
     out = io.StringIO()
     with TableEmulator() as emu:
-        bridge = TableBridge(emu.url, lcm_url="memq://", out=out)
+        bridge = TableBridge(emu.url, lcm_url="memq://", out=out, channel_prefix=f"SCANCELL_MSG_{os.getpid()}")
         try:
             for session in (0x3A5F00000000BEEF, 0x1234567890ABCDEF):
-                msg = batch_to_message(TableCommandBatch(1, (pr.Command("S", 0.1),)), session, 0)
+                msg = batch_to_message(TableCommandBatch(1, (pr.Command("S", 0.1),)), session, 0, key=bridge.key)
                 bridge._on_command(msg.encode())
         finally:
-            bridge.client.close()
+            bridge.close()
     log = out.getvalue()
     assert "session 1 (a new simulation, id ...beef)" in log and "session 2 (a new simulation, id ...cdef)" in log
     assert "3a5f00000000beef" not in log
