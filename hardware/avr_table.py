@@ -41,7 +41,17 @@ from .plant import TablePlant
 from .table_params import TWO_PI, TableParams
 
 AVR_DIR = Path(__file__).resolve().parent / "avr"
-BUILD_DIR = AVR_DIR / "build"
+
+
+def _build_dir() -> Path:
+    """hardware/avr/build in a source tree; a per-user cache where the package's
+    folder is not writable (an installed wheel)."""
+    if os.access(AVR_DIR, os.W_OK):
+        return AVR_DIR / "build"
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "scancell" / "avr-build"
+
+
+BUILD_DIR = _build_dir()
 ELF_PATH = BUILD_DIR / "table_firmware.elf"
 LIB_PATH = BUILD_DIR / "libavr_table_harness.so"
 MCU = "atmega2560"
@@ -71,7 +81,8 @@ def ensure_built() -> None:
     problem = toolchain_problem()
     if problem is not None:
         raise AvrToolchainMissing(problem)
-    r = subprocess.run(["make", "-s", "-C", str(AVR_DIR), "all"], capture_output=True, text=True)
+    BUILD_DIR.mkdir(parents=True, exist_ok=True)
+    r = subprocess.run(["make", "-s", "-C", str(AVR_DIR), "all", f"BUILD={BUILD_DIR}"], capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"building the AVR firmware failed (make -C {AVR_DIR}):\n{r.stdout}\n{r.stderr}")
 
