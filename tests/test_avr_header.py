@@ -38,3 +38,31 @@ def test_generator_refuses_numbers_the_firmware_cannot_hold(change, message):
     parts = {name: replace(getattr(d, name), **fields) for name, fields in change.items()}
     with pytest.raises(ValueError, match=message):
         avr_constants(replace(d, **parts))
+
+
+def test_avr_tests_skip_without_the_toolchain_but_fail_under_ci(monkeypatch):
+    import _pytest.outcomes
+
+    from _avr_support import require_avr
+    from scancell.hardware import avr_table
+
+    monkeypatch.setattr(avr_table, "toolchain_problem", lambda: "AVR firmware tests need avr-gcc: install gcc-avr")
+    monkeypatch.delenv("CI", raising=False)
+    with pytest.raises(_pytest.outcomes.Skipped, match="gcc-avr"):
+        require_avr()
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(_pytest.outcomes.Failed, match="CI=true.*gcc-avr"):
+        require_avr()
+
+
+def test_the_package_imports_without_the_toolchain():
+    import subprocess
+    import sys
+
+    # No avr-gcc, no make on PATH: the modules still import (the build is lazy).
+    code = ("import scancell.hardware.avr_table as a, scancell.diagrams.avr_table_firmware, "
+            "scancell.hardware.avr_compare; print(a.toolchain_problem())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={"PATH": "/nonexistent"},
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "gcc-avr avr-libc simavr libsimavr-dev" in r.stdout
