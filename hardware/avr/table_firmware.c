@@ -76,15 +76,20 @@ static void encoder_init(void) {
 /* ------------------------------------------------------------------- profile */
 
 #define MAX_SEG 6
+#define N_FRESH 4 /* reference precomputed for the first ticks of a new plan */
 typedef struct {
     int64_t t_q16; /* segment start, ticks since the profile's base tick */
     int64_t x_q24; /* reference at the start, counts */
     int32_t v_q16; /* counts/tick */
     int32_t a_q24; /* counts/tick^2, even */
+    uint32_t k_first; /* first tick in the segment: ceil(t), >= 1 */
+    int64_t x_first, v_first; /* the reference at that tick (Q24), precomputed */
 } seg_t;
 
 typedef struct {
     seg_t seg[MAX_SEG];
+    int64_t x_fresh[N_FRESH], v_fresh[N_FRESH]; /* reference at tau = 1..N_FRESH */
+    uint8_t seg_fresh[N_FRESH];                  /* and its segment */
     uint8_t n;
     uint8_t from_rest; /* planned from the measured position: reset the PID memory */
     uint32_t base_tick; /* g_ticks when the start state was sampled */
@@ -297,22 +302,32 @@ ISR(TIMER1_COMPA_vect, ISR_NOBLOCK) {
     {
         const profile_t *p = &g_prof[g_active];
         uint32_t tau = ticks - p->base_tick;
-        int64_t tau_q16 = (int64_t)tau << 16;
         uint8_t i = g_seg, last = p->n - 1;
-        while (i < last && tau_q16 >= p->seg[i + 1].t_q16) {
-            i++;
-            fresh = 1;
+        int64_t xr, vr;
+        if (fresh && tau >= 1 && tau <= N_FRESH) { /* a new plan: its first ticks precomputed */
+            i = p->seg_fresh[tau - 1];
+            xr = p->x_fresh[tau - 1];
+            vr = p->v_fresh[tau - 1];
+        } else {
+            uint8_t moved = fresh;
+            while (i < last && tau >= p->seg[i + 1].k_first) {
+                i++;
+                moved = 1;
+            }
+            if (!moved) { /* exact discrete integration of x + v t + a t^2 / 2 */
+                int32_t a = p->seg[i].a_q24;
+                vr = g_vref_q24;
+                xr = g_xref_q24 + vr + (a >> 1);
+                vr += a;
+            } else if (tau == p->seg[i].k_first) { /* entered a segment: precomputed */
+                xr = p->seg[i].x_first;
+                vr = p->seg[i].v_first;
+            } else { /* a plan started late (never seen in the tests): evaluate */
+                seg_eval(&p->seg[i], (uint32_t)(((int64_t)tau << 16) - p->seg[i].t_q16), &xr, &vr);
+            }
         }
         g_seg = i;
-        int64_t xr, vr;
         int32_t ar = p->seg[i].a_q24;
-        if (fresh) {
-            seg_eval(&p->seg[i], (uint32_t)(tau_q16 - p->seg[i].t_q16), &xr, &vr);
-        } else { /* exact discrete integration of x + v t + a t^2 / 2 */
-            vr = g_vref_q24;
-            xr = g_xref_q24 + vr + (ar >> 1);
-            vr += ar;
-        }
         g_xref_q24 = xr;
         g_vref_q24 = vr;
         g_aref_q24 = ar;
@@ -572,6 +587,19 @@ static void start_motion(int32_t target_mdeg) {
         s->a_q24 = 2 * (int32_t)lroundf(seg_a[i] * (float)(Q24 / 2));
     }
     p->seg[seg_n - 1].x_q24 = target;
+    /* The reference where the ISR would otherwise evaluate a segment anew: the first
+     * tick of each segment, and the first N_FRESH ticks of the plan. */
+    for (uint8_t i = 0; i < seg_n; i++) {
+        seg_t *s = &p->seg[i];
+        uint32_t k = (uint32_t)((s->t_q16 + 0xFFFF) >> 16);
+        s->k_first = k < 1 ? 1 : k;
+        seg_eval(s, (uint32_t)(((int64_t)s->k_first << 16) - s->t_q16), &s->x_first, &s->v_first);
+    }
+    for (uint8_t k = 1, j = 0; k <= N_FRESH; k++) {
+        while (j + 1 < seg_n && ((int64_t)k << 16) >= p->seg[j + 1].t_q16) j++;
+        p->seg_fresh[k - 1] = j;
+        seg_eval(&p->seg[j], (uint32_t)(((int64_t)k << 16) - p->seg[j].t_q16), &p->x_fresh[k - 1], &p->v_fresh[k - 1]);
+    }
     p->n = seg_n;
     p->from_rest = from_rest;
     p->base_tick = base;
