@@ -10,7 +10,6 @@ reference.  Prints the rows of the docs/drivers.md table.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import subprocess
 import sys
 import time
@@ -25,20 +24,13 @@ from scancell import units  # noqa: E402
 from scancell.hardware import avr_table  # noqa: E402
 
 
-def _table_drivers():
-    spec = importlib.util.spec_from_file_location("bench_table_drivers", ROOT / "bench" / "table_drivers.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def run(locations: int) -> dict:
     from scancell.diagrams.builder import build_diagram, prepare_scan
     from scancell.diagrams.scenario import load_scenario
     from scancell.diagrams.simulate import run_simulation
 
-    td = _table_drivers()
+    from scancell.diagrams import driver_swap as td
+
     text = f"max_locations: {locations}\n"
     scenario = load_scenario(data=text)
     prepared = prepare_scan(scenario)
