@@ -99,7 +99,6 @@ class AvrTableFirmwareSystem(LeafSystem):
         self._pwm = p.controller.pwm_steps
         self.fw.set_encoder(0.0, 0.0, self.fw.cycle)  # power-up at theta0: the counter reads 0
         self._c_first = self.fw.boot()  # window k = [c_first + k tc, c_first + (k+1) tc)
-        self._window = 0  # the next window to run
 
         self._mem = self.DeclareAbstractState(AbstractValue.Make(_AvrMemory()))
         self._out = self.DeclareDiscreteState(np.array([0.0, self.theta0, 0.0, self.theta0, 0.0]))
@@ -142,21 +141,25 @@ class AvrTableFirmwareSystem(LeafSystem):
                 name = answer.reply.code.name.lower() if answer is not None else "unparsable reply"
                 mem.error_log += ((t, text, code, name),)
 
+    def _next_window(self) -> int:
+        """The AVR's next control period to run (from its cycle counter: the MCU's
+        own state, not a Python member)."""
+        return (self.fw.cycle - self._c_first + self._tc // 2) // self._tc
+
     def _tick(self, context, state):
         t = context.get_time()
         k = round(t / self.dt)
-        if k < self._window:
+        if k < self._next_window():
             raise RuntimeError(
                 f"AvrTableFirmwareSystem: context time {t:.4f} s is behind the simulated AVR "
-                f"(at {self._window * self.dt:.4f} s): the MCU's memory is outside the Context, "
+                f"(at {self._next_window() * self.dt:.4f} s): the MCU's memory is outside the Context, "
                 "so a system instance supports one forward simulation only")
         mem = state.get_mutable_abstract_state(self._mem).get_mutable_value()
         x = self._joint_port.Eval(context)
         theta, omega = float(x[self._qi]), float(x[self._vi])
         fw = self.fw
-        while self._window < k:  # the simulation started later than t = 0: idle windows
-            self._window += 1
-            fw.run_until(self._c_first + self._window * self._tc)
+        if self._next_window() < k:  # the simulation started later than t = 0: idle until then
+            fw.run_until(self._c_first + k * self._tc)
         start = self._c_first + k * self._tc
         fw.set_encoder((theta - self.theta0) * self._cpr, omega * self._cpr / self._f, start)
         batch = self._command_port.Eval(context)
@@ -169,7 +172,6 @@ class AvrTableFirmwareSystem(LeafSystem):
             fw.trigger_at(start)
         fw.run_until(start + self._tc)
         fw.take_duty_events()  # the duty history is for the device model; here: the duty now
-        self._window = k + 1
         self._take_replies(mem, t)
         duty = fw.duty / self._pwm
         tau_joint = self._n * motor_torque(self.params, duty * self._vs, omega * self._n)
