@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
@@ -31,7 +33,7 @@ from scancell.diagrams.table_contract import (COMMAND, MOVING, POSITION_LATCHED,
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
 from scancell.hardware.plant import motor_torque
-from scancell.hardware.table_params import TWO_PI, TableParams
+from scancell.hardware.table_params import TableParams
 
 
 @dataclass
@@ -94,7 +96,7 @@ class AvrTableFirmwareSystem(LeafSystem):
         self._tc = self.fw.tick_cycles
         self.dt = self._tc / F_CPU
         self._rpc = p.mechanics.rad_per_count
-        self._cpr = p.mechanics.counts_per_motor_turn / TWO_PI * self._n  # counts per table rad
+        self._cpr = p.mechanics.counts_per_motor_turn / math.tau * self._n  # counts per table rad
         self._vs = p.motor.supply_voltage
         self._pwm = p.controller.pwm_steps
         self.fw.set_encoder(0.0, 0.0, self.fw.cycle)  # power-up at theta0: the counter reads 0

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .plant import TablePlant
-from .table_params import TWO_PI, TableParams
+from .table_params import TableParams
 
 AVR_DIR = Path(__file__).resolve().parent / "avr"
 
@@ -310,7 +310,7 @@ class AvrTableSim:
         self._check_header(k, strict=same_firmware_params)
         self.tick_cycles = k["TICK_CYCLES"]
         self.dt = self.tick_cycles / F_CPU
-        self._cpr = self.params.mechanics.counts_per_motor_turn / TWO_PI  # counts per motor rad
+        self._cpr = self.params.mechanics.counts_per_motor_turn / math.tau  # counts per motor rad
         self._vs = self.params.motor.supply_voltage
         self._pwm = self.params.controller.pwm_steps
         self.rad_per_count = self.params.mechanics.rad_per_count

@@ -290,8 +290,8 @@ def _trans(X) -> str:
 def table_line(cmd, tag: int) -> tuple[str, str]:
     """A table command with its tag and the reply that acknowledges it (protocol v2:
     the reply names its command and echoes the tag; docs/protocol.md)."""
-    wire = pr.format_command(cmd).rstrip(b"\r").decode("ascii")
-    return f"{wire}#{tag}", f"{cmd.op}K#{tag}"
+    wire = pr.format_command(cmd, tag).rstrip(pr.CR).decode("ascii")
+    return wire, pr.format_reply(pr.ACK, cmd.op, tag).rstrip(pr.CR).decode("ascii")
 
 
 def vplus_text(program: ScanProgram, name: str = "scan", serial: str = "SERIAL:1") -> str:

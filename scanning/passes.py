@@ -12,7 +12,8 @@ surface (all but the face on the table):
   (the probe looking nearly level);
 - block: a raster over the top, two bands along the walls;
 - mold: the rim (raster over the top), the outer walls (two bands), the inner walls
-  and the cavity floor (the cavity pattern); adaptive rounds fill what is left.
+  (two bands from inside), the cavity floor (two rasters, the probe turned half a
+  turn between them); adaptive rounds fill what is left.
 
 ``join(plan)`` joins the passes into one path with transfer locations between them
 (``transfer``: back off along the view, move the flange in a straight line while
@@ -32,7 +33,8 @@ from scancell import units
 from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT
 from scancell.planning import kinematics as K
-from scancell.planning.scan_paths import ScanPath, _frames_from_view, cylinder_pattern, planar_pattern, predefined_path
+from scancell.planning.scan_paths import (ScanPath, _frames_from_view, cylinder_pattern, planar_pattern,
+                                         sphere_pattern)
 
 # Spacing of the probe locations along a pass (m): the profile spacing on the part,
 # below twice the coverage radius (2 mm), so a band scanned evenly counts as covered.
@@ -44,6 +46,23 @@ RASTER_SPACING = 0.030
 TRANSFER_RETREAT = 0.03
 TRANSFER_STEP = 0.012
 TRANSFER_TURN_DEG = 6.0
+
+
+@dataclass
+class WholePartScan:
+    """What a scenario says about a whole-part scan (the proposed scenario field
+    ``scan_plan:``; absent = the scenario's single path): the passes of
+    ``propose_passes`` for the scenario's workpiece, ``step_mm`` apart along a pass,
+    then up to ``adaptive_rounds`` adaptive rounds in the simulation."""
+
+    step_mm: float = 6.0
+    adaptive_rounds: int = 0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.step_mm) and 0.5 <= self.step_mm <= 50.0):
+            raise ValueError(f"scan_plan.step_mm must be within 0.5-50 mm, got {self.step_mm!r}")
+        if int(self.adaptive_rounds) != self.adaptive_rounds or self.adaptive_rounds < 0:
+            raise ValueError(f"scan_plan.adaptive_rounds must be a whole number >= 0, got {self.adaptive_rounds!r}")
 
 
 @dataclass
@@ -103,7 +122,12 @@ def _disc_raster(radius, top_z, standoff, step=STEP):
     return _frames_from_view(pts, np.tile([0.0, 0.0, -1.0], (n, 1)), np.tile([0.0, 1.0, 0.0], (n, 1)), standoff)
 
 
-def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=0.0, step=STEP):
+# Ends of a pass this far inside an edge: a laser line exactly on an edge straddles
+# it and gives no return (probe_model), so the last profile goes just inside.
+EDGE_MARGIN = 0.0015
+
+
+def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP):
     """Passes along the four vertical walls of a box (outer walls, or the inner walls
     of a cavity with ``inward``), one band per height, counter-clockwise; the view
     into the wall tilted down by ``tilt_deg``, the laser line in the vertical plane."""
@@ -118,7 +142,8 @@ def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margi
             n_out = np.array([cx, cy, 0.0]) / np.hypot(cx, cy)  # the wall's outward normal
             if inward:
                 n_out = -n_out
-            s = np.arange(-half + margin, half - margin + 1e-9, step)
+            n = int(np.ceil((2 * (half - margin)) / step)) + 1  # ends exactly at the margins
+            s = np.linspace(-half + margin, half - margin, n)
             pts = np.column_stack([cx + s * dx, cy + s * dy, np.full(len(s), z)])
             view = -np.cos(t) * n_out + np.sin(t) * np.array([0.0, 0.0, -1.0])
             poses.append(_frames_from_view(pts, np.tile(view, (len(s), 1)), np.tile([0.0, 0.0, 1.0], (len(s), 1)),
@@ -150,19 +175,39 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("top, raster", _disc_raster(r, h, standoff, step))]
     elif wp.kind == "sphere":
         (r,) = wp.size
-        spiral = predefined_path(workpiece, "sphere", standoff=standoff, dt=dt)
-        lat = units.deg_to_rad(-32.0)
+        # From near the pole (the cap is seen from every azimuth) to below the
+        # equator, 20 deg of latitude a turn (the line spans ~33 deg), step-spaced.
+        spiral = sphere_pattern(r, standoff=standoff, turns=4.5, per_turn=int(round(2 * np.pi * r / step)),
+                                lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt)
+        lat = units.deg_to_rad(-20.0)
         n_ring = int(round(2 * np.pi * r * np.cos(lat) / step))
-        band = _ring(r + r * np.sin(lat), r, 5.0, n_ring, standoff, dt, target_radius=r * np.cos(lat))
+        band = _ring(r + r * np.sin(lat), r, 10.0, n_ring, standoff, dt, target_radius=r * np.cos(lat))
         passes = [make("upper spiral", spiral.X_TP), make("low band", band[::-1])]
     elif wp.kind in ("box", "mold"):
         sx, sy, h = wp.size[0], wp.size[1], wp.height
-        top = planar_pattern(sx, sy, h, standoff=standoff, line_spacing=RASTER_SPACING, step=step, margin=0.0, dt=dt)
+        top = planar_pattern(sx, sy, h, standoff=standoff, line_spacing=RASTER_SPACING, step=step, margin=EDGE_MARGIN,
+                             dt=dt)
         low, high = _wall_bands(sx, sy, (0.3 * h, 0.75 * h), 35.0, standoff, step=step)
         passes = [make("top", top.X_TP), make("walls, high band", high), make("walls, low band", low)]
         if wp.kind == "mold":
-            cavity = predefined_path(workpiece, "mold", standoff=standoff, dt=dt)
-            passes.append(make("cavity walls and floor", cavity.X_TP))
+            _, _, depth, wall, floor = wp.size
+            cx, cy = sx - 2 * wall, sy - 2 * wall
+            # The inner walls from inside, 25 mm clear of the corners (nearer, the probe
+            # meets the next wall), two bands: the high one tilted 40 deg down into the
+            # wall, the low one 50 deg (flatter, the probe body would dip under the rim).
+            (high,) = _wall_bands(cx, cy, (floor + 0.75 * (depth - floor),), 40.0, standoff, inward=True,
+                                  margin=0.025, step=step)
+            (low,) = _wall_bands(cx, cy, (floor + 0.3 * (depth - floor),), 50.0, standoff, inward=True,
+                                 margin=0.025, step=step)
+            passes += [make("cavity walls, high band", high), make("cavity walls, low band", low)]
+            # The floor: rasters with the camera on either side of the laser plane (one
+            # side's wall hides the floor beside it from the camera).
+            # From 180 mm (in the 100-200 mm range): the probe body stays above the rim.
+            fl = planar_pattern(cx, cy, floor, standoff=0.180, line_spacing=RASTER_SPACING, step=step,
+                                margin=0.015, dt=dt).X_TP
+            flipped = fl[::-1].copy()
+            flipped[:, :3, :2] *= -1.0  # the probe turned half a turn about its view
+            passes += [make("cavity floor", fl), make("cavity floor, turned", flipped)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
     return ScanPlan(workpiece, passes)
@@ -185,10 +230,11 @@ def _slerp(R0, R1, s):
     return R0 @ (np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k))
 
 
-def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT) -> np.ndarray:
+def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT, via_z: float | None = None) -> np.ndarray:
     """Locations (k, 4, 4) strictly between the probe poses X_a and X_b (in T): back
     off ``retreat`` along -z_P, the flange in a straight line while the orientation
-    turns (slerp), in again; steps no longer than TRANSFER_STEP / TRANSFER_TURN_DEG."""
+    turns (slerp) -- or, with ``via_z``, up to that height, across and down -- in
+    again; steps no longer than TRANSFER_STEP / TRANSFER_TURN_DEG."""
     X_a, X_b = np.asarray(X_a, dtype=float), np.asarray(X_b, dtype=float)
     off = layout.probe_standoff
     fa = X_a[:3, 3] - off * X_a[:3, 2]  # flanges
@@ -202,8 +248,17 @@ def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT)
     s_out = np.arange(1, n_out + 1) / n_out
     flanges.append(fa + np.outer(s_out, ra - fa))
     rots.append(np.broadcast_to(X_a[:3, :3], (n_out, 3, 3)))
-    s_mid = np.arange(1, n_mid) / n_mid
-    flanges.append(ra + np.outer(s_mid, rb - ra))
+    if via_z is None:
+        s_mid = np.arange(1, n_mid) / n_mid
+        flanges.append(ra + np.outer(s_mid, rb - ra))
+    else:  # a polyline ra -> above ra -> above rb -> rb, walked at even arc length
+        corners = np.array([ra, [ra[0], ra[1], via_z], [rb[0], rb[1], via_z], rb])
+        seg = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        n_mid = max(n_mid, int(np.ceil(arc[-1] / TRANSFER_STEP)))
+        s_mid = np.arange(1, n_mid) / n_mid
+        a = s_mid * arc[-1]
+        flanges.append(np.column_stack([np.interp(a, arc, corners[:, i]) for i in range(3)]))
     rots.append(_slerp(X_a[:3, :3], X_b[:3, :3], s_mid))
     s_in = np.arange(0, n_out) / n_out
     flanges.append(rb + np.outer(s_in, fb - rb))
@@ -212,14 +267,30 @@ def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT)
     return K.make_transform(R, F + off * R[:, :, 2])
 
 
-def join(plan: ScanPlan, layout=DEFAULT_LAYOUT):
+# A straight transfer whose probe body (its axis, flange to window, 60 mm across)
+# comes this close to the part goes over it instead, the flange this high above the top.
+TRANSFER_CLEARANCE = 0.05
+TRANSFER_HEIGHT = 0.08
+
+
+def join(plan: ScanPlan, layout=DEFAULT_LAYOUT, mesh=None):
     """(one ScanPath over every pass with transfers between, labels (n,): the pass
-    index of each location, -1 on transfers)."""
+    index of each location, -1 on transfers).  A straight transfer whose probe
+    body would pass within TRANSFER_CLEARANCE of the part (``mesh``, default the
+    workpiece's) goes over it instead (TRANSFER_HEIGHT)."""
+    from scancell.scanning.point_cloud import SurfaceMesh
+
+    mesh = mesh or SurfaceMesh.of_workpiece(plan.workpiece)
+    top = float(mesh.vertices[:, 2].max())
     X, labels = [], []
     first = plan.passes[0].path
     for k, p in enumerate(plan.passes):
         if k:
             T = transfer(X[-1][-1], p.path.X_TP[0], layout)
+            flange = T[:, :3, 3] - layout.probe_standoff * T[:, :3, 2]
+            body = np.concatenate([flange + s * T[:, :3, 2] for s in np.linspace(0.0, layout.probe_box[2], 4)])
+            if mesh.distances(body).min() < TRANSFER_CLEARANCE:
+                T = transfer(X[-1][-1], p.path.X_TP[0], layout, via_z=top + layout.probe_standoff + TRANSFER_HEIGHT)
             X.append(T)
             labels.append(np.full(len(T), -1))
         X.append(p.path.X_TP)
