@@ -25,7 +25,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 # bench/ holds serial.py (a bench), which would shadow pyserial: drop the script's folder.
 sys.path = [p for p in sys.path if Path(p or ".").resolve() != ROOT / "bench"]
-sys.path.insert(0, str(ROOT / "tests"))  # the documented protocol model (doc_reply) and the fuzz generator
+sys.path.insert(0, str(ROOT / "tests"))  # the AVR fuzz driver (tests/_avr_support.py)
 
 from scancell.hardware import avr_table  # noqa: E402
 from scancell.hardware.avr_table import ELF_PATH, F_CPU, AvrTableSim  # noqa: E402
@@ -116,10 +116,10 @@ def speed(seconds: float = 10.0) -> dict:
 
 
 def fuzz(n: int, seed: int = 1) -> dict:
-    from _avr_support import fuzz_items, run_fuzz
+    from _avr_support import fuzz_lines, run_fuzz
 
     sim = AvrTableSim()
-    items = fuzz_items(np.random.default_rng(seed), n)
+    items = fuzz_lines(n, seed)
     t0 = time.perf_counter()
     sim.send(b"P0#1\r")
     sim.run(0.01)
@@ -127,7 +127,7 @@ def fuzz(n: int, seed: int = 1) -> dict:
     with tqdm(total=n, desc="fuzzed lines", unit="line") as bar:
         run_fuzz(sim, items, progress=bar)
     wall = time.perf_counter() - t0
-    res = dict(lines=n, bytes=sum(len(b) + 1 for _, b in items), sim_s=sim.time, wall_s=wall,
+    res = dict(lines=n, bytes=sum(len(b) + len(t) for b, t in items), sim_s=sim.time, wall_s=wall,
                rx_dropped=sim.read("g_rx_dropped"), tx_dropped=sim.read("g_tx_dropped"),
                overruns=sim.read("g_isr_overruns"), isr_worst=sim.read("g_isr_cycles_max"))
     sim.close()
@@ -139,11 +139,10 @@ def main(argv=None) -> int:
     ap.add_argument("--lines", type=int, default=100_000, help="fuzzed protocol lines (default %(default)s)")
     ap.add_argument("--speed-seconds", type=float, default=10.0, help="simulated seconds for the speed runs")
     args = ap.parse_args(argv)
-    problem = avr_table.toolchain_problem()
+    problem = avr_table.build_or_problem()
     if problem:
         print(problem, file=sys.stderr)
         return 2
-    avr_table.ensure_built()
     period = avr_table.firmware_constants()["TICK_CYCLES"]
 
     scen = [

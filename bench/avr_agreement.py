@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures", help="folder for the PNG and CSV")
     args = ap.parse_args(argv)
-    problem = avr_table.toolchain_problem()
+    problem = avr_table.build_or_problem()
     if problem:
         print(problem, file=sys.stderr)
         return 2

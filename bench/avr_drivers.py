@@ -74,11 +74,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--locations", type=int, default=15, help="scan length (default %(default)s)")
     args = ap.parse_args(argv)
-    problem = avr_table.toolchain_problem()
+    problem = avr_table.build_or_problem()
     if problem:
         print(problem, file=sys.stderr)
         return 2
-    avr_table.ensure_built()
     t0 = time.perf_counter()
     runs = run(args.locations)
     print(f"scenario: default cylinder scan, first {args.locations} locations; serial poll 50 Hz")

@@ -37,6 +37,8 @@ import tty
 from dataclasses import dataclass
 from pathlib import Path
 
+from .emulator import TableEmulator
+from .firmware import TableSim
 from .plant import TablePlant
 from .table_params import TableParams
 
@@ -74,6 +76,15 @@ def toolchain_problem() -> str | None:
         return None
     return (f"AVR firmware tests need {', '.join(missing)}: install the Debian packages "
             f"`{REQUIRED_PACKAGES}` (e.g. `sudo apt-get install -y {REQUIRED_PACKAGES}`)")
+
+
+def build_or_problem() -> str | None:
+    """Build if the toolchain is here; else the message saying what to install
+    (for command-line tools: print it and exit non-zero)."""
+    problem = toolchain_problem()
+    if problem is None:
+        ensure_built()
+    return problem
 
 
 def ensure_built() -> None:
@@ -380,13 +391,9 @@ class AvrTableSim:
             self.tick += 1
             self._feed_encoder(end)
 
-    def run(self, seconds: float) -> None:
-        self.step(round(seconds / self.dt))
-
-    def advance_to(self, t: float) -> None:
-        n = math.floor((t - self.time) / self.dt + 1e-9)
-        if n > 0:
-            self.step(n)
+    # Whole ticks by duration / up to a time: TableSim's, on this step().
+    run = TableSim.run
+    advance_to = TableSim.advance_to
 
     # --------------------------------------------------------- inputs
 
@@ -463,6 +470,7 @@ class AvrTableEmulator:
         self._wake_r, self._wake_w = os.pipe()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._serving = False
         self._t0: float | None = None
         self.skipped_s = 0.0  # wall time the sim fell behind and skipped (overload)
         self.lines_out = 0
@@ -518,6 +526,7 @@ class AvrTableEmulator:
     def serve_forever(self) -> None:
         with self.lock:
             self.sim_time_now()
+        self._serving = True
         try:
             while not self._stop.is_set():
                 wl = [self._master] if self._out else []
@@ -542,23 +551,12 @@ class AvrTableEmulator:
                     self._advance()
         finally:
             self._close_fds()
+            self._serving = False
 
-    def start(self) -> "AvrTableEmulator":
-        self._thread = threading.Thread(target=self.serve_forever, name="avr-table-emulator", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        try:
-            os.write(self._wake_w, b"x")
-        except OSError:
-            pass
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=5.0)
-            self._thread = None
-        elif self._thread is None:
-            self._close_fds()
+    # Thread start / stop: the Python emulator's (same attributes: _thread, _serving,
+    # _stop, _wake_w, _close_fds; serve_forever clears _serving when it returns).
+    start = TableEmulator.start
+    stop = TableEmulator.stop
 
     def _close_fds(self) -> None:
         for name in ("_master", "_slave", "_wake_r", "_wake_w"):
@@ -579,19 +577,11 @@ class AvrTableEmulator:
 
 
 def run_avr_emulator(emu: AvrTableEmulator, out=sys.stdout) -> int:
-    """Serve in this thread until SIGINT/SIGTERM; print the pty path first."""
-    import signal
+    """Serve in this thread until SIGINT/SIGTERM (the Python emulator's runner: the
+    pty path first); then one line of what the device met."""
+    from .emulator import run_emulator
 
-    def _on_signal(signum, frame):
-        emu._stop.set()
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        print(emu.url, file=out, flush=True)
-        emu.serve_forever()
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    run_emulator(emu, out)
     sim = emu.sim
     print(f"served {sim.time:.1f} s of AVR time; fell behind and skipped {emu.skipped_s:.2f} s; "
           f"bytes dropped (RX ring full) {sim.read('g_rx_dropped')}, replies dropped (TX ring full) "

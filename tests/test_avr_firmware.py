@@ -1,8 +1,9 @@
 """The C firmware (hardware/avr/) on a simulated ATmega2560: protocol under a long
 fuzz stream, faults, the counter range, and agreement with the Python core.
 
-The protocol expectations come from docs/protocol.md through the shared model in
-``test_table_conformance.doc_reply``; the device is driven at its UART (simavr's
+The protocol expectations come from docs/protocol.md through the shared model
+``scancell.hardware.conformance.DocModel`` (lines from bench/fuzz.py's generator, as
+for the Python emulator); the device is driven at its UART (simavr's
 baud-rate model) with the physics of hardware/plant.py.  The over-the-pty
 conformance suite runs on this firmware too (``table_device`` backend "avr").
 """
@@ -12,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from _avr_support import exchange as _exchange, fuzz_items, require_avr, run_fuzz
-from test_table_conformance import POSITION
+from _avr_support import exchange as _exchange, fuzz_lines, require_avr, run_fuzz
+
+from scancell.hardware.conformance import PositionExpected
 
 from scancell.units import deg_to_rad, rad_to_deg
 
@@ -33,12 +35,12 @@ def test_ten_thousand_fuzzed_lines_each_answered_as_documented():
     sim = _sim()
     assert _exchange(sim, [b"P0#1\r"], 1) == [b"PK#1"]
     ticks0 = sim.read("g_ticks")
-    target = run_fuzz(sim, fuzz_items(np.random.default_rng(20261215), 10_000))
+    model = run_fuzz(sim, fuzz_lines(10_000, seed=20261215))
     # No reset (the tick counter only grew), nothing dropped, no overlong tick.
     assert sim.read("g_ticks") > ticks0 + 5_000
     assert sim.read("g_rx_dropped") == 0 and sim.read("g_tx_dropped") == 0
     assert sim.read("g_isr_overruns") == 0
-    assert sim.read("g_target_mdeg") == target
+    assert sim.read("g_target_mdeg") == model.target
 
 
 def test_floods_are_survived_and_counted():
@@ -66,9 +68,7 @@ def test_multi_turn_counts_hold_the_whole_position_range(deg):
     sim._feed_encoder(sim.cycle)  # the counter chip follows the moved table
     sim.step(2)
     (line,) = _exchange(sim, [b"H#1\r"], 1)
-    m = POSITION.match(line[1:-2])
-    value = int(m.group(2)) * 1000 + int(m.group(3))
-    value = -value if m.group(1) else value
+    value = PositionExpected(b"H", b"#1").check(line)
     want = round(deg * 1000)
     assert abs(value - want) <= 1  # one count is 0.37 mdeg; no wrap anywhere in range
 
