@@ -130,9 +130,11 @@ def scan_path_of(scenario: Scenario):
     """The scenario's scan path: its file, else its predefined pattern (first N)."""
     from scancell.planning.scan_paths import load_or_make_path
 
-    return load_or_make_path(path_file=scenario.path_file or None, workpiece=scenario.workpiece,
+    path = load_or_make_path(path_file=scenario.path_file or None, workpiece=scenario.workpiece,
                              pattern=scenario.pattern or None, standoff=scenario.standoff, dt=scenario.dt_s,
                              max_locations=scenario.max_locations or None)
+    # A path made in the part frame, placed where the part sits on the table.
+    return path.placed(scenario.cell_layout)
 
 
 def prepare_scan(scenario: Scenario, progress: bool = False) -> PreparedScan:

@@ -112,17 +112,22 @@ class TableLimitsConfig:
 
 @dc.dataclass
 class LayoutConfig:
-    """Where the table stands in the cell (arm base frame W, mm)."""
+    """Where the table stands in the cell (arm base frame W, mm) and how the part sits
+    on it (its centre in the table_top frame, its turn about the table axis)."""
 
     table_xy_mm: typing.List[float] = dc.field(
         default_factory=lambda: [units.m_to_mm(v) for v in C.DEFAULT_LAYOUT.table_xy])
     table_top_z_mm: float = units.m_to_mm(C.DEFAULT_LAYOUT.table_top_z)
     table_radius_mm: float = units.m_to_mm(C.DEFAULT_LAYOUT.table_radius)
+    part_xy_mm: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0])
+    part_yaw_deg: float = 0.0
 
     def cell_layout(self) -> C.CellLayout:
         return dc.replace(C.DEFAULT_LAYOUT, table_xy=tuple(units.mm_to_m(v) for v in self.table_xy_mm),
                           table_top_z=units.mm_to_m(self.table_top_z_mm),
-                          table_radius=units.mm_to_m(self.table_radius_mm))
+                          table_radius=units.mm_to_m(self.table_radius_mm),
+                          part_xy=tuple(units.mm_to_m(v) for v in self.part_xy_mm),
+                          part_yaw=units.deg_to_rad(self.part_yaw_deg))
 
 
 def _default_plant_config() -> MultibodyPlantConfig:
@@ -209,6 +214,11 @@ class Scenario:
             finite_in(f"layout.table_xy_mm[{i}]", v, -2000.0, 2000.0)
         finite_in("layout.table_top_z_mm", lay.table_top_z_mm, -1000.0, 2000.0)
         finite_in("layout.table_radius_mm", lay.table_radius_mm, 10.0, 1000.0)
+        if len(lay.part_xy_mm) != 2:
+            bad("layout.part_xy_mm", f"must be two numbers [x, y], got {lay.part_xy_mm!r}")
+        for i, v in enumerate(lay.part_xy_mm):
+            finite_in(f"layout.part_xy_mm[{i}]", v, -1000.0, 1000.0)
+        finite_in("layout.part_yaw_deg", lay.part_yaw_deg, -360.0, 360.0)
         try:
             lay.cell_layout()
         except ValueError as err:

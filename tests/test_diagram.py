@@ -177,6 +177,24 @@ def test_layout_reaches_the_plant_and_the_plan():
     assert cell.prepared.cmap.meta["layout"]["table_xy"] == [0.47, 0.02]
 
 
+def test_part_setup_reaches_the_plant_and_places_the_path():
+    from scancell.diagrams.builder import scan_path_of
+    from scancell.planning import kinematics as K
+
+    text = "{max_locations: 6, map_angles: 90, layout: {part_xy_mm: [20, -10], part_yaw_deg: 30}}"
+    scenario = load_scenario(scenario_name="Default", scenario_text=text)
+    X_TO = K.X_TO(scenario.cell_layout)
+    np.testing.assert_allclose(X_TO[:3, 3], [0.02, -0.01, 0.0], atol=1e-15)
+    centred = scan_path_of(load_scenario(scenario_name="Default", scenario_text="{max_locations: 6}"))
+    np.testing.assert_allclose(scan_path_of(scenario).X_TP, X_TO @ centred.X_TP, atol=1e-15)
+    cell = build_diagram(scenario)
+    ctx = cell.plant.CreateDefaultContext()
+    X_TWp = cell.plant.GetFrameByName("table_top").CalcPose(ctx, cell.plant.GetFrameByName("workpiece"))
+    np.testing.assert_allclose(X_TWp.inverse().GetAsMatrix4(), X_TO, atol=1e-12)
+    with pytest.raises(ValueError, match="layout"):
+        load_scenario(scenario_name="Default", scenario_text="{layout: {part_xy_mm: [400, 0]}}")  # off the table
+
+
 def test_replaying_a_cloned_context_gives_identical_planner_decisions():
     """State lives in the Context: a clone taken mid-run, replayed, makes exactly the
     decisions (and pauses) the original makes from that point."""
