@@ -60,7 +60,7 @@ def run(args) -> int:
         return whole_part_scan(scenario, out, step_mm=plan_cfg.step_mm, kinematic=args.kinematic,
                                adaptive_rounds=plan_cfg.adaptive_rounds, quiet=args.quiet)
     if args.adaptive:
-        return run_adaptive(scenario, out)
+        return run_adaptive(scenario, out, quiet=args.quiet)
     if args.kinematic:
         scan, config = kinematic_run(scenario)
         mode = "kinematic scan (arm at the IK of each location, Ray Shooting table angles)"
@@ -82,27 +82,30 @@ def run(args) -> int:
     return 0
 
 
-def run_adaptive(scenario, out: Path) -> int:
-    """The scenario's path as the predefined pass, then one adaptive round (kinematic)."""
-    from scancell.diagrams.builder import scan_path_of
-    from scancell.diagrams.probe import LaserProbeConfig
-    from scancell.diagrams.scanning import adaptive_scan
-    from scancell.scanning.evaluation import plot_cloud
+def run_adaptive(scenario, out: Path, quiet: bool = False) -> int:
+    """The scenario's path as the predefined pass (simulated), then adaptive rounds
+    in the simulation until coverage stops improving."""
+    from scancell.atomic import run_folder
+    from scancell.diagrams import scanning as S
+    from scancell.scanning import evaluation as E
+    from scancell.scanning.probe_model import ProbeModel
 
     t0 = time.perf_counter()
-    res = adaptive_scan(scenario.workpiece, scan_path_of(scenario),
-                        LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz, periodic=False))
-    print(f"adaptive scan of {scenario.workpiece} ({time.perf_counter() - t0:.1f} s): predefined pass "
-          f"{len(scan_path_of(scenario))} locations -> coverage of the part (all but the bottom) {res['before']:.1%}; "
-          f"{res['regions']} missed regions -> {res['new_locations']} new reachable locations, "
-          f"{res.get('scanned_new', 0)} scanned -> coverage {res['after']:.1%} "
-          f"(+{100 * (res['after'] - res['before']):.1f} points)")
-    if "cloud" in res:
-        out.mkdir(parents=True, exist_ok=True)
-        files = [res["cloud"].write_ply(out / "cloud_adaptive.ply"), res["cloud"].save_npz(out / "cloud_adaptive.npz"),
-                 plot_cloud(res["cloud_before"], out / "cloud_predefined.png", title="predefined pass"),
-                 plot_cloud(res["cloud"], out / "cloud_adaptive.png", title="predefined + adaptive")]
-        print("wrote:\n" + "\n".join(f"  {f}" for f in files))
+    first, cell = simulate_scan(scenario, progress=not quiet)
+    ad = S.adaptive_rounds(scenario.workpiece, [first], scenario, model=ProbeModel(), progress=not quiet)
+    run = E.ScanRun(ad["profiles"], scenario.workpiece, None, None)
+    res = E.evaluate(run, cell.probe.config.line, model=ProbeModel(), progress=not quiet)
+    lines = [f"adaptive scan of {scenario.workpiece} ({time.perf_counter() - t0:.1f} s), the probe can see "
+             f"{ad['visible_share']:.2%} of the exposed surface:"]
+    for r in ad["rounds"]:
+        lines.append(f"  round {r['round']}: coverage {r['coverage']:.2%} of the exposed surface, "
+                     f"{r['coverage_of_visible']:.2%} of what the probe can see, {r['profiles']} profiles"
+                     + (f", {r['passes']} passes / {r['locations']} locations" if r["round"] else " (predefined)"))
+    lines += E.summary_lines(res)
+    print("\n".join(lines))
+    with run_folder(out, replace_note=None if quiet else print) as folder:
+        files = E.write_outputs(res, folder.staging, stem="cloud_adaptive", extra_lines=lines)
+    print("wrote:\n" + "\n".join(f"  {out / Path(f).name}" for f in files))
     return 0
 
 
@@ -205,7 +208,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/scan", metavar="DIR", help="output folder (default out/scan)")
     p.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
     p.add_argument("--adaptive", action="store_true",
-                   help="the scenario's path as the predefined pass, then an adaptive round (kinematic): coverage before/after")
+                   help="the scenario's path as the predefined pass, then adaptive rounds in the simulation until coverage "
+                        "stops improving: coverage per round")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
 
@@ -227,6 +231,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--plan-only", action="store_true", help="propose, join and plan; do not scan")
     q.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
     q.add_argument("--adaptive-rounds", type=int, default=0, metavar="N",
-                   help="after the passes, up to N adaptive rounds in the simulation (until coverage stops improving)")
+                   help="after the passes, up to N adaptive rounds in the simulation, until coverage stops improving "
+                        "(default 0: none)")
     q.add_argument("--quiet", action="store_true", help="no progress bars")
     q.set_defaults(func=plan_scan_command)

@@ -9,10 +9,11 @@ what a scan is worth is ``scancell.scanning.evaluation``).
   "read later" is the true angle ``read_delay`` after the acquisition (default one
   acquisition period), also encoder-quantized.
 - ``make_probe_diagram``: the cell with the workpiece and the probe, no dynamics.
-- ``adaptive_scan``: a predefined pass, then an adaptive round (kinematic).
 - ``plan_scan`` / ``kinematic_plan_scan`` / ``simulated_plan_scan``: a multi-pass
   whole-part scan (``scanning.passes``) joined into one path, mapped and planned
   once, scanned kinematically or in the whole-cell simulation.
+- ``adaptive_rounds``: after scans, rounds of sweeps at the surface nobody measured,
+  each planned and run in the whole-cell simulation, until coverage stops improving.
 """
 
 from __future__ import annotations
@@ -101,88 +102,6 @@ def plan_table(path, workpiece: str, n_angles: int = 360, progress: bool = False
     cmap = build_configuration_map(path, workpiece=workpiece, n_angles=n_angles, progress=progress, layout=layout)
     theta0 = cmap.brightest_angle(0)
     return cmap, plan_ray_shooting(cmap, theta0, 0.0)
-
-
-# -- adaptive scanning ---------------------------------------------------------------------
-def adaptive_scan(workpiece: str, first_path, config=None, n_angles: int = 72, radius: float = COVERAGE_RADIUS,
-                  tilts_deg=(0.0, 25.0, 45.0), region_size: float = 0.03, max_regions: int | None = None,
-                  layout=DEFAULT_LAYOUT, progress: bool = False) -> dict:
-    """A predefined pass, then one adaptive round: locations aimed at the regions the
-    pass missed, kept where the configuration map has a free table angle and the
-    beam is not occluded, planned (Ray Shooting) and scanned; merged.  Returns the
-    coverage of the part (all but the bottom) before and after, and the runs."""
-    from scancell.diagrams.probe import LaserProbeConfig
-    from scancell.scanning import adaptive as A
-    from scancell.planning.configuration_map import ConfigurationMap, build_configuration_map
-    from scancell.planning.ray_shooting import plan_ray_shooting
-    from scancell.planning.scan_paths import ScanPath
-
-    config = config or LaserProbeConfig(periodic=False)
-    parts = make_probe_diagram(workpiece, replace(config, periodic=False), layout)
-    mesh = SurfaceMesh.of_workpiece(workpiece)
-    samples, normals, _ = mesh.sample(SURFACE_SAMPLE_SPACING)
-
-    def scan(path):
-        cmap, traj = plan_table(path, workpiece, n_angles=n_angles, progress=progress, layout=layout)
-        return scan_planned(path, cmap, traj)
-
-    def scan_planned(path, cmap, traj):
-        keep = np.array([cmap.inrange(traj.theta[j], j) for j in range(len(path))])
-        sub = ScanPath(path.X_TP[keep], dt=path.dt, standoff=path.standoff, workpiece=workpiece)
-        return kinematic_scan(workpiece, sub, traj.theta[keep], traj.omega[keep], np.resize(traj.accel, len(path))[keep],
-                              config, layout, diagram_parts=parts)
-
-    first = scan(first_path)
-    cloud0 = align_profiles(first.profiles, "latched", layout)
-    before, covered = coverage(cloud0.points, samples, radius)
-    regions = A.missed_regions(samples, normals, covered, region_size)
-    regions.sort(key=lambda r: -len(r["indices"]))
-    regions = regions[:max_regions] if max_regions else regions
-    cands, owner, tilt_of = [], [], []
-    for k, reg in enumerate(regions):
-        for (tilt, _), (X, targets) in A.region_sweeps(reg, tilts_deg, standoff=first_path.standoff, layout=layout).items():
-            ok = ~A.occluded(X, targets, mesh.triangles, layout)
-            if ok.any():
-                cands.append(X[ok])
-                owner += [k] * int(ok.sum())
-                tilt_of += [tilt] * int(ok.sum())
-    if not cands:
-        return {"before": before, "after": before, "regions": len(regions), "new_locations": 0, "first": first}
-    X_all = np.concatenate(cands)
-    owner, tilt_of = np.array(owner), np.array(tilt_of)
-    cand_path = ScanPath(X_all, dt=first_path.dt, standoff=first_path.standoff, workpiece=workpiece)
-    cmap_all = build_configuration_map(cand_path, workpiece=workpiece, n_angles=n_angles, progress=progress, layout=layout)
-    free = cmap_all.values.max(axis=0) > 0  # some table angle is not black
-    # Per region: the tilt whose sweep has the most reachable locations.
-    chosen = []
-    for k in range(len(regions)):
-        best = None
-        for tilt in tilts_deg:
-            idx = np.nonzero((owner == k) & (tilt_of == tilt) & free)[0]
-            if len(idx) and (best is None or len(idx) > len(best)):
-                best = idx
-        if best is not None:
-            chosen.append(best)
-    if not chosen:
-        return {"before": before, "after": before, "regions": len(regions), "new_locations": 0, "first": first}
-    cols = np.concatenate(chosen)
-    new_path = ScanPath(X_all[cols], dt=first_path.dt, standoff=first_path.standoff, workpiece=workpiece, name="adaptive")
-    cmap = ConfigurationMap(values=cmap_all.values[:, cols], dt=cmap_all.dt, meta=dict(cmap_all.meta), path=new_path)
-    theta0 = cmap.brightest_angle(0)
-    traj = plan_ray_shooting(cmap, theta0, 0.0)
-    second = scan_planned(new_path, cmap, traj)
-    profiles = list(first.profiles) + [replace_index(p, len(first.profiles) + i) for i, p in enumerate(second.profiles)]
-    merged = align_profiles(profiles, "latched", layout)
-    after, _ = coverage(merged.points, samples, radius)
-    return {"before": before, "after": after, "regions": len(regions), "new_locations": len(new_path),
-            "scanned_new": len(second.profiles), "first": first, "second": second, "cloud": merged,
-            "cloud_before": cloud0}
-
-
-def replace_index(profile, index):
-    from dataclasses import replace as dc_replace
-
-    return dc_replace(profile, index=index)
 
 
 # -- whole-part scans: multi-pass plans --------------------------------------------------

@@ -1,7 +1,7 @@
 """Adaptive scanning: find the surface a scan missed and aim new locations at it.
 
-Pure numpy (no Drake).  Steps (the loops are ``diagrams.scanning.adaptive_scan`` and
-``adaptive_rounds``):
+Pure numpy (no Drake).  Steps (the loop, through the dynamic simulation, is
+``diagrams.scanning.adaptive_rounds``):
 
 1. ``missed_regions``: the uncovered surface samples, grouped by a grid cell of
    ``region_size`` and by the face direction (the dominant axis of the normal), so a
