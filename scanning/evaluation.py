@@ -199,8 +199,9 @@ def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE
         loc = profile_locations(run, layout)
         pass_of_profile = np.asarray(run.labels)[loc]
         # Each point's pass, through its profile's position in the run.
-        order = {p.index: i for i, p in enumerate(run.profiles)}
-        pass_of_point = pass_of_profile[np.array([order[i] for i in cloud.profile])]
+        index = np.array([p.index for p in run.profiles])
+        by_index = np.argsort(index, kind="stable")
+        pass_of_point = pass_of_profile[by_index[np.searchsorted(index[by_index], cloud.profile)]]
         names = run.pass_names or [f"pass {k + 1}" for k in range(int(np.max(run.labels)) + 1)]
         res["passes"] = []
         rows = [(k, n) for k, n in enumerate(names)] + ([(-1, "transfers")] if keep_transfers else [])
