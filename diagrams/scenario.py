@@ -128,8 +128,13 @@ class LayoutConfig:
 
 def _default_plant_config() -> MultibodyPlantConfig:
     # TAMSI: ~3x cheaper per step than SAP here, and nothing in the cell is meant to
-    # touch (clearance is checked on the logged trajectory instead).
-    return MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="tamsi")
+    # touch (clearance is checked on the logged trajectory instead).  Unsampled output
+    # ports: the probe's render (geometry poses) and the trigger's latch (state) then
+    # see the same instant; sampled, they are a step apart, and a moving probe's cloud
+    # is off by the distance it moves in 1 ms (block walls: latched RMS 115 um, max
+    # 1.9 mm, against 37 um / 0.13 mm unsampled -- the kinematic scan's figure).
+    return MultibodyPlantConfig(time_step=0.001, discrete_contact_approximation="tamsi",
+                                use_sampled_output_ports=False)
 
 
 def _default_visualization() -> VisualizationConfig:

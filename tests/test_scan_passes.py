@@ -141,3 +141,26 @@ def test_plan_scan_command_plans_and_names_bad_input(tmp_path, capsys):
     assert main(["plan-scan", "--workpiece", "vase", "--plan-only", "--out", str(tmp_path / "bad")]) == 1
     assert "unknown workpiece 'vase'" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_simulated_block_walls_are_as_accurate_as_the_kinematic_scan():
+    """The whole-cell simulation of a stretch of the block's wall band (the table and
+    the arm both moving): the render and the latch see the same instant, so the
+    latched cloud is as accurate as the noise (a step between them -- sampled plant
+    output ports -- put whole profiles ~1 mm off)."""
+    from scancell.diagrams import scanning as S
+    from scancell.diagrams.scenario import load_scenario
+    from scancell.scanning import evaluation as E
+    from scancell.scanning.alignment import LaserLine
+    from scancell.scanning.passes import ScanPass, ScanPlan
+
+    walls = propose_passes("block", step=0.006).passes[1]
+    part = ScanPass(walls.name, walls.path.__class__(walls.path.X_TP[:40], dt=walls.path.dt, workpiece="block"))
+    planned = S.plan_scan(ScanPlan("block", [part]), n_angles=72)
+    scenario = load_scenario(scenario_name="Default", scenario_text="{workpiece: block}")
+    run, _, result = S.simulated_plan_scan(planned, scenario, progress=False)
+    assert result.completed and len(run.profiles) > 150
+    res = E.evaluate(run, LaserLine(), model=ProbeModel())
+    lat = res["latched"]["rendered"]
+    assert lat["rms"] <= 2 * res["noise_at_median"]["sigma"], lat
+    assert lat["max"] < 0.3e-3, lat
