@@ -144,7 +144,10 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
                           progress=not quiet)
     traj = planned.traj
     lines = [f"{workpiece}: whole-part scan, {len(plan.passes)} passes, locations {units.m_to_mm(step):g} mm apart"]
-    lines += plan_lines(plan, planned.labels)
+    lines += plan_lines(planned.plan, planned.labels)
+    if planned.dropped:
+        lines.append("  left out (no table angle reaches them): "
+                     + ", ".join(f"{n} {name}" for name, n in planned.dropped.items()))
     lines.append(f"  map {planned.cmap.n_angles} x {planned.cmap.n_locations}, free {planned.cmap.free_fraction():.0%}; "
                  f"Ray Shooting: start {units.rad_to_deg(planned.theta0):.1f} deg, pauses {len(traj.pauses)}, "
                  f"peak |omega| {units.rad_to_deg(abs(traj.omega).max()):.1f} deg/s; planned in "

@@ -8,8 +8,8 @@ surface (all but the face on the table):
 
 - cylinder: a band low on the side (the probe tilted down, clear of the table), a
   helix on the side, a spiral over the top;
-- sphere: a spiral from near the pole to below the equator, and a band lower down
-  (the probe looking nearly level);
+- sphere: a spiral from near the pole to below the equator, and two bands lower
+  down (the probe looking nearly level);
 - block: a raster over the top, two bands along the walls;
 - mold: the rim (raster over the top), the outer walls (two bands), the inner walls
   (two bands from inside), the cavity floor (two rasters, the probe turned half a
@@ -179,10 +179,15 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
         # equator, 20 deg of latitude a turn (the line spans ~33 deg), step-spaced.
         spiral = sphere_pattern(r, standoff=standoff, turns=4.5, per_turn=int(round(2 * np.pi * r / step)),
                                 lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt)
-        lat = units.deg_to_rad(-20.0)
-        n_ring = int(round(2 * np.pi * r * np.cos(lat) / step))
-        band = _ring(r + r * np.sin(lat), r, 10.0, n_ring, standoff, dt, target_radius=r * np.cos(lat))
-        passes = [make("upper spiral", spiral.X_TP), make("low band", band[::-1])]
+        passes = [make("upper spiral", spiral.X_TP)]
+        # Bands below the equator, the probe looking nearly level (it may not dip
+        # under the table top): at -20 deg, and at -40 deg down to what the probe can
+        # see at all (~-50 deg, scanning.visibility).
+        for k, (lat_deg, tilt) in enumerate(((-20.0, 10.0), (-40.0, 12.0))):
+            lat = units.deg_to_rad(lat_deg)
+            n_ring = int(round(2 * np.pi * r * np.cos(lat) / step))
+            band = _ring(r + r * np.sin(lat), r, tilt, n_ring, standoff, dt, target_radius=r * np.cos(lat))
+            passes.append(make(f"band at {lat_deg:g} deg", band[::-1] if k % 2 == 0 else band))
     elif wp.kind in ("box", "mold"):
         sx, sy, h = wp.size[0], wp.size[1], wp.height
         top = planar_pattern(sx, sy, h, standoff=standoff, line_spacing=RASTER_SPACING, step=step, margin=EDGE_MARGIN,
