@@ -17,6 +17,7 @@ import argparse
 import time
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from scancell import units
 from scancell.scanning.evaluation import COVERAGE_RADIUS, SURFACE_SAMPLE_SPACING
@@ -63,7 +64,7 @@ def main():
     d = SurfaceMesh.of_workpiece(args.workpiece).distances(cloud)  # tree build included
     t_dist = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cov, _ = coverage(cloud, samples, COVERAGE_RADIUS)
+    cov, covered = coverage(cloud, samples, COVERAGE_RADIUS)
     t_cov = time.perf_counter() - t0
     total = t_dist + t_cov
     print(f"library  : distance {t_dist:6.2f} s + coverage {t_cov:5.2f} s = {total:6.2f} s "
@@ -74,10 +75,14 @@ def main():
     t0 = time.perf_counter()
     d_ref = grid_search_distances(mesh.triangles, cloud)
     t_ref = time.perf_counter() - t0
-    print(f"reference: distance {t_ref:6.2f} s (hand-written grid search, exact) + the same coverage "
-          f"= {t_ref + t_cov:6.2f} s")
-    print(f"largest difference library vs reference: {np.abs(d - d_ref).max() * 1e9:.3f} nm; "
-          f"speed-up (distance + coverage) {(t_ref + t_cov) / total:.1f}x, distance alone {t_ref / t_dist:.1f}x")
+    t0 = time.perf_counter()
+    d_cov, _ = cKDTree(cloud).query(samples, k=1, distance_upper_bound=COVERAGE_RADIUS)  # the former coverage
+    t_cov_ref = time.perf_counter() - t0
+    assert np.array_equal(np.isfinite(d_cov), covered), "coverage differs from the former code"
+    print(f"reference: distance {t_ref:6.2f} s (hand-written grid search, exact) + coverage {t_cov_ref:5.2f} s "
+          f"(balanced KD-tree, one thread) = {t_ref + t_cov_ref:6.2f} s")
+    print(f"largest difference library vs reference: {np.abs(d - d_ref).max() * 1e9:.3f} nm, coverage identical; "
+          f"speed-up (distance + coverage) {(t_ref + t_cov_ref) / total:.1f}x, distance alone {t_ref / t_dist:.1f}x")
 
 
 if __name__ == "__main__":
