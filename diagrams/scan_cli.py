@@ -104,7 +104,7 @@ def run_adaptive(scenario, out: Path, quiet: bool = False) -> int:
     lines += E.summary_lines(res)
     print("\n".join(lines))
     with run_folder(out, replace_note=None if quiet else print) as folder:
-        files = E.write_outputs(res, folder.staging, stem="cloud_adaptive", extra_lines=lines)
+        files = E.write_outputs(res, folder.staging, stem="cloud_adaptive", extra_lines=lines, progress=not quiet)
     print("wrote:\n" + "\n".join(f"  {out / Path(f).name}" for f in files))
     return 0
 
@@ -189,7 +189,7 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
                              + (f" ({r['passes']} passes, {r['locations']} locations, {r['profiles']} profiles)"
                                 if r["round"] else " (the predefined passes)"))
         print("\n".join(out_lines))
-        files += E.write_outputs(res, out.staging, stem="cloud", extra_lines=lines + out_lines[:1] + out_lines[-len(rounds):]
+        files += E.write_outputs(res, out.staging, stem="cloud", progress=not quiet, extra_lines=lines + out_lines[:1] + out_lines[-len(rounds):]
                                  if rounds else lines + out_lines[:1])
     say("wrote:\n" + "\n".join(f"  {out_dir / Path(f).name}" for f in files))
     return 0

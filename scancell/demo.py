@@ -155,7 +155,7 @@ def _point_cloud(cell, result, out: Path, labels=None, pass_names=None) -> list:
     res = evaluate(run, cell.probe.config.line, model=cell.probe.config.model or ProbeModel(), progress=True)
     for line in summary_lines(res):
         print(f"      {line}")
-    return write_outputs(res, out, stem="cloud")
+    return write_outputs(res, out, stem="cloud", progress=True)
 
 
 def _write_trajectory_csv(traj, file: Path) -> Path:

@@ -263,24 +263,28 @@ def summary_lines(res: dict) -> list:
     return out
 
 
-def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=()) -> list:
-    """PLY + NPZ + PNG + JSON summary in ``out``."""
+def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=(), progress: bool = False) -> list:
+    """PLY + NPZ of the cloud, its picture and the coverage picture (PNG), the
+    summary (JSON + TXT) in ``out``; a progress bar over the files."""
+    from tqdm import tqdm
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cloud = res["cloud"]
-    files = [cloud.write_ply(out / f"{stem}.ply"), cloud.save_npz(out / f"{stem}.npz")]
-    files.append(plot_cloud(cloud, out / f"{stem}.png", title=f"{res['workpiece']}: {len(cloud)} points"))
+    summary = {k: v for k, v in res.items() if k not in ("cloud", "covered_samples")}
+    lines = summary_lines(res) + list(extra_lines)
+    steps = [lambda: cloud.write_ply(out / f"{stem}.ply"), lambda: cloud.save_npz(out / f"{stem}.npz"),
+             lambda: plot_cloud(cloud, out / f"{stem}.png", title=f"{res['workpiece']}: {len(cloud)} points")]
     if "covered_samples" in res:
         samples, covered = res["covered_samples"]
-        files.append(plot_coverage(SurfaceMesh.of_workpiece(res["workpiece"]), samples, covered,
-                                   out / f"{stem}_coverage.png",
-                                   title=f"{res['workpiece']}: {res['coverage_part']:.2%} of the exposed surface measured"))
-    summary = {k: v for k, v in res.items() if k not in ("cloud", "covered_samples")}
-    text = json.dumps(summary, indent=2, default=float) + "\n"
-    files.append(atomic_write_bytes(out / f"{stem}_summary.json", text.encode()))
-    lines = summary_lines(res) + list(extra_lines)
-    files.append(atomic_write_bytes(out / f"{stem}_summary.txt", ("\n".join(lines) + "\n").encode()))
-    return files
+        steps.append(lambda: plot_coverage(SurfaceMesh.of_workpiece(res["workpiece"]), samples, covered,
+                                           out / f"{stem}_coverage.png",
+                                           title=f"{res['workpiece']}: {res['coverage_part']:.2%} of the exposed "
+                                                 f"surface measured"))
+    steps.append(lambda: atomic_write_bytes(out / f"{stem}_summary.json",
+                                            (json.dumps(summary, indent=2, default=float) + "\n").encode()))
+    steps.append(lambda: atomic_write_bytes(out / f"{stem}_summary.txt", ("\n".join(lines) + "\n").encode()))
+    return [step() for step in tqdm(steps, desc="writing", unit="file", disable=not progress, leave=False)]
 
 
 def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = 60000, covered=None) -> Path:
