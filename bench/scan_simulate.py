@@ -25,15 +25,21 @@ PARTS = (("table_firmware", "table firmware system"), ("hardware/firmware", "fir
          ("copy.py", "deep copies (context state)"))
 
 
-def breakdown(stats: pstats.Stats, total: float) -> list:
-    """(part, seconds) of own (tottime) wall time, the rest under AdvanceTo's C++."""
-    parts = {}
-    for (file, _, func), (_, _, tottime, _, _) in stats.stats.items():
+def breakdown(stats: pstats.Stats, total: float):
+    """(part, seconds) of own (tottime) wall time, the rest under AdvanceTo's C++;
+    and the largest entries of what no part claims."""
+    parts, other = {}, []
+    for (file, line, func), (_, ncalls, tottime, _, _) in stats.stats.items():
         name = next((label for key, label in PARTS if key in file), None)
-        if name is None:
-            name = "C++ in AdvanceTo (plant, render, events)" if "AdvanceTo" in func else "other Python / numpy"
+        if name is None and "AdvanceTo" in func:
+            name = "C++ in AdvanceTo (plant, events)"
+        elif name is None and func.startswith("<built-in method pydrake"):
+            name = "pydrake calls from Python (port Evals: the render, ...)"
+        elif name is None:
+            name = "other Python / numpy"
+            other.append((tottime, f"{file.split('/')[-1]}:{line} {func} ({ncalls} calls)"))
         parts[name] = parts.get(name, 0.0) + tottime
-    return sorted(parts.items(), key=lambda kv: -kv[1])
+    return sorted(parts.items(), key=lambda kv: -kv[1]), sorted(other, reverse=True)[:5]
 
 
 def main():
@@ -79,8 +85,10 @@ def main():
         if prof:
             stats = pstats.Stats(prof)
             print(f"  where the probed run's {result.wall_time:.1f} s went (cProfile, own time):")
-            for part, sec in breakdown(stats, result.wall_time):
-                print(f"    {part:<42} {sec:6.2f} s  {sec / result.wall_time:5.1%}")
+            parts, other = breakdown(stats, result.wall_time)
+            for part, sec in parts:
+                print(f"    {part:<56} {sec:6.2f} s  {sec / result.wall_time:5.1%}")
+            print("    largest of 'other': " + "; ".join(f"{name} {sec:.2f} s" for sec, name in other))
     print(f"probe cost: without / with = {rates[False] / rates[True]:.2f}")
 
 
