@@ -252,10 +252,19 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
     visible = visible_samples(mesh, samples, normals, model, progress=progress)
     runs = list(runs)
 
+    def on_passes(r):
+        """The run's profiles, those on transfers left out (as ``evaluate`` does)."""
+        if r.labels is None or r.path is None or not len(r.profiles):
+            return list(r.profiles)
+        from scancell.scanning.evaluation import profile_locations
+
+        on = np.asarray(r.labels)[profile_locations(r, layout)] >= 0
+        return [p for p, k in zip(r.profiles, on) if k]
+
     def merged_profiles():
         out = []
         for r in runs:
-            out += _renumbered(r.profiles, len(out))
+            out += _renumbered(on_passes(r), len(out))
         return out
 
     def cover():
@@ -264,7 +273,7 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
         return c, covered, float(covered[visible].mean()) if visible.any() else 0.0
 
     c, covered, cv = cover()
-    rounds = [{"round": 0, "coverage": c, "coverage_of_visible": cv, "profiles": sum(len(r.profiles) for r in runs)}]
+    rounds = [{"round": 0, "coverage": c, "coverage_of_visible": cv, "profiles": sum(len(on_passes(r)) for r in runs)}]
     for k in range(1, max_rounds + 1):
         regions = A.missed_regions(samples, normals, covered | ~visible, region_size)
         regions.sort(key=lambda r: -len(r["indices"]))
@@ -303,7 +312,7 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
         runs.append(run)
         c_new, covered, cv = cover()
         rounds.append({"round": k, "regions": len(regions), "passes": len(planned.plan.passes), "dropped": dropped,
-                       "locations": len(planned.path), "profiles": len(run.profiles), "coverage": c_new,
+                       "locations": len(planned.path), "profiles": len(on_passes(run)), "coverage": c_new,
                        "coverage_of_visible": cv, "sim_time_s": result.sim_time, "wall_s": result.wall_time})
         gain = c_new - c
         c = c_new
