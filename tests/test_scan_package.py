@@ -6,7 +6,8 @@ import sys
 
 def test_scanning_package_imports_without_pydrake():
     code = ("import sys, scancell.scanning, scancell.scanning.alignment, scancell.scanning.point_cloud, "
-            "scancell.scanning.evaluation, scancell.scanning.adaptive\n"
+            "scancell.scanning.evaluation, scancell.scanning.adaptive, "
+            "scancell.scanning.passes, scancell.scanning.probe_model, scancell.scanning.visibility\n"
             "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'pydrake')\n"
             "assert not bad, bad")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
