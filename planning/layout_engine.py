@@ -36,6 +36,16 @@ _CHECKERS: "collections.OrderedDict" = collections.OrderedDict()
 _STATS = {"built": 0, "reused": 0}
 
 
+def _in_dask_worker() -> bool:
+    try:
+        from distributed import get_worker
+
+        get_worker()
+        return True
+    except (ImportError, ValueError):
+        return False
+
+
 def worker_checker(layout, workpiece):
     """This process's CollisionChecker for (layout, workpiece), built on first use.
     Returns (checker, reused)."""
@@ -46,9 +56,9 @@ def worker_checker(layout, workpiece):
         return _CHECKERS[key], True
     from scancell.planning.value import CollisionChecker
 
-    if not _STATS["built"]:
+    if not _STATS["built"] and _in_dask_worker():
         # One engine thread per core: numba's parallel IK kernel must not spread over
-        # the cores the other workers use.
+        # the cores the other workers use (the serial engine keeps the process's own).
         import numba
 
         numba.set_num_threads(1)
@@ -62,11 +72,11 @@ def worker_checker(layout, workpiece):
 
 def run_task(task: L.Task, config: L.StudyConfig) -> dict:
     """One task on this process (any worker, or the serial engine)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     checker, reused = worker_checker(task.setup.layout(), task.workpiece)
     rec = L.evaluate_task(task, config, checker)
     rec.update(worker=f"{os.uname().nodename}:{os.getpid()}", checker_reused=reused,
-               time_task_s=time.perf_counter() - t0)
+               time_task_s=time.perf_counter() - t0, cpu_task_s=time.process_time() - c0)
     return rec
 
 
@@ -217,7 +227,17 @@ def run_study(tasks, config: L.StudyConfig, results_file, scheduler: str | None 
         if scheduler == "serial":
             run.engine, run.n_workers = "serial", 1
             for t in pending:
-                finished(task_fn(t, config))
+                for attempt in range(retries + 1):  # as the engine does: retries, then an error line
+                    try:
+                        rec = task_fn(t, config)
+                        break
+                    except Exception as err:  # noqa: BLE001 -- any task failure is recorded, not fatal
+                        rec, last = None, err
+                if rec is None:
+                    results.add_error(t.key, f"{type(last).__name__}: {last}")
+                    bar.write(f"task {t.key} failed after {retries} retries: {type(last).__name__}: {last}")
+                else:
+                    finished(rec)
         elif pending:
             _run_dask(pending, config, scheduler, n_workers, retries, task_fn, finished, results, run, bar)
     finally:
@@ -240,7 +260,7 @@ def _run_dask(pending, config, scheduler, n_workers, retries, task_fn, finished,
         run.engine = f"dask {scheduler}"
     else:
         logging.getLogger("distributed").setLevel(logging.ERROR)
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
         client = Client(cluster)
         run.engine = f"dask LocalCluster({n_workers} workers)"

@@ -25,16 +25,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scancell.units import deg_to_rad
+from scancell import limits as lim
+from scancell.units import deg_to_rad, rad_to_deg
 
 
 @dataclass(frozen=True)
 class TableLimits:
     """Speed and acceleration limits of the rotary table (SI: rad/s, rad/s^2).
 
-    Defaults: a 12 V DC motor through a 1:480 spur-gear chain.  Its ~8100 rpm
-    no-load speed gives ~100 deg/s at the table, of which the firmware accepts up to
-    90 deg/s; 30 deg/s leaves ample margin for the PID and the load.  The
+    Defaults: a 12 V DC motor through a 1:480 spur-gear chain.  A ~8100 rpm motor
+    gives ~100 deg/s no-load at the table (the firmware accepts up to 90 deg/s);
+    30 deg/s, the firmware's power-up speed, leaves margin for the PID.  The
     acceleration is bounded by the motor's torque against the load's inertia and
     by the workpiece not slipping; 60 deg/s^2 reaches full speed in 0.5 s.
     """
@@ -43,10 +44,14 @@ class TableLimits:
     accel_max: float = deg_to_rad(60.0)
 
     def __post_init__(self):
-        for name in ("omega_max", "accel_max"):
+        for name, (lo, hi) in (("omega_max", lim.TABLE_SPEED_RANGE), ("accel_max", lim.TABLE_ACCEL_RANGE)):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"table limit {name} must be a finite number > 0, got {v!r}")
+            if not lo <= v <= hi:
+                unit = "deg/s" if name == "omega_max" else "deg/s^2"
+                raise ValueError(f"table limit {name} = {rad_to_deg(v):.6g} {unit} is outside "
+                                 f"[{rad_to_deg(lo):g}, {rad_to_deg(hi):g}] {unit} (scancell.limits)")
 
 
 @dataclass(frozen=True)
@@ -60,15 +65,18 @@ class CostWeights:
 
     c_pause is what one pause (Algorithm 1) costs: the scan stops, so it is priced
     like many steps on a dark cell; a path with a pause never looks cheaper than a
-    pause-free path merely because the pause "teleported" the table.
+    pause-free path merely because the pause "teleported" the table.  c_turn (per
+    radian, default 0: the paper charges the pause, not its turn) prices the turn
+    made during a pause; ``cost.pause_cost`` is the one definition.
     """
 
     k_a: float = 10.0
     k_w: float = 1.0
     c_pause: float = 50.0
+    c_turn: float = 0.0
 
     def __post_init__(self):
-        for name in ("k_a", "k_w", "c_pause"):
+        for name in ("k_a", "k_w", "c_pause", "c_turn"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"cost weight {name} must be a finite number >= 0, got {v!r}")
@@ -132,7 +140,15 @@ class TableTrajectory:
         ``pause_thetas`` maps a step k to the angle the table is turned to during a
         pause after location k (the scan resumes at rest); accel[k] is ignored there.
         """
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"integrate: time step dt must be a finite number > 0, got {dt!r}")
+        if not (np.isfinite(theta0) and np.isfinite(omega0)):
+            raise ValueError(f"integrate: start theta0 = {theta0!r}, omega0 = {omega0!r} must be finite")
         accel = np.array(accel, dtype=float)
+        if accel.ndim != 1:
+            raise ValueError(f"integrate: accel must be a 1-D sequence, got shape {accel.shape}")
+        if not np.all(np.isfinite(accel)):
+            raise ValueError(f"integrate: accel has NaN or inf at step(s) {np.flatnonzero(~np.isfinite(accel))[:5].tolist()}")
         n = len(accel) + 1
         theta = np.empty(n)
         omega = np.empty(n)

@@ -13,13 +13,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from scancell import demo, export_cli
+from scancell import cell_cli, demo
 from scancell.diagrams import cli as diagrams_cli
 from scancell.hardware import cli as hardware_cli
 from scancell.planning import cli as planning_cli
 
 # The rooms' command modules, in the order --help lists them.
-_COMMAND_MODULES = (demo, planning_cli, hardware_cli, diagrams_cli, export_cli)
+_COMMAND_MODULES = (demo, planning_cli, hardware_cli, diagrams_cli, cell_cli)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,7 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        # An unknown option belongs to the subcommand: its usage, not the top level's.
+        (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        (sub.choices.get(args.command) or parser).error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
