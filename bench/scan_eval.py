@@ -60,27 +60,27 @@ def main():
     print(f"{args.workpiece}: {len(cloud):,} cloud points, {len(mesh.triangles)} triangles, "
           f"{len(samples):,} coverage samples (radius {units.m_to_mm(COVERAGE_RADIUS):g} mm)")
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     d = SurfaceMesh.of_workpiece(args.workpiece).distances(cloud)  # tree build included
     t_dist = time.perf_counter() - t0
     t0 = time.perf_counter()
     cov, covered = coverage(cloud, samples, COVERAGE_RADIUS)
     t_cov = time.perf_counter() - t0
-    total = t_dist + t_cov
+    total, cpu = t_dist + t_cov, time.process_time() - c0
     print(f"library  : distance {t_dist:6.2f} s + coverage {t_cov:5.2f} s = {total:6.2f} s "
           f"({len(cloud) / total / 1e6:.2f} M points/s; aim <= 3 s)  RMS {units.m_to_mm(np.sqrt(np.mean(d**2))) * 1e3:.2f} um, "
-          f"coverage {cov:.2%}")
+          f"coverage {cov:.2%}; CPU time {cpu:.2f} s (all threads; on a loaded machine wall > CPU / cores)")
     if args.no_reference:
         return
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     d_ref = grid_search_distances(mesh.triangles, cloud)
-    t_ref = time.perf_counter() - t0
+    t_ref, cpu_ref = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     d_cov, _ = cKDTree(cloud).query(samples, k=1, distance_upper_bound=COVERAGE_RADIUS)  # the former coverage
     t_cov_ref = time.perf_counter() - t0
     assert np.array_equal(np.isfinite(d_cov), covered), "coverage differs from the former code"
     print(f"reference: distance {t_ref:6.2f} s (hand-written grid search, exact) + coverage {t_cov_ref:5.2f} s "
-          f"(balanced KD-tree, one thread) = {t_ref + t_cov_ref:6.2f} s")
+          f"(balanced KD-tree, one thread) = {t_ref + t_cov_ref:6.2f} s (distance CPU {cpu_ref:.1f} s)")
     print(f"largest difference library vs reference: {np.abs(d - d_ref).max() * 1e9:.3f} nm, coverage identical; "
           f"speed-up (distance + coverage) {(t_ref + t_cov_ref) / total:.1f}x, distance alone {t_ref / t_dist:.1f}x")
 
