@@ -163,18 +163,25 @@ class RayShootingPlannerSystem(LeafSystem):
         if m.phase == RESUME:
             if t - m.resume_from >= self.resume_time - 1e-9:  # the arm is on location k
                 m.phase, m.t_k = SCAN, t
-                self._plan_step(m, t, theta, omega)
+                if m.k >= self.n - 1:  # the pause ended on the last location: done
+                    self._finish(m, theta, omega)
+                else:
+                    self._plan_step(m, t, theta, omega)
         elif m.phase == SCAN:
             m.k += 1  # location k + 1 is reached now
             m.t_k = t
             if m.k >= self.n - 1:
-                m.phase, m.k = DONE, self.n - 1
-                m.seq += 1  # brake to rest
-                m.commands = (pr.Command("S", self.limits.omega_max), pr.Command("A", self.limits.accel_max),
-                              pr.Command("P", theta + stopping_distance(omega, self.limits.accel_max)))
+                self._finish(m, theta, omega)
             else:
                 self._plan_step(m, t, theta, omega)
         state.get_mutable_abstract_state(self._mem).set_value(m)
+
+    def _finish(self, m: PlannerMemory, theta: float, omega: float):
+        """The last location is reached: brake to rest at the table's limits."""
+        m.phase, m.k = DONE, self.n - 1
+        m.seq += 1
+        m.commands = (pr.Command("S", self.limits.omega_max), pr.Command("A", self.limits.accel_max),
+                      pr.Command("P", theta + stopping_distance(omega, self.limits.accel_max)))
 
     def _plan_step(self, m: PlannerMemory, t: float, theta: float, omega: float):
         step = self.stepper.step(m.k, theta, omega)
