@@ -67,7 +67,7 @@ def run(args) -> int:
         return whole_part_scan(scenario, out, step_mm=plan_cfg.step_mm, kinematic=args.kinematic,
                                adaptive_rounds=plan_cfg.adaptive_rounds, quiet=args.quiet)
     if args.adaptive:
-        return run_adaptive(scenario, out)
+        return run_adaptive(scenario, out, quiet=args.quiet)
     if args.kinematic:
         scan, config = kinematic_run(scenario)
         mode = "kinematic scan (arm at the IK of each location, Ray Shooting table angles)"
@@ -88,10 +88,10 @@ def run(args) -> int:
         raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
     if (args.meshcat or args.html) and args.kinematic:
         print("note: --meshcat/--html draw the simulated scan; --kinematic has no diagram to draw")
-    res = evaluate(scan, config.line)
+    res = evaluate(scan, config.line, model=config.model, progress=not args.quiet)
     lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s"] + summary_lines(res)
     print("\n".join(lines))
-    files = write_outputs(res, out, stem="cloud", extra_lines=lines[:1])
+    files = write_outputs(res, out, stem="cloud", extra_lines=lines[:1], progress=not args.quiet)
     if args.html and not args.kinematic:
         files.append(args.html)
     print("wrote:")
@@ -105,27 +105,30 @@ def run(args) -> int:
     return 0
 
 
-def run_adaptive(scenario, out: Path) -> int:
-    """The scenario's path as the predefined pass, then one adaptive round (kinematic)."""
-    from scancell.diagrams.builder import scan_path_of
-    from scancell.diagrams.probe import LaserProbeConfig
-    from scancell.diagrams.scanning import adaptive_scan
-    from scancell.scanning.evaluation import plot_cloud
+def run_adaptive(scenario, out: Path, quiet: bool = False) -> int:
+    """The scenario's path as the predefined pass (simulated), then adaptive rounds
+    in the simulation until coverage stops improving."""
+    from scancell.atomic import run_folder
+    from scancell.diagrams import scanning as S
+    from scancell.scanning import evaluation as E
+    from scancell.scanning.probe_model import ProbeModel
 
     t0 = time.perf_counter()
-    res = adaptive_scan(scenario.workpiece, scan_path_of(scenario),
-                        LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz, periodic=False))
-    print(f"adaptive scan of {scenario.workpiece} ({time.perf_counter() - t0:.1f} s): predefined pass "
-          f"{len(scan_path_of(scenario))} locations -> coverage of the part (all but the bottom) {res['before']:.1%}; "
-          f"{res['regions']} missed regions -> {res['new_locations']} new reachable locations, "
-          f"{res.get('scanned_new', 0)} scanned -> coverage {res['after']:.1%} "
-          f"(+{100 * (res['after'] - res['before']):.1f} points)")
-    if "cloud" in res:
-        out.mkdir(parents=True, exist_ok=True)
-        files = [res["cloud"].write_ply(out / "cloud_adaptive.ply"), res["cloud"].save_npz(out / "cloud_adaptive.npz"),
-                 plot_cloud(res["cloud_before"], out / "cloud_predefined.png", title="predefined pass"),
-                 plot_cloud(res["cloud"], out / "cloud_adaptive.png", title="predefined + adaptive")]
-        print("wrote:\n" + "\n".join(f"  {f}" for f in files))
+    first, cell = simulate_scan(scenario, progress=not quiet)
+    ad = S.adaptive_rounds(scenario.workpiece, [first], scenario, model=ProbeModel(), progress=not quiet)
+    run = E.ScanRun(ad["profiles"], scenario.workpiece, None, None)
+    res = E.evaluate(run, cell.probe.config.line, model=ProbeModel(), progress=not quiet)
+    lines = [f"adaptive scan of {scenario.workpiece} ({time.perf_counter() - t0:.1f} s), the probe can see "
+             f"{ad['visible_share']:.2%} of the exposed surface:"]
+    for r in ad["rounds"]:
+        lines.append(f"  round {r['round']}: coverage {r['coverage']:.2%} of the exposed surface, "
+                     f"{r['coverage_of_visible']:.2%} of what the probe can see, {r['profiles']} profiles"
+                     + (f", {r['passes']} passes / {r['locations']} locations" if r["round"] else " (predefined)"))
+    lines += E.summary_lines(res)
+    print("\n".join(lines))
+    with run_folder(out, replace_note=None if quiet else print) as folder:
+        files = E.write_outputs(res, folder.staging, stem="cloud_adaptive", extra_lines=lines, progress=not quiet)
+    print("wrote:\n" + "\n".join(f"  {out / Path(f).name}" for f in files))
     return 0
 
 
@@ -164,7 +167,10 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
                           progress=not quiet)
     traj = planned.traj
     lines = [f"{workpiece}: whole-part scan, {len(plan.passes)} passes, locations {units.m_to_mm(step):g} mm apart"]
-    lines += plan_lines(plan, planned.labels)
+    lines += plan_lines(planned.plan, planned.labels)
+    if planned.dropped:
+        lines.append("  left out (no table angle reaches them): "
+                     + ", ".join(f"{n} {name}" for name, n in planned.dropped.items()))
     lines.append(f"  map {planned.cmap.n_angles} x {planned.cmap.n_locations}, free {planned.cmap.free_fraction():.0%}; "
                  f"Ray Shooting: start {units.rad_to_deg(planned.theta0):.1f} deg, pauses {len(traj.pauses)}, "
                  f"peak |omega| {units.rad_to_deg(abs(traj.omega).max()):.1f} deg/s; planned in "
@@ -206,7 +212,7 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
                              + (f" ({r['passes']} passes, {r['locations']} locations, {r['profiles']} profiles)"
                                 if r["round"] else " (the predefined passes)"))
         print("\n".join(out_lines))
-        files += E.write_outputs(res, out.staging, stem="cloud", extra_lines=lines + out_lines[:1] + out_lines[-len(rounds):]
+        files += E.write_outputs(res, out.staging, stem="cloud", progress=not quiet, extra_lines=lines + out_lines[:1] + out_lines[-len(rounds):]
                                  if rounds else lines + out_lines[:1])
     say("wrote:\n" + "\n".join(f"  {out_dir / Path(f).name}" for f in files))
     return 0
@@ -228,7 +234,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/scan", metavar="DIR", help="output folder (default out/scan)")
     p.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
     p.add_argument("--adaptive", action="store_true",
-                   help="the scenario's path as the predefined pass, then an adaptive round (kinematic): coverage before/after")
+                   help="the scenario's path as the predefined pass, then adaptive rounds in the simulation until coverage "
+                        "stops improving: coverage per round")
     p.add_argument("--meshcat", action="store_true",
                    help="serve the scan live in Meshcat: the path on the table, the laser, the cloud as it grows")
     p.add_argument("--html", metavar="FILE",
@@ -254,6 +261,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--plan-only", action="store_true", help="propose, join and plan; do not scan")
     q.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
     q.add_argument("--adaptive-rounds", type=int, default=0, metavar="N",
-                   help="after the passes, up to N adaptive rounds in the simulation (until coverage stops improving)")
+                   help="after the passes, up to N adaptive rounds in the simulation, until coverage stops improving "
+                        "(default 0: none)")
     q.add_argument("--quiet", action="store_true", help="no progress bars")
     q.set_defaults(func=plan_scan_command)
