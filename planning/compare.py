@@ -33,7 +33,7 @@ from scancell.units import deg_to_rad, rad_to_deg
 RS_VALUE = RayShootingParams(terminal_value=True, lookahead=15)
 # The paper's evalpath rule for a ray that hits black: a constant C_big.
 RS_PAPER_PENALTY = RayShootingParams(growing_penalty=False)
-PLANNER_NAMES = ("optimal", "optimal_lattice", "policy", "ray_shooting", "ray_shooting+value",
+PLANNER_NAMES = ("optimum_refined", "optimum_lattice", "policy", "ray_shooting", "ray_shooting+value",
                  "ray_shooting_paper_penalty", "ray_shooting+smoothed", "local_maxima", "still")
 ONLINE = {"policy", "ray_shooting", "ray_shooting+value", "ray_shooting_paper_penalty", "still"}
 
@@ -80,7 +80,7 @@ def build_suite(kind: str = "unseen", n_random: int = 20, seed: int = 0, pattern
 def run_planners(cmap, theta0, limits, weights, record_rays=()):
     """{name: trajectory or the ValueError it raised} for every planner."""
     out = {}
-    calls = (("optimal", plan_optimal, {}),
+    calls = (("optimum_refined", plan_optimal, {}),
              ("policy", plan_policy, {}),
              ("ray_shooting", plan_ray_shooting, dict(record_rays=record_rays)),
              ("ray_shooting+value", plan_ray_shooting, dict(params=RS_VALUE)),
@@ -92,11 +92,11 @@ def run_planners(cmap, theta0, limits, weights, record_rays=()):
             out[name] = fn(cmap, theta0, 0.0, limits=limits, weights=weights, **kw)
         except ValueError as err:
             out[name] = err
-    opt = out["optimal"]
+    opt = out["optimum_refined"]
     if not isinstance(opt, Exception):
         lat = opt.info["lattice_trajectory"]
         lat.info = dict(time=opt.info["lattice_time"])
-        out["optimal_lattice"] = lat
+        out["optimum_lattice"] = lat
     rs = out["ray_shooting"]
     if not isinstance(rs, Exception):
         t0 = time.perf_counter()
@@ -125,7 +125,7 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
         want_plot = plot_dir is not None and i < n_plots
         rays_at = [n // 5, n // 2, (4 * n) // 5] if want_plot else ()
         trajs = run_planners(cmap, theta0, limits, weights, record_rays=rays_at)
-        opt = trajs["optimal"]
+        opt = trajs["optimum_refined"]
         opt_cost = None if isinstance(opt, Exception) else path_cost(opt, cmap, weights).c_path
         lb = None
         if lower_bound:
@@ -163,9 +163,9 @@ def _plots(out, name, cmap, trajs):
 
     stem = name.replace("/", "_")
     ok = {k: v for k, v in trajs.items() if not isinstance(v, Exception)
-          and k in ("optimal", "policy", "ray_shooting", "ray_shooting+value", "local_maxima")}
+          and k in ("optimum_refined", "policy", "ray_shooting", "ray_shooting+value", "local_maxima")}
     plot_map(cmap, ok, file=Path(out) / f"{stem}_map.png", title=f"{name}: planned table paths")
-    motion = {k: ok[k] for k in ("optimal", "ray_shooting", "local_maxima") if k in ok}
+    motion = {k: ok[k] for k in ("optimum_refined", "ray_shooting", "local_maxima") if k in ok}
     plot_motion(motion, Path(out) / f"{stem}_motion.png", title=f"{name}: table motion (Fig. 7)")
     if "ray_shooting" in ok and ok["ray_shooting"].info.get("rays"):
         plot_rays(cmap, ok["ray_shooting"], Path(out) / f"{stem}_rays.png", title=name)
@@ -203,17 +203,17 @@ def summarize(rows) -> tuple[str, dict]:
         vb = {r["map"]: r[key] for r in by[b]}
         return [(va[m], vb[m]) for m in va if m in vb]
 
-    others = [r for r in rows if "ratio" in r and r["planner"] not in ("optimal",) and np.isfinite(r["ratio"])]
+    others = [r for r in rows if "ratio" in r and r["planner"] not in ("optimum_refined",) and np.isfinite(r["ratio"])]
     acc = pair("local_maxima", "ray_shooting", "c_acc")
     jerk = pair("ray_shooting", "ray_shooting+smoothed", "peak_jerk_deg")
     lm = by["local_maxima"]
-    gap = [r["over_lower_bound"] for r in by["optimal"] if "over_lower_bound" in r]
-    gap_lat = [r["over_lower_bound"] for r in by["optimal_lattice"] if "over_lower_bound" in r]
+    gap = [r["over_lower_bound"] for r in by["optimum_refined"] if "over_lower_bound" in r]
+    gap_lat = [r["over_lower_bound"] for r in by["optimum_lattice"] if "over_lower_bound" in r]
     rs_planned = {r["map"] for r in by["ray_shooting"]}
     findings = dict(
         maps=len({r["map"] for r in rows}),
-        optimum_infeasible=[r["map"] for r in rows if r["planner"] == "optimal" and "error" in r],
-        optimum_raised_where_ray_shooting_planned=[r["map"] for r in rows if r["planner"] == "optimal"
+        optimum_infeasible=[r["map"] for r in rows if r["planner"] == "optimum_refined" and "error" in r],
+        optimum_raised_where_ray_shooting_planned=[r["map"] for r in rows if r["planner"] == "optimum_refined"
                                                    and "error" in r and r["map"] in rs_planned],
         optimum_beaten=[(r["map"], r["planner"], r["ratio"]) for r in others if r["ratio"] < 1.0 - 1e-9],
         min_ratio_others=min((r["ratio"] for r in others), default=np.nan),

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from scancell.planning.cost import path_cost, step_costs
+from scancell.planning.cost import path_cost, pause_cost, step_costs
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start
 
 
@@ -289,7 +289,9 @@ def _backward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_c
 
 @numba.njit(cache=True)
 def interp_v(Vt, theta, omega, d_theta, d_omega, q_min):
-    """Bilinear interpolation of one layer V[q, u] at continuous (theta, omega)."""
+    """Bilinear interpolation of one layer V[q, u] at continuous (theta, omega).
+    Nodes with no path hold a large finite cost, so a state near them is priced high
+    (measured: leaving such corners out makes the policy walk into dead ends)."""
     S, N = Vt.shape
     qf = omega / d_omega - q_min
     if qf < 0.0:
@@ -298,12 +300,12 @@ def interp_v(Vt, theta, omega, d_theta, d_omega, q_min):
         qf = S - 1.0
     q0 = min(int(math.floor(qf)), S - 2) if S > 1 else 0
     wq = qf - q0 if S > 1 else 0.0
+    q1 = q0 + 1 if S > 1 else 0
     uf = theta / d_theta
     fl = math.floor(uf)
     wu = uf - fl
     u0 = int(fl) % N
     u1 = (u0 + 1) % N
-    q1 = q0 + 1 if S > 1 else 0
     return ((1 - wq) * ((1 - wu) * Vt[q0, u0] + wu * Vt[q0, u1])
             + wq * ((1 - wu) * Vt[q1, u0] + wu * Vt[q1, u1]))
 
@@ -375,7 +377,7 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
             qi, ph = qi - m, (ph + m * (2 * t - 1)) % N
     accel = ms * (lat.d_omega / lat.dt)
     traj = _integrate_with_landings(theta0, omega0, accel, cmap.dt, lat, landing)
-    traj.planner = "optimal"
+    traj.planner = "optimum_lattice"
     elapsed = time.perf_counter() - t_start
     lattice_cost = path_cost(traj, cmap, weights).c_path if single else dp_value
     info = dict(lattice=lat, lattice_cost=lattice_cost, dp_value=dp_value, lattice_time=elapsed,
@@ -397,7 +399,7 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
         costs = {name: path_cost(tr, cmap, weights).c_path for name, tr in refined.items()}
         best = min(costs, key=costs.get)
         traj = refined[best]
-        traj.planner = "optimal"
+        traj.planner = "optimum_refined"
         refined_cost = costs[best]
         info.update(refine=traj.info["refine"], refine_time=time.perf_counter() - t_refine, refined_from=best,
                     refined_costs=costs)
@@ -527,3 +529,37 @@ def dijkstra_optimum(cmap, theta0: float, lat: Lattice, weights: CostWeights | N
     n_layers = cmap.n_locations
     last = dist[(n_layers - 1) * lat.n_speeds * lat.n_theta: n_layers * lat.n_speeds * lat.n_theta]
     return start_cost + float(np.min(last))
+
+
+class PauseLandings:
+    """What a pause costs from the cost-to-go tables: resuming at rest at angle node u
+    of location j costs node_cost[j, u] + V[j, rest, u]; the pause itself is priced by
+    ``cost.pause_cost`` (and its step's k_w*omega^2).  Used by the policy and by Ray
+    Shooting's terminal-value option to pause where V says so."""
+
+    def __init__(self, tables: CostToGo, weights: CostWeights, no_path: float = 1e7):
+        self.tables, self.weights = tables, weights
+        rest = -tables.lattice.q_min
+        self.landing = np.minimum(tables.node_cost + tables.V[:, rest, :], no_path).astype(np.float64)  # (L, N)
+        self.best = np.argmin(self.landing, axis=1)
+        self._nodes = np.arange(tables.lattice.n_theta) * tables.lattice.d_theta
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.landing.nbytes + self.best.nbytes)
+
+    def option(self, k: int, theta: float, omega: float) -> tuple[float, float]:
+        """(cost to the end, landing angle) of pausing after location k."""
+        w = self.weights
+        land = self.landing[k + 1]
+        if w.c_turn > 0.0:
+            turn = (self._nodes - theta + math.pi) % math.tau - math.pi
+            total = land + pause_cost(turn, w)
+            u = int(np.argmin(total))
+            c = float(total[u])
+        else:
+            u = int(self.best[k + 1])
+            c = float(land[u] + pause_cost(0.0, w))
+        target = theta + ((self._nodes[u] - theta + math.pi) % math.tau - math.pi)
+        return c + w.k_w * omega * omega, target
+

@@ -33,7 +33,7 @@ import numba
 import numpy as np
 
 from scancell.planning.configuration_map import map_value
-from scancell.planning.optimal import cost_to_go, interp_v, make_lattice
+from scancell.planning.optimal import PauseLandings, cost_to_go, interp_v, make_lattice
 from scancell.planning.ray_shooting import RayStep
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start, step
 
@@ -72,7 +72,8 @@ def _decide(values, map_d_theta, V, theta, omega, k, horizon, dt, a_max, omega_m
             d_theta, d_omega, q_min, n_actions, out_costs):
     """Score the candidate accelerations, each held for ``horizon`` steps (stopping at
     the speed limit) and then priced by V; a candidate whose first step lands on black
-    is out, one that hits black later pays NO_PATH.  Returns (best index or -1, accel)."""
+    is out, one that would hit black later is priced by V from its last state off
+    black (only the first step is committed).  Returns (best index or -1, accel)."""
     lo = max(-a_max, (-omega_max - omega) / dt)
     hi = min(a_max, (omega_max - omega) / dt)
     if hi < lo:  # measured above the speed limit: brake as hard as allowed
@@ -90,16 +91,18 @@ def _decide(values, map_d_theta, V, theta, omega, k, horizon, dt, a_max, omega_m
         for j in range(k + 1, h_end + 1):
             om_next = min(max(om + a0 * dt, -omega_max), omega_max)
             a = (om_next - om) / dt
-            c += k_a * a * a + k_w * om * om
+            th_prev, om_prev = th, om
+            step_c = k_a * a * a + k_w * om * om
             th = th + om * dt + a * (0.5 * dt * dt)
             om = om_next
             f = map_value(values, map_d_theta, th, j)
             if f <= 0.0:
                 if j == k + 1:
                     first_ok = False
-                else:
-                    c += NO_PATH
+                else:  # held no further: V prices the rest from the last state off black
+                    c += interp_v(V[j - 1], th_prev, om_prev, d_theta, d_omega, q_min)
                 break
+            c += step_c
             c += 1.0 - f
             if j == h_end:
                 c += interp_v(V[j], th, om, d_theta, d_omega, q_min)
@@ -144,32 +147,16 @@ class OptimalPolicyStepper:
         V = self.tables.V
         np.minimum(V, NO_PATH, out=V)
         self._values = np.ascontiguousarray(cmap.values)
-        # Pause landing per location: the best angle node to resume at rest (node cost + V).
-        rest = -lat.q_min
-        self._landing = (self.tables.node_cost + V[:, rest, :]).astype(np.float64)  # (L, N)
-        self._landing_best = np.argmin(self._landing, axis=1)
+        self._pauses = PauseLandings(self.tables, self.weights, float(NO_PATH))
         self.table_time = time.perf_counter() - t0
 
     @property
     def table_bytes(self) -> int:
-        return self.tables.nbytes + self._landing.nbytes
+        return self.tables.nbytes + self._pauses.nbytes
 
     def pause_option(self, k: int, theta: float, omega: float) -> tuple[float, float]:
         """(cost, landing angle) of pausing after location k."""
-        lat, w = self.tables.lattice, self.weights
-        land = self._landing[k + 1]
-        if w.c_turn > 0.0:
-            node = np.arange(lat.n_theta) * lat.d_theta
-            turn = np.abs((node - theta + math.pi) % math.tau - math.pi)
-            total = land + w.c_turn * turn
-            u = int(np.argmin(total))
-            c = float(total[u])
-        else:
-            u = int(self._landing_best[k + 1])
-            c = float(land[u])
-        target = u * lat.d_theta
-        target = theta + ((target - theta + math.pi) % math.tau - math.pi)
-        return c + w.k_w * omega * omega + w.c_pause, target
+        return self._pauses.option(k, theta, omega)
 
     def step(self, k: int, theta: float, omega: float) -> RayStep:
         if not (0 <= k < self.cmap.n_locations - 1):

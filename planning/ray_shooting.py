@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from scancell.planning.configuration_map import map_value, map_values
-from scancell.planning.optimal import cost_to_go, interp_v
+from scancell.planning.optimal import PauseLandings, cost_to_go, interp_v
 from scancell.planning.table_trajectory import (
     CostWeights,
     TableLimits,
@@ -47,6 +47,10 @@ try:  # numba pays here: ~10x on the per-step ray scoring (bench/planners.py)
     _step_nb = numba.njit(cache=True)(step)  # the same Eq. 3-4, compiled
 except ImportError:  # pragma: no cover - numba is a dependency; numpy is the fallback
     numba = None
+
+
+# With the terminal-value option, a ray whose first step is on black costs this much.
+NOT_A_MOVE = 1e9
 
 
 @dataclass(frozen=True)
@@ -66,9 +70,11 @@ class RayShootingParams:
     c_big: float = 10.0
     growing_penalty: bool = True
     use_numba: bool = True
-    # Option (not the paper's): price the state where a surviving ray ends by the
-    # backward DP's cost-to-go on a coarse lattice (``optimal.cost_to_go``), so the
-    # rays see past their lookahead (e.g. which way round an obstacle is shorter).
+    # Option (not the paper's): price the state where a ray ends, or the last state
+    # before it would hit black (instead of c_big), by the backward DP's cost-to-go on a
+    # coarse lattice (``optimal.cost_to_go``), so the rays see past their lookahead
+    # (which way round an obstacle is shorter), and pause where V says a pause is
+    # cheaper than every ray.
     terminal_value: bool = False
     value_speed_steps: int = 10
 
@@ -132,8 +138,11 @@ if numba is not None:
                 th, om = _step_nb(th, om, a, dt)
                 f = map_value(values, d_theta, th, k + 1 + s)
                 if f <= 0.0:  # hit black (the rule of inrange)
-                    c += c_big * (h - s) if growing else c_big
-                    if use_v:  # the rest of the map from the last state off black
+                    if not use_v:
+                        c += c_big * (h - s) if growing else c_big
+                    elif s == 0:  # its first step is on black: not a move
+                        c += NOT_A_MOVE
+                    else:  # the rest of the map priced by V from the last state off black
                         c += interp_v(V[k + s], th_prev, om_prev, v_d_theta, v_d_omega, v_q_min)
                     break
                 c += smooth_cost + 1.0 - f
@@ -181,6 +190,7 @@ class RayShootingStepper:
             self._V = np.minimum(tables.V, np.float32(1e7))  # no-path nodes: large and finite
             lat = tables.lattice
             self._v_lat = (lat.d_theta, lat.d_omega, lat.q_min)
+            self._pauses = PauseLandings(tables, self.weights)
 
     def ray_costs(self, k: int, theta: float, omega: float, with_angles: bool = False):
         """evalpath of every ray from location k over locations k+1..min(k+p, n-1)."""
@@ -201,7 +211,10 @@ class RayShootingStepper:
             ok = self.cmap.inrange(angles, np.arange(k + 1, k + 1 + h)[None, :])
             for i in range(len(self.rays)):
                 s = int(np.argmin(ok[i])) if not ok[i].all() else h  # states alive: 0..s
-                costs[i] += interp_v(self._V[k + s], th_all[i, s], om_all[i, s], *self._v_lat)
+                if s < h:  # the numpy form charged the growing penalty: take it back
+                    costs[i] -= p.c_big * (h - s) if p.growing_penalty else p.c_big
+                costs[i] += NOT_A_MOVE if s == 0 else interp_v(self._V[k + s], th_all[i, s], om_all[i, s],
+                                                              *self._v_lat)
         return (costs, angles) if with_angles else costs
 
     def step(self, k: int, theta: float, omega: float) -> RayStep:
@@ -215,6 +228,10 @@ class RayShootingStepper:
         om_max, dt = self.limits.omega_max, self.cmap.dt
         a = (min(max(omega + self.rays[best] * dt, -om_max), om_max) - omega) / dt  # saturated, as scored
         th_new, om_new = step(theta, omega, a, dt)
+        if self.params.terminal_value:  # pause where V says that is cheaper than the best ray
+            p_cost, target = self._pauses.option(k, theta, omega)
+            if p_cost < costs[best]:
+                return RayStep(0.0, target, 0.0, True, best, costs)
         if bool(self.cmap.inrange(th_new, k + 1)):
             return RayStep(a, th_new, om_new, False, best, costs)
         return RayStep(0.0, fallback_angle(self.cmap, theta, k + 1), 0.0, True, best, costs)
