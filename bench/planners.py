@@ -58,8 +58,18 @@ def _optimum_case(n_angles: int, n_loc: int, dt: float) -> dict:
 
 
 def optimum_case(n_angles, n_loc, dt, target_s=None):
+    import os
+
+    from scancell import limits
+
+    env = dict(os.environ)
+    cells = n_loc * 31 * round(2 * 360 / (2 * dt))  # speeds x angles x locations of the default lattice
+    if cells > limits.limit("MAX_LATTICE_CELLS", limits.MAX_LATTICE_CELLS):
+        env["SCANCELL_MAX_LATTICE_CELLS"] = str(int(1.1 * cells))
+        print(f"  (lattice of {cells:,} cells: above MAX_LATTICE_CELLS, raised for this case with "
+              f"$SCANCELL_MAX_LATTICE_CELLS; the DP stores 1 byte per cell)")
     out = subprocess.run([sys.executable, __file__, "--case", str(n_angles), str(n_loc), str(dt)],
-                         capture_output=True, text=True, check=True)
+                         capture_output=True, text=True, check=True, env=env)
     r = json.loads(out.stdout.strip().splitlines()[-1])
     print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: lattice {r['n_theta']} angles x {r['speeds']} speeds x "
           f"{r['accels']} accelerations = {r['nodes']:,} nodes")

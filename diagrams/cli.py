@@ -21,7 +21,7 @@ def add_scenario_arguments(p: argparse.ArgumentParser, overrides=("max_locations
     g.add_argument("--scenario-file", metavar="FILE",
                    help="a YAML file of named scenarios (default: the packaged scenarios/scancell.yaml)")
     g.add_argument("--scenario-name", metavar="NAME", help="which scenario of the file (default Default)")
-    g.add_argument("--scenario-text", metavar="YAML", action="append", default=[],
+    g.add_argument("--scenario-text", metavar="YAML", action="append", default=None,
                    help="a YAML/JSON fragment merged on top, e.g. '{max_locations: 40}' (repeatable)")
     g.add_argument("--scenario", metavar="FILE", help="a one-scenario YAML file (its fields at the top level)")
     if "max_locations" in overrides:
@@ -98,9 +98,9 @@ def simulate_command(args) -> int:
     out = Path(args.out)
     meshcat = None
     if args.meshcat or args.html:
-        from pydrake.geometry import Meshcat, MeshcatParams
+        from scancell.diagrams.scan_visualizer import make_meshcat
 
-        meshcat = Meshcat(MeshcatParams(host="localhost"))
+        meshcat = make_meshcat(serve=args.meshcat)  # quiet when it only records
         if args.meshcat:
             print(f"meshcat: {meshcat.web_url()}")
     print(f"scenario {scenario_label(args)}: {scenario.workpiece} workpiece, !{type(scenario.table).__name__}, "
@@ -132,8 +132,7 @@ def simulate_command(args) -> int:
               f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
     if not args.no_check:
         chk = check_trajectory(cell, result)
-        print(f"logged trajectory ({chk.n_samples} samples): min clearance {chk.min_clearance * 1e3:.1f} mm "
-              f"(at t = {chk.worst_sample_time:.2f} s), smallest joint-limit margin "
+        print(f"logged trajectory ({chk.n_samples} samples): {chk.clearance_text()}, smallest joint-limit margin "
               f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
     for f in files:
         print(f"wrote {f}")

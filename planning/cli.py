@@ -1,4 +1,4 @@
-"""Planning subcommands: ``scancell ik``, ``scancell map`` and ``scancell compare``."""
+"""Planning subcommands: ``scancell ik``, ``map``, ``compare`` and ``layout``."""
 
 from __future__ import annotations
 
@@ -9,10 +9,13 @@ import numpy as np
 from scancell import units
 
 
+_LOCATION_FIELDS = ("X", "Y", "Z", "YAW", "PITCH", "ROLL")
+
+
 def _ik(args) -> int:
     from scancell.planning import kinematics as K
 
-    loc = np.array(args.location, dtype=float)
+    loc = np.array([getattr(args, name.lower()) for name in _LOCATION_FIELDS], dtype=float)
     X_TP = K.location_to_transform(loc)
     theta = units.deg_to_rad(args.table_angle)
     X_WF = X_TP if args.flange else K.flange_target(X_TP, theta)
@@ -107,8 +110,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "with its configuration flags (RIGHTY/LEFTY ABOVE/BELOW NOFLIP/FLIP)."
         ),
     )
-    p.add_argument("location", nargs=6, type=float, metavar=("X", "Y", "Z", "YAW", "PITCH", "ROLL"),
-                   help="mm and degrees (Z-Y-Z Euler, as in V+)")
+    # Six named positionals, not nargs=6 with a tuple metavar: argparse cannot format a
+    # tuple metavar of a positional on Python 3.10/3.11 (--help and usage errors crash).
+    for name, unit in zip(_LOCATION_FIELDS, ("mm",) * 3 + ("deg (Z-Y-Z Euler, as in V+)",) * 3):
+        p.add_argument(name.lower(), type=float, metavar=name, help=f"{name} in {unit}")
     p.add_argument("--table-angle", type=float, default=0.0, metavar="DEG", help="table angle (default 0)")
     p.add_argument("--flange", action="store_true",
                    help="the location is the flange pose in the arm base frame (no table, no probe)")
@@ -127,7 +132,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/map", metavar="DIR", help="output folder (default out/map)")
     p.add_argument("--angles", type=int, default=360, help="number of table angles over 360 deg (default 360)")
     p.add_argument("--flags", default=K.DEFAULT_FLAGS,
-                   help="arm configuration flags, or 'best' for the branch with the most free area")
+                   help="arm configuration flags, or 'best' for the branch with the most free area "
+                        "(default %(default)s)")
     p.add_argument("--margin", type=float, default=20.0, metavar="MM", help="clearance margin for f_R = 1 (default 20 mm)")
     p.add_argument("--exponent", type=float, default=0.2, help="joint-range shape exponent e of Eq. 1 (default 0.2)")
     p.add_argument("--no-collision", action="store_true", help="kinematic factors only (no SceneGraph)")
@@ -145,12 +151,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "generator the planners were not tuned on: 3 sizes, 10-40 %% forbidden, maps that need "
                      "pauses, corridors that turn the table back."),
     )
-    p.add_argument("--out", default="out/compare", metavar="DIR", help="output directory (table, JSON, PNG)")
+    p.add_argument("--out", default="out/compare", metavar="DIR",
+                   help="output folder: table, JSON, PNG (default out/compare)")
     p.add_argument("--suite", choices=("unseen", "random"), default="unseen",
-                   help="unseen: 3 sizes x --per-size maps; random: pattern maps + --maps random maps")
+                   help="unseen: 3 sizes x --per-size maps; random: pattern maps + --maps random maps (default %(default)s)")
     p.add_argument("--per-size", type=int, default=12, help="unseen suite: maps per size (default 12: 36 maps)")
     p.add_argument("--maps", type=int, default=20, help="random suite: number of seeded random maps (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="seed offset of the suite")
+    p.add_argument("--seed", type=int, default=0, help="seed offset of the suite (default 0)")
     p.add_argument("--no-patterns", action="store_true", help="random suite: skip the pattern maps of the cell")
     p.add_argument("--angles", type=int, default=120, help="table angles of the pattern maps (default 120)")
     p.add_argument("--plots", type=int, default=3, help="maps to draw (default 3)")
@@ -160,6 +167,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--figures", metavar="DIR", default=None,
                    help="also draw the paper's Fig. 4, 5, 7, 8 into DIR (e.g. docs/figures)")
     p.set_defaults(func=_compare)
+
+    from scancell.planning import layout_cli
+
+    layout_cli.register(sub)
 
 
 def _compare(args) -> int:

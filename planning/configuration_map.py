@@ -24,6 +24,7 @@ import numba
 import numpy as np
 
 from scancell.atomic import atomic_path
+from scancell.npz import load_npz
 
 
 @numba.njit(cache=True, inline="always")
@@ -148,32 +149,39 @@ class ConfigurationMap:
     @classmethod
     def load(cls, file) -> "ConfigurationMap":
         file = Path(file)
-        try:
-            data = np.load(file, allow_pickle=False)
-        except Exception as err:  # zip / format errors
-            raise ValueError(f"{file}: not a configuration map NPZ ({err})") from err
-        with data:
+        with load_npz(file, "configuration map NPZ") as data:  # an NPZ, array sizes within limits
             for key in ("values", "dt"):
                 if key not in data:
                     raise ValueError(f"{file}: not a configuration map NPZ (missing '{key}')")
-            meta = json.loads(str(data["meta"])) if "meta" in data else {}
-            cmap = cls(values=data["values"], dt=float(data["dt"]), meta=meta)
+            try:
+                meta = json.loads(str(data["meta"])) if "meta" in data else {}
+            except json.JSONDecodeError as err:
+                raise ValueError(f"{file}: 'meta' is not JSON ({err})") from None
+            try:
+                cmap = cls(values=data["values"], dt=float(data["dt"]), meta=meta)
+            except (ValueError, TypeError) as err:
+                raise ValueError(f"{file}: {err}") from None
             path_keys = {k[len("path_"):]: data[k] for k in data.files if k.startswith("path_")}
         if path_keys:
             from scancell.planning.scan_paths import ScanPath
 
-            cmap.path = ScanPath.from_arrays(path_keys)
+            try:
+                cmap.path = ScanPath.from_arrays(path_keys)
+            except (ValueError, KeyError, TypeError) as err:
+                raise ValueError(f"{file}: its scan path: {err}") from None
         return cmap
 
 
 # -- building a map from the cell ------------------------------------------------------
 def build_configuration_map(path, workpiece: str | None = None, layout=None, params=None,
                             n_angles: int = 360, workers: int | None = None, progress: bool = True,
-                            q4_prev: float = 0.0) -> ConfigurationMap:
+                            q4_prev: float = 0.0, checker=None) -> ConfigurationMap:
     """f_R of every (table angle, location) cell of a scan path on the cell.
 
     Batched: one IK call for all cells; SceneGraph distance queries only where the
-    kinematic factors are > 0, spread over worker processes.  ``meta`` records the
+    kinematic factors are > 0, spread over worker processes (or all on ``checker``,
+    an existing ``value.CollisionChecker`` of this workpiece and layout, reused by
+    callers that build many maps on one cell).  ``meta`` records the
     parameters, the flags used, the cell counts and the build times.
     """
     import time
@@ -210,7 +218,8 @@ def build_configuration_map(path, workpiece: str | None = None, layout=None, par
         n_queries = len(ii)
         if n_queries:
             d = V.min_distances(q[ii, jj], theta[ii], params.clearance_margin, workpiece=workpiece,
-                                layout=layout, workers=workers, progress=progress)
+                                layout=layout, workers=1 if checker is not None else workers,
+                                progress=progress, checker=checker)
             values = f_kin.copy()
             values[ii, jj] *= V.clearance_factor(d, params.clearance_margin)
         t_col = time.perf_counter() - t1
