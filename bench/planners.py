@@ -108,7 +108,9 @@ def policy_case(n_angles, n_loc, dt):
 
     cmap, theta0 = random_map(1, n_angles=n_angles, n_locations=n_loc, dt=dt)
     OptimalPolicyStepper(random_map(2, n_angles=36, n_locations=10, dt=dt)[0])  # numba cache load
+    c0 = time.process_time()
     st = OptimalPolicyStepper(cmap)
+    cpu = time.process_time() - c0
     tr = plan_policy(cmap, theta0, 0.0, stepper=st)
     per = []
     th, om = theta0, 0.0
@@ -119,8 +121,9 @@ def policy_case(n_angles, n_loc, dt):
         th, om = s.theta_next, s.omega_next
     per = np.array(per) * 1000
     lat = st.tables.lattice
-    print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: tables {st.table_time:.3f} s (target <= 0.5 s: "
-          f"{'ok' if st.table_time <= 0.5 else 'MISSED'}), {st.table_bytes / 1e6:.0f} MB float32 "
+    print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: tables {st.table_time:.3f} s wall, {cpu:.3f} s CPU "
+          f"(target <= 0.5 s: wall {'ok' if st.table_time <= 0.5 else 'MISSED'}, CPU {'ok' if cpu <= 0.5 else 'MISSED'}),"
+          f" {st.table_bytes / 1e6:.0f} MB float32 "
           f"({lat.n_theta} angles x {lat.n_speeds} speeds x {n_loc} locations)")
     print(f"    decision per step: median {np.median(per):.3f} ms, p99 {np.percentile(per, 99):.3f} ms, worst "
           f"{per.max():.3f} ms (target <= 0.2 ms: {'ok' if np.percentile(per, 99) <= 0.2 else 'MISSED'} at p99); "
