@@ -115,14 +115,23 @@ def check_lattice_size(lat: Lattice, n_layers: int) -> None:
 
 
 def _node_costs(cmap, theta0: float, lat: Lattice) -> np.ndarray:
-    """(n_layers, n_theta): grey cost 1 - f of every lattice angle, inf on black."""
-    t = np.arange(cmap.n_locations)
-    theta = theta0 + lat.omega0 * t[:, None] * lat.dt + np.arange(lat.n_theta)[None, :] * lat.d_theta
-    f = cmap.lookup(theta, t[:, None])
-    return np.where(f > 0.0, 1.0 - f, np.inf)
+    """(n_layers, n_theta): grey cost 1 - f of every lattice angle, inf on black.  A
+    node within NODE_EDGE of a half-cell boundary counts as black if either side is
+    (lattice angles fall exactly on such boundaries, and the integrated plan is only
+    equal to them to rounding)."""
+    out = np.empty((cmap.n_locations, lat.n_theta))
+    u = np.arange(lat.n_theta)[None, :] * lat.d_theta
+    for j0 in range(0, cmap.n_locations, 256):  # in blocks: bounded temporaries
+        t = np.arange(j0, min(j0 + 256, cmap.n_locations))[:, None]
+        theta = theta0 + lat.omega0 * t * lat.dt + u
+        f = cmap.lookup(theta, t)
+        ok = (cmap.lookup(theta - NODE_EDGE, t) > 0.0) & (cmap.lookup(theta + NODE_EDGE, t) > 0.0) & (f > 0.0)
+        out[t[:, 0]] = np.where(ok, 1.0 - f, np.inf)
+    return out
 
 
 PAUSE = -128  # the int8 decision code of a pause edge
+NODE_EDGE = 1e-7  # rad: see _node_costs
 # Above this many lattice nodes the forward pass keeps its two layers in float32
 # (the decisions may then differ from float64's on near-ties, within ~1e-6 relative);
 # the path's cost is always re-scored in float64 by path_cost.

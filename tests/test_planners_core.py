@@ -203,3 +203,19 @@ def test_float32_layers_find_the_same_path_cost():
     assert a.info["layer_dtype"] == "float64" and b.info["layer_dtype"] == "float32"
     assert b.info["lattice_cost"] == pytest.approx(path_cost(b, cmap).c_path, rel=1e-12)  # re-scored in float64
     assert b.info["lattice_cost"] == pytest.approx(a.info["lattice_cost"], rel=1e-5)
+
+
+def test_lattice_nodes_on_a_half_cell_boundary_next_to_black_are_black():
+    """Lattice angles fall exactly on half-cell boundaries (0.1 deg nodes, 10 deg cells):
+    the integrated plan equals them only to rounding, so such a node next to a black
+    cell must count as black, or the plan can land on it."""
+    from scancell.planning.optimal import _node_costs
+
+    v = np.full((36, 3), 0.5)
+    v[1, 1] = 0.0  # the cell centred on 10 deg is black at location 1
+    cmap = ConfigurationMap.from_array(v, dt=0.1)
+    lat = make_lattice(0.1, TableLimits(), 0.0)
+    nc = _node_costs(cmap, 0.0, lat)
+    at_5deg = int(round(np.deg2rad(5.0) / lat.d_theta))
+    assert np.isclose(at_5deg * lat.d_theta, np.deg2rad(5.0))
+    assert np.isinf(nc[1, at_5deg]) and np.isfinite(nc[1, at_5deg - 1]) and np.isfinite(nc[0, at_5deg])
