@@ -160,7 +160,7 @@ def main():
     versus_scipy("360 angles x first 40 steps at the real limits", cmap, theta0, REAL)
     cmap, theta0 = random_map(1, n_angles=100, n_locations=100, dt=0.1)
     d_omega = 2 * (2 * np.pi / 100) / 0.1
-    paper = TableLimits(omega_max=50 * d_omega * (1 + 1e-9), accel_max=10 * d_omega / 0.1 * (1 + 1e-9))
+    paper = TableLimits(omega_max=50 * d_omega, accel_max=10 * d_omega / 0.1)  # make_lattice rounds with 1e-9 slack
     versus_scipy("the paper's 100 x 100 x 101 (a different problem: limits set to give that lattice)",
                  cmap, theta0, paper, n_theta=100)
     print("== closed-loop policy")
