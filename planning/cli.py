@@ -148,7 +148,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "Ray Shooting and its options, local maxima, Algorithm 1 alone) on a suite of maps, score "
                      "each plan with the one path cost against the optimum and a certified lower bound, and "
                      "write compare.txt, compare.json and PNG figures.  The 'unseen' suite (default) is a "
-                     "generator the planners were not tuned on: 3 sizes, 10-40 %% forbidden, maps that need "
+                     "generator the planners were not tuned on: 3 sizes, 10-40 % forbidden, maps that need "
                      "pauses, corridors that turn the table back."),
     )
     p.add_argument("--out", default="out/compare", metavar="DIR",
