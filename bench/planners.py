@@ -58,8 +58,18 @@ def _optimum_case(n_angles: int, n_loc: int, dt: float) -> dict:
 
 
 def optimum_case(n_angles, n_loc, dt, target_s=None):
+    import os
+
+    from scancell import limits
+
+    env = dict(os.environ)
+    cells = n_loc * 31 * round(2 * 360 / (2 * dt))  # speeds x angles x locations of the default lattice
+    if cells > limits.limit("MAX_LATTICE_CELLS", limits.MAX_LATTICE_CELLS):
+        env["SCANCELL_MAX_LATTICE_CELLS"] = str(int(1.1 * cells))
+        print(f"  (lattice of {cells:,} cells: above MAX_LATTICE_CELLS, raised for this case with "
+              f"$SCANCELL_MAX_LATTICE_CELLS; the DP stores 1 byte per cell)")
     out = subprocess.run([sys.executable, __file__, "--case", str(n_angles), str(n_loc), str(dt)],
-                         capture_output=True, text=True, check=True)
+                         capture_output=True, text=True, check=True, env=env)
     r = json.loads(out.stdout.strip().splitlines()[-1])
     print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: lattice {r['n_theta']} angles x {r['speeds']} speeds x "
           f"{r['accels']} accelerations = {r['nodes']:,} nodes")
@@ -98,7 +108,9 @@ def policy_case(n_angles, n_loc, dt):
 
     cmap, theta0 = random_map(1, n_angles=n_angles, n_locations=n_loc, dt=dt)
     OptimalPolicyStepper(random_map(2, n_angles=36, n_locations=10, dt=dt)[0])  # numba cache load
+    c0 = time.process_time()
     st = OptimalPolicyStepper(cmap)
+    cpu = time.process_time() - c0
     tr = plan_policy(cmap, theta0, 0.0, stepper=st)
     per = []
     th, om = theta0, 0.0
@@ -109,8 +121,9 @@ def policy_case(n_angles, n_loc, dt):
         th, om = s.theta_next, s.omega_next
     per = np.array(per) * 1000
     lat = st.tables.lattice
-    print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: tables {st.table_time:.3f} s (target <= 0.5 s: "
-          f"{'ok' if st.table_time <= 0.5 else 'MISSED'}), {st.table_bytes / 1e6:.0f} MB float32 "
+    print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: tables {st.table_time:.3f} s wall, {cpu:.3f} s CPU "
+          f"(target <= 0.5 s: wall {'ok' if st.table_time <= 0.5 else 'MISSED'}, CPU {'ok' if cpu <= 0.5 else 'MISSED'}),"
+          f" {st.table_bytes / 1e6:.0f} MB float32 "
           f"({lat.n_theta} angles x {lat.n_speeds} speeds x {n_loc} locations)")
     print(f"    decision per step: median {np.median(per):.3f} ms, p99 {np.percentile(per, 99):.3f} ms, worst "
           f"{per.max():.3f} ms (target <= 0.2 ms: {'ok' if np.percentile(per, 99) <= 0.2 else 'MISSED'} at p99); "
@@ -147,7 +160,7 @@ def main():
     versus_scipy("360 angles x first 40 steps at the real limits", cmap, theta0, REAL)
     cmap, theta0 = random_map(1, n_angles=100, n_locations=100, dt=0.1)
     d_omega = 2 * (2 * np.pi / 100) / 0.1
-    paper = TableLimits(omega_max=50 * d_omega * (1 + 1e-9), accel_max=10 * d_omega / 0.1 * (1 + 1e-9))
+    paper = TableLimits(omega_max=50 * d_omega, accel_max=10 * d_omega / 0.1)  # make_lattice rounds with 1e-9 slack
     versus_scipy("the paper's 100 x 100 x 101 (a different problem: limits set to give that lattice)",
                  cmap, theta0, paper, n_theta=100)
     print("== closed-loop policy")
