@@ -384,9 +384,6 @@ _FLAG_WORDS = {
 }
 
 
-# The scan's configuration flags unless a scenario or command says otherwise.
-DEFAULT_FLAGS = "RIGHTY ABOVE NOFLIP"
-
 
 @dataclass(frozen=True)
 class ConfigFlags:

@@ -132,13 +132,14 @@ def test_replies_through_the_proxy_are_the_devices_own(table_device):
             assert matches(model.reply(line), reply), (line, reply)
 
 
+# The in-process Python emulator only: the test reads its drop counter (the AVR
+# counts its dropped replies in firmware; tests/test_avr_firmware.py floods it).
+@pytest.mark.parametrize("table_device", ["python"], indirect=True)
 def test_output_cap_drops_whole_replies_only_and_counts_them(table_device):
     """A host that writes a burst and never reads: the device drops whole replies
     (the emulator counts them); what the host reads afterwards is whole replies of
     the documented grammar, in order."""
     emu = table_device.emulator
-    if emu is None:
-        pytest.skip("needs the in-process emulator's drop counter")
     n = 20_000
     lines = [b"S%d.%03d#%d" % (1 + i % 89, i % 1000, i % 256) for i in range(n)]
     with serial.serial_for_url(table_device.url, timeout=0.5) as port:
