@@ -22,6 +22,7 @@ from scipy.spatial.transform import Rotation
 from scancell.diagrams.planner_system import DONE, RESUME, SCAN, PlannerProgress
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
+from scancell.planning.value import smoothstep
 
 
 def _wrap(a):
@@ -149,7 +150,7 @@ class ArmFollower(LeafSystem):
                 fails += 1
                 q_goal = q_hold
             w = min(max((t - prog.resume_from) / self.resume_time, 0.0), 1.0)
-            w = w * w * (3 - 2 * w)  # smooth start and stop
+            w = float(smoothstep(w))  # smooth start and stop
             q = (1 - w) * q_hold + w * q_goal
         else:  # START, PAUSE, DONE: hold
             q = q_prev if phase == DONE else q_hold

@@ -30,7 +30,7 @@ from pydrake.systems.framework import LeafSystem
 
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
-from scancell.hardware.firmware import stopping_distance
+from scancell.hardware.motion_commands import TableStep, end_commands, step_commands, turn_commands
 
 START, SCAN, PAUSE, RESUME, DONE = 0, 1, 2, 3, 4
 PHASE_NAMES = {START: "start", SCAN: "scan", PAUSE: "pause", RESUME: "resume", DONE: "done"}
@@ -50,10 +50,6 @@ class PlannerProgress:
 # Arrival: within this angle and speed of a pause / start target (rad, rad/s).
 ARRIVE_ANGLE = units.deg_to_rad(0.3)
 ARRIVE_SPEED = units.deg_to_rad(1.0)
-# The smallest acceleration sent with A (the firmware rejects A0); a planned a = 0
-# with S equal to the current speed makes the profile cruise anyway.
-MIN_ACCEL = units.deg_to_rad(1.0)
-MIN_SPEED = units.deg_to_rad(0.1)
 
 
 @dataclass
@@ -142,12 +138,10 @@ class RayShootingPlannerSystem(LeafSystem):
         out.SetFromVector([m.plan[0], m.plan[1], m.plan[2], m.k])
 
     # -- the step --------------------------------------------------------------------------
-    def _send(self, m: PlannerMemory, speed: float, accel: float, target: float):
-        lim = self.limits
-        speed = min(max(abs(speed), MIN_SPEED), lim.omega_max)
-        accel = min(max(abs(accel), MIN_ACCEL), lim.accel_max)
+    @staticmethod
+    def _send(m: PlannerMemory, step: TableStep):
         m.seq += 1
-        m.commands = (pr.Command("S", speed), pr.Command("A", accel), pr.Command("P", target))
+        m.commands = step.commands
 
     def _update(self, context, state):
         m = copy.deepcopy(self._m(context))
@@ -156,7 +150,7 @@ class RayShootingPlannerSystem(LeafSystem):
         omega = float(self.get_input_port(1).Eval(context)[0])
         if m.phase in (START, PAUSE):
             if m.seq == 0 or not m.commands:  # first time: turn to the target
-                self._send(m, self.limits.omega_max, self.limits.accel_max, m.target)
+                self._send(m, turn_commands(m.target, self.limits))
             if abs(theta - m.target) <= ARRIVE_ANGLE and abs(omega) <= ARRIVE_SPEED:
                 m.phase, m.resume_from = RESUME, t
                 m.commands = ()
@@ -179,9 +173,7 @@ class RayShootingPlannerSystem(LeafSystem):
     def _finish(self, m: PlannerMemory, theta: float, omega: float):
         """The last location is reached: brake to rest at the table's limits."""
         m.phase, m.k = DONE, self.n - 1
-        m.seq += 1
-        m.commands = (pr.Command("S", self.limits.omega_max), pr.Command("A", self.limits.accel_max),
-                      pr.Command("P", theta + stopping_distance(omega, self.limits.accel_max)))
+        self._send(m, end_commands(theta, omega, self.limits))
 
     def _plan_step(self, m: PlannerMemory, t: float, theta: float, omega: float):
         step = self.stepper.step(m.k, theta, omega)
@@ -191,10 +183,9 @@ class RayShootingPlannerSystem(LeafSystem):
             m.pauses += (m.k,)
             m.phase, m.target, m.commands = PAUSE, step.theta_next, ()
             m.k += 1  # the pause ends on location k + 1
-            self._send(m, self.limits.omega_max, self.limits.accel_max, m.target)
+            self._send(m, turn_commands(m.target, self.limits))
             return
-        w = step.omega_next
-        self._send(m, w, step.accel, step.theta_next + stopping_distance(w, max(abs(step.accel), MIN_ACCEL)))
+        self._send(m, step_commands(step.theta_next, step.omega_next, step.accel, self.limits))
 
     def begin_scanning(self, context):
         """Start the scan at once (the table already stands at theta0 and the arm on

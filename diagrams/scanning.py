@@ -32,7 +32,7 @@ from scancell.scanning.point_cloud import SurfaceMesh, coverage
 
 
 def kinematic_scan(workpiece: str, path, theta, omega=None, accel=None, config=None, layout=DEFAULT_LAYOUT,
-                   flags: str = "RIGHTY ABOVE NOFLIP", read_delay: float | None = None, diagram_parts=None) -> ScanRun:
+                   flags: str = K.DEFAULT_FLAGS, read_delay: float | None = None, diagram_parts=None) -> ScanRun:
     """One forced acquisition per location of ``path`` at table angles ``theta`` (n,)
     (with speeds ``omega`` and accelerations ``accel`` for the angle read later).
     Locations the arm cannot reach at their angle are skipped (``reachable``)."""
@@ -120,7 +120,7 @@ class PlannedScan:
     dropped: dict = field(default_factory=dict)
 
 
-def plan_scan(plan, n_angles: int = 360, flags: str = "RIGHTY ABOVE NOFLIP", progress: bool = False,
+def plan_scan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: bool = False,
               layout=DEFAULT_LAYOUT, limits=None, tries: int = 4) -> PlannedScan:
     """One configuration map over every location of the plan (passes and transfers)
     and one Ray Shooting plan of the table through it.  Pass locations no table
@@ -152,12 +152,12 @@ def plan_scan(plan, n_angles: int = 360, flags: str = "RIGHTY ABOVE NOFLIP", pro
             if (~bad).any():
                 passes.append(ScanPass(p.name, replace(p.path, X_TP=p.path.X_TP[~bad])))
         plan = ScanPlan(plan.workpiece, passes)
-    theta0 = float(cmap.angles[int(np.argmax(cmap.values[:, 0]))])
+    theta0 = cmap.brightest_angle(0)
     traj = plan_ray_shooting(cmap, theta0, 0.0, limits=limits)
     return PlannedScan(plan, path, labels, cmap, traj, theta0, dropped)
 
 
-def kinematic_plan_scan(planned: PlannedScan, config=None, layout=DEFAULT_LAYOUT, flags: str = "RIGHTY ABOVE NOFLIP",
+def kinematic_plan_scan(planned: PlannedScan, config=None, layout=DEFAULT_LAYOUT, flags: str = K.DEFAULT_FLAGS,
                         diagram_parts=None) -> ScanRun:
     """The planned whole-part scan, kinematically (``kinematic_scan`` over the joined
     path at the planned table angles)."""

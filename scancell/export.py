@@ -32,15 +32,14 @@ import yaml
 
 from scancell import atomic, units
 from scancell.hardware import protocol as pr
-from scancell.hardware.firmware import plan_trapezoid, stopping_distance
+from scancell.hardware.firmware import plan_trapezoid
+# The one rule for a planned step's table commands (the online planner's too).
+from scancell.hardware.motion_commands import TableStep, end_commands, step_commands, turn_commands  # noqa: F401
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
 
 JOINT_NAMES = (*C.JOINT_NAMES, "table_joint")
 FORMATS = ("csv", "ros", "vplus")
-# The planner's smallest S and A (the firmware rejects S0 and A0; docs/protocol.md).
-MIN_SPEED = units.deg_to_rad(0.1)
-MIN_ACCEL = units.deg_to_rad(1.0)
 # V+ numbers: 4 decimals, so a location round-trips to 0.0005 mm and its rotation to
 # < 0.0002 deg (three Euler angles, each within 0.00005 deg).
 VPLUS_DECIMALS = 4
@@ -68,17 +67,6 @@ class JointTrajectory:
 
 
 @dataclass(frozen=True)
-class TableStep:
-    """The table commands the arm controller sends on reaching a location, before it
-    moves on; ``wait``: a pause (Algorithm 1), the arm waits until the table is at
-    ``target`` (rad)."""
-
-    commands: tuple
-    target: float
-    wait: bool = False
-
-
-@dataclass(frozen=True)
 class ScanProgram:
     """What the exporters write.  ``X_WP`` (n, 4, 4): the probe's pose in the arm base
     frame at each location (at that location's table angle); ``speed`` (n,): the probe's
@@ -95,30 +83,6 @@ class ScanProgram:
     X_FP: np.ndarray
     dt: float
     source: str = ""
-
-
-# -- the table's commands of a step (the rule of the online planner) ----------------------
-def step_commands(theta_next: float, omega_next: float, accel: float, limits) -> TableStep:
-    """S |omega_next|, A |accel|, then P one braking distance past theta_next, so the
-    trapezoid still cruises at omega_next when the next step's commands arrive
-    (docs/drivers.md, the planner system)."""
-    speed = min(max(abs(omega_next), MIN_SPEED), limits.omega_max)
-    acc = min(max(abs(accel), MIN_ACCEL), limits.accel_max)
-    target = theta_next + stopping_distance(omega_next, limits.accel_max)
-    return TableStep((pr.Command("S", speed), pr.Command("A", acc), pr.Command("P", target)), target)
-
-
-def turn_commands(target: float, limits) -> TableStep:
-    """A turn to ``target`` at the table's limits, waited for (the start, a pause)."""
-    return TableStep((pr.Command("S", limits.omega_max), pr.Command("A", limits.accel_max),
-                      pr.Command("P", target)), target, wait=True)
-
-
-def end_commands(theta: float, omega: float, limits) -> TableStep:
-    """After the last location: brake to rest at the table's limits."""
-    target = theta + stopping_distance(omega, limits.accel_max)
-    return TableStep((pr.Command("S", limits.omega_max), pr.Command("A", limits.accel_max),
-                      pr.Command("P", target)), target)
 
 
 def _probe_speeds(X_WP, times) -> np.ndarray:
