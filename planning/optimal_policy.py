@@ -35,7 +35,7 @@ import numpy as np
 from scancell.planning.configuration_map import map_value
 from scancell.planning.optimal import PauseLandings, cost_to_go, interp_v, make_lattice
 from scancell.planning.ray_shooting import RayStep
-from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start, step
+from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start, require_passable, step
 
 # V at nodes with no path to the end (inf in the DP) is stored as this finite cost.
 NO_PATH = np.float32(1e7)
@@ -124,9 +124,7 @@ class OptimalPolicyStepper:
         self.limits = limits or TableLimits()
         self.weights = weights or CostWeights()
         self.params = params or OptimalPolicyParams()
-        all_black = np.flatnonzero(cmap.black.all(axis=0))
-        if all_black.size:
-            raise ValueError(f"every table angle is black at location(s) {all_black[:10].tolist()}: no plan can pass")
+        require_passable(cmap)
         t0 = time.perf_counter()
         ss = self.params.speed_steps
         need = np.inf

@@ -38,6 +38,7 @@ from scancell.planning.table_trajectory import (
     check_start,
     rollout,
     saturated_rays,
+    require_passable,
     step,
 )
 
@@ -181,9 +182,7 @@ class RayShootingStepper:
         self.rays = self.params.rays(self.limits.accel_max)
         self._values = np.ascontiguousarray(cmap.values)
         self._numba = numba is not None and self.params.use_numba
-        all_black = np.flatnonzero(cmap.black.all(axis=0))
-        if all_black.size:
-            raise ValueError(f"every table angle is black at location(s) {all_black[:10].tolist()}: no plan can pass")
+        require_passable(cmap)
         self._V, self._v_lat = np.zeros((1, 1, 1), dtype=np.float32), (1.0, 1.0, 0)
         if self.params.terminal_value:
             tables = cost_to_go(cmap, self.limits, self.weights, speed_steps=self.params.value_speed_steps)

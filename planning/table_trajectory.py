@@ -192,6 +192,13 @@ class TableTrajectory:
         return float(np.max(da[keep], initial=0.0))
 
 
+def require_passable(cmap) -> None:
+    """ValueError if some location is black at every table angle: no plan can pass."""
+    all_black = np.flatnonzero(cmap.black.all(axis=0))
+    if all_black.size:
+        raise ValueError(f"every table angle is black at location(s) {all_black[:10].tolist()}: no plan can pass")
+
+
 def check_start(cmap, theta0, omega0, limits: TableLimits):
     """The bad-input rules every offline planner shares (clear ValueErrors)."""
     if not (np.isfinite(theta0) and np.isfinite(omega0)):
@@ -200,9 +207,7 @@ def check_start(cmap, theta0, omega0, limits: TableLimits):
         raise ValueError(f"start speed |omega0|={abs(omega0):g} rad/s exceeds omega_max={limits.omega_max:g} rad/s")
     if cmap.n_locations < 2:
         raise ValueError("a plan needs at least 2 locations")
-    all_black = np.flatnonzero(cmap.black.all(axis=0))
-    if all_black.size:
-        raise ValueError(f"every table angle is black at location(s) {all_black[:10].tolist()}: no plan can pass")
+    require_passable(cmap)
     if not bool(cmap.inrange(theta0, 0)):
         raise ValueError(f"start angle theta0={theta0:g} rad is on a black cell of location 0; "
                          "turn the table to an allowed angle before the scan starts")
