@@ -91,7 +91,11 @@ def run(args) -> int:
     res = evaluate(scan, config.line, model=config.model, progress=not args.quiet)
     lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s"] + summary_lines(res)
     print("\n".join(lines))
-    files = write_outputs(res, out, stem="cloud", extra_lines=lines[:1], progress=not args.quiet)
+    from scancell.atomic import run_folder
+
+    with run_folder(out) as run:  # a fresh folder, swapped in whole at the end
+        files = [out / Path(f).relative_to(run.staging)
+                 for f in write_outputs(res, run.staging, stem="cloud", extra_lines=lines[:1], progress=not args.quiet)]
     if args.html and not args.kinematic:
         files.append(args.html)
     print("wrote:")

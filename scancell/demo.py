@@ -30,7 +30,9 @@ def _step(k, n, text):
     print(f"[{k}/{n}] {text}", flush=True)
 
 
-def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
+def run_demo(out: Path, n_angles: int = 360, quiet: bool = False, scenario=None) -> list:
+    """The demo of ``scenario`` (default: the named scenario Default): its workpiece
+    scanned whole, its layout, table driver and planner in the simulation."""
     from scancell.models.loader import make_cell_plant
     from scancell.planning import kinematics as K
     from scancell.planning.configuration_map import build_configuration_map
@@ -41,34 +43,39 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
     from scancell.planning.ray_shooting import plan_ray_shooting
     from scancell.scanning.passes import join, plan_lines, propose_passes
 
+    from scancell.diagrams.scenario import load_scenario
+
+    scenario = scenario or load_scenario(scenario_name="Default")
+    workpiece, layout = scenario.workpiece, scenario.cell_layout
     out.mkdir(parents=True, exist_ok=True)
     files = []
     n_steps = 5
     t_start = time.perf_counter()
 
-    _step(1, n_steps, "the cell in Drake: arm + probe + rotary table + cylinder workpiece")
-    plant, _, _, _ = make_cell_plant("cylinder")
+    _step(1, n_steps, f"the cell in Drake: arm + probe + rotary table + {workpiece} workpiece")
+    plant, _, _, _ = make_cell_plant(workpiece, layout)
     print(f"      {plant.num_bodies()} bodies, {plant.num_positions()} joint positions, "
           f"{plant.num_actuators()} actuators (table gear ratio "
           f"{plant.GetJointActuatorByName('table_motor').default_gear_ratio():g})")
 
-    # The default scan: the whole cylinder, its passes joined by transfers (scanning.passes).
-    plan = propose_passes("cylinder", step=SIM_PASS_STEP)
+    # The default scan: the whole part, its passes joined by transfers (scanning.passes).
+    plan = propose_passes(workpiece, step=SIM_PASS_STEP)
     path, labels = join(plan)
-    _step(2, n_steps, f"closed-form IK of the default scan ({len(path)} locations: the whole cylinder in "
+    path = path.placed(layout)
+    _step(2, n_steps, f"closed-form IK of the default scan ({len(path)} locations: the whole {workpiece} in "
                       f"{len(plan.passes)} passes)")
     for line in plan_lines(plan, labels):
         print(f"    {line}")
     flags = K.ConfigFlags.parse(K.DEFAULT_FLAGS)
     for deg in (0, 90, 180, 270):
-        X_WF = K.flange_target(path.X_TP, units.deg_to_rad(deg))
+        X_WF = K.flange_target(path.X_TP, units.deg_to_rad(deg), layout)
         q, valid = K.ik(X_WF)
         _, ok = K.pick_branch(q, valid, flags)
         print(f"      table at {deg:3d} deg: {ok.mean():6.1%} of locations reachable with {flags}, "
               f"{valid.any(axis=1).mean():6.1%} with some branch")
 
     _step(3, n_steps, f"configuration map f_R: {n_angles} table angles x {len(path)} locations")
-    cmap = build_configuration_map(path, n_angles=n_angles, progress=not quiet)
+    cmap = build_configuration_map(path, workpiece=workpiece, layout=layout, n_angles=n_angles, progress=not quiet)
     black = cmap.black
     print(f"      {cmap.meta['time_kinematic_s'] + cmap.meta['time_collision_s']:.1f} s, free {cmap.free_fraction():.1%}, "
           f"table angles free for the whole scan: {int((~black).all(axis=1).sum())} (the table must turn)")
@@ -93,29 +100,41 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False) -> list:
     files.append(_write_trajectory_csv(plans["ray shooting"], out / "table_trajectory_ray_shooting.csv"))
     files.append(_write_trajectory_csv(plans["optimum"], out / "table_trajectory_optimum.csv"))
 
-    files += _simulate_default(out, path, cmap, n_steps, labels, plan.names)
-
-    print(f"done in {time.perf_counter() - t_start:.1f} s; wrote:")
-    for f in files:
-        print(f"  {f}")
+    files += _simulate_default(out, scenario, path, cmap, n_steps, labels, plan.names)
+    print(f"done in {time.perf_counter() - t_start:.1f} s")
     return files
 
 
-def _simulate_default(out: Path, path, cmap, n_steps: int, labels=None, pass_names=None) -> list:
+def demo_command(args) -> int:
+    """The demo into a fresh folder, swapped onto --out whole at the end (a folder
+    never mixes two runs; an interrupted demo leaves the previous one as it was)."""
+    from scancell.atomic import run_folder
+
+    target = Path(args.out)
+    from scancell.diagrams.cli import scenario_from_args
+
+    scenario = scenario_from_args(args)
+    with run_folder(target) as run:
+        files = run_demo(run.staging, args.angles, args.quiet, scenario)
+    print("wrote:")
+    for f in files:
+        print(f"  {target / Path(f).relative_to(run.staging)}")
+    return 0
+
+
+def _simulate_default(out: Path, scenario, path, cmap, n_steps: int, labels=None, pass_names=None) -> list:
     import math
 
     from pydrake.geometry import Meshcat, MeshcatParams
 
     from scancell.diagrams.builder import PreparedScan, build_diagram
-    from scancell.diagrams.scenario import load_scenario
     from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
     from scancell.planning import kinematics as K
 
-    scenario = load_scenario(scenario_name="Default")
     _step(5, n_steps, "simulate the default scenario and scan: online Ray Shooting, table firmware at 1 kHz, "
                       "arm following, laser probe on the sync trigger")
     theta0 = cmap.brightest_angle(0)
-    q, valid = K.ik(K.flange_target(path.X_TP[0], theta0))
+    q, valid = K.ik(K.flange_target(path.X_TP[0], theta0, scenario.cell_layout))
     prepared = PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch])
     meshcat = Meshcat(MeshcatParams(host="localhost"))
     cell = build_diagram(scenario, prepared=prepared, meshcat=meshcat, probe=True)
@@ -171,7 +190,11 @@ def _write_trajectory_csv(traj, file: Path) -> Path:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the main job end to end on the default cell (what `make demo` runs)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default out/demo)")
+    from scancell.diagrams.cli import add_scenario_arguments
+
+    add_scenario_arguments(p, overrides=("table_url",))
+    p.add_argument("--out", default="out/demo", metavar="DIR",
+                   help="output folder, replaced whole by this run (default out/demo)")
     p.add_argument("--angles", type=int, default=360, help="table angles in the map (default 360)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=lambda a: (run_demo(Path(a.out), a.angles, a.quiet), 0)[1])
+    p.set_defaults(func=demo_command)
