@@ -125,7 +125,7 @@ def demo_command(args) -> int:
 def _simulate_default(out: Path, scenario, path, cmap, n_steps: int, labels=None, pass_names=None) -> list:
     import math
 
-    from pydrake.geometry import Meshcat, MeshcatParams
+    from scancell.diagrams.scan_visualizer import make_meshcat
 
     from scancell.diagrams.builder import PreparedScan, build_diagram
     from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
@@ -136,7 +136,7 @@ def _simulate_default(out: Path, scenario, path, cmap, n_steps: int, labels=None
     theta0 = cmap.brightest_angle(0)
     q, valid = K.ik(K.flange_target(path.X_TP[0], theta0, scenario.cell_layout))
     prepared = PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch])
-    meshcat = Meshcat(MeshcatParams(host="localhost"))
+    meshcat = make_meshcat(serve=False)  # a recording only: no "listening" line
     cell = build_diagram(scenario, prepared=prepared, meshcat=meshcat, probe=True)
     cell.visualizer.StartRecording()
     result = run_simulation(cell, progress=True)
