@@ -27,7 +27,7 @@ import ctypes
 import math
 import os
 import re
-import select
+import selectors
 import shutil
 import subprocess
 import sys
@@ -37,7 +37,7 @@ import tty
 from dataclasses import dataclass
 from pathlib import Path
 
-from .emulator import TableEmulator
+from .emulator import OUT_CAP, TableEmulator, _Link
 from .firmware import TableSim
 from .plant import TablePlant
 from .table_params import TableParams
@@ -466,7 +466,12 @@ class AvrTableEmulator:
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
         self.path = self.url = os.ttyname(slave)
-        self._out = bytearray()
+        # The host side as the Python emulator's: whole reply lines in a queue, the
+        # oldest not yet started dropped whole (and counted) past ``out_cap`` bytes.
+        self._link = _Link(master, master)
+        self._partial = bytearray()  # the firmware's bytes of a reply not yet complete
+        self.out_cap = OUT_CAP
+        self.dropped_replies = 0
         self._wake_r, self._wake_w = os.pipe()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -496,21 +501,18 @@ class AvrTableEmulator:
             sim.step()
             data = sim.receive()
             if data:
-                self._out += data
-                self._flush()
+                self._partial += data
+                *lines, rest = bytes(self._partial).split(b"\r")
+                self._partial = bytearray(rest)
+                for line in lines:
+                    self._queue(self._link, line + b"\r")
+                self._flush(self._link)
 
-    def _flush(self) -> None:
-        if not self._out:
-            return
-        try:
-            n = os.write(self._master, self._out)
-            del self._out[:n]
-        except BlockingIOError:
-            pass
-        except OSError:
-            self._out.clear()
-        if len(self._out) > 1 << 16:
-            del self._out[: len(self._out) - (1 << 16)]
+    # The reply queue and its writer: the Python emulator's (same ``out_cap`` and
+    # ``dropped_replies``), so both devices lose only whole replies to a host that
+    # does not read.
+    _queue = TableEmulator._queue
+    _flush = TableEmulator._flush
 
     def trigger(self) -> float:
         with self.lock:
@@ -528,16 +530,27 @@ class AvrTableEmulator:
             self.sim_time_now()
         self._serving = True
         try:
+            sel = selectors.DefaultSelector()  # epoll: any descriptor number (select() stops at 1024)
+            sel.register(self._wake_r, selectors.EVENT_READ)
+            sel.register(self._master, selectors.EVENT_READ)
             while not self._stop.is_set():
-                wl = [self._master] if self._out else []
                 # Read the host only as fast as the AVR's UART takes bytes (its baud
                 # rate): the rest waits in the pty, and a host writing a flood blocks
                 # as it would on a real serial line.
-                rl = [self._wake_r] + ([self._master] if self.sim.fw.uart_pending() < _RX_BACKLOG else [])
+                want = (selectors.EVENT_READ if self.sim.fw.uart_pending() < _RX_BACKLOG else 0) | (
+                    selectors.EVENT_WRITE if self._link.out else 0)
+                if want:
+                    sel.modify(self._master, want)
+                else:
+                    sel.unregister(self._master)
                 try:
-                    r, w, _ = select.select(rl, wl, [], self.poll_s)
+                    events = sel.select(self.poll_s)
                 except (OSError, ValueError):
-                    r, w = [], []
+                    events = []
+                if not want:
+                    sel.register(self._master, selectors.EVENT_READ)
+                r = {key.fd for key, mask in events if mask & selectors.EVENT_READ}
+                w = any(key.fd == self._master and mask & selectors.EVENT_WRITE for key, mask in events)
                 with self.lock:
                     if self._master in r:
                         try:
@@ -547,9 +560,10 @@ class AvrTableEmulator:
                         if data:
                             self.sim.send(data)
                     if w:
-                        self._flush()
+                        self._flush(self._link)
                     self._advance()
         finally:
+            sel.close()
             self._close_fds()
             self._serving = False
 

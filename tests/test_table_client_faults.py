@@ -144,3 +144,31 @@ def test_tcp_emulator_serves_with_descriptors_above_1024():
         for fd in held:
             os.close(fd)
         resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+
+
+def test_avr_device_serves_its_pty_with_descriptors_above_1024():
+    """The AVR device's pty bridge (its own serve loop) waits on a selector too: with
+    1100 descriptors open it still answers, over a pty numbered above 1024."""
+    from _avr_support import require_avr
+
+    require_avr()
+    from scancell.hardware.avr_table import AvrTableEmulator
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (max(soft, 1300), hard))
+    held = []
+    try:
+        while len(held) < 1100:
+            held.append(os.open(os.devnull, os.O_RDONLY))
+        with AvrTableEmulator() as emu:
+            assert emu._master >= 1024
+            code = ("from scancell.hardware.table_client import RotaryTableClient\n"
+                    f"with RotaryTableClient({emu.url!r}, timeout=1.0) as t:\n"
+                    "    [t.position() for _ in range(20)]; t.set_speed(0.5); print('ok')\n")
+            proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+            assert proc.stdout.strip() == "ok", proc.stderr
+            assert emu.dropped_replies == 0
+    finally:
+        for fd in held:
+            os.close(fd)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
