@@ -127,8 +127,6 @@ def camera_blind(X_TP, targets, normal, mesh, model, layout=DEFAULT_LAYOUT) -> n
     from scancell.scanning.probe_model import camera_sees
 
     cam = np.einsum("nij,j->ni", X_TP[:, :3, :3], model.camera_in_P(layout.probe_standoff)) + X_TP[:, :3, 3]
-    out = np.ones(len(X_TP), dtype=bool)
     nrm = np.broadcast_to(np.asarray(normal, dtype=float), (len(X_TP), 3))
-    for i in range(len(X_TP)):  # one camera per location: a few rays each
-        out[i] = ~camera_sees(targets[i : i + 1], nrm[i : i + 1], cam[i], mesh, model.los_tolerance)[0]
-    return out
+    # One ray per location, from its own camera: one batched ray cast.
+    return ~camera_sees(np.asarray(targets, dtype=float).reshape(-1, 3), nrm, cam, mesh, model.los_tolerance)

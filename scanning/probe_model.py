@@ -85,15 +85,17 @@ class Measurement:
 
 def camera_sees(points_T, normals, camera_T, mesh, tol: float) -> np.ndarray:
     """(n,) True where the point faces the camera and the camera's ray to it meets
-    the part no earlier than ``tol`` short of it."""
-    ray = points_T - camera_T
+    the part no earlier than ``tol`` short of it.  ``camera_T``: one camera (3,) or
+    one per point (n, 3)."""
+    cams = np.broadcast_to(np.asarray(camera_T, dtype=float), np.shape(points_T))
+    ray = points_T - cams
     dist = np.linalg.norm(ray, axis=1)
     ray /= dist[:, None]
     facing = np.einsum("ij,ij->i", ray, normals) < 0
     out = np.zeros(len(points_T), dtype=bool)
     idx = np.nonzero(facing)[0]
     if len(idx):
-        _, t = mesh.first_hits(np.broadcast_to(camera_T, (len(idx), 3)), ray[idx])
+        _, t = mesh.first_hits(cams[idx], ray[idx])
         out[idx] = t >= dist[idx] - tol
     return out
 
