@@ -79,19 +79,14 @@ class AvrTableFirmwareSystem(LeafSystem):
     def __init__(self, q_index: int, v_index: int, state_size: int, theta0: float = 0.0,
                  params: TableParams | None = None):
         super().__init__()
-        from scancell.hardware.avr_table import F_CPU, AvrFirmware
-        from scancell.hardware.avr_header import avr_constants
+        from scancell.hardware.avr_table import F_CPU, AvrFirmware, check_firmware_params
 
         self.params = p = params or TableParams()
         self._qi, self._vi = int(q_index), int(v_index)
         self._n = float(p.gear_ratio)
         self.theta0 = float(theta0)
         self.fw = AvrFirmware()
-        want = avr_constants(p)
-        diff = [k for k, v in want.items() if isinstance(v, int) and self.fw.constants.get(k) != v]
-        if diff:
-            raise ValueError(f"the AVR firmware was built for other TableParams (differing: {', '.join(diff[:6])}); "
-                             "regenerate hardware/avr/table_params.h for these parameters and rebuild")
+        check_firmware_params(self.fw.constants, p)
         self._f = F_CPU
         self._tc = self.fw.tick_cycles
         self.dt = self._tc / F_CPU

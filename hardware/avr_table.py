@@ -159,6 +159,22 @@ def firmware_constants() -> dict[str, int]:
     return {m.group(1): int(m.group(2)) for m in re.finditer(r"#define (\w+)\s+(-?\d+)L{0,2}\s*$", text, re.M)}
 
 
+def check_firmware_params(constants: dict, params: TableParams, strict: bool = True) -> None:
+    """ValueError unless the firmware's compiled constants are those of ``params``
+    (``strict=False``: only the encoder, time base and PWM, so the physics may
+    differ from the firmware's model, e.g. a heavier workpiece)."""
+    from .avr_header import avr_constants
+
+    want = avr_constants(params)
+    names = want if strict else ("COUNTS_PER_TABLE_TURN", "TICK_CYCLES", "LOOP_HZ", "PWM_STEPS")
+    diff = [n for n in names if isinstance(want[n], int) and constants.get(n) != want[n]]
+    if diff:
+        raise ValueError(
+            "the firmware was built from other TableParams than the ones given "
+            f"(differing: {', '.join(diff[:6])}); regenerate hardware/avr/table_params.h "
+            "(python -m scancell.hardware.avr_header) for these parameters and rebuild")
+
+
 class _quiet_stdout:
     """Silence the process's fd 1 for a moment (C code printing past Python)."""
 
@@ -318,7 +334,7 @@ class AvrTableSim:
         self.plant = TablePlant(self.params, substeps=substeps)
         self.fw = AvrFirmware(elf)
         k = self.fw.constants
-        self._check_header(k, strict=same_firmware_params)
+        check_firmware_params(k, self.params, strict=same_firmware_params)
         self.tick_cycles = k["TICK_CYCLES"]
         self.dt = self.tick_cycles / F_CPU
         self._cpr = self.params.mechanics.counts_per_motor_turn / math.tau  # counts per motor rad
@@ -332,18 +348,6 @@ class AvrTableSim:
         self.tick = 1
         self._duty = 0  # the H-bridge duty at the plant's current instant
         self._feed_encoder(c1)
-
-    def _check_header(self, k: dict, strict: bool = True) -> None:
-        from .avr_header import avr_constants
-
-        want = avr_constants(self.params)
-        names = want if strict else ("COUNTS_PER_TABLE_TURN", "TICK_CYCLES", "LOOP_HZ", "PWM_STEPS")
-        diff = [n for n in names if isinstance(want[n], int) and k.get(n) != want[n]]
-        if diff:
-            raise ValueError(
-                "the firmware was built from other TableParams than the ones given "
-                f"(differing: {', '.join(diff[:6])}); regenerate hardware/avr/table_params.h "
-                "(python -m scancell.hardware.avr_header) for these parameters and rebuild")
 
     # ------------------------------------------------------------ time
 
