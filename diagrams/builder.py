@@ -316,9 +316,8 @@ def add_table_driver(p: _Parts, client_factory=None):
 def _ray_shooting(p: _Parts, config: RayShooting):
     from scancell.diagrams.planner_system import RayShootingPlannerSystem
     from scancell.planning.ray_shooting import RayShootingParams, RayShootingStepper
-    from scancell.planning.table_trajectory import TableLimits
 
-    limits = TableLimits(omega_max=p.scenario.omega_max, accel_max=p.scenario.accel_max)
+    limits = p.scenario.table_limits
     stepper = RayShootingStepper(p.prepared.cmap, limits,
                                  params=RayShootingParams(lookahead=config.lookahead, n_rays=config.n_rays))
     return p.builder.AddNamedSystem("planner", RayShootingPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
@@ -328,9 +327,8 @@ def _ray_shooting(p: _Parts, config: RayShooting):
 def _optimal_policy(p: _Parts, config: OptimalPolicy):
     from scancell.diagrams.policy_planner_system import OptimalPolicyPlannerSystem
     from scancell.planning.optimal_policy import OptimalPolicyStepper
-    from scancell.planning.table_trajectory import TableLimits
 
-    limits = TableLimits(omega_max=p.scenario.omega_max, accel_max=p.scenario.accel_max)
+    limits = p.scenario.table_limits
     stepper = OptimalPolicyStepper(p.prepared.cmap, limits, params=config.params())
     return p.builder.AddNamedSystem("planner", OptimalPolicyPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
 

@@ -274,6 +274,13 @@ class Scenario:
         return units.deg_to_rad(self.limits.accel_max_deg_s2)
 
     @property
+    def table_limits(self):
+        """The planner's limits as a ``TableLimits`` (SI)."""
+        from scancell.planning.table_trajectory import TableLimits
+
+        return TableLimits(omega_max=self.omega_max, accel_max=self.accel_max)
+
+    @property
     def start_angle(self) -> typing.Optional[float]:
         return None if self.start_angle_deg is None else units.deg_to_rad(self.start_angle_deg)
 

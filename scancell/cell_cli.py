@@ -16,9 +16,8 @@ def scenario_program(scenario, simulate: bool = False, progress: bool = False):
     from scancell import export
     from scancell.diagrams.builder import RESUME_TIME, build_diagram, prepare_scan
     from scancell.planning.ray_shooting import RayShootingParams, plan_ray_shooting
-    from scancell.planning.table_trajectory import TableLimits
 
-    limits = TableLimits(omega_max=scenario.omega_max, accel_max=scenario.accel_max)
+    limits = scenario.table_limits
     if simulate:
         from scancell.diagrams.simulate import run_simulation
 
@@ -44,7 +43,6 @@ def program_from_run(scenario, file):
     import numpy as np
 
     from scancell import export
-    from scancell.planning.table_trajectory import TableLimits
 
     try:
         with np.load(file) as z:
@@ -53,7 +51,7 @@ def program_from_run(scenario, file):
         raise ValueError(f"{file}: not a trajectories.npz of 'scancell simulate' ({err})") from None
     if len(run["plan_t"]) == 0:
         raise ValueError(f"{file}: the run has no planner steps: nothing was scanned")
-    limits = TableLimits(omega_max=scenario.omega_max, accel_max=scenario.accel_max)
+    limits = scenario.table_limits
     program = export.program_from_simulation(run["t"], run["q"], run["theta"], run["plan_t"], run["plan"],
                                              float(run["dt"]), scenario.flags, limits, float(run["plan"][0, 1]),
                                              layout=scenario.cell_layout)
@@ -84,14 +82,13 @@ def _inspect(args) -> int:
     from scancell.diagrams.inspect import MapInspector
     from scancell.diagrams.scan_visualizer import make_meshcat
     from scancell.planning.ray_shooting import plan_ray_shooting
-    from scancell.planning.table_trajectory import TableLimits
 
     scenario = scenario_from_args(args)
     prepared = prepare_scan(scenario, progress=not args.quiet)
     n = len(prepared.path)
     if not 0 <= args.location < n:
         raise ValueError(f"--location must be in 0..{n - 1} (the scan has {n} locations), got {args.location}")
-    limits = TableLimits(omega_max=scenario.omega_max, accel_max=scenario.accel_max)
+    limits = scenario.table_limits
     plan = plan_ray_shooting(prepared.cmap, prepared.theta0, 0.0, limits=limits)
     theta = units.deg_to_rad(args.angle) if args.angle is not None else float(plan.theta[args.location])
     meshcat = make_meshcat(serve=not args.html)
