@@ -315,11 +315,9 @@ def add_table_driver(p: _Parts, client_factory=None):
 @planner_factory(RayShooting)
 def _ray_shooting(p: _Parts, config: RayShooting):
     from scancell.diagrams.planner_system import RayShootingPlannerSystem
-    from scancell.planning.ray_shooting import RayShootingParams, RayShootingStepper
+    from scancell.planning.ray_shooting import RayShootingStepper
 
-    limits = p.scenario.table_limits
-    stepper = RayShootingStepper(p.prepared.cmap, limits,
-                                 params=RayShootingParams(lookahead=config.lookahead, n_rays=config.n_rays))
+    stepper = RayShootingStepper(p.prepared.cmap, p.scenario.table_limits, params=config.params())
     return p.builder.AddNamedSystem("planner", RayShootingPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
 
 
@@ -328,8 +326,7 @@ def _optimal_policy(p: _Parts, config: OptimalPolicy):
     from scancell.diagrams.policy_planner_system import OptimalPolicyPlannerSystem
     from scancell.planning.optimal_policy import OptimalPolicyStepper
 
-    limits = p.scenario.table_limits
-    stepper = OptimalPolicyStepper(p.prepared.cmap, limits, params=config.params())
+    stepper = OptimalPolicyStepper(p.prepared.cmap, p.scenario.table_limits, params=config.params())
     return p.builder.AddNamedSystem("planner", OptimalPolicyPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
 
 

@@ -96,6 +96,11 @@ class RayShooting:
     lookahead: int = 45
     n_rays: int = 21
 
+    def params(self):
+        from scancell.planning.ray_shooting import RayShootingParams
+
+        return RayShootingParams(lookahead=self.lookahead, n_rays=self.n_rays)
+
 
 from scancell.diagrams.policy_planner_system import OptimalPolicy  # noqa: E402  (the policy's config)
 

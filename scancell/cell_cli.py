@@ -15,7 +15,8 @@ def scenario_program(scenario, simulate: bool = False, progress: bool = False):
     whole-system diagram."""
     from scancell import export
     from scancell.diagrams.builder import RESUME_TIME, build_diagram, prepare_scan
-    from scancell.planning.ray_shooting import RayShootingParams, plan_ray_shooting
+    from scancell.diagrams.scenario import RayShooting
+    from scancell.planning.ray_shooting import plan_ray_shooting
 
     limits = scenario.table_limits
     if simulate:
@@ -29,8 +30,10 @@ def scenario_program(scenario, simulate: bool = False, progress: bool = False):
                                               cell.prepared.path.dt, scenario.flags, limits, cell.prepared.theta0,
                                               layout=scenario.cell_layout)
     prepared = prepare_scan(scenario, progress=progress)
-    planner = scenario.planner
-    params = RayShootingParams(**{k: getattr(planner, k) for k in ("lookahead", "n_rays") if hasattr(planner, k)})
+    # Offline, the paper's planner with the scenario's settings (its defaults when the
+    # scenario's online planner is another one).
+    planner = scenario.planner if isinstance(scenario.planner, RayShooting) else RayShooting()
+    params = planner.params()
     traj = plan_ray_shooting(prepared.cmap, prepared.theta0, 0.0, limits=limits, params=params)
     return export.program_from_plan(prepared.path, traj, scenario.flags, limits, layout=scenario.cell_layout,
                                     resume_time=RESUME_TIME, q4_prev=float(prepared.q0[3]))
