@@ -1,26 +1,12 @@
 """The --html Meshcat recording renders the cell in a real headless browser."""
 
 import os
-import shutil
 import subprocess
 import sys
 
 import numpy as np
-import pytest
 
-CHROMIUM_FLAGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-    "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update",
-    "--disable-sync", "--window-size=900,700", "--virtual-time-budget=8000",
-]
-
-
-def _chromium():
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        pytest.fail("headless Chromium is needed for this test: install Debian's 'chromium' "
-                    "(.ci/system-deps does it)")
-    return exe
+from _chromium import screenshot
 
 
 def test_html_recording_renders_the_cell(tmp_path):
@@ -32,10 +18,7 @@ def test_html_recording_renders_the_cell(tmp_path):
         capture_output=True, text=True, timeout=300, cwd=os.path.dirname(os.path.dirname(__file__)))
     assert run.returncode == 0, run.stdout + run.stderr
     assert html.stat().st_size > 100_000  # self-contained: three.js and the scene inline
-    shot = tmp_path / "shot.png"
-    subprocess.run([_chromium(), *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}",
-                    f"--screenshot={shot}", html.as_uri()], capture_output=True, timeout=120)
-    assert shot.exists(), "chromium wrote no screenshot"
+    shot = screenshot(html, tmp_path / "shot.png", virtual_ms=8000)
     import matplotlib.image as mpimg
 
     img = mpimg.imread(shot)[..., :3]

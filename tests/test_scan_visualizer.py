@@ -4,17 +4,10 @@ frames that change over time inside the cell's region."""
 
 import base64
 import re
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
 
-CHROMIUM_FLAGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
-    "--disable-quic", "--window-size=640,480",
-]
 
 
 def _commands(html: str) -> list:
@@ -65,17 +58,12 @@ def test_recording_holds_the_path_the_laser_and_the_growing_cloud(recording):
 
 def test_recording_replays_in_chromium_and_frames_change_inside_the_cell(recording):
     tmp, html = recording
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        pytest.fail("headless Chromium is needed for this test: install Debian's 'chromium' (.ci/system-deps)")
     import matplotlib.image as mpimg
 
+    from _chromium import screenshot
+
     def shot(ms: int):
-        png = tmp / f"shot_{ms}.png"
-        subprocess.run([exe, *CHROMIUM_FLAGS, f"--virtual-time-budget={ms}", f"--user-data-dir={tmp / f'p{ms}'}",
-                        f"--screenshot={png}", html.as_uri()], capture_output=True, timeout=300)
-        assert png.exists(), "chromium wrote no screenshot"
-        return mpimg.imread(png)[..., :3]
+        return mpimg.imread(screenshot(html, tmp / f"shot_{ms}.png", virtual_ms=ms, window=(640, 480)))[..., :3]
 
     def changed(a, b):
         return (np.abs(a - b).max(axis=-1) > 0.1).mean()
