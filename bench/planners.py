@@ -1,7 +1,8 @@
 """Planner benchmarks, one run, both sides and the ratio printed.  Every case states
 its limits.
 
-- the optimum (layered DP with pause edges; decisions int8, two layers of float64)
+- the optimum (layered DP with pause edges; 4-bit decisions, two layers of float32 above
+  20 M nodes; numba threads over a layer's speed rows)
   at the table's real limits (30 deg/s, 60 deg/s^2) with dt = 0.1 and 0.2 s, on
   360 x 480 (the default scan's size) and 360 x 5000 (a long scan): time and peak
   memory (each large case in its own process, its max RSS reported);
@@ -52,7 +53,10 @@ def _optimum_case(n_angles: int, n_loc: int, dt: float) -> dict:
         times.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     lat = traj.info["lattice"]
-    return dict(time=min(times), cpu=min(cpu), dtype=traj.info["layer_dtype"], rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rss0_gb=rss0 / 1e6,
+    import numba
+
+    return dict(threads=numba.get_num_threads(), decision_mb=traj.info["decision_bytes"] / 1e6,
+                time=min(times), cpu=min(cpu), dtype=traj.info["layer_dtype"], rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, rss0_gb=rss0 / 1e6,
                 nodes=lat.n_nodes(n_loc), n_theta=lat.n_theta, speeds=lat.n_speeds, accels=2 * lat.m_max + 1,
                 cost=path_cost(traj, cmap).c_path, pauses=len(traj.pauses))
 
@@ -67,7 +71,7 @@ def optimum_case(n_angles, n_loc, dt, target_s=None):
     if cells > limits.limit("MAX_LATTICE_CELLS", limits.MAX_LATTICE_CELLS):
         env["SCANCELL_MAX_LATTICE_CELLS"] = str(int(1.1 * cells))
         print(f"  (lattice of {cells:,} cells: above MAX_LATTICE_CELLS, raised for this case with "
-              f"$SCANCELL_MAX_LATTICE_CELLS; the DP stores 1 byte per cell)")
+              f"$SCANCELL_MAX_LATTICE_CELLS)")
     out = subprocess.run([sys.executable, __file__, "--case", str(n_angles), str(n_loc), str(dt)],
                          capture_output=True, text=True, check=True, env=env)
     r = json.loads(out.stdout.strip().splitlines()[-1])
@@ -75,7 +79,8 @@ def optimum_case(n_angles, n_loc, dt, target_s=None):
           f"{r['accels']} accelerations = {r['nodes']:,} nodes")
     verdict = "" if target_s is None else (f"   target <= {target_s:g} s: wall {'ok' if r['time'] <= target_s else 'MISSED'}"
                                            f", CPU {'ok' if r['cpu'] <= target_s else 'MISSED'}")
-    print(f"    optimum (DP, pauses included) {r['time']:7.3f} s wall, {r['cpu']:.3f} s CPU ({r['dtype']} layers)"
+    print(f"    optimum (DP, pauses included) {r['time']:7.3f} s wall, {r['cpu']:.3f} s CPU ({r['dtype']} layers, "
+          f"{r['threads']} threads, decisions {r['decision_mb']:.0f} MB)"
           f"   process max RSS {r['rss_gb']:.2f} GB "
           f"(before the DP {r['rss0_gb']:.2f} GB)   {r['pauses']} pauses{verdict}")
     return r

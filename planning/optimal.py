@@ -31,8 +31,12 @@ problem (``planning.lower_bound``), so the remaining gap is a measured number.
 Solver: the graph is layered in time, so dynamic programming layer by layer is
 Dijkstra's optimum.  In sheared coordinates phi = u - 2*q*t the edge of
 acceleration m moves phi by -m*(2t+1) whatever q is.  The forward pass keeps two
-layers of cost-to-come (float64) and one int8 decision per node (the acceleration
-step m, or ``PAUSE``), L*S*N bytes; the path is read back from the decisions.
+layers of cost-to-come (float64, float32 above ``SINGLE_ABOVE_NODES``) and one
+decision per node (the acceleration step m, or a pause), 4 bits when the 2*m_max+1
+levels and the pause fit in 15 codes (L*S*N/2 bytes), else a byte; the path is read
+back from the decisions.  A layer's speed rows are computed in parallel (numba
+prange; each node's minimum is taken in the same order, so the result does not
+depend on the thread count).
 ``cost_to_go`` is the backward pass: V_t(q, u) of every layer, float32, in natural
 angle coordinates, for the online policy (``planning.optimal_policy``).
 """
@@ -40,15 +44,25 @@ angle coordinates, for the online policy (``planning.optimal_policy``).
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 
-import numba
-import numpy as np
+# The DP's numba prange regions are short (one per layer, ~0.1-0.3 ms): OpenMP's
+# default spin-waiting between them, on a machine whose cores are busy with other
+# work, left the threads spinning for a descheduled peer (measured on 2 shared cores:
+# 360 x 5000 at dt 0.1 s took 1.5-17 s; passive waiting 3.1-3.4 s, one thread 2.5-3
+# s).  Passive waiting unless the user chose otherwise; read when numba first starts
+# its OpenMP threads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from scancell import limits as lim
-from scancell.planning.cost import path_cost, pause_cost, step_costs
-from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+
+from scancell import limits as lim  # noqa: E402
+from scancell.planning.configuration_map import map_value  # noqa: E402
+from scancell.planning.cost import path_cost, pause_cost, step_costs  # noqa: E402
+from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -114,23 +128,33 @@ def check_lattice_size(lat: Lattice, n_layers: int) -> None:
                    "locations", float(lat.n_theta) * lat.n_speeds * n_layers, "MAX_LATTICE_CELLS", "cells")
 
 
-def _node_costs(cmap, theta0: float, lat: Lattice) -> np.ndarray:
+def _node_costs(cmap, theta0: float, lat: Lattice, dtype=np.float64) -> np.ndarray:
     """(n_layers, n_theta): grey cost 1 - f of every lattice angle, inf on black.  A
     node within NODE_EDGE of a half-cell boundary counts as black if either side is
     (lattice angles fall exactly on such boundaries, and the integrated plan is only
-    equal to them to rounding)."""
-    out = np.empty((cmap.n_locations, lat.n_theta))
-    u = np.arange(lat.n_theta)[None, :] * lat.d_theta
-    for j0 in range(0, cmap.n_locations, 256):  # in blocks: bounded temporaries
-        t = np.arange(j0, min(j0 + 256, cmap.n_locations))[:, None]
-        theta = theta0 + lat.omega0 * t * lat.dt + u
-        f = cmap.lookup(theta, t)
-        ok = (cmap.lookup(theta - NODE_EDGE, t) > 0.0) & (cmap.lookup(theta + NODE_EDGE, t) > 0.0) & (f > 0.0)
-        out[t[:, 0]] = np.where(ok, 1.0 - f, np.inf)
+    equal to them to rounding).  f is ``map_value`` (the one lookup), read from a
+    column-major copy of the map so a location's angles are contiguous."""
+    out = np.empty((cmap.n_locations, lat.n_theta), dtype=dtype)
+    _node_cost_kernel(np.asfortranarray(cmap.values), float(cmap.d_theta), float(theta0),
+                      float(lat.omega0), float(lat.dt), float(lat.d_theta), NODE_EDGE, out)
     return out
 
 
-PAUSE = -128  # the int8 decision code of a pause edge
+@numba.njit(cache=True, parallel=True)
+def _node_cost_kernel(values, map_d_theta, theta0, omega0, dt, d_theta, edge, out):
+    L, N = out.shape
+    for t in numba.prange(L):
+        base = theta0 + omega0 * t * dt
+        for u in range(N):
+            theta = base + u * d_theta
+            f = map_value(values, map_d_theta, theta, t)
+            if (f > 0.0 and map_value(values, map_d_theta, theta - edge, t) > 0.0
+                    and map_value(values, map_d_theta, theta + edge, t) > 0.0):
+                out[t, u] = 1.0 - f
+            else:
+                out[t, u] = np.inf
+
+
 NODE_EDGE = 1e-7  # rad: see _node_costs
 # Above this many lattice nodes the forward pass keeps its two layers in float32
 # (the decisions may then differ from float64's on near-ties, within ~1e-6 relative);
@@ -163,93 +187,181 @@ def _l1_transform(E, Ei, c):
                 Ei[u] = Ei[p]
 
 
+@numba.njit(cache=True, inline="always")
+def _row_min(row):
+    """min(row), in 16 lanes (LLVM does not vectorize a plain float min reduction):
+    ~5x faster; exact (min is associative)."""
+    n = row.shape[0]
+    acc = np.full(16, np.inf, dtype=row.dtype)
+    for p0 in range(0, n - 15, 16):
+        for k in range(16):
+            v = row[p0 + k]
+            acc[k] = v if v < acc[k] else acc[k]
+    lo = acc.min()
+    for p in range(n - n % 16, n):
+        lo = min(lo, row[p])
+    return lo
+
+
 @numba.njit(cache=True)
-def _pause_sources(D, speed_cost, q_min, t, c_pause, turn_cell, E, Ei):
+def _pause_sources(D, row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei):
     """E[u] = cheapest pause that lands at angle node u (natural coordinates) from layer
-    t's costs D (sheared), Ei its source (q_index * N + phi)."""
-    S, N = D.shape
+    t's costs D[:, :N] (sheared; row_min[q] = min(D[q, :N])), Ei its source
+    (q_index * N + phi).  Free turns (turn_cell 0): one minimum over the layer, from
+    the row minima (min(D) + c = min(D + c) exactly: rounding is monotone); else per
+    landing angle, then the distance transform."""
+    S, N = D.shape[0], E.shape[0]
+    if turn_cell <= 0.0:
+        best, bq = np.inf, -1
+        for qs in range(S):
+            v = row_min[qs] + (speed_cost[qs] + c_pause)
+            if v < best:
+                best, bq = v, qs
+        src = 0
+        if bq >= 0:
+            for ph in range(N):
+                if D[bq, ph] + (speed_cost[bq] + c_pause) == best:
+                    src = bq * N + ph
+                    break
+        E[:] = best
+        Ei[:] = src
+        return
     E[:] = np.inf
     for qs in range(S):
         off = (2 * (q_min + qs) * t) % N
         c = speed_cost[qs] + c_pause
-        for ph in range(N):
-            u = ph + off
-            if u >= N:
-                u -= N
+        base = qs * N
+        for ph in range(N - off):
             v = D[qs, ph] + c
-            if v < E[u]:
-                E[u] = v
-                Ei[u] = qs * N + ph
+            e = E[ph + off]
+            lt = v < e
+            E[ph + off] = v if lt else e
+            Ei[ph + off] = base + ph if lt else Ei[ph + off]
+        for ph in range(N - off, N):
+            v = D[qs, ph] + c
+            e = E[ph + off - N]
+            lt = v < e
+            E[ph + off - N] = v if lt else e
+            Ei[ph + off - N] = base + ph if lt else Ei[ph + off - N]
     _l1_transform(E, Ei, turn_cell)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_cell, D, arg, psrc):
     """Forward DP over all layers.  D (S, N) holds layer 0's cost-to-come on entry and
-    the last layer's on exit; arg[t] (S, N) int8 the decision into layer t (m or PAUSE);
-    psrc[t] (N,) the pause source of landing angle u.  rest < 0: no pause edges.
-    Per target row the 2*M+1 sources are read from rows stored twice over (no modulo
-    in the inner loop) and each node is written once."""
+    the last layer's on exit; arg[t] (S, NB) uint8 the decisions into layer t, packed
+    (``_store_row``: code m + M, or the pause code); psrc[t] (N,) the pause source of
+    landing angle u.  rest < 0: no pause edges.
+
+    The target rows of a layer are independent: one numba prange over them per layer
+    (the machine's cores share a layer; the pause sources, which need only the
+    source layer, are found first), reading layer t from one buffer and writing
+    layer t+1 into the other.  Per target row the 2*M+1 sources are read from rows
+    stored twice over (no modulo in the inner loop), branch-free (so it vectorizes),
+    and each node is written once.  Each target's minimum is taken over m in the
+    same order whatever the thread count, so the result does not depend on it."""
     L, N = node_cost.shape
     S = D.shape[0]
-    D2 = np.empty((S, 2 * N), dtype=D.dtype)
+    packed = arg.shape[2] < N
+    pause_code = 15 if packed else 255
+    Dcur = np.empty((S, 2 * N), dtype=D.dtype)  # layer t, each row twice over
+    Dnew = np.empty((S, 2 * N), dtype=D.dtype)  # layer t + 1
     B = np.empty((S, N), dtype=D.dtype)
+    C = np.empty((S, N), dtype=np.uint8)  # this layer's decisions, one byte each
     E = np.empty(N, dtype=D.dtype)
     Ei = np.zeros(N, dtype=np.int64)
-    reach = np.zeros(S, dtype=np.bool_)
-    src_q = np.zeros(2 * M + 1, dtype=np.int64)
-    src_r = np.zeros(2 * M + 1, dtype=np.int64)
-    src_m = np.zeros(2 * M + 1, dtype=np.int64)
-    src_c = np.zeros(2 * M + 1)
+    row_min = np.empty(S, dtype=D.dtype)  # min of each row of layer t
+    new_min = np.empty(S, dtype=D.dtype)
     for qs in range(S):
-        D2[qs, :N] = D[qs]
-        D2[qs, N:] = D[qs]
+        Dcur[qs, :N] = D[qs]
+        Dcur[qs, N:] = D[qs]
+        row_min[qs] = _row_min(D[qs])
     for t in range(L - 1):
-        for qs in range(S):
-            reach[qs] = False
-            for ph in range(N):
-                if D2[qs, ph] < np.inf:
-                    reach[qs] = True
-                    break
-        A = arg[t + 1]
-        for qd in range(S):
+        if rest >= 0:
+            _pause_sources(Dcur, row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
+        nc = node_cost[t + 1]
+        for qd in numba.prange(S):
             brow = B[qd]
-            arow = A[qd]
+            crow = C[qd]
             brow[:] = np.inf
             for m in range(-M, M + 1):
                 qs = qd - m
-                if qs < 0 or qs >= S or not reach[qs]:
+                if qs < 0 or qs >= S or not row_min[qs] < np.inf:
                     continue
                 c = speed_cost[qs] + accel_cost[m + M]
                 r = (m * (2 * t + 1)) % N
-                src = D2[qs, r:r + N]
-                for ph in range(N):
+                code = np.uint8(m + M)
+                src = Dcur[qs, r:r + N]
+                for ph in range(N):  # branch-free, so it vectorizes
                     v = src[ph] + c
-                    if v < brow[ph]:
-                        brow[ph] = v
-                        arow[ph] = m
-        if rest >= 0:
-            _pause_sources(D2[:, :N], speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
-            off = (2 * (q_min + rest) * (t + 1)) % N
-            for u in range(N):
-                ph = u - off
-                if ph < 0:
-                    ph += N
-                if E[u] < B[rest, ph]:
-                    B[rest, ph] = E[u]
-                    A[rest, ph] = PAUSE
-                    psrc[t + 1, u] = Ei[u]
-        nc = node_cost[t + 1]
-        for qd in range(S):
+                    b = brow[ph]
+                    lt = v < b
+                    brow[ph] = v if lt else b
+                    crow[ph] = code if lt else crow[ph]
             off = (2 * (q_min + qd) * (t + 1)) % N
-            row = D2[qd]
-            brow = B[qd]
+            if qd == rest:  # pauses land at rest
+                for u in range(N):
+                    ph = u - off
+                    if ph < 0:
+                        ph += N
+                    if E[u] < brow[ph]:
+                        brow[ph] = E[u]
+                        crow[ph] = pause_code
+                        psrc[t + 1, u] = Ei[u]
+            row = Dnew[qd]
             for ph in range(N - off):
                 row[ph] = brow[ph] + nc[ph + off]
             for ph in range(N - off, N):
                 row[ph] = brow[ph] + nc[ph + off - N]
-            row[N:] = row[:N]
-    D[:, :] = D2[:, :N]
+            for ph in range(N):
+                row[N + ph] = row[ph]
+            new_min[qd] = _row_min(row[:N])
+            _store_row(crow, brow, arg[t + 1, qd], packed)
+        Dcur, Dnew = Dnew, Dcur
+        row_min, new_min = new_min, row_min
+    D[:, :] = Dcur[:, :N]
+
+
+@numba.njit(cache=True, inline="always")
+def _store_row(crow, brow, out, packed):
+    """Decisions of one target row into ``out``: a node no edge reaches is 0 (never
+    read back); packed = two 4-bit codes a byte (node 2i in the low nibble)."""
+    N = crow.shape[0]
+    if packed:
+        for i in range(N // 2):
+            lo = crow[2 * i] if brow[2 * i] < np.inf else 0
+            hi = crow[2 * i + 1] if brow[2 * i + 1] < np.inf else 0
+            out[i] = lo | (hi << 4)
+        if N % 2:
+            out[N // 2] = crow[N - 1] if brow[N - 1] < np.inf else 0
+    else:
+        for i in range(N):
+            out[i] = crow[i] if brow[i] < np.inf else 0
+
+
+def decision_store(n_layers: int, lat: Lattice) -> np.ndarray:
+    """The forward pass's decision array, (n_layers, S, NB) uint8, zero: 4-bit codes
+    two a byte (NB = ceil(N/2)) when the 2*m_max+1 accelerations and the pause fit in
+    15 codes, else a byte per node.  Anonymous mmap memory: pages are zeroed lazily by
+    the threads that first write them, with no huge-page compaction stall (measured:
+    a 0.5 GB numpy allocation advised as huge pages stalled up to 4 s on this kind of
+    machine)."""
+    import mmap
+
+    nb = (lat.n_theta + 1) // 2 if 2 * lat.m_max + 1 < 15 else lat.n_theta
+    shape = (n_layers, lat.n_speeds, nb)
+    size = int(np.prod(shape))
+    return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype=np.uint8, count=size).reshape(shape)
+
+
+def _decision(arg, t: int, qi: int, ph: int, lat: Lattice) -> int | None:
+    """The decision stored into node (qi, ph) of layer t: its m, or None for a pause."""
+    if arg.shape[2] < lat.n_theta:
+        byte = int(arg[t, qi, ph >> 1])
+        code, pause = (byte >> 4 if ph & 1 else byte & 15), 15
+    else:
+        code, pause = int(arg[t, qi, ph]), 255
+    return None if code == pause else code - lat.m_max
 
 
 @numba.njit(cache=True)
@@ -360,18 +472,17 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     n_layers = cmap.n_locations
     N, S, M = lat.n_theta, lat.n_speeds, lat.m_max
     check_lattice_size(lat, n_layers)  # before the cost table is allocated
-    node_cost = _node_costs(cmap, theta0, lat)
-    speed_cost = step_costs(0.0, lat.speeds, weights)  # k_w*omega^2 of the source speed
-    accel_cost = step_costs(lat.accels, 0.0, weights)  # k_a*a^2, index m + M
-    rest = _rest_index(lat) if pauses else -1
-
     if single is None:  # float32 layers above 20 M nodes: ~1.6x faster (bench/planners.py)
         single = lat.n_nodes(n_layers) > SINGLE_ABOVE_NODES
     dtype = np.float32 if single else np.float64
-    node_cost, speed_cost, accel_cost = (x.astype(dtype) for x in (node_cost, speed_cost, accel_cost))
+    node_cost = _node_costs(cmap, theta0, lat, dtype)
+    speed_cost = step_costs(0.0, lat.speeds, weights)  # k_w*omega^2 of the source speed
+    accel_cost = step_costs(lat.accels, 0.0, weights)  # k_a*a^2, index m + M
+    rest = _rest_index(lat) if pauses else -1
+    speed_cost, accel_cost = (x.astype(dtype) for x in (speed_cost, accel_cost))
     D = np.full((S, N), np.inf, dtype=dtype)
     D[-lat.q_min, 0] = node_cost[0, 0]  # start: u = 0, q = 0 -> phi = 0
-    arg = np.zeros((n_layers, S, N), dtype=np.int8)
+    arg = decision_store(n_layers, lat)
     psrc = np.zeros((n_layers, N), dtype=np.int32) if rest >= 0 else np.zeros((1, 1), dtype=np.int32)
     _forward(node_cost, speed_cost, accel_cost, lat.q_min, M, rest, dtype(weights.c_pause),
              dtype(weights.c_turn * lat.d_theta), D, arg, psrc)
@@ -384,8 +495,8 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     ms = np.zeros(n_layers - 1)
     landing = {}  # step k -> landing angle node u (natural coordinates)
     for t in range(n_layers - 1, 0, -1):
-        m = int(arg[t, qi, ph])
-        if m == PAUSE:
+        m = _decision(arg, t, qi, ph, lat)
+        if m is None:
             u = (ph + 2 * (lat.q_min + qi) * t) % N
             landing[t - 1] = u
             qi, ph = divmod(int(psrc[t, u]), N)

@@ -48,9 +48,11 @@ MAX_SCAN_PATH_FILE_BYTES = 64 * 2**20
 MAX_ARRAY_BYTES = 2 * 2**30
 # Poses of one IK batch: ~400 bytes of output each (8 branches x 6 joints).
 MAX_IK_POSES = 10_000_000
-# Cells of the optimal planner's state lattice (angles x speeds x locations): its
-# cost table is 4-8 bytes per cell.
-MAX_LATTICE_CELLS = 250_000_000
+# Cells of the optimal planner's state lattice (angles x speeds x locations): the DP
+# keeps one decision per cell, 4 bits (1 byte above 14 acceleration levels), plus
+# ~8 bytes per (location, angle): 360 x 5000 locations at dt 0.1 s (558 M cells)
+# plans in ~0.4 GB above the process's own; 1e9 cells stay under ~1 GB.
+MAX_LATTICE_CELLS = 1_000_000_000
 # Table angles of a configuration map (for scenario checks): 0.05 deg.
 MAX_MAP_ANGLES = 7_200
 

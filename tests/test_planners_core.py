@@ -219,3 +219,43 @@ def test_lattice_nodes_on_a_half_cell_boundary_next_to_black_are_black():
     at_5deg = int(round(np.deg2rad(5.0) / lat.d_theta))
     assert np.isclose(at_5deg * lat.d_theta, np.deg2rad(5.0))
     assert np.isinf(nc[1, at_5deg]) and np.isfinite(nc[1, at_5deg - 1]) and np.isfinite(nc[0, at_5deg])
+
+
+@pytest.mark.parametrize("accel_max, packed", [(3.0, True), (8.0, False)])
+def test_decision_store_and_thread_count_keep_the_scipy_optimum(accel_max, packed):
+    """4-bit decisions (up to 14 acceleration levels) or a byte each beyond, and the
+    layer's rows computed by 1 or 2 threads: the same plan, equal to scipy's optimum."""
+    import numba
+
+    from scancell.planning.optimal import decision_store
+
+    limits = TableLimits(omega_max=2.0, accel_max=accel_max)
+    cmap = _small_map(11, black=0.2)
+    weights = CostWeights(c_pause=3.0)
+    lat = make_lattice(cmap.dt, limits, 0.0, speed_steps=4)
+    assert (decision_store(cmap.n_locations, lat).shape[2] < lat.n_theta) == packed
+    plans = []
+    before = numba.get_num_threads()
+    try:
+        for threads in sorted({1, numba.config.NUMBA_NUM_THREADS}):
+            numba.set_num_threads(threads)
+            plans.append(plan_optimal(cmap, 0.0, 0.0, limits, weights, speed_steps=4, refine=False))
+    finally:
+        numba.set_num_threads(before)
+    ref = dijkstra_optimum(cmap, 0.0, lat, weights)
+    for tr in plans:
+        assert tr.info["lattice_cost"] == pytest.approx(ref, rel=1e-9)
+        np.testing.assert_array_equal(tr.accel, plans[0].accel)
+        assert tr.pauses == plans[0].pauses
+
+
+def test_a_long_scan_fits_the_default_lattice_limit_and_beyond_is_a_clear_error():
+    """360 x 5000 locations at dt 0.1 s (558 M cells, ~0.4 GB of DP) plans without
+    raising the limit; five times that is refused before anything is allocated."""
+    from scancell.planning.optimal import check_lattice_size
+
+    lat = make_lattice(0.1, TableLimits(), 0.0)
+    check_lattice_size(lat, 5000)
+    with pytest.raises(ValueError, match=r"lattice of 3600 angles x 31 speeds x 25000 locations: .* more than the "
+                                         r"limit of .*SCANCELL_MAX_LATTICE_CELLS"):
+        check_lattice_size(lat, 25000)
