@@ -188,11 +188,11 @@ def _l1_transform(E, Ei, c):
 
 
 @numba.njit(cache=True, inline="always")
-def _row_min(row):
-    """min(row), in 16 lanes (LLVM does not vectorize a plain float min reduction):
-    ~5x faster; exact (min is associative)."""
+def _row_min(row, acc):
+    """min(row), in the 16 lanes of ``acc`` (scratch; LLVM does not vectorize a plain
+    float min reduction): ~5x faster; exact (min is associative)."""
     n = row.shape[0]
-    acc = np.full(16, np.inf, dtype=row.dtype)
+    acc[:] = np.inf
     for p0 in range(0, n - 15, 16):
         for k in range(16):
             v = row[p0 + k]
@@ -272,10 +272,11 @@ def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_ce
     Ei = np.zeros(N, dtype=np.int64)
     row_min = np.empty(S, dtype=D.dtype)  # min of each row of layer t
     new_min = np.empty(S, dtype=D.dtype)
+    lanes = np.empty((S, 16), dtype=D.dtype)  # _row_min's scratch, one per row
     for qs in range(S):
         Dcur[qs, :N] = D[qs]
         Dcur[qs, N:] = D[qs]
-        row_min[qs] = _row_min(D[qs])
+        row_min[qs] = _row_min(D[qs], lanes[qs])
     for t in range(L - 1):
         if rest >= 0:
             _pause_sources(Dcur, row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
@@ -315,7 +316,7 @@ def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_ce
                 row[ph] = brow[ph] + nc[ph + off - N]
             for ph in range(N):
                 row[N + ph] = row[ph]
-            new_min[qd] = _row_min(row[:N])
+            new_min[qd] = _row_min(row[:N], lanes[qd])
             _store_row(crow, brow, arg[t + 1, qd], packed)
         Dcur, Dnew = Dnew, Dcur
         row_min, new_min = new_min, row_min
