@@ -116,9 +116,13 @@ def policy_case(n_angles, n_loc, dt):
     c0 = time.process_time()
     st = OptimalPolicyStepper(cmap)
     cpu = time.process_time() - c0
+    t0 = time.perf_counter()
+    ref = plan_optimal(cmap, theta0, 0.0)
+    ref_time = time.perf_counter() - t0
+    st = st.with_options(reference=ref)
     tr = plan_policy(cmap, theta0, 0.0, stepper=st)
     per = []
-    th, om = theta0, 0.0
+    th, om = theta0 + 0.01, 0.02  # off the reference: the rejoin candidates are scored in full
     for k in range(0, n_loc - 1):
         t = time.perf_counter()
         s = st.step(k, th, om)
@@ -129,10 +133,12 @@ def policy_case(n_angles, n_loc, dt):
     print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: tables {st.table_time:.3f} s wall, {cpu:.3f} s CPU "
           f"(target <= 0.5 s: wall {'ok' if st.table_time <= 0.5 else 'MISSED'}, CPU {'ok' if cpu <= 0.5 else 'MISSED'}),"
           f" {st.table_bytes / 1e6:.0f} MB float32 "
-          f"({lat.n_theta} angles x {lat.n_speeds} speeds x {n_loc} locations)")
-    print(f"    decision per step: median {np.median(per):.3f} ms, p99 {np.percentile(per, 99):.3f} ms, worst "
-          f"{per.max():.3f} ms (target <= 0.2 ms: {'ok' if np.percentile(per, 99) <= 0.2 else 'MISSED'} at p99); "
-          f"{len(tr.pauses)} pauses")
+          f"({lat.n_theta} angles x {lat.n_speeds} speeds x {n_loc} locations); the refined optimum it follows "
+          f"{ref_time:.2f} s wall (offline, once per map)")
+    print(f"    decision per step (following the optimum): median {np.median(per):.3f} ms, p99 "
+          f"{np.percentile(per, 99):.3f} ms, worst {per.max():.3f} ms (target <= 0.2 ms: "
+          f"{'ok' if np.percentile(per, 99) <= 0.2 else 'MISSED'} at p99); {len(tr.pauses)} pauses; "
+          f"policy / optimum undisturbed {path_cost(tr, cmap).c_path / path_cost(ref, cmap).c_path:.4f}")
 
 
 def ray_shooting_case():

@@ -326,7 +326,13 @@ def _optimal_policy(p: _Parts, config: OptimalPolicy):
     from scancell.diagrams.policy_planner_system import OptimalPolicyPlannerSystem
     from scancell.planning.optimal_policy import OptimalPolicyStepper
 
-    stepper = OptimalPolicyStepper(p.prepared.cmap, p.scenario.table_limits, params=config.params())
+    reference = None
+    if config.follow_optimum:  # the refined offline optimum from the scan's start (at rest)
+        from scancell.planning.optimal import plan_optimal
+
+        reference = plan_optimal(p.prepared.cmap, p.prepared.theta0, 0.0, p.scenario.table_limits)
+    stepper = OptimalPolicyStepper(p.prepared.cmap, p.scenario.table_limits, params=config.params(),
+                                   reference=reference)
     return p.builder.AddNamedSystem("planner", OptimalPolicyPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
 
 

@@ -175,8 +175,13 @@ class RayShootingPlannerSystem(LeafSystem):
         m.phase, m.k = DONE, self.n - 1
         self._send(m, end_commands(theta, omega, self.limits))
 
+    def _decide(self, m: PlannerMemory, theta: float, omega: float):
+        """The stepper's decision at location m.k from the measured state (a subclass
+        may estimate the state first)."""
+        return self.stepper.step(m.k, theta, omega)
+
     def _plan_step(self, m: PlannerMemory, t: float, theta: float, omega: float):
-        step = self.stepper.step(m.k, theta, omega)
+        step = self._decide(m, theta, omega)
         m.plan = (theta, omega, step.accel)
         m.steps += ((t, m.k, theta, omega, step.accel, step.theta_next, step.omega_next, float(step.paused)),)
         if step.paused:

@@ -2,10 +2,13 @@
 
 The same system as the online Ray Shooting planner (``planner_system``), with the
 policy's stepper (``scancell.planning.optimal_policy.OptimalPolicyStepper``) in
-place of the rays: at each scan step it reads the measured table state and asks the
-policy for the step to location k+1 (an acceleration, or a pause to the landing
-angle the cost-to-go chooses).  The cost-to-go tables are computed once, when the
-system is built; the per-step decision reads them at the measured continuous state.
+place of the rays: at each scan step it reads the measured table state, estimates
+the speed from it and the state its last command leads to (``estimate_state``, the
+prediction read from the decisions kept in its state), and asks the policy for the
+step to location k+1 (an acceleration, or a pause to the landing angle the
+cost-to-go chooses).  The cost-to-go tables, and with ``follow_optimum`` the refined
+offline optimum the policy rejoins, are computed once, when the system is built;
+the per-step decision reads them at the estimated continuous state.
 """
 
 
@@ -23,12 +26,18 @@ class OptimalPolicy:
     speed_steps: speed cells from 0 to omega_max of the tables' lattice; n_actions:
     accelerations tried per step; horizon: steps each is held before the tables
     price the state; max_table_mb: the tables' memory bound (the lattice is coarsened
-    to fit)."""
+    to fit); follow_optimum: compute the refined offline optimum when the diagram is
+    built and rejoin it where that is cheapest (seconds at build time on a long scan);
+    rejoin_time: the shortest rejoin span (s); speed_noise_deg_s: the rms noise of
+    the table's speed measurement the estimator expects (0: none)."""
 
     speed_steps: int = 10
     n_actions: int = 41
     horizon: int = 8
     max_table_mb: float = 400.0
+    follow_optimum: bool = True
+    rejoin_time: float = 1.6
+    speed_noise_deg_s: float = 0.5
 
     def problems(self):
         """(field, why) for every value out of range (the scenario check names them)."""
@@ -41,13 +50,19 @@ class OptimalPolicy:
             out.append(("planner.horizon", f"must be in [1, 1000], got {self.horizon}"))
         if not (1.0 <= self.max_table_mb <= 16000.0):
             out.append(("planner.max_table_mb", f"must be in [1, 16000], got {self.max_table_mb}"))
+        if not (0.01 <= self.rejoin_time <= 600.0):
+            out.append(("planner.rejoin_time", f"must be in [0.01, 600] s, got {self.rejoin_time}"))
+        if not (0.0 <= self.speed_noise_deg_s <= 90.0):
+            out.append(("planner.speed_noise_deg_s", f"must be in [0, 90] deg/s, got {self.speed_noise_deg_s}"))
         return out
 
     def params(self):
         from scancell.planning.optimal_policy import OptimalPolicyParams
+        from scancell.units import deg_to_rad
 
         return OptimalPolicyParams(speed_steps=self.speed_steps, n_actions=self.n_actions, horizon=self.horizon,
-                                   max_table_bytes=self.max_table_mb * 1e6)
+                                   max_table_bytes=self.max_table_mb * 1e6, rejoin_time=self.rejoin_time,
+                                   speed_noise=deg_to_rad(self.speed_noise_deg_s))
 
 
 class OptimalPolicyPlannerSystem(RayShootingPlannerSystem):
@@ -66,7 +81,7 @@ class OptimalPolicyPlannerSystem(RayShootingPlannerSystem):
         - planner.phase
 
     Ports, phases and commands are those of ``RayShootingPlannerSystem``; only the
-    decision differs (the policy's ``step``).
+    decision differs: the policy's ``step`` from the estimated state.
     """
 
     def __init__(self, stepper, theta0: float, resume_time: float = 1.0):
@@ -75,3 +90,11 @@ class OptimalPolicyPlannerSystem(RayShootingPlannerSystem):
         if not isinstance(stepper, OptimalPolicyStepper):
             raise TypeError(f"OptimalPolicyPlannerSystem needs an OptimalPolicyStepper, got {type(stepper).__name__}")
         super().__init__(stepper, theta0, resume_time)
+
+    def _decide(self, m, theta: float, omega: float):
+        # The state the last decision leads to, if it was the step into this location
+        # (none at the start or after a pause): kept in the Context's memory.
+        predicted = None
+        if m.steps and int(m.steps[-1][1]) == m.k - 1 and not m.steps[-1][7]:
+            predicted = (m.steps[-1][5], m.steps[-1][6])
+        return self.stepper.step(m.k, *self.stepper.estimate((theta, omega), predicted))

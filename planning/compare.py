@@ -117,7 +117,10 @@ def score(traj, cmap, limits, weights) -> dict:
                 time=elapsed, time_per_step=elapsed / max(traj.n - 1, 1))
 
 
-def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, lower_bound: bool = True, log=print):
+def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, lower_bound: bool = True, log=print,
+            optima: dict | None = None):
+    """Every planner on every map of ``suite`` (rows for ``summarize``); ``optima``,
+    if given, is filled with the optimum plan of each map (by name)."""
     limits, weights = limits or TableLimits(), weights or CostWeights()
     rows = []
     for i, (name, cmap, theta0) in enumerate(suite):
@@ -127,6 +130,8 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
         trajs = run_planners(cmap, theta0, limits, weights, record_rays=rays_at)
         opt = trajs["optimum_refined"]
         opt_cost = None if isinstance(opt, Exception) else path_cost(opt, cmap, weights).c_path
+        if optima is not None and opt_cost is not None:
+            optima[name] = opt
         lb = None
         if lower_bound:
             t0 = time.perf_counter()
@@ -252,18 +257,33 @@ def summarize(rows) -> tuple[str, dict]:
     return "\n".join(lines), findings
 
 
+ROBUST_KINDS = ("clean", "start", "pushed", "measured", "pushed_v_only", "measured_v_only")
+
+
 def policy_robustness(suite, limits=None, weights=None, noise_deg_s: float = 0.5, start_deg: float = 1.0,
-                      seed: int = 0, log=print) -> list[dict]:
+                      seed: int = 0, optima: dict | None = None, log=print) -> list[dict]:
     """The closed-loop policy run offline from a disturbed start (angle + up to
     ``start_deg``, speed 1 deg/s) with speed noise of ``noise_deg_s`` (rms, each step)
     on the table's true speed ("pushed") or on its measurement only ("measured"),
-    against the offline optimum from the undisturbed start."""
+    against the offline optimum from the undisturbed start.  The policy follows that
+    optimum (``reference``) and filters the speed; "start" is the disturbed start
+    with no noise (what the start alone costs), "clean" the undisturbed run, and
+    the ``*_v_only`` kinds the policy on V alone with no filter (as before the
+    reference and the estimator), with the same noise sequences.  ``optima``: the
+    optimum plans by map name, if already computed."""
+    import dataclasses
+
+    from scancell.planning.optimal_policy import OptimalPolicyParams
+
     limits, weights = limits or TableLimits(), weights or CostWeights()
-    rng = np.random.default_rng(seed)
     rows = []
     for name, cmap, theta0 in suite:
-        opt = path_cost(plan_optimal(cmap, theta0, 0.0, limits, weights), cmap, weights).c_path
-        stepper = OptimalPolicyStepper(cmap, limits, weights)
+        opt_traj = (optima or {}).get(name) or plan_optimal(cmap, theta0, 0.0, limits, weights)
+        opt = path_cost(opt_traj, cmap, weights).c_path
+        stepper = OptimalPolicyStepper(cmap, limits, weights, reference=opt_traj)
+        v_only = stepper.with_options(reference=None,
+                                      params=dataclasses.replace(OptimalPolicyParams(), speed_noise=0.0))
+        rng = np.random.default_rng([seed, len(rows)])
         th0 = theta0
         for _ in range(20):  # a disturbed start that is still allowed
             cand = theta0 + deg_to_rad(rng.uniform(-start_deg, start_deg))
@@ -271,19 +291,24 @@ def policy_robustness(suite, limits=None, weights=None, noise_deg_s: float = 0.5
                 th0 = cand
                 break
         om0 = deg_to_rad(1.0)
-        noise = lambda k, th, om: (th, om + deg_to_rad(noise_deg_s) * rng.standard_normal())  # noqa: E731
+        kicks = deg_to_rad(noise_deg_s) * rng.standard_normal(cmap.n_locations)  # one sequence for every kind
+        noise = lambda k, th, om: (th, om + kicks[k])  # noqa: E731
         row = dict(map=name, optimum=opt, tables_s=stepper.table_time, table_mb=stepper.table_bytes / 1e6)
-        for kind, kw in (("clean", {}), ("pushed", dict(disturb=noise)), ("measured", dict(measure=noise))):
-            tr = plan_policy(cmap, th0 if kind != "clean" else theta0, om0 if kind != "clean" else 0.0,
-                             limits, weights, stepper=stepper, **kw)
+        runs = dict(clean=(stepper, theta0, 0.0, {}), start=(stepper, th0, om0, {}),
+                    pushed=(stepper, th0, om0, dict(disturb=noise)), measured=(stepper, th0, om0, dict(measure=noise)),
+                    pushed_v_only=(v_only, th0, om0, dict(disturb=noise)),
+                    measured_v_only=(v_only, th0, om0, dict(measure=noise)))
+        for kind, (st, a, b, kw) in runs.items():
+            tr = plan_policy(cmap, a, b, limits, weights, stepper=st, **kw)
             c = path_cost(tr, cmap, weights)
             row[kind] = c.c_path / opt
             row[f"{kind}_black"] = c.n_black
             row[f"{kind}_ms_per_step"] = 1000 * tr.info["time_per_step"]
         rows.append(row)
         if log:
-            log(f"  {name:32s} policy/optimum clean {row['clean']:.3f}  pushed {row['pushed']:.3f}  "
-                f"measured {row['measured']:.3f}  tables {row['tables_s']:.2f} s {row['table_mb']:.0f} MB")
+            log(f"  {name:32s} policy/optimum clean {row['clean']:.3f}  start {row['start']:.3f}  "
+                f"pushed {row['pushed']:.3f} (V only {row['pushed_v_only']:.3f})  measured {row['measured']:.3f} "
+                f"(V only {row['measured_v_only']:.3f})  tables {row['tables_s']:.2f} s {row['table_mb']:.0f} MB")
     return rows
 
 
@@ -305,22 +330,25 @@ def run_compare(out, suite: str = "unseen", n_maps: int = 20, seed: int = 0, pat
     n_pattern = sum(not name.startswith(("random", "unseen")) for name, *_ in maps)
     with run_folder(out, replace_note=log) as run:
         log(f"planning on {len(maps)} maps ...")
-        rows = compare(maps, plot_dir=run.staging, n_plots=n_pattern + n_plots, lower_bound=lower_bound, log=log)
+        optima = {}
+        rows = compare(maps, plot_dir=run.staging, n_plots=n_pattern + n_plots, lower_bound=lower_bound, log=log,
+                       optima=optima)
         table, findings = summarize(rows)
         robust = []
         if robustness:
             log("closed-loop policy from a disturbed start with speed noise ...")
-            robust = policy_robustness(maps, log=log)
-            for kind in ("clean", "pushed", "measured"):
+            robust = policy_robustness(maps, optima=optima, log=log)
+            for kind in ROBUST_KINDS:
                 v = [r[kind] for r in robust]
                 findings[f"policy_{kind}_over_optimum"] = dict(zip(("median", "p90", "worst"), _stats(v)))
                 findings[f"policy_{kind}_on_black"] = int(sum(r[f"{kind}_black"] for r in robust))
             findings["policy_tables_s"] = _stats([r["tables_s"] for r in robust])
             findings["policy_ms_per_step_worst"] = max(r["pushed_ms_per_step"] for r in robust)
-            table += "\n  closed-loop policy (offline, disturbed start, 0.5 deg/s speed noise) / optimum:"
-            for kind in ("clean", "pushed", "measured"):
+            table += ("\n  closed-loop policy (offline, disturbed start, 0.5 deg/s speed noise) / optimum (it follows"
+                      " the optimum and filters the speed; *_v_only: V alone, unfiltered):")
+            for kind in ROBUST_KINDS:
                 s = findings[f"policy_{kind}_over_optimum"]
-                table += (f"\n    {kind:9s} median {s['median']:.3f}, p90 {s['p90']:.3f}, worst {s['worst']:.3f}, "
+                table += (f"\n    {kind:15s} median {s['median']:.4f}, p90 {s['p90']:.3f}, worst {s['worst']:.3f}, "
                           f"on black {findings[f'policy_{kind}_on_black']}")
             table += (f"\n    tables median {findings['policy_tables_s'][0]:.2f} s (worst "
                       f"{findings['policy_tables_s'][2]:.2f} s); per-step decision worst "

@@ -21,6 +21,28 @@ Because it decides from the measured state, it needs no plan to follow: a start 
 the lattice, a table that lags its commands, or a stale measurement only change the
 state it decides from.  ``OptimalPolicyStepper.step`` has the interface of
 ``RayShootingStepper.step`` (returns a ``RayStep``; holds no state that changes).
+
+**Following the offline optimum.**  V is the cost-to-go of a coarse lattice (its
+accelerations come in steps of d_omega/dt, 30 deg/s^2 at the defaults), so V alone
+steers 4-5 % above the continuous optimum even with no disturbance (measured: the
+gap is the policy's, not the noise's).  Given a ``reference`` plan (the refined
+offline optimum), each step adds the candidates "rejoin the reference over H steps"
+(H = rejoin_time/dt, 2x, 4x; ``_rejoin``: the reference's accelerations plus the
+least-squares correction that cancels the angle and speed deviation after H steps),
+priced by their own stage costs plus the reference's *exact* remaining cost.  Rays
+priced by V still win where V knows a cheaper way (after a large disturbance, or
+where the reference's corridor is lost), so the policy stays closed-loop and global;
+near the reference it is a tracking controller whose corrections are spread over
+seconds rather than fought step by step.  Where the reference pauses, its landing is
+a pause option beside V's.
+
+**Estimating the speed.**  A real speed measurement is noisy; reacting to every
+wiggle costs k_a a^2.  ``estimate_state`` keeps the speed predicted from the last
+command and moves it toward the measurement with a gain while the two agree within
+3x the expected noise; a larger discrepancy (a lagging table, a push, a stale
+reading caught up) is taken as measured.  The angle is taken as measured.  The
+prediction lives with the caller (``plan_policy``'s loop, the diagram planner's
+state), so the stepper stays stateless.
 """
 
 from __future__ import annotations
@@ -33,10 +55,16 @@ import numba
 import numpy as np
 
 from scancell.planning.configuration_map import map_value
+from scancell.planning.cost import pause_cost, step_costs
 from scancell.planning.optimal import PauseLandings, cost_to_go, interp_v, make_lattice
 from scancell.planning.ray_shooting import RayStep
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start, require_passable, step
+from scancell.units import deg_to_rad
 
+# Rejoin candidates per step: spans rejoin_time, 2x, 4x (measured on a tuning suite,
+# unseen_suite(seed=50000): one span of 0.8 s cost 6 % under 0.5 deg/s speed pushes,
+# these three 2 %; longer single spans drift into dearer corridors).
+REJOIN_SPANS = 3
 # V at nodes with no path to the end (inf in the DP) is stored as this finite cost.
 NO_PATH = np.float32(1e7)
 
@@ -51,6 +79,14 @@ class OptimalPolicyParams:
     horizon: steps each candidate acceleration is held (a ray, as in Ray Shooting)
     before V prices the state reached; 1 = the plain one-step lookahead on V.
     max_table_bytes: the tables' memory bound; speed_steps is lowered until they fit.
+    rejoin_time: with a reference plan, the shortest of the REJOIN_SPANS spans (each
+    twice the last) over which a deviation from it is cancelled (``_rejoin``).
+    speed_noise: rms noise of the speed measurement (rad/s) the estimator expects
+    (default 0.5 deg/s, an assumption: set your table's): the measured speed is
+    blended into the speed predicted from the last command with ``speed_gain`` while
+    the two agree within 3 x speed_noise, and taken as it is beyond (a real
+    discrepancy: a lagging table, a disturbance, a stale reading caught up).
+    0: no filtering.
     """
 
     speed_steps: int = 10
@@ -58,6 +94,9 @@ class OptimalPolicyParams:
     horizon: int = 8
     pauses: bool = True
     max_table_bytes: float = 400e6
+    rejoin_time: float = 1.6
+    speed_noise: float = deg_to_rad(0.5)
+    speed_gain: float = 0.3
 
     def __post_init__(self):
         if self.speed_steps < 2 or self.n_actions < 3 or self.horizon < 1:
@@ -65,15 +104,20 @@ class OptimalPolicyParams:
                              f"{self.speed_steps}, {self.n_actions}, {self.horizon}")
         if not self.max_table_bytes > 0:
             raise ValueError(f"max_table_bytes must be > 0, got {self.max_table_bytes!r}")
+        if not (self.rejoin_time > 0 and self.speed_noise >= 0 and 0 < self.speed_gain <= 1):
+            raise ValueError(f"rejoin_time must be > 0 s, speed_noise >= 0 and speed_gain in (0, 1], got "
+                             f"{self.rejoin_time!r}, {self.speed_noise!r}, {self.speed_gain!r}")
 
 
 @numba.njit(cache=True)
-def _decide(values, map_d_theta, V, theta, omega, k, horizon, dt, a_max, omega_max, k_a, k_w,
-            d_theta, d_omega, q_min, n_actions, out_costs):
+def _decide(values, map_d_theta, V, theta, omega, k, horizon, rejoin_steps, dt, a_max, omega_max, k_a, k_w,
+            d_theta, d_omega, q_min, n_actions, out_costs, ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause):
     """Score the candidate accelerations, each held for ``horizon`` steps (stopping at
     the speed limit) and then priced by V; a candidate whose first step lands on black
     is out, one that would hit black later is priced by V from its last state off
-    black (only the first step is committed).  Returns (best index or -1, accel)."""
+    black (only the first step is committed).  With a reference plan (ref_theta.size
+    > 0) one more candidate, index n_actions + 1: rejoin it (``_rejoin``), priced by
+    the reference's own remaining cost.  Returns (best index or -1, accel)."""
     lo = max(-a_max, (-omega_max - omega) / dt)
     hi = min(a_max, (omega_max - omega) / dt)
     if hi < lo:  # measured above the speed limit: brake as hard as allowed
@@ -112,14 +156,75 @@ def _decide(values, map_d_theta, V, theta, omega, k, horizon, dt, a_max, omega_m
         out_costs[i] = c
         if c < best_c:
             best, best_c, best_a = i, c, a0
+    if ref_theta.size > 0:  # rejoin the reference over rejoin_steps, 2x, 4x, ... (REJOIN_SPANS of them)
+        i = n_actions + 1
+        out_costs[i] = np.inf
+        h = rejoin_steps
+        for _ in range(REJOIN_SPANS):
+            c, a0 = _rejoin(values, map_d_theta, theta, omega, k, h, dt, a_max, omega_max, k_a, k_w,
+                            ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause)
+            if c < out_costs[i]:
+                out_costs[i] = c
+            if c < best_c:
+                best, best_c, best_a = i, c, a0
+            h *= 2
     return best, best_a
+
+
+@numba.njit(cache=True)
+def _rejoin(values, map_d_theta, theta, omega, k, horizon, dt, a_max, omega_max, k_a, k_w,
+            ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause):
+    """(cost, first acceleration) of rejoining the reference plan from (theta, omega)
+    at location k: the reference's accelerations plus the least-squares correction
+    c_i = alpha + beta*(H - i - 1/2) that cancels the angle and speed deviation after
+    H = min(horizon, steps to the reference's next pause) steps (H = 1: the angle
+    only), then the reference's exact remaining cost.  inf if a step breaks a limit
+    or lands on black (then it is no plan), or if the reference pauses at step k."""
+    p = ref_next_pause[k]  # the reference's first pause step >= k (L - 1 if none)
+    H = min(horizon, p - k)
+    if H < 1:
+        return np.inf, 0.0
+    e_th = theta - ref_theta[k]
+    e_om = omega - ref_omega[k]
+    # final deviation = (e_th + H dt e_om + dt^2 sum c_i w_i,  e_om + dt sum c_i), w_i = H - i - 1/2
+    alpha, beta = 0.0, 0.0
+    if H == 1:
+        alpha = -(e_th + dt * e_om) / (0.5 * dt * dt)
+    else:
+        s0 = float(H)
+        s1 = H * H / 2.0
+        s2 = H * H * H / 3.0 - H / 12.0
+        r0 = -e_om / dt
+        r1 = -(e_th + H * dt * e_om) / (dt * dt)
+        det = s0 * s2 - s1 * s1
+        alpha = (r0 * s2 - r1 * s1) / det
+        beta = (s0 * r1 - s1 * r0) / det
+    th, om, c = theta, omega, 0.0
+    tol = 1e-9
+    first_a = 0.0
+    for i in range(H):
+        a = ref_accel[k + i] + alpha + beta * (H - i - 0.5)
+        if abs(a) > a_max * (1 + tol):
+            return np.inf, 0.0
+        if i == 0:
+            first_a = a
+        c += k_a * a * a + k_w * om * om
+        th = th + om * dt + a * (0.5 * dt * dt)
+        om = om + a * dt
+        if abs(om) > omega_max * (1 + tol):
+            return np.inf, 0.0
+        f = map_value(values, map_d_theta, th, k + i + 1)
+        if f <= 0.0:
+            return np.inf, 0.0
+        c += 1.0 - f
+    return c + ref_ctg[k + H], first_a
 
 
 class OptimalPolicyStepper:
     """The closed-loop policy (module docstring): ``step(k, theta, omega)`` -> RayStep."""
 
     def __init__(self, cmap, limits: TableLimits | None = None, weights: CostWeights | None = None,
-                 params: OptimalPolicyParams | None = None):
+                 params: OptimalPolicyParams | None = None, reference: TableTrajectory | None = None):
         self.cmap = cmap
         self.limits = limits or TableLimits()
         self.weights = weights or CostWeights()
@@ -147,6 +252,43 @@ class OptimalPolicyStepper:
         self._values = np.ascontiguousarray(cmap.values)
         self._pauses = PauseLandings(self.tables, self.weights, float(NO_PATH))
         self.table_time = time.perf_counter() - t0
+        self._rejoin_steps = max(1, int(round(self.params.rejoin_time / cmap.dt)))
+        self.set_reference(reference)
+
+    def with_options(self, reference="same", params: OptimalPolicyParams | None = None) -> "OptimalPolicyStepper":
+        """A stepper sharing these tables with another reference plan (None: V alone)
+        and/or other params (the lattice settings must match the tables')."""
+        import copy
+
+        other = copy.copy(self)
+        if params is not None:
+            other.params = params
+            other._rejoin_steps = max(1, int(round(params.rejoin_time / self.cmap.dt)))
+        if reference != "same":
+            other.set_reference(reference)
+        elif params is not None:
+            other.set_reference(self.reference)
+        return other
+
+    def estimate(self, measured: tuple[float, float], predicted: tuple[float, float] | None) -> tuple[float, float]:
+        """The state to decide from: the measured angle, and the measured speed
+        filtered against ``predicted`` (the state the last command leads to), see
+        ``OptimalPolicyParams.speed_noise``.  No prediction (the first step, after a
+        pause) or no noise: the measurement."""
+        return estimate_state(measured, predicted, self.params)
+
+    def set_reference(self, reference: TableTrajectory | None) -> None:
+        """Follow ``reference`` (a plan of this map, e.g. the offline optimum) where
+        rejoining it is the cheapest candidate; None: V alone."""
+        self.reference = reference
+        if reference is None:
+            e = np.zeros(0)
+            self._ref = (e, e, e, e, np.zeros(0, dtype=np.int64))
+            return
+        if reference.n != self.cmap.n_locations or abs(reference.dt - self.cmap.dt) > 1e-12:
+            raise ValueError(f"reference plan has {reference.n} samples at dt {reference.dt:g} s; the map "
+                             f"{self.cmap.n_locations} locations at dt {self.cmap.dt:g} s")
+        self._ref = _reference_arrays(reference, self.cmap, self.weights)
 
     @property
     def table_bytes(self) -> int:
@@ -163,14 +305,22 @@ class OptimalPolicyStepper:
             raise ValueError(f"measured table state must be finite, got theta={theta!r}, omega={omega!r}")
         theta, omega = float(theta), float(omega)
         lat, w, lim = self.tables.lattice, self.weights, self.limits
-        costs = np.empty(self.params.n_actions + 1)
+        costs = np.empty(self.params.n_actions + 2)
+        costs[-1] = np.inf
         best, a = _decide(self._values, self.cmap.d_theta, self.tables.V, theta, omega, k, self.params.horizon,
-                          self.cmap.dt,
+                          self._rejoin_steps, self.cmap.dt,
                           lim.accel_max, lim.omega_max, w.k_a, w.k_w, lat.d_theta, lat.d_omega, lat.q_min,
-                          self.params.n_actions, costs)
+                          self.params.n_actions, costs, *self._ref)
         best_cost = costs[best] if best >= 0 else np.inf
         if self.params.pauses:
             p_cost, target = self.pause_option(k, theta, omega)
+            ref_theta, _, _, ref_ctg, ref_next_pause = self._ref
+            if ref_theta.size and ref_next_pause[k] == k:  # the reference pauses here: its landing
+                land = float(ref_theta[k + 1])
+                r_cost = (w.k_w * omega * omega + float(pause_cost(land - theta, w)) + 1.0
+                          - float(self.cmap.lookup(land, k + 1)) + float(ref_ctg[k + 1]))
+                if r_cost < p_cost:
+                    p_cost, target = r_cost, land
             if p_cost < best_cost or best < 0:
                 return RayStep(0.0, target, 0.0, True, best, costs)
         elif best < 0:
@@ -179,6 +329,40 @@ class OptimalPolicyStepper:
             return RayStep(0.0, fallback_angle(self.cmap, theta, k + 1), 0.0, True, best, costs)
         dt = self.cmap.dt
         return RayStep(a, theta + omega * dt + a * (0.5 * dt * dt), omega + a * dt, False, best, costs)
+
+
+def estimate_state(measured, predicted, params: OptimalPolicyParams) -> tuple[float, float]:
+    """``OptimalPolicyStepper.estimate`` (one definition for the offline runs and the
+    diagram's planner)."""
+    theta, omega = float(measured[0]), float(measured[1])
+    if predicted is None or params.speed_noise <= 0.0:
+        return theta, omega
+    nu = omega - float(predicted[1])
+    if abs(nu) > 3.0 * params.speed_noise:
+        return theta, omega
+    return theta, float(predicted[1]) + params.speed_gain * nu
+
+
+def _reference_arrays(ref: TableTrajectory, cmap, weights: CostWeights):
+    """(theta, omega, accel, remaining cost, next pause) of a reference plan for
+    ``_decide``: remaining[j] = its cost from location j to the end, not counting
+    location j's grey (as V), priced by ``cost`` like ``path_cost``; next_pause[k] =
+    its first pause step >= k (n - 1 if none)."""
+    n = ref.n
+    grey = 1.0 - cmap.lookup(ref.theta, np.arange(n))
+    stage = step_costs(ref.accel, ref.omega[:-1], weights)
+    pauses = np.asarray(ref.pauses, dtype=np.int64)
+    if pauses.size:
+        stage[pauses] += pause_cost(ref.theta[pauses + 1] - ref.theta[pauses], weights)
+    per_step = stage + grey[1:]
+    remaining = np.zeros(n)
+    remaining[:-1] = np.cumsum(per_step[::-1])[::-1]
+    next_pause = np.full(n, n - 1, dtype=np.int64)
+    for k in sorted(ref.pauses, reverse=True):
+        next_pause[: k + 1] = k
+    accel = np.append(ref.accel, 0.0)  # step n-1 does not exist; padded for the numba kernel
+    return (np.ascontiguousarray(ref.theta, dtype=float), np.ascontiguousarray(ref.omega, dtype=float), accel,
+            remaining, next_pause)
 
 
 def plan_policy(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,
@@ -205,9 +389,11 @@ def plan_policy(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLim
     pauses = []
     th, om = theta0, omega0
     om_max = limits.omega_max
+    predicted = None
     for k in range(n - 1):
         seen = (th, om) if measure is None else measure(k, th, om)
-        s = stepper.step(k, *seen)
+        s = stepper.step(k, *stepper.estimate(seen, predicted))
+        predicted = None if s.paused else (s.theta_next, s.omega_next)
         if s.paused:
             pauses.append(k)
             th, om = s.theta_next, 0.0

@@ -106,3 +106,71 @@ def test_ray_shooting_with_a_terminal_value_matches_numpy_and_is_valid():
     check_valid(traj, cmap, theta0, 0.0)
     # the cost-to-go makes the rays see past their lookahead: not worse than plain here
     assert path_cost(traj, cmap).c_path <= path_cost(plan_ray_shooting(cmap, theta0, 0.0), cmap).c_path * 1.02
+
+
+def test_speed_estimate_filters_small_discrepancies_and_takes_large_ones():
+    from scancell.planning.optimal_policy import estimate_state
+
+    p = OptimalPolicyParams(speed_noise=np.deg2rad(0.5), speed_gain=0.3)
+    pred = (1.0, 0.2)
+    small = 0.2 + np.deg2rad(1.0)  # 2 sigma: blended
+    assert estimate_state((1.01, small), pred, p) == pytest.approx((1.01, 0.2 + 0.3 * np.deg2rad(1.0)))
+    large = 0.2 + np.deg2rad(2.0)  # 4 sigma: a real discrepancy (lag, push): taken as measured
+    assert estimate_state((1.01, large), pred, p) == (1.01, large)
+    assert estimate_state((1.01, small), None, p) == (1.01, small)  # no prediction: the measurement
+    off = OptimalPolicyParams(speed_noise=0.0)
+    assert estimate_state((1.01, small), pred, off) == (1.01, small)
+
+
+def test_policy_following_the_optimum_beats_v_alone_under_speed_noise():
+    """With the refined optimum as reference and the speed estimator, the policy run
+    from a disturbed start with 0.5 deg/s speed noise (on the true speed, or on its
+    measurement) costs less than the policy on V alone, unfiltered, with the same
+    noise; undisturbed it reproduces the optimum."""
+    import dataclasses
+
+    rng = np.random.default_rng(1)
+    for seed in (3, 4):
+        cmap, theta0 = random_map(seed, n_angles=120, n_locations=150)
+        opt = plan_optimal(cmap, theta0, 0.0)
+        c_opt = path_cost(opt, cmap).c_path
+        follow = OptimalPolicyStepper(cmap, reference=opt)
+        v_only = follow.with_options(reference=None, params=dataclasses.replace(OptimalPolicyParams(), speed_noise=0.0))
+        clean = plan_policy(cmap, theta0, 0.0, stepper=follow)
+        assert path_cost(clean, cmap).c_path <= 1.001 * c_opt
+        kicks = np.deg2rad(0.5) * rng.standard_normal(cmap.n_locations)
+        noise = lambda k, th, om: (th, om + kicks[k])  # noqa: E731
+        for kind in ("disturb", "measure"):
+            ours, theirs = (path_cost(plan_policy(cmap, theta0 + 0.01, np.deg2rad(1.0), stepper=st, **{kind: noise}),
+                                      cmap) for st in (follow, v_only))
+            assert ours.n_black == 0
+            assert ours.c_path < theirs.c_path
+            assert ours.c_path <= 1.05 * c_opt
+
+
+def test_rejoin_cancels_a_deviation_from_the_reference():
+    """From a state off the reference, the rejoin candidate's corrections bring angle
+    and speed back onto it after its span (least squares, within the limits)."""
+    from scancell.planning.optimal_policy import _reference_arrays, _rejoin
+    from scancell.planning.table_trajectory import CostWeights, TableTrajectory
+
+    cmap, theta0 = random_map(2, n_angles=120, n_locations=80)
+    opt = plan_optimal(cmap, theta0, 0.0, refine=False)
+    ref = TableTrajectory.integrate(opt.theta[0], 0.0, np.zeros(79), cmap.dt)  # standing still: no pauses
+    arrays = _reference_arrays(ref, cmap, CostWeights())
+    lim = TableLimits()
+    th, om = theta0 + np.deg2rad(0.3), np.deg2rad(0.8)
+    H = 16
+    c, a0 = _rejoin(np.ascontiguousarray(cmap.values), cmap.d_theta, th, om, 0, H, cmap.dt, lim.accel_max,
+                    lim.omega_max, 10.0, 1.0, *arrays)
+    assert np.isfinite(c) and a0 < 0  # brakes first
+    # replay its corrections: alpha + beta*(H - i - 1/2) from the two end conditions
+    import scipy.linalg
+
+    w = H - np.arange(H) - 0.5
+    A = np.array([[cmap.dt * H, cmap.dt * w.sum()], [cmap.dt ** 2 * w.sum(), cmap.dt ** 2 * (w ** 2).sum()]])
+    alpha, beta = scipy.linalg.solve(A, [-om, -(np.deg2rad(0.3) + H * cmap.dt * om)])
+    acc = alpha + beta * w
+    assert acc[0] == pytest.approx(a0)
+    tr = TableTrajectory.integrate(th, om, acc, cmap.dt)
+    assert tr.theta[-1] == pytest.approx(ref.theta[H], abs=1e-9) and tr.omega[-1] == pytest.approx(0.0, abs=1e-9)
