@@ -160,6 +160,9 @@ NODE_EDGE = 1e-7  # rad: see _node_costs
 # (the decisions may then differ from float64's on near-ties, within ~1e-6 relative);
 # the path's cost is always re-scored in float64 by path_cost.
 SINGLE_ABOVE_NODES = 20_000_000
+# The finer lattice of plan_optimal's fine_start is skipped above this many nodes
+# (360 x 1000 locations at dt 0.1 s and 2 x 15 speed steps: 440 M, ~2 s).
+FINE_START_NODES = 500_000_000
 
 
 @numba.njit(cache=True)
@@ -449,12 +452,15 @@ def _rest_index(lat: Lattice) -> int:
 def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,
                  weights: CostWeights | None = None, speed_steps: int = 15, n_theta: int | None = None,
                  m_max: int | None = None, pauses: bool = True, refine: bool = True,
-                 policy_start: bool = True, lower_bound: bool = False, single: bool | None = None) -> TableTrajectory:
+                 policy_start: bool = True, lower_bound: bool = False, single: bool | None = None,
+                 fine_start: int = 2) -> TableTrajectory:
     """The minimum-cost trajectory on the state lattice (exact DP, pause edges
     included unless ``pauses=False``), then, with ``refine``, its refinement in
     continuous accelerations (``planning.refine``; with ``policy_start`` the
-    closed-loop policy's rollout is refined too and the cheaper result kept: the
-    refinement is local to a corridor), and with ``lower_bound`` a certified lower
+    closed-loop policy's rollout is refined too, and with ``fine_start`` > 1 the
+    lattice optimum on a lattice that many times finer (if it has at most
+    FINE_START_NODES nodes), the cheapest result kept: the refinement is local to a
+    corridor, and a finer lattice's path is often a better start), and with ``lower_bound`` a certified lower
     bound of the continuous problem (``planning.lower_bound``).  So the result is
     the exact lattice optimum improved continuously, *not* a proven continuous
     optimum; ``lower_bound`` measures how far from one it can be at most.
@@ -524,6 +530,11 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
             from scancell.planning.optimal_policy import plan_policy
 
             starts["policy"] = plan_policy(cmap, theta0, omega0, limits, weights)
+        if fine_start > 1 and n_theta is None:
+            fine = make_lattice(cmap.dt, limits, omega0, speed_steps * fine_start, None, m_max)
+            if fine.n_nodes(n_layers) <= FINE_START_NODES:
+                starts["fine_lattice"] = plan_optimal(cmap, theta0, omega0, limits, weights, speed_steps * fine_start,
+                                                      m_max=m_max, pauses=pauses, refine=False)
         refined = {name: refine_plan(tr, cmap, limits, weights) for name, tr in starts.items()}
         costs = {name: path_cost(tr, cmap, weights).c_path for name, tr in refined.items()}
         best = min(costs, key=costs.get)

@@ -80,11 +80,31 @@ def test_lower_bound_is_below_every_plan(seed):
     lb = continuous_lower_bound(cmap, theta0, 0.0)
     opt = plan_optimal(cmap, theta0, 0.0)
     rs = plan_ray_shooting(cmap, theta0, 0.0)
-    costs = [opt.info["refined_cost"], opt.info["lattice_cost"], path_cost(rs, cmap).c_path]
+    pol = plan_policy(cmap, theta0, 0.0)
+    costs = [opt.info["refined_cost"], opt.info["lattice_cost"], path_cost(rs, cmap).c_path, path_cost(pol, cmap).c_path]
     assert 0 < lb <= min(costs)
-    assert lb >= 0.7 * opt.info["refined_cost"]  # a bound that says something
-    # finer bins give a bound at least as high (the cells nest)
-    assert continuous_lower_bound(cmap, theta0, 0.0, angle_bins=4 * 90, speed_bins=120) >= lb - 1e-9
+    assert lb >= 0.85 * opt.info["refined_cost"]  # a bound that says something (the first version: 0.7)
+    # nested cells (every bin of the finer grid inside one of the coarser) give a bound at least as high
+    coarse = continuous_lower_bound(cmap, theta0, 0.0, angle_bins=900, speed_bins=30, single=False)
+    fine = continuous_lower_bound(cmap, theta0, 0.0, angle_bins=1800, speed_bins=60, single=False)
+    assert coarse <= fine + 1e-9
+    # float32 with its rounding allowance stays below float64 and within 1e-4 of it
+    f32 = continuous_lower_bound(cmap, theta0, 0.0, angle_bins=1800, speed_bins=60)
+    assert fine * (1 - 1e-4) <= f32 <= fine
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_lower_bound_below_the_lattice_and_refined_optimum_on_small_random_maps(seed):
+    """Small maps with fast limits and turn costs (pauses priced by the turn), the
+    lattice optimum and its refinement both above the bound."""
+    from scancell.planning.table_trajectory import CostWeights
+
+    cmap, theta0 = random_map(100 + seed, n_angles=36, n_locations=40, dt=0.2)
+    weights = CostWeights(c_pause=5.0, c_turn=[0.0, 1.0][seed % 2])
+    opt = plan_optimal(cmap, theta0, 0.0, weights=weights, policy_start=False)
+    lb = continuous_lower_bound(cmap, theta0, 0.0, weights=weights)
+    assert 0 < lb <= opt.info["refined_cost"] <= opt.info["lattice_cost"] + 1e-9
+    assert "fine_lattice" in opt.info["refined_costs"]  # the finer lattice's path was refined too
 
 
 def test_lower_bound_on_pause_maps_counts_the_pauses():
