@@ -97,4 +97,4 @@ class OptimalPolicyPlannerSystem(RayShootingPlannerSystem):
         predicted = None
         if m.steps and int(m.steps[-1][1]) == m.k - 1 and not m.steps[-1][7]:
             predicted = (m.steps[-1][5], m.steps[-1][6])
-        return self.stepper.step(m.k, *self.stepper.estimate((theta, omega), predicted))
+        return self.stepper.decide(m.k, (theta, omega), predicted)

@@ -61,10 +61,11 @@ from scancell.planning.ray_shooting import RayStep
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start, require_passable, step
 from scancell.units import deg_to_rad
 
-# Rejoin candidates per step: spans rejoin_time, 2x, 4x (measured on a tuning suite,
-# unseen_suite(seed=50000): one span of 0.8 s cost 6 % under 0.5 deg/s speed pushes,
-# these three 2 %; longer single spans drift into dearer corridors).
-REJOIN_SPANS = 3
+# Rejoin candidates per step: spans rejoin_time/4, /2, x1, x2, x4 (measured on a tuning
+# suite, unseen_suite(seed=50000): one span of 0.8 s cost 6 % under 0.5 deg/s speed
+# pushes, 1.6/3.2/6.4 s 2 %; the short spans rejoin before a narrow passage the
+# reference threads, where a slower rejoin would clip black and be refused).
+REJOIN_SPANS = 5
 # V at nodes with no path to the end (inf in the DP) is stored as this finite cost.
 NO_PATH = np.float32(1e7)
 
@@ -79,8 +80,9 @@ class OptimalPolicyParams:
     horizon: steps each candidate acceleration is held (a ray, as in Ray Shooting)
     before V prices the state reached; 1 = the plain one-step lookahead on V.
     max_table_bytes: the tables' memory bound; speed_steps is lowered until they fit.
-    rejoin_time: with a reference plan, the shortest of the REJOIN_SPANS spans (each
-    twice the last) over which a deviation from it is cancelled (``_rejoin``).
+    rejoin_time: with a reference plan, the middle one of the REJOIN_SPANS spans
+    (rejoin_time/4 ... 4*rejoin_time) over which a deviation from it is cancelled
+    (``_rejoin``).
     speed_noise: rms noise of the speed measurement (rad/s) the estimator expects
     (default 0.5 deg/s, an assumption: set your table's): the measured speed is
     blended into the speed predicted from the last command with ``speed_gain`` while
@@ -110,7 +112,7 @@ class OptimalPolicyParams:
 
 
 @numba.njit(cache=True)
-def _decide(values, map_d_theta, V, theta, omega, k, horizon, rejoin_steps, dt, a_max, omega_max, k_a, k_w,
+def _decide(values, map_d_theta, V, theta, omega, alt_omega, k, horizon, rejoin_steps, dt, a_max, omega_max, k_a, k_w,
             d_theta, d_omega, q_min, n_actions, out_costs, ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause):
     """Score the candidate accelerations, each held for ``horizon`` steps (stopping at
     the speed limit) and then priced by V; a candidate whose first step lands on black
@@ -140,6 +142,9 @@ def _decide(values, map_d_theta, V, theta, omega, k, horizon, rejoin_steps, dt, 
             th = th + om * dt + a * (0.5 * dt * dt)
             om = om_next
             f = map_value(values, map_d_theta, th, j)
+            if j == k + 1 and f > 0.0 and alt_omega != omega:  # the other plausible speed: off black too
+                if map_value(values, map_d_theta, th + (alt_omega - omega) * dt, j) <= 0.0:
+                    f = 0.0
             if f <= 0.0:
                 if j == k + 1:
                     first_ok = False
@@ -156,12 +161,12 @@ def _decide(values, map_d_theta, V, theta, omega, k, horizon, rejoin_steps, dt, 
         out_costs[i] = c
         if c < best_c:
             best, best_c, best_a = i, c, a0
-    if ref_theta.size > 0:  # rejoin the reference over rejoin_steps, 2x, 4x, ... (REJOIN_SPANS of them)
+    if ref_theta.size > 0:  # rejoin the reference over rejoin_steps/4, /2, x1, x2, x4 (REJOIN_SPANS of them)
         i = n_actions + 1
         out_costs[i] = np.inf
-        h = rejoin_steps
+        h = max(1, rejoin_steps // 4)
         for _ in range(REJOIN_SPANS):
-            c, a0 = _rejoin(values, map_d_theta, theta, omega, k, h, dt, a_max, omega_max, k_a, k_w,
+            c, a0 = _rejoin(values, map_d_theta, theta, omega, alt_omega, k, h, dt, a_max, omega_max, k_a, k_w,
                             ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause)
             if c < out_costs[i]:
                 out_costs[i] = c
@@ -172,7 +177,7 @@ def _decide(values, map_d_theta, V, theta, omega, k, horizon, rejoin_steps, dt, 
 
 
 @numba.njit(cache=True)
-def _rejoin(values, map_d_theta, theta, omega, k, horizon, dt, a_max, omega_max, k_a, k_w,
+def _rejoin(values, map_d_theta, theta, omega, alt_omega, k, horizon, dt, a_max, omega_max, k_a, k_w,
             ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause):
     """(cost, first acceleration) of rejoining the reference plan from (theta, omega)
     at location k: the reference's accelerations plus the least-squares correction
@@ -214,6 +219,9 @@ def _rejoin(values, map_d_theta, theta, omega, k, horizon, dt, a_max, omega_max,
         if abs(om) > omega_max * (1 + tol):
             return np.inf, 0.0
         f = map_value(values, map_d_theta, th, k + i + 1)
+        if i == 0 and f > 0.0 and alt_omega != omega:  # the other plausible speed: off black too
+            if map_value(values, map_d_theta, th + (alt_omega - omega) * dt, k + 1) <= 0.0:
+                f = 0.0
         if f <= 0.0:
             return np.inf, 0.0
         c += 1.0 - f
@@ -298,7 +306,15 @@ class OptimalPolicyStepper:
         """(cost, landing angle) of pausing after location k."""
         return self._pauses.option(k, theta, omega)
 
-    def step(self, k: int, theta: float, omega: float) -> RayStep:
+    def decide(self, k: int, measured: tuple[float, float], predicted: tuple[float, float] | None) -> RayStep:
+        """The step from location k given the measured state and the state the last
+        command predicts (None: none): ``step`` from the estimated state, with the
+        measured speed as the other plausible one (the next location must be off black
+        for both).  What ``plan_policy`` and the diagram's planner call."""
+        theta, omega = self.estimate(measured, predicted)
+        return self.step(k, theta, omega, alt_omega=float(measured[1]))
+
+    def step(self, k: int, theta: float, omega: float, alt_omega: float | None = None) -> RayStep:
         if not (0 <= k < self.cmap.n_locations - 1):
             raise ValueError(f"step index k={k} outside 0..{self.cmap.n_locations - 2}")
         if not (np.isfinite(theta) and np.isfinite(omega)):
@@ -307,7 +323,8 @@ class OptimalPolicyStepper:
         lat, w, lim = self.tables.lattice, self.weights, self.limits
         costs = np.empty(self.params.n_actions + 2)
         costs[-1] = np.inf
-        best, a = _decide(self._values, self.cmap.d_theta, self.tables.V, theta, omega, k, self.params.horizon,
+        alt = omega if alt_omega is None or not np.isfinite(alt_omega) else float(alt_omega)
+        best, a = _decide(self._values, self.cmap.d_theta, self.tables.V, theta, omega, alt, k, self.params.horizon,
                           self._rejoin_steps, self.cmap.dt,
                           lim.accel_max, lim.omega_max, w.k_a, w.k_w, lat.d_theta, lat.d_omega, lat.q_min,
                           self.params.n_actions, costs, *self._ref)
@@ -392,7 +409,7 @@ def plan_policy(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLim
     predicted = None
     for k in range(n - 1):
         seen = (th, om) if measure is None else measure(k, th, om)
-        s = stepper.step(k, *stepper.estimate(seen, predicted))
+        s = stepper.decide(k, seen, predicted)
         predicted = None if s.paused else (s.theta_next, s.omega_next)
         if s.paused:
             pauses.append(k)

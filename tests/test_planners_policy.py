@@ -181,7 +181,7 @@ def test_rejoin_cancels_a_deviation_from_the_reference():
     lim = TableLimits()
     th, om = theta0 + np.deg2rad(0.3), np.deg2rad(0.8)
     H = 16
-    c, a0 = _rejoin(np.ascontiguousarray(cmap.values), cmap.d_theta, th, om, 0, H, cmap.dt, lim.accel_max,
+    c, a0 = _rejoin(np.ascontiguousarray(cmap.values), cmap.d_theta, th, om, om, 0, H, cmap.dt, lim.accel_max,
                     lim.omega_max, 10.0, 1.0, *arrays)
     assert np.isfinite(c) and a0 < 0  # brakes first
     # replay its corrections: alpha + beta*(H - i - 1/2) from the two end conditions
@@ -194,3 +194,20 @@ def test_rejoin_cancels_a_deviation_from_the_reference():
     assert acc[0] == pytest.approx(a0)
     tr = TableTrajectory.integrate(th, om, acc, cmap.dt)
     assert tr.theta[-1] == pytest.approx(ref.theta[H], abs=1e-9) and tr.omega[-1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_filtered_policy_never_steps_on_black_through_narrow_gaps_under_pushes():
+    """A map whose walls leave narrow gaps (an unseen-style "pause" map, a seed outside
+    the compare suite), the true speed pushed by 0.5 deg/s each step: the speed
+    estimate lags the push, so the next location must be off black for the measured
+    speed too (``decide``'s second speed).  Without that check this map's policy
+    stepped on black under 2 of these 3 push sequences (measured); with it, never."""
+    from scancell.planning.suite_maps import unseen_map
+
+    cmap, theta0 = unseen_map(60006, 180, 200, kind="pause")
+    opt = plan_optimal(cmap, theta0, 0.0, policy_start=False, fine_start=0)
+    stepper = OptimalPolicyStepper(cmap, reference=opt)
+    for seed in range(3):
+        kicks = np.deg2rad(0.5) * np.random.default_rng(seed).standard_normal(cmap.n_locations)
+        tr = plan_policy(cmap, theta0, 0.0, stepper=stepper, disturb=lambda k, th, om: (th, om + kicks[k]))
+        assert cmap.inrange(tr.theta, np.arange(cmap.n_locations)).all()
