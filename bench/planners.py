@@ -10,7 +10,9 @@ its limits.
   graph build not counted) where it fits in memory: the first 40 steps of the
   360-angle case at the real limits, and the paper's 100 angles x 100 steps x 101
   speeds (limits chosen to give exactly that lattice: its top speed is ~3600 deg/s);
-- the closed-loop policy: cost-to-go tables (time, memory) and the per-step decision;
+- the closed-loop policy: cost-to-go tables (time, memory) and the per-step decision
+  (following the refined optimum); under speed pushes beside re-planning the optimum
+  from the true state at every step;
 - Ray Shooting (paper defaults and the +value option), time per step.
 
 Run: .venv/bin/python bench/planners.py   (figures on a shared machine are pessimistic)
@@ -141,6 +143,54 @@ def policy_case(n_angles, n_loc, dt):
           f"policy / optimum undisturbed {path_cost(tr, cmap).c_path / path_cost(ref, cmap).c_path:.4f}")
 
 
+def pushes_case(seed: int = 60003, n_angles: int = 180, n_loc: int = 120, noise_deg_s: float = 0.5):
+    """What 0.5 deg/s pushes on the table's true speed cost, both sides in one run: the
+    policy (following the refined optimum, speed filter) against re-planning the
+    refined optimum from the true state at *every* step (offline, ~0.3 s a step: no
+    online planner can afford it), on one unseen-style map outside the compare suite."""
+    from scancell.planning.configuration_map import ConfigurationMap
+    from scancell.planning.optimal_policy import OptimalPolicyStepper, plan_policy
+    from scancell.planning.suite_maps import unseen_map
+    from scancell.planning.table_trajectory import TableTrajectory, step
+    from scancell.units import deg_to_rad
+
+    cmap, theta0 = unseen_map(seed, n_angles, n_loc, kind="field")
+    opt = plan_optimal(cmap, theta0, 0.0)
+    c_opt = path_cost(opt, cmap).c_path
+    kicks = deg_to_rad(noise_deg_s) * np.random.default_rng(seed).standard_normal(cmap.n_locations)
+    stepper = OptimalPolicyStepper(cmap, reference=opt)
+    ours = plan_policy(cmap, theta0, 0.0, stepper=stepper, disturb=lambda k, th, om: (th, om + kicks[k]))
+    t0 = time.perf_counter()
+    n, th, om = cmap.n_locations, theta0, 0.0
+    thetas, omegas, acc, pauses = [th], [om], [], []
+    plan, i = None, 0
+    for k in range(n - 1):
+        sub = ConfigurationMap.from_array(cmap.values[:, k:], cmap.dt)
+        try:
+            plan, i = plan_optimal(sub, th, om, policy_start=False), 0
+        except ValueError:  # no lattice path from this state (its speed is off the grid: no pause edges)
+            i += 1  # keep to the last plan, open loop
+        if i in plan.pauses:
+            pauses.append(k)
+            th, om, a = th + (plan.theta[i + 1] - plan.theta[i]), 0.0, 0.0
+        else:
+            a = plan.accel[i]
+            th, om = step(th, om, a, cmap.dt)
+            om = min(max(om + kicks[k], -REAL.omega_max), REAL.omega_max)
+        thetas.append(th)
+        omegas.append(om)
+        acc.append(a)
+    replan = TableTrajectory(theta=np.array(thetas), omega=np.array(omegas), accel=np.array(acc), dt=cmap.dt,
+                             pauses=tuple(pauses))
+    elapsed = time.perf_counter() - t0
+    c_ours, c_re = path_cost(ours, cmap), path_cost(replan, cmap)
+    print(f"  {n_angles} x {n_loc} unseen-style map (seed {seed}), pushes {noise_deg_s} deg/s rms each step "
+          f"({limits_text(REAL, cmap.dt)}): executed / optimum  policy {c_ours.c_path / c_opt:.4f} "
+          f"(on black {c_ours.n_black}), re-planning the optimum every step {c_re.c_path / c_opt:.4f} "
+          f"(on black {c_re.n_black}; {elapsed / (n - 1):.2f} s a step); ratio policy / re-planning "
+          f"{c_ours.c_path / c_re.c_path:.4f}")
+
+
 def ray_shooting_case():
     from scancell.planning.ray_shooting import RayShootingParams, plan_ray_shooting
 
@@ -177,6 +227,7 @@ def main():
     print("== closed-loop policy")
     policy_case(360, 480, 0.2)
     policy_case(360, 480, 0.1)
+    pushes_case()
     print("== Ray Shooting")
     ray_shooting_case()
 

@@ -61,10 +61,12 @@ from scancell.planning.ray_shooting import RayStep
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start, require_passable, step
 from scancell.units import deg_to_rad
 
-# Rejoin candidates per step: spans rejoin_time/4, /2, x1, x2, x4 (measured on a tuning
-# suite, unseen_suite(seed=50000): one span of 0.8 s cost 6 % under 0.5 deg/s speed
-# pushes, 1.6/3.2/6.4 s 2 %; the short spans rejoin before a narrow passage the
-# reference threads, where a slower rejoin would clip black and be refused).
+# Rejoin candidates per step: a span of 2 steps (the shortest that cancels both the
+# angle and the speed deviation), then rejoin_time/4, /2, x1, x2, x4 (REJOIN_SPANS of
+# these; measured on a tuning suite, unseen_suite(seed=50000): one
+# span of 0.8 s cost 6 % under 0.5 deg/s speed pushes, 1.6/3.2/6.4 s 2 %; the short
+# spans snap back before a narrow passage the reference threads, where a slower
+# rejoin would clip black and be refused, leaving V and often a pause).
 REJOIN_SPANS = 5
 # V at nodes with no path to the end (inf in the DP) is stored as this finite cost.
 NO_PATH = np.float32(1e7)
@@ -161,18 +163,21 @@ def _decide(values, map_d_theta, V, theta, omega, alt_omega, k, horizon, rejoin_
         out_costs[i] = c
         if c < best_c:
             best, best_c, best_a = i, c, a0
-    if ref_theta.size > 0:  # rejoin the reference over rejoin_steps/4, /2, x1, x2, x4 (REJOIN_SPANS of them)
+    if ref_theta.size > 0:  # rejoin the reference over 2, rejoin_steps/4, /2, x1, x2, x4 steps
         i = n_actions + 1
         out_costs[i] = np.inf
-        h = max(1, rejoin_steps // 4)
-        for _ in range(REJOIN_SPANS):
+        h = 2
+        for span in range(REJOIN_SPANS + 1):
+            if span == 1:
+                h = max(2, rejoin_steps // 4)
+            elif span > 1:
+                h *= 2
             c, a0 = _rejoin(values, map_d_theta, theta, omega, alt_omega, k, h, dt, a_max, omega_max, k_a, k_w,
                             ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause)
             if c < out_costs[i]:
                 out_costs[i] = c
             if c < best_c:
                 best, best_c, best_a = i, c, a0
-            h *= 2
     return best, best_a
 
 
