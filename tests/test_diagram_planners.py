@@ -65,7 +65,10 @@ def test_optimal_policy_in_the_scenario_schema_and_the_diagram():
 
 @pytest.mark.parametrize("text, word", [("planner: !OptimalPolicy {horizon: 0}", "planner.horizon"),
                                         ("planner: !OptimalPolicy {n_actions: 2}", "planner.n_actions"),
-                                        ("planner: !OptimalPolicy {speed_step: 3}", "speed_step")])
+                                        ("planner: !OptimalPolicy {speed_step: 3}", "speed_step"),
+                                        ("planner: !OptimalPolicy {rejoin_time: 0.0}", "planner.rejoin_time"),
+                                        ("planner: !OptimalPolicy {speed_noise_deg_s: -1.0}",
+                                         "planner.speed_noise_deg_s")])
 def test_bad_policy_settings_name_the_field(text, word):
     with pytest.raises(ValueError, match=word):
         load_scenario(data=text)
