@@ -114,7 +114,7 @@ class OptimalPolicyParams:
 
 
 @numba.njit(cache=True)
-def _decide(values, map_d_theta, V, theta, omega, alt_omega, k, horizon, rejoin_steps, dt, a_max, omega_max, k_a, k_w,
+def _decide(values, map_d_theta, V, theta, omega, alt_lo, alt_hi, k, horizon, rejoin_steps, dt, a_max, omega_max, k_a, k_w,
             d_theta, d_omega, q_min, n_actions, out_costs, ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause):
     """Score the candidate accelerations, each held for ``horizon`` steps (stopping at
     the speed limit) and then priced by V; a candidate whose first step lands on black
@@ -144,9 +144,8 @@ def _decide(values, map_d_theta, V, theta, omega, alt_omega, k, horizon, rejoin_
             th = th + om * dt + a * (0.5 * dt * dt)
             om = om_next
             f = map_value(values, map_d_theta, th, j)
-            if j == k + 1 and f > 0.0 and alt_omega != omega:  # the other plausible speed: off black too
-                if map_value(values, map_d_theta, th + (alt_omega - omega) * dt, j) <= 0.0:
-                    f = 0.0
+            if j == k + 1 and f > 0.0 and not _off_black_for(values, map_d_theta, th, omega, alt_lo, alt_hi, dt, j):
+                f = 0.0
             if f <= 0.0:
                 if j == k + 1:
                     first_ok = False
@@ -172,7 +171,7 @@ def _decide(values, map_d_theta, V, theta, omega, alt_omega, k, horizon, rejoin_
                 h = max(2, rejoin_steps // 4)
             elif span > 1:
                 h *= 2
-            c, a0 = _rejoin(values, map_d_theta, theta, omega, alt_omega, k, h, dt, a_max, omega_max, k_a, k_w,
+            c, a0 = _rejoin(values, map_d_theta, theta, omega, alt_lo, alt_hi, k, h, dt, a_max, omega_max, k_a, k_w,
                             ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause)
             if c < out_costs[i]:
                 out_costs[i] = c
@@ -181,8 +180,20 @@ def _decide(values, map_d_theta, V, theta, omega, alt_omega, k, horizon, rejoin_
     return best, best_a
 
 
+@numba.njit(cache=True, inline="always")
+def _off_black_for(values, map_d_theta, th, omega, alt_lo, alt_hi, dt, j):
+    """Is the next angle ``th`` (reached from speed ``omega``) off black also if the
+    speed was any in [alt_lo, alt_hi]?  Both ends are checked: the angles between are
+    less than a map cell apart, so no black cell fits between two allowed ends."""
+    if alt_lo != omega and map_value(values, map_d_theta, th + (alt_lo - omega) * dt, j) <= 0.0:
+        return False
+    if alt_hi != omega and map_value(values, map_d_theta, th + (alt_hi - omega) * dt, j) <= 0.0:
+        return False
+    return True
+
+
 @numba.njit(cache=True)
-def _rejoin(values, map_d_theta, theta, omega, alt_omega, k, horizon, dt, a_max, omega_max, k_a, k_w,
+def _rejoin(values, map_d_theta, theta, omega, alt_lo, alt_hi, k, horizon, dt, a_max, omega_max, k_a, k_w,
             ref_theta, ref_omega, ref_accel, ref_ctg, ref_next_pause):
     """(cost, first acceleration) of rejoining the reference plan from (theta, omega)
     at location k: the reference's accelerations plus the least-squares correction
@@ -224,9 +235,8 @@ def _rejoin(values, map_d_theta, theta, omega, alt_omega, k, horizon, dt, a_max,
         if abs(om) > omega_max * (1 + tol):
             return np.inf, 0.0
         f = map_value(values, map_d_theta, th, k + i + 1)
-        if i == 0 and f > 0.0 and alt_omega != omega:  # the other plausible speed: off black too
-            if map_value(values, map_d_theta, th + (alt_omega - omega) * dt, k + 1) <= 0.0:
-                f = 0.0
+        if i == 0 and f > 0.0 and not _off_black_for(values, map_d_theta, th, omega, alt_lo, alt_hi, dt, k + 1):
+            f = 0.0
         if f <= 0.0:
             return np.inf, 0.0
         c += 1.0 - f
@@ -313,13 +323,19 @@ class OptimalPolicyStepper:
 
     def decide(self, k: int, measured: tuple[float, float], predicted: tuple[float, float] | None) -> RayStep:
         """The step from location k given the measured state and the state the last
-        command predicts (None: none): ``step`` from the estimated state, with the
-        measured speed as the other plausible one (the next location must be off black
-        for both).  What ``plan_policy`` and the diagram's planner call."""
+        command predicts (None: none): ``step`` from the estimated state, the
+        plausible speeds spanning the estimate, the measurement and the prediction
+        (the next location must be off black for all of them: the true speed may be
+        the measured one, as after a push, or the predicted one, as when only the
+        reading is noisy).  What ``plan_policy`` and the diagram's planner call."""
         theta, omega = self.estimate(measured, predicted)
-        return self.step(k, theta, omega, alt_omega=float(measured[1]))
+        speeds = [omega, float(measured[1])] + ([float(predicted[1])] if predicted is not None else [])
+        return self.step(k, theta, omega, plausible=(min(speeds), max(speeds)))
 
-    def step(self, k: int, theta: float, omega: float, alt_omega: float | None = None) -> RayStep:
+    def step(self, k: int, theta: float, omega: float, plausible: tuple[float, float] | None = None) -> RayStep:
+        """The decision at location k from (theta, omega); ``plausible`` = the range
+        of speeds the table may really have (the next location must be off black for
+        all of them; default: omega exactly)."""
         if not (0 <= k < self.cmap.n_locations - 1):
             raise ValueError(f"step index k={k} outside 0..{self.cmap.n_locations - 2}")
         if not (np.isfinite(theta) and np.isfinite(omega)):
@@ -328,8 +344,10 @@ class OptimalPolicyStepper:
         lat, w, lim = self.tables.lattice, self.weights, self.limits
         costs = np.empty(self.params.n_actions + 2)
         costs[-1] = np.inf
-        alt = omega if alt_omega is None or not np.isfinite(alt_omega) else float(alt_omega)
-        best, a = _decide(self._values, self.cmap.d_theta, self.tables.V, theta, omega, alt, k, self.params.horizon,
+        lo, hi = (omega, omega) if plausible is None else (float(min(plausible[0], omega)), float(max(plausible[1], omega)))
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            lo = hi = omega
+        best, a = _decide(self._values, self.cmap.d_theta, self.tables.V, theta, omega, lo, hi, k, self.params.horizon,
                           self._rejoin_steps, self.cmap.dt,
                           lim.accel_max, lim.omega_max, w.k_a, w.k_w, lat.d_theta, lat.d_omega, lat.q_min,
                           self.params.n_actions, costs, *self._ref)

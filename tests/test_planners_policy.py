@@ -181,7 +181,7 @@ def test_rejoin_cancels_a_deviation_from_the_reference():
     lim = TableLimits()
     th, om = theta0 + np.deg2rad(0.3), np.deg2rad(0.8)
     H = 16
-    c, a0 = _rejoin(np.ascontiguousarray(cmap.values), cmap.d_theta, th, om, om, 0, H, cmap.dt, lim.accel_max,
+    c, a0 = _rejoin(np.ascontiguousarray(cmap.values), cmap.d_theta, th, om, om, om, 0, H, cmap.dt, lim.accel_max,
                     lim.omega_max, 10.0, 1.0, *arrays)
     assert np.isfinite(c) and a0 < 0  # brakes first
     # replay its corrections: alpha + beta*(H - i - 1/2) from the two end conditions
