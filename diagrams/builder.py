@@ -402,7 +402,7 @@ def add_scan_visualization(p: _Parts, meshcat, table, planner, probe=None):
     from scancell.diagrams.scan_visualizer import add_scan_visualizer
 
     return add_scan_visualizer(p.builder, meshcat, p.plant, p.prepared.path, p.idx.arm_q, table, planner, probe,
-                               layout=p.scenario.cell_layout)
+                               layout=p.scenario.cell_layout, publish_period=p.scenario.visualization.publish_period)
 
 
 def add_probe(p: _Parts, table, trigger):

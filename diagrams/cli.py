@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 
 from scancell import units
-from scancell.atomic import write_text
 
 
 # -- scenarios on the command line ---------------------------------------------------------
@@ -111,16 +110,16 @@ def simulate_command(args) -> int:
           f"map {cmap.n_angles} x {cmap.n_locations}, free {cmap.free_fraction():.0%}; "
           f"start at {units.rad_to_deg(cell.prepared.theta0):.1f} deg")
     if args.html:
-        cell.visualizer.StartRecording()
+        from scancell.diagrams.scan_visualizer import start_recording, write_recording
+
+        start_recording(cell, live=args.meshcat)
     result = run_simulation(cell, progress=not args.quiet)  # duration: scenario.duration_s
     with run_folder(out) as run:  # a fresh folder, swapped in whole at the end
         files = [out / f.name for f in write_outputs(cell, result, run.staging)]
     if args.html:
-        cell.visualizer.StopRecording()
-        cell.visualizer.PublishRecording()
         html = Path(args.html)
         html.parent.mkdir(parents=True, exist_ok=True)
-        write_text(html, meshcat.StaticHtml())
+        write_recording(cell, html)
         files.append(html)
     err = result.tracking_errors(path.dt)
     print(f"simulated {result.sim_time:.1f} s in {result.wall_time:.1f} s ({result.sim_time / result.wall_time:.1f}x real time); "

@@ -19,17 +19,20 @@ from pathlib import Path
 import numpy as np
 
 
-def simulate_scan(scenario, progress: bool = True, meshcat=None, html=None):
+def simulate_scan(scenario, progress: bool = True, meshcat=None, html=None, live: bool = False):
     """Runs the scenario's diagram with the probe; a ScanRun with the profiles and
     the true table angle at each acquisition (from the state log).  With a ``meshcat``
-    the scan is drawn live (path, laser, growing cloud); ``html``: also recorded."""
+    the scan is drawn (path, laser, growing cloud): ``live``, someone watches it
+    served; ``html``: also recorded into that file."""
     from scancell.diagrams.builder import build_diagram
     from scancell.scanning.evaluation import ScanRun
     from scancell.diagrams.simulate import run_simulation
 
     cell = build_diagram(scenario, probe=True, meshcat=meshcat)
     if html:
-        cell.visualizer.StartRecording()
+        from scancell.diagrams.scan_visualizer import start_recording
+
+        start_recording(cell, live=live)
     result = run_simulation(cell, progress=progress)
     if html:
         from scancell.diagrams.scan_visualizer import write_recording
@@ -79,7 +82,8 @@ def run(args) -> int:
             meshcat = make_meshcat(serve=args.meshcat)
             if args.meshcat:
                 print(f"meshcat: {meshcat.web_url()}")
-        scan, cell = simulate_scan(scenario, progress=not args.quiet, meshcat=meshcat, html=args.html)
+        scan, cell = simulate_scan(scenario, progress=not args.quiet, meshcat=meshcat, html=args.html,
+                                   live=args.meshcat)
         config = cell.probe.config
         # Scanned side: the locations of the path (the whole path was visited).
         scan.path = cell.prepared.path

@@ -1,11 +1,13 @@
 """What the scan does, drawn in Meshcat beside the cell (live and in the recording).
 
-``ScanVisualizer`` publishes, at ``publish_period``:
+``ScanVisualizer`` publishes, at ``publish_period`` (the scenario's visualization
+period, so its key frames fall on the recording's frames):
 
 - ``/scan/table``: the table_top frame T, turned to the measured table angle; under it
   ``path`` (the scan path: the probe's measuring points X_TP as a polyline, so it turns
   with the table, as it does on the workpiece) and ``cloud/<k>`` (the aligned point
-  cloud in T, one chunk of ``CLOUD_CHUNK`` profiles at a time, shown as they arrive);
+  cloud in T, one chunk of ``CLOUD_CHUNK`` profiles at a time, shown as they arrive:
+  the chunks completed since the last look are drawn every ``cloud_period``);
 - ``/scan/laser``: the laser fan of the probe, from its window to the line at the
   stand-off, on the probe frame P; visible while the planner scans;
 - ``/scan/angle/executed`` and ``/scan/angle/planned``: two pointers on the table rim
@@ -14,9 +16,12 @@
 
 When the Meshcat is recording (``StartRecording``; the builder's MeshcatVisualizer
 records the cell), every transform and visibility change is also a key frame of the
-recording at the simulation time, so the HTML replay shows the same.  The static
+recording at the simulation time, so the HTML replay shows the same.  A recording
+that nobody watches live (``start_recording(cell, live=False)``) only stores the key
+frames: nothing is sent to a browser while the simulation runs.  The static
 geometry is drawn once, in ``__init__``.  Publish events only send to Meshcat (an
-external sink); the cloud chunks already drawn are asked of Meshcat (``HasPath``), so
+external sink); the cloud chunks already drawn are asked of Meshcat (``HasPath``, from
+the newest complete chunk back to the first one drawn: one or two asks per look), so
 the system keeps no Python member that changes while it runs.
 
 .. pydrake_system::
@@ -57,7 +62,8 @@ class ScanVisualizer(LeafSystem):
     """Scan path, laser, growing cloud and table angles in Meshcat (module docstring)."""
 
     def __init__(self, meshcat: Meshcat, path, arm_q_index, state_size: int, layout: C.CellLayout = C.DEFAULT_LAYOUT,
-                 laser_length: float = 0.040, window_offset: float = 0.09, publish_period: float = 1.0 / 32):
+                 laser_length: float = 0.040, window_offset: float = 0.09, publish_period: float = 1.0 / 30,
+                 cloud_period: float = 0.5):
         super().__init__()
         self.meshcat = meshcat
         self.layout = layout
@@ -68,7 +74,9 @@ class ScanVisualizer(LeafSystem):
         self.DeclareAbstractInputPort("planner.progress", AbstractValue.Make(PlannerProgress()))
         self._profiles = self.DeclareAbstractInputPort("probe.profiles", AbstractValue.Make(object()))
         self.DeclarePeriodicPublishEvent(publish_period, 0.0, self._publish)
+        self.DeclarePeriodicPublishEvent(cloud_period, 0.0, self._publish_cloud)
         self.DeclareForcedPublishEvent(self._publish)
+        self.DeclareForcedPublishEvent(self._publish_cloud)
         self._draw_static(path, laser_length, window_offset)
 
     # -- static geometry -------------------------------------------------------------------
@@ -111,17 +119,25 @@ class ScanVisualizer(LeafSystem):
         m.SetProperty(f"{PREFIX}/laser", "visible", bool(prog.phase == SCAN), t)
         for name, angle in (("executed", theta), ("planned", self._planned_angle(context, t))):
             m.SetTransform(f"{PREFIX}/angle/{name}", RigidTransform(K.X_WT(angle, self.layout)), t)
+
+    def _publish_cloud(self, context):
         if self._profiles.HasValue(context):
-            self._draw_cloud(context, t)
+            self._draw_cloud(context, context.get_time())
+
+    def _first_undrawn_chunk(self, complete: int) -> int:
+        """The index of the first cloud chunk not drawn yet (chunks are drawn in
+        order): from the newest complete one back."""
+        k = complete
+        while k > 0 and not self.meshcat.HasPath(f"{PREFIX}/table/cloud/{k - 1}"):
+            k -= 1
+        return k
 
     def _draw_cloud(self, context, t):
         from scancell.diagrams.probe import profiles_after
         from scancell.scanning.alignment import align_profiles
 
         memory = self._profiles.Eval(context)
-        k = 0
-        while self.meshcat.HasPath(f"{PREFIX}/table/cloud/{k}"):
-            k += 1
+        k = self._first_undrawn_chunk(memory.n // CLOUD_CHUNK)
         new = profiles_after(memory, k * CLOUD_CHUNK)
         for j in range(len(new) // CLOUD_CHUNK):
             chunk = new[j * CLOUD_CHUNK:(j + 1) * CLOUD_CHUNK]
@@ -140,11 +156,11 @@ class ScanVisualizer(LeafSystem):
 
 
 def add_scan_visualizer(builder, meshcat, plant, path, arm_q_index, table, planner, probe=None,
-                        layout: C.CellLayout = C.DEFAULT_LAYOUT) -> ScanVisualizer:
+                        layout: C.CellLayout = C.DEFAULT_LAYOUT, publish_period: float = 1.0 / 30) -> ScanVisualizer:
     """Adds a ScanVisualizer wired to the plant state, the table driver's measured
     angle, the planner and (if given) the laser probe's profiles."""
     viz = builder.AddNamedSystem("scan_visualizer", ScanVisualizer(
-        meshcat, path, arm_q_index, plant.num_multibody_states(), layout=layout))
+        meshcat, path, arm_q_index, plant.num_multibody_states(), layout=layout, publish_period=publish_period))
     builder.Connect(plant.get_state_output_port(), viz.GetInputPort("arm.position"))
     builder.Connect(table.GetOutputPort("table.position_measured"), viz.GetInputPort("table.position_measured"))
     builder.Connect(planner.GetOutputPort("planner.plan"), viz.GetInputPort("planner.plan"))
@@ -182,6 +198,14 @@ def frame_cell(meshcat: Meshcat, layout: C.CellLayout = C.DEFAULT_LAYOUT) -> Non
     camera = target + 1.2 * direction / np.linalg.norm(direction)
     meshcat.SetCamera(Meshcat.PerspectiveCamera(fov=40.0))
     meshcat.SetCameraPose(camera_in_world=camera, target_in_world=target)
+
+
+def start_recording(cell, live: bool) -> None:
+    """Starts recording the cell's Meshcat (the MeshcatVisualizer's frames and the
+    ScanVisualizer's key frames).  ``live``: someone watches the served Meshcat, so
+    every frame is sent as well; otherwise the frames are only stored (sending them
+    to no browser cost as much CPU as the probe's rendering)."""
+    cell.visualizer.StartRecording(set_transforms_while_recording=live)
 
 
 def write_recording(cell, html) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from scancell import units
-from scancell.atomic import atomic_path, write_text
+from scancell.atomic import atomic_path
 
 
 # Location spacing of the default scan's passes: the simulated probe takes profiles at
@@ -125,7 +125,7 @@ def demo_command(args) -> int:
 def _simulate_default(out: Path, scenario, path, cmap, n_steps: int, labels=None, pass_names=None) -> list:
     import math
 
-    from scancell.diagrams.scan_visualizer import make_meshcat
+    from scancell.diagrams.scan_visualizer import make_meshcat, start_recording, write_recording
 
     from scancell.diagrams.builder import PreparedScan, build_diagram
     from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
@@ -138,14 +138,12 @@ def _simulate_default(out: Path, scenario, path, cmap, n_steps: int, labels=None
     prepared = PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch])
     meshcat = make_meshcat(serve=False)  # a recording only: no "listening" line
     cell = build_diagram(scenario, prepared=prepared, meshcat=meshcat, probe=True)
-    cell.visualizer.StartRecording()
+    start_recording(cell, live=False)  # the frames only stored, for the HTML file
     result = run_simulation(cell, progress=True)
-    cell.visualizer.StopRecording()
-    cell.visualizer.PublishRecording()
     sim_dir = out / "simulation"
     files = write_outputs(cell, result, sim_dir)
     html = sim_dir / "recording.html"
-    write_text(html, meshcat.StaticHtml())
+    write_recording(cell, html)
     files.append(html)
     err = result.tracking_errors(path.dt)
     chk = check_trajectory(cell, result)
