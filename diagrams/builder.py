@@ -12,7 +12,7 @@ planner are chosen by the type of their scenario config (``!SimTable`` /
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.multibody.plant import AddMultibodyPlant
@@ -77,6 +77,11 @@ class PreparedScan:
     cmap: object
     theta0: float
     q0: np.ndarray
+    # A whole-part scan (scan_plan: !WholePart): the pass of each location (-1: a
+    # transfer), the pass names, the pass locations left out (by name); None / {} for one path.
+    labels: np.ndarray | None = None
+    pass_names: list | None = None
+    dropped: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -126,29 +131,62 @@ class _Parts:
 # ---------------------------------------------------------------- before the diagram
 
 
+def scan_plan_of(scenario: Scenario, step_mm: float | None = None):
+    """The passes of a whole-part scenario (``scan_plan: !WholePart``):
+    ``scanning.passes.propose_passes`` for its workpiece, stand-off and dt, ``step_mm``
+    (default the scenario's) apart along a pass; None for a one-path scenario."""
+    if not scenario.whole_part:
+        return None
+    from scancell.scanning.passes import propose_passes
+
+    step = units.mm_to_m(step_mm or scenario.scan_plan.step_mm)
+    return propose_passes(scenario.workpiece, standoff=scenario.standoff, dt=scenario.dt_s, step=step)
+
+
 def scan_path_of(scenario: Scenario):
-    """The scenario's scan path: its file, else its predefined pattern (first N)."""
+    """The scenario's scan path (first N): a whole-part scenario's passes joined by
+    transfers (``scanning.passes.join``), else its file, else its predefined pattern."""
     from scancell.planning.scan_paths import load_or_make_path
 
-    path = load_or_make_path(path_file=scenario.path_file or None, workpiece=scenario.workpiece,
-                             pattern=scenario.pattern or None, standoff=scenario.standoff, dt=scenario.dt_s,
-                             max_locations=scenario.max_locations or None)
+    if scenario.whole_part:
+        from scancell.scanning.passes import join
+
+        path, _ = join(scan_plan_of(scenario), scenario.cell_layout)
+        if scenario.max_locations:
+            path = replace(path, X_TP=path.X_TP[:scenario.max_locations])
+    else:
+        path = load_or_make_path(path_file=scenario.path_file or None, workpiece=scenario.workpiece,
+                                 pattern=scenario.pattern or None, standoff=scenario.standoff, dt=scenario.dt_s,
+                                 max_locations=scenario.max_locations or None)
     # A path made in the part frame, placed where the part sits on the table.
     return path.placed(scenario.cell_layout)
 
 
 def prepare_scan(scenario: Scenario, progress: bool = False) -> PreparedScan:
-    """The scan path, its configuration map and the start state (table angle, arm q)."""
+    """The scan path, its configuration map and the start state (table angle, arm q).
+    A whole-part scenario: its passes joined, mapped as one (``diagrams.scanning.map_plan``:
+    pass locations no table angle reaches are left out)."""
     from scancell.planning.configuration_map import build_configuration_map
     from scancell.planning.value import ValueParams
 
-    path = scan_path_of(scenario)
-    if len(path) < 2:
-        raise ValueError("a scan needs at least 2 locations")
     layout = scenario.cell_layout
-    cmap = build_configuration_map(path, workpiece=scenario.workpiece, layout=layout,
-                                   params=ValueParams(flags=scenario.flags), n_angles=scenario.map_angles,
-                                   progress=progress)
+    labels = names = None
+    dropped = {}
+    if scenario.whole_part:
+        from scancell.diagrams.scanning import map_plan
+
+        mapped = map_plan(scan_plan_of(scenario), n_angles=scenario.map_angles, flags=scenario.flags,
+                          progress=progress, layout=layout, max_locations=scenario.max_locations)
+        path, cmap, labels, names, dropped = mapped.path, mapped.cmap, mapped.labels, mapped.plan.names, mapped.dropped
+        if len(path) < 2:
+            raise ValueError("a scan needs at least 2 locations")
+    else:
+        path = scan_path_of(scenario)
+        if len(path) < 2:
+            raise ValueError("a scan needs at least 2 locations")
+        cmap = build_configuration_map(path, workpiece=scenario.workpiece, layout=layout,
+                                       params=ValueParams(flags=scenario.flags), n_angles=scenario.map_angles,
+                                       progress=progress)
     theta0 = cmap.brightest_angle(0) if scenario.start_angle is None else float(scenario.start_angle)
     if not cmap.inrange(theta0, 0):
         raise ValueError(f"start angle {units.rad_to_deg(theta0):.1f} deg is on a black cell of location 0: "
@@ -157,7 +195,8 @@ def prepare_scan(scenario: Scenario, progress: bool = False) -> PreparedScan:
     flags = K.ConfigFlags.parse(scenario.flags)
     if not valid[flags.branch]:
         raise ValueError(f"no IK solution with {flags} for the first location at the start angle")
-    return PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[flags.branch])
+    return PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[flags.branch], labels=labels, pass_names=names,
+                        dropped=dropped)
 
 
 class GravityModel:

@@ -1,8 +1,11 @@
 """``scancell scan [--scenario-name NAME] --out DIR``: scan the workpiece with the simulated
 laser probe and report what the cloud is worth.
 
-By default the whole cell is simulated (the scenario's diagram with the probe: arm
-servo, table firmware, planner, trigger and latches); ``--kinematic`` instead puts
+The scan is the scenario's ``scan_plan``: the Default scenario's is the whole part
+(``!WholePart``: the workpiece's passes joined by transfers, planned as one), a
+``!SinglePath`` scenario scans its one path.  By default the whole cell is simulated
+(the scenario's diagram with the probe: arm servo, table firmware, planner, trigger
+and latches); ``--kinematic`` instead puts
 the arm at the IK of each location at the Ray Shooting plan's table angle (no
 dynamics, one acquisition per location, seconds).  Writes the cloud as PLY + NPZ, a
 PNG, and a summary (printed and as JSON/TXT): distances to the rendered and the
@@ -13,6 +16,7 @@ one acquisition period later) alignment.
 from __future__ import annotations
 
 import argparse
+import dataclasses as dc
 import time
 from pathlib import Path
 
@@ -40,8 +44,11 @@ def simulate_scan(scenario, progress: bool = True, meshcat=None, html=None, live
         write_recording(cell, html)
     profiles = cell.probe.profiles(result.context)
     theta_true = np.interp([p.time for p in profiles], result.t, result.theta)
-    run = ScanRun(profiles, scenario.workpiece, None, None,
-                  {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true)
+    prep = cell.prepared
+    # The scanned side: the locations of the path (the whole path was visited).
+    run = ScanRun(profiles, scenario.workpiece, prep.path, None,
+                  {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true,
+                  labels=prep.labels, pass_names=prep.pass_names)
     return run, cell
 
 
@@ -51,11 +58,16 @@ def kinematic_run(scenario, progress: bool = False):
     from scancell.diagrams.scanning import kinematic_scan
     from scancell.planning.ray_shooting import plan_ray_shooting
 
+    if scenario.whole_part and scenario.scan_plan.step_mm > KINEMATIC_STEP_MM:
+        # One profile per location: the passes need locations closer than the simulation's.
+        scenario = dc.replace(scenario, scan_plan=dc.replace(scenario.scan_plan, step_mm=KINEMATIC_STEP_MM))
     prepared = prepare_scan(scenario, progress=progress)
     traj = plan_ray_shooting(prepared.cmap, prepared.theta0, 0.0)
     config = LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz)
-    return kinematic_scan(scenario.workpiece, prepared.path, traj.theta, traj.omega, traj.accel, config,
-                          flags=scenario.flags), config
+    run = kinematic_scan(scenario.workpiece, prepared.path, traj.theta, traj.omega, traj.accel, config,
+                         layout=scenario.cell_layout, flags=scenario.flags)
+    run.labels, run.pass_names = prepared.labels, prepared.pass_names
+    return run, config
 
 
 def run(args) -> int:
@@ -65,12 +77,9 @@ def run(args) -> int:
     scenario = scenario_from_args(args)
     out = Path(args.out)
     t0 = time.perf_counter()
-    plan_cfg = getattr(scenario, "scan_plan", None)  # the whole-part scan (scanning.passes.WholePartScan)
-    if plan_cfg is not None and not args.adaptive:
-        return whole_part_scan(scenario, out, step_mm=plan_cfg.step_mm, kinematic=args.kinematic,
-                               adaptive_rounds=plan_cfg.adaptive_rounds, quiet=args.quiet)
-    if args.adaptive:
-        return run_adaptive(scenario, out, quiet=args.quiet)
+    rounds = scenario.scan_plan.adaptive_rounds if scenario.whole_part else 0
+    if (args.adaptive or rounds) and not args.kinematic:
+        return run_adaptive(scenario, out, quiet=args.quiet, max_rounds=rounds or ADAPTIVE_ROUNDS)
     if args.kinematic:
         scan, config = kinematic_run(scenario)
         mode = "kinematic scan (arm at the IK of each location, Ray Shooting table angles)"
@@ -85,8 +94,6 @@ def run(args) -> int:
         scan, cell = simulate_scan(scenario, progress=not args.quiet, meshcat=meshcat, html=args.html,
                                    live=args.meshcat)
         config = cell.probe.config
-        # Scanned side: the locations of the path (the whole path was visited).
-        scan.path = cell.prepared.path
         mode = f"simulation ({scan.timing['sim_time_s']:.1f} s simulated in {scan.timing['sim_wall_s']:.1f} s)"
     if not scan.profiles:
         raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
@@ -113,9 +120,16 @@ def run(args) -> int:
     return 0
 
 
-def run_adaptive(scenario, out: Path, quiet: bool = False) -> int:
-    """The scenario's path as the predefined pass (simulated), then adaptive rounds
-    in the simulation until coverage stops improving."""
+# Adaptive rounds at most, for --adaptive (a scan_plan: !WholePart says its own).
+ADAPTIVE_ROUNDS = 3
+# Location spacing (mm) of a kinematic whole-part scan at most: one profile per location.
+KINEMATIC_STEP_MM = 3.0
+
+
+def run_adaptive(scenario, out: Path, quiet: bool = False, max_rounds: int = ADAPTIVE_ROUNDS) -> int:
+    """The scenario's scan (one path or the whole part's passes) as the predefined
+    pass (simulated), then adaptive rounds in the simulation until coverage stops
+    improving (at most ``max_rounds``)."""
     from scancell.atomic import run_folder
     from scancell.diagrams import scanning as S
     from scancell.scanning import evaluation as E
@@ -123,7 +137,8 @@ def run_adaptive(scenario, out: Path, quiet: bool = False) -> int:
 
     t0 = time.perf_counter()
     first, cell = simulate_scan(scenario, progress=not quiet)
-    ad = S.adaptive_rounds(scenario.workpiece, [first], scenario, model=ProbeModel(), progress=not quiet)
+    ad = S.adaptive_rounds(scenario.workpiece, [first], scenario, max_rounds=max_rounds, model=ProbeModel(),
+                           progress=not quiet)
     run = E.ScanRun(ad["profiles"], scenario.workpiece, None, None)
     res = E.evaluate(run, cell.probe.config.line, model=ProbeModel(), progress=not quiet)
     lines = [f"adaptive scan of {scenario.workpiece} ({time.perf_counter() - t0:.1f} s), the probe can see "
@@ -149,7 +164,8 @@ def plan_scan_command(args) -> int:
 
     scenario = scenario_from_args(args)
     scenario.workpiece = args.workpiece or scenario.workpiece
-    return whole_part_scan(scenario, Path(args.out), step_mm=args.step_mm, kinematic=args.kinematic,
+    step_mm = args.step_mm or (scenario.scan_plan.step_mm if scenario.whole_part and not args.kinematic else None)
+    return whole_part_scan(scenario, Path(args.out), step_mm=step_mm, kinematic=args.kinematic,
                            adaptive_rounds=args.adaptive_rounds, angles=args.angles, plan_only=args.plan_only,
                            quiet=args.quiet)
 
@@ -242,8 +258,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/scan", metavar="DIR", help="output folder (default out/scan)")
     p.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
     p.add_argument("--adaptive", action="store_true",
-                   help="the scenario's path as the predefined pass, then adaptive rounds in the simulation until coverage "
-                        "stops improving: coverage per round")
+                   help="the scenario's scan as the predefined pass, then adaptive rounds in the simulation until coverage "
+                        f"stops improving (at most {ADAPTIVE_ROUNDS}, or the scenario's scan_plan.adaptive_rounds): "
+                        "coverage per round")
     p.add_argument("--meshcat", action="store_true",
                    help="serve the scan live in Meshcat: the path on the table, the laser, the cloud as it grows")
     p.add_argument("--html", metavar="FILE",

@@ -120,20 +120,35 @@ class PlannedScan:
     dropped: dict = field(default_factory=dict)
 
 
-def plan_scan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: bool = False,
-              layout=DEFAULT_LAYOUT, limits=None, tries: int = 4) -> PlannedScan:
-    """One configuration map over every location of the plan (passes and transfers)
-    and one Ray Shooting plan of the table through it.  Pass locations no table
-    angle reaches are left out (counted in ``dropped``) and the passes re-joined; a
-    transfer that stays out of reach is an error naming it."""
+@dataclass
+class MappedPlan:
+    """A scan plan joined into one path (placed on the table per the layout), its
+    pass labels (-1: transfer) and its configuration map."""
+
+    plan: object
+    path: object
+    labels: np.ndarray
+    cmap: object
+    # Pass locations left out (no table angle reaches them), by pass name.
+    dropped: dict = field(default_factory=dict)
+
+
+def map_plan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: bool = False,
+             layout=DEFAULT_LAYOUT, tries: int = 4, max_locations: int = 0) -> MappedPlan:
+    """One configuration map over every location of the plan (passes and transfers).
+    Pass locations no table angle reaches are left out (counted in ``dropped``) and
+    the passes re-joined; a transfer that stays out of reach is an error naming it.
+    ``max_locations``: only the first N locations of the joined path (short runs)."""
     from scancell.planning.configuration_map import build_configuration_map
-    from scancell.planning.ray_shooting import plan_ray_shooting
     from scancell.planning.value import ValueParams
     from scancell.scanning.passes import ScanPass, ScanPlan, join
 
     dropped = {}
     for attempt in range(tries):
         path, labels = join(plan, layout)
+        path = path.placed(layout)
+        if max_locations:
+            path, labels = replace(path, X_TP=path.X_TP[:max_locations]), labels[:max_locations]
         cmap = build_configuration_map(path, workpiece=plan.workpiece, params=ValueParams(flags=flags),
                                        n_angles=n_angles, progress=progress, layout=layout)
         never = cmap.values.max(axis=0) <= 0
@@ -152,9 +167,18 @@ def plan_scan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress:
             if (~bad).any():
                 passes.append(ScanPass(p.name, replace(p.path, X_TP=p.path.X_TP[~bad])))
         plan = ScanPlan(plan.workpiece, passes)
-    theta0 = cmap.brightest_angle(0)
-    traj = plan_ray_shooting(cmap, theta0, 0.0, limits=limits)
-    return PlannedScan(plan, path, labels, cmap, traj, theta0, dropped)
+    return MappedPlan(plan, path, labels, cmap, dropped)
+
+
+def plan_scan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: bool = False,
+              layout=DEFAULT_LAYOUT, limits=None, tries: int = 4) -> PlannedScan:
+    """``map_plan`` and one Ray Shooting plan of the table through the map."""
+    from scancell.planning.ray_shooting import plan_ray_shooting
+
+    m = map_plan(plan, n_angles, flags, progress, layout, tries)
+    theta0 = m.cmap.brightest_angle(0)
+    traj = plan_ray_shooting(m.cmap, theta0, 0.0, limits=limits)
+    return PlannedScan(m.plan, m.path, m.labels, m.cmap, traj, theta0, m.dropped)
 
 
 def kinematic_plan_scan(planned: PlannedScan, config=None, layout=DEFAULT_LAYOUT, flags: str = K.DEFAULT_FLAGS,

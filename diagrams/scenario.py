@@ -108,6 +108,34 @@ Planner = typing.Union[RayShooting, OptimalPolicy]
 
 
 @dc.dataclass
+class SinglePath:
+    """One scan path: the scenario's ``path_file``, else its ``pattern`` (empty = the
+    workpiece's own predefined pattern)."""
+
+
+@dc.dataclass
+class WholePart:
+    """The whole part: the passes ``scanning.passes.propose_passes`` gives for the
+    workpiece (cylinder: a low band, a helix on the side, a raster over the top; ...),
+    joined by transfer motions into one path, mapped and planned as one; then up to
+    ``adaptive_rounds`` adaptive rounds through the simulation (``scancell scan``)."""
+
+    # Location spacing along a pass (mm).  The simulation takes profiles at the
+    # trigger's rate between locations too (5 per 6 mm at 0.2 s a location and 25 Hz);
+    # a kinematic scan (one profile per location) uses at most 3 mm.
+    step_mm: float = 6.0
+    adaptive_rounds: int = 0
+
+
+# What one scan covers: one path, or the whole part in passes.
+ScanPlanConfig = typing.Union[SinglePath, WholePart]
+# The range of WholePart.step_mm (mm): below twice the coverage radius is the useful
+# end for a kinematic scan; above 50 mm a pass has too few locations to plan.
+STEP_RANGE_MM = (0.5, 50.0)
+MAX_ADAPTIVE_ROUNDS = 20
+
+
+@dc.dataclass
 class TableLimitsConfig:
     """The table limits the planner plans within (within the table's own)."""
 
@@ -161,7 +189,11 @@ class Scenario:
     """One scan of one workpiece, end to end."""
 
     workpiece: str = "cylinder"
-    # A predefined pattern ("" = the one for the workpiece class) or a scan path file.
+    # What the scan covers: !SinglePath {} (the pattern or path file below) or
+    # !WholePart {step_mm, adaptive_rounds} (the workpiece's passes joined by transfers).
+    scan_plan: ScanPlanConfig = dc.field(default_factory=SinglePath)
+    # A predefined pattern ("" = the one for the workpiece class) or a scan path file
+    # (a !SinglePath scan plan only).
     pattern: str = ""
     path_file: str = ""
     dt_s: float = 0.2
@@ -195,6 +227,15 @@ class Scenario:
 
         if self.workpiece not in C.WORKPIECES:
             bad("workpiece", f"unknown {self.workpiece!r}; choose one of {sorted(C.WORKPIECES)}")
+        if isinstance(self.scan_plan, WholePart):
+            finite_in("scan_plan.step_mm", self.scan_plan.step_mm, *STEP_RANGE_MM)
+            rounds = self.scan_plan.adaptive_rounds
+            if not (isinstance(rounds, int) and 0 <= rounds <= MAX_ADAPTIVE_ROUNDS):
+                bad("scan_plan.adaptive_rounds", f"must be a whole number in [0, {MAX_ADAPTIVE_ROUNDS}], got {rounds!r}")
+            for name in ("pattern", "path_file"):
+                if getattr(self, name):
+                    bad(name, f"{getattr(self, name)!r} names one path, but scan_plan is !WholePart (the workpiece's "
+                              "own passes); use scan_plan: !SinglePath {} for one path")
         finite_in("dt_s", self.dt_s, *DT_RANGE_S)
         finite_in("standoff_mm", self.standoff_mm, *STANDOFF_RANGE_MM)
         finite_in("duration_s", self.duration_s, 0.0, MAX_DURATION_S)
@@ -284,6 +325,11 @@ class Scenario:
         from scancell.planning.table_trajectory import TableLimits
 
         return TableLimits(omega_max=self.omega_max, accel_max=self.accel_max)
+
+    @property
+    def whole_part(self) -> bool:
+        """The scan covers the whole part in passes (``scan_plan: !WholePart``)."""
+        return isinstance(self.scan_plan, WholePart)
 
     @property
     def start_angle(self) -> typing.Optional[float]:

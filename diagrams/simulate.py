@@ -144,9 +144,11 @@ class TrajectoryCheck:
 CHECK_DISTANCE = 0.10
 
 
-def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1) -> TrajectoryCheck:
+def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1,
+                     progress: bool = False) -> TrajectoryCheck:
     """Joint limits and clearance of every logged sample, by the plant's own
-    SceneGraph signed-distance queries (batched over worker processes)."""
+    SceneGraph signed-distance queries (batched over worker processes; a progress
+    bar with ``progress``)."""
     from scancell.models import cell as C
     from scancell.planning.value import CollisionChecker, min_distances
 
@@ -155,7 +157,7 @@ def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1
     # Pairs with the probe body first, then the arm's links (a probe-arm pair is the probe's).
     groups = ({"probe_body"}, {"base_link", *(f"link{i}" for i in range(1, 7))})
     d = min_distances(q, theta, max_distance=CHECK_DISTANCE, workpiece=cell.scenario.workpiece,
-                      layout=cell.scenario.cell_layout, groups=groups)
+                      layout=cell.scenario.cell_layout, groups=groups, progress=progress)
     margin = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q).min(axis=0)
     dm = d.min(axis=1)
     # Name the closest pair of each group at its worst sample (one query each).

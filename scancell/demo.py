@@ -1,12 +1,17 @@
 """``scancell demo``: the main job, end to end on the default cell.
 
-Loads the cell, solves the IK of the default scan at a few table angles, builds the
+Loads the cell, solves the IK of the scenario's scan at a few table angles (the
+Default scenario: the whole cylinder, three passes joined by transfers), builds the
 configuration map, plans the table motion offline (exact optimum and Ray Shooting),
-then simulates the default scenario (``Default`` of scenarios/scancell.yaml) in the whole-system
-Drake diagram -- online Ray Shooting, the table firmware at 1 kHz on the plant's
-table joint, the arm following the scan, the simulated laser probe latched with the
-arm and table on each sync trigger -- and writes pictures, trajectories, the aligned
-point cloud (PLY + NPZ), a Meshcat recording and a summary to the output folder.
+then simulates the scenario in the whole-system Drake diagram -- online Ray
+Shooting, the table firmware at 1 kHz on the plant's table joint, the arm following
+the scan, the simulated laser probe latched with the arm and table on each sync
+trigger -- and writes pictures, trajectories, the aligned point cloud (PLY + NPZ), a
+Meshcat recording (HTML) and a summary to the output folder.
+
+Every step that takes more than a moment shows a progress bar; ``--quiet`` prints
+only the scan's summary and the files written.  The pictures of the map and the
+plans are drawn by a worker process while the simulation runs.
 """
 
 from __future__ import annotations
@@ -21,18 +26,51 @@ from scancell import units
 from scancell.atomic import atomic_path
 
 
-# Location spacing of the default scan's passes: the simulated probe takes profiles at
-# the trigger's 25 Hz between locations (5 per 6 mm at 0.2 s a location).
-SIM_PASS_STEP = 0.006
+class _Pictures:
+    """Pictures drawn by one forked worker process while the demo goes on (the
+    simulation runs on one core).  ``submit(fn, *args)`` queues ``fn(*args)`` (a
+    module-level function writing a file and returning its path); ``files()`` waits
+    for them all and gives their paths, in order; an error in one is raised there.
+    Forked at the start, before Drake or Meshcat hold threads."""
 
+    def __init__(self):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
 
-def _step(k, n, text):
-    print(f"[{k}/{n}] {text}", flush=True)
+        self._pool = ProcessPoolExecutor(1, mp_context=mp.get_context("fork"))
+        self._jobs = []
+
+    def submit(self, fn, *args, **kwargs) -> None:
+        self._jobs.append(self._pool.submit(fn, *args, **kwargs))
+
+    def files(self, progress: bool = False) -> list:
+        from tqdm import tqdm
+
+        try:
+            return [job.result() for job in tqdm(self._jobs, desc="pictures", unit="file", disable=not progress,
+                                                 leave=False)]
+        finally:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_demo(out: Path, n_angles: int = 360, quiet: bool = False, scenario=None) -> list:
-    """The demo of ``scenario`` (default: the named scenario Default): its workpiece
-    scanned whole, its layout, table driver and planner in the simulation."""
+    """The demo of ``scenario`` (default: the named scenario Default): its scan (the
+    whole part, or its one path), its layout, table driver and planner in the
+    simulation.  ``quiet``: no progress bars and no step lines, the summary only."""
+    pictures = _Pictures()
+    try:
+        return _run_demo(out, n_angles, quiet, scenario, pictures)
+    finally:
+        pictures.close()
+
+
+def _run_demo(out: Path, n_angles: int, quiet: bool, scenario, pictures: _Pictures) -> list:
+    from scancell.diagrams.builder import scan_path_of, scan_plan_of
+    from scancell.diagrams.scanning import map_plan
+    from scancell.diagrams.scenario import load_scenario
     from scancell.models.loader import make_cell_plant
     from scancell.planning import kinematics as K
     from scancell.planning.configuration_map import build_configuration_map
@@ -41,9 +79,13 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False, scenario=None)
     from scancell.planning.optimal import plan_optimal
     from scancell.planning.plots import plot_map, plot_motion
     from scancell.planning.ray_shooting import plan_ray_shooting
-    from scancell.scanning.passes import join, plan_lines, propose_passes
+    from scancell.planning.value import ValueParams
+    from scancell.scanning.passes import join, plan_lines
 
-    from scancell.diagrams.scenario import load_scenario
+    say = (lambda *a, **k: None) if quiet else print
+
+    def step(k, text):
+        say(f"[{k}/{n_steps}] {text}", flush=True)
 
     scenario = scenario or load_scenario(scenario_name="Default")
     workpiece, layout = scenario.workpiece, scenario.cell_layout
@@ -52,37 +94,50 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False, scenario=None)
     n_steps = 5
     t_start = time.perf_counter()
 
-    _step(1, n_steps, f"the cell in Drake: arm + probe + rotary table + {workpiece} workpiece")
+    step(1, f"the cell in Drake: arm + probe + rotary table + {workpiece} workpiece")
     plant, _, _, _ = make_cell_plant(workpiece, layout)
-    print(f"      {plant.num_bodies()} bodies, {plant.num_positions()} joint positions, "
-          f"{plant.num_actuators()} actuators (table gear ratio "
-          f"{plant.GetJointActuatorByName('table_motor').default_gear_ratio():g})")
+    say(f"      {plant.num_bodies()} bodies, {plant.num_positions()} joint positions, "
+        f"{plant.num_actuators()} actuators (table gear ratio "
+        f"{plant.GetJointActuatorByName('table_motor').default_gear_ratio():g})")
 
-    # The default scan: the whole part, its passes joined by transfers (scanning.passes).
-    plan = propose_passes(workpiece, step=SIM_PASS_STEP)
-    path, labels = join(plan)
-    path = path.placed(layout)
-    _step(2, n_steps, f"closed-form IK of the default scan ({len(path)} locations: the whole {workpiece} in "
-                      f"{len(plan.passes)} passes)")
-    for line in plan_lines(plan, labels):
-        print(f"    {line}")
-    flags = K.ConfigFlags.parse(K.DEFAULT_FLAGS)
+    # The scenario's scan: the whole part, its passes joined by transfers
+    # (scanning.passes), or one path.
+    plan = scan_plan_of(scenario)
+    labels = None
+    if plan is not None:
+        path, labels = join(plan, layout)
+        path = path.placed(layout)
+        step(2, f"closed-form IK of the scan ({len(path)} locations: the whole {workpiece} in "
+                f"{len(plan.passes)} passes)")
+        for line in plan_lines(plan, labels):
+            say(f"    {line}")
+    else:
+        path = scan_path_of(scenario)
+        step(2, f"closed-form IK of the scan ({len(path)} locations: one path, {path.name})")
+    flags = K.ConfigFlags.parse(scenario.flags)
     for deg in (0, 90, 180, 270):
         X_WF = K.flange_target(path.X_TP, units.deg_to_rad(deg), layout)
         q, valid = K.ik(X_WF)
         _, ok = K.pick_branch(q, valid, flags)
-        print(f"      table at {deg:3d} deg: {ok.mean():6.1%} of locations reachable with {flags}, "
-              f"{valid.any(axis=1).mean():6.1%} with some branch")
+        say(f"      table at {deg:3d} deg: {ok.mean():6.1%} of locations reachable with {flags}, "
+            f"{valid.any(axis=1).mean():6.1%} with some branch")
 
-    _step(3, n_steps, f"configuration map f_R: {n_angles} table angles x {len(path)} locations")
-    cmap = build_configuration_map(path, workpiece=workpiece, layout=layout, n_angles=n_angles, progress=not quiet)
+    step(3, f"configuration map f_R: {n_angles} table angles x {len(path)} locations")
+    if plan is not None:  # pass locations no table angle reaches are left out, the passes re-joined
+        mapped = map_plan(plan, n_angles=n_angles, flags=scenario.flags, progress=not quiet, layout=layout)
+        cmap, path, labels, plan = mapped.cmap, mapped.path, mapped.labels, mapped.plan
+        for name, count in mapped.dropped.items():
+            say(f"      left out of {name}: {count} locations no table angle reaches")
+    else:
+        cmap = build_configuration_map(path, workpiece=workpiece, layout=layout, n_angles=n_angles,
+                                       params=ValueParams(flags=scenario.flags), progress=not quiet)
     black = cmap.black
-    print(f"      {cmap.meta['time_kinematic_s'] + cmap.meta['time_collision_s']:.1f} s, free {cmap.free_fraction():.1%}, "
-          f"table angles free for the whole scan: {int((~black).all(axis=1).sum())} (the table must turn)")
+    say(f"      {cmap.meta['time_kinematic_s'] + cmap.meta['time_collision_s']:.1f} s, free {cmap.free_fraction():.1%}, "
+        f"table angles free for the whole scan: {int((~black).all(axis=1).sum())} (the table must turn)")
     files.append(cmap.save(out / "configuration_map.npz"))
-    files.append(plot_map_cylinder(cmap, file=out / "configuration_map_cylinder.png"))
+    pictures.submit(plot_map_cylinder, cmap, file=out / "configuration_map_cylinder.png")
 
-    _step(4, n_steps, "plan the table motion: exact optimum (state-lattice DP) and Ray Shooting")
+    step(4, "plan the table motion: exact optimum (state-lattice DP) and Ray Shooting")
     theta0 = cmap.brightest_angle(0)
     plans = {}
     for name, planner in (("optimum", plan_optimal), ("ray shooting", plan_ray_shooting)):
@@ -91,17 +146,20 @@ def run_demo(out: Path, n_angles: int = 360, quiet: bool = False, scenario=None)
         dt = time.perf_counter() - t0
         c = path_cost(plans[name], cmap)
         traj = plans[name]
-        print(f"      {name:<13} C_path {c.c_path:8.2f} (C_acc {c.c_acc:6.2f}, C_gray {c.c_gray:7.2f}), "
-              f"pauses {len(traj.pauses)}, min f_R {c.min_value:.2f}, "
-              f"peak |a| {units.rad_to_deg(np.abs(traj.accel).max()):.1f} deg/s^2, planned in {dt * 1e3:.0f} ms")
-    files.append(plot_map(cmap, plans, file=out / "plan_on_map.png",
-                          title="default scan: planned table angle over the configuration map"))
-    files.append(plot_motion(plans, file=out / "plan_motion.png"))
+        say(f"      {name:<13} C_path {c.c_path:8.2f} (C_acc {c.c_acc:6.2f}, C_gray {c.c_gray:7.2f}), "
+            f"pauses {len(traj.pauses)}, min f_R {c.min_value:.2f}, "
+            f"peak |a| {units.rad_to_deg(np.abs(traj.accel).max()):.1f} deg/s^2, planned in {dt * 1e3:.0f} ms")
+    pictures.submit(plot_map, cmap, plans, file=out / "plan_on_map.png",
+                    title="the scan: planned table angle over the configuration map")
+    pictures.submit(plot_motion, plans, file=out / "plan_motion.png")
     files.append(_write_trajectory_csv(plans["ray shooting"], out / "table_trajectory_ray_shooting.csv"))
     files.append(_write_trajectory_csv(plans["optimum"], out / "table_trajectory_optimum.csv"))
 
-    files += _simulate_default(out, scenario, path, cmap, n_steps, labels, plan.names)
-    print(f"done in {time.perf_counter() - t_start:.1f} s")
+    sim_files = _simulate(out, scenario, path, cmap, step, say, quiet, labels,
+                          plan.names if plan is not None else None)
+    files[1:1] = pictures.files(progress=not quiet)  # beside the map, in the order drawn
+    files += sim_files
+    say(f"done in {time.perf_counter() - t_start:.1f} s")
     return files
 
 
@@ -114,7 +172,7 @@ def demo_command(args) -> int:
     from scancell.diagrams.cli import scenario_from_args
 
     scenario = scenario_from_args(args)
-    with run_folder(target) as run:
+    with run_folder(target, replace_note=None if args.quiet else print) as run:
         files = run_demo(run.staging, args.angles, args.quiet, scenario)
     print("wrote:")
     for f in files:
@@ -122,42 +180,42 @@ def demo_command(args) -> int:
     return 0
 
 
-def _simulate_default(out: Path, scenario, path, cmap, n_steps: int, labels=None, pass_names=None) -> list:
+def _simulate(out: Path, scenario, path, cmap, step, say, quiet: bool, labels=None, pass_names=None) -> list:
     import math
 
-    from scancell.diagrams.scan_visualizer import make_meshcat, start_recording, write_recording
-
     from scancell.diagrams.builder import PreparedScan, build_diagram
+    from scancell.diagrams.scan_visualizer import make_meshcat, start_recording, write_recording
     from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
     from scancell.planning import kinematics as K
 
-    _step(5, n_steps, "simulate the default scenario and scan: online Ray Shooting, table firmware at 1 kHz, "
-                      "arm following, laser probe on the sync trigger")
+    step(5, "simulate the scenario and scan: online Ray Shooting, table firmware at 1 kHz, "
+            "arm following, laser probe on the sync trigger")
     theta0 = cmap.brightest_angle(0)
     q, valid = K.ik(K.flange_target(path.X_TP[0], theta0, scenario.cell_layout))
-    prepared = PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch])
+    prepared = PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch],
+                            labels=labels, pass_names=pass_names)
     meshcat = make_meshcat(serve=False)  # a recording only: no "listening" line
     cell = build_diagram(scenario, prepared=prepared, meshcat=meshcat, probe=True)
     start_recording(cell, live=False)  # the frames only stored, for the HTML file
-    result = run_simulation(cell, progress=True)
+    result = run_simulation(cell, progress=not quiet)
     sim_dir = out / "simulation"
     files = write_outputs(cell, result, sim_dir)
     html = sim_dir / "recording.html"
     write_recording(cell, html)
     files.append(html)
     err = result.tracking_errors(path.dt)
-    chk = check_trajectory(cell, result)
-    print(f"      scan {'completed' if result.completed else 'NOT completed'} in {result.sim_time:.1f} s simulated "
-          f"({result.sim_time / result.wall_time:.1f}x real time), pauses {len(result.pauses)}")
-    print(f"      table executed vs planned: max {units.rad_to_deg(np.abs(err).max()):.3f} deg, "
-          f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
-    print(f"      logged trajectory: {chk.clearance_text()}, smallest joint-limit margin "
-          f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
-    files += _point_cloud(cell, result, out / "scan", labels, pass_names)
+    say(f"      scan {'completed' if result.completed else 'NOT completed'} in {result.sim_time:.1f} s simulated "
+        f"({result.sim_time / result.wall_time:.1f}x real time), pauses {len(result.pauses)}")
+    say(f"      table executed vs planned: max {units.rad_to_deg(np.abs(err).max()):.3f} deg, "
+        f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
+    chk = check_trajectory(cell, result, progress=not quiet)
+    say(f"      logged trajectory: {chk.clearance_text()}, smallest joint-limit margin "
+        f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
+    files += _point_cloud(cell, result, out / "scan", quiet, labels, pass_names)
     return files
 
 
-def _point_cloud(cell, result, out: Path, labels=None, pass_names=None) -> list:
+def _point_cloud(cell, result, out: Path, quiet: bool, labels=None, pass_names=None) -> list:
     """The probe's profiles aligned with the latched arm pose and table angle."""
     from scancell.scanning.evaluation import ScanRun, evaluate, summary_lines, write_outputs
     from scancell.scanning.probe_model import ProbeModel
@@ -169,10 +227,10 @@ def _point_cloud(cell, result, out: Path, labels=None, pass_names=None) -> list:
     run = ScanRun(profiles, cell.scenario.workpiece, cell.prepared.path, None,
                   {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true,
                   labels=labels, pass_names=pass_names)
-    res = evaluate(run, cell.probe.config.line, model=cell.probe.config.model or ProbeModel(), progress=True)
+    res = evaluate(run, cell.probe.config.line, model=cell.probe.config.model or ProbeModel(), progress=not quiet)
     for line in summary_lines(res):
         print(f"      {line}")
-    return write_outputs(res, out, stem="cloud", progress=True)
+    return write_outputs(res, out, stem="cloud", progress=not quiet)
 
 
 def _write_trajectory_csv(traj, file: Path) -> Path:
@@ -194,5 +252,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="out/demo", metavar="DIR",
                    help="output folder, replaced whole by this run (default out/demo)")
     p.add_argument("--angles", type=int, default=360, help="table angles in the map (default 360)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bars and no step lines: the scan's summary and the files written only")
     p.set_defaults(func=demo_command)

@@ -164,6 +164,43 @@ def profile_normals_P(points_P, pixels) -> np.ndarray:
     return n
 
 
+def profiles_normals_P(points_P, pixels, counts) -> np.ndarray:
+    """``profile_normals_P`` of many profiles at once: their points (and pixels)
+    concatenated, ``counts`` points per profile; the same normals, vectorized."""
+    p = np.asarray(points_P, dtype=float).reshape(-1, 3)
+    pix = np.asarray(pixels)
+    counts = np.asarray(counts, dtype=np.int64)
+    n = np.tile([0.0, 0.0, -1.0], (len(p), 1))
+    if len(p) < 2:
+        return n
+    owner = np.repeat(np.arange(len(counts)), counts)
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    inside = owner[1:] == owner[:-1]  # a step between two points of one profile
+    # Each profile's median step (np.median's: the mean of the two middle ones); the
+    # steps come in profile order, so one sort on (profile + step scaled below 1).
+    s_own, s_val = owner[1:][inside], step[inside]
+    s_sorted = s_val[np.argsort(s_own + s_val / (1.0001 * s_val.max() + 1e-300), kind="stable")] if len(s_val) else s_val
+    m = np.bincount(s_own, minlength=len(counts))
+    start = np.concatenate([[0], np.cumsum(m)[:-1]])
+    has_steps = m > 0
+    spacing = np.zeros(len(counts))
+    lo_i, hi_i = start + (m - 1) // 2, start + m // 2
+    spacing[has_steps] = 0.5 * (s_sorted[lo_i[has_steps]] + s_sorted[hi_i[has_steps]])
+    linked = inside & (np.diff(pix) == 1) & (step <= 4.0 * np.maximum(spacing[owner[1:]], 1e-6))
+    prev_ok = np.concatenate([[False], linked])
+    next_ok = np.concatenate([linked, [False]])
+    i = np.arange(len(p))
+    lo = np.where(prev_ok, i - 1, i)
+    hi = np.where(next_ok, i + 1, i)
+    t = p[hi] - p[lo]
+    has = hi > lo
+    nn = np.column_stack([-t[:, 2], np.zeros(len(p)), t[:, 0]])
+    nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-300)
+    nn[nn[:, 2] > 0] *= -1.0
+    n[has] = nn[has]
+    return n
+
+
 def probe_in_table(q, theta, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:
     """X_TP = inv(X_WT(theta)) · X_WP(q), batched: q (..., 6), theta (...)."""
     return K.invert_transform(K.X_WT(theta, layout)) @ K.probe_pose(q, layout)
@@ -175,10 +212,11 @@ TABLE_TOLERANCE = 0.5e-3
 
 
 def align_profiles(profiles, theta: str = "latched", layout: CellLayout = DEFAULT_LAYOUT,
-                   keep_table: bool = False) -> PointCloud:
+                   keep_table: bool = False, normals: bool = True) -> PointCloud:
     """One cloud in T from profiles.  ``theta``: 'latched' (the table angle latched
     on the trigger) or 'read_later' (the angle read after it: the un-latched
-    comparison).  Normals from ``profile_normals_P``.  Points on or below the table
+    comparison).  Normals from ``profile_normals_P`` (none with ``normals=False``:
+    a cloud only measured against the surface).  Points on or below the table
     top (within ``TABLE_TOLERANCE``) are dropped unless ``keep_table``: the probe sees
     the disc beside the part; ``meta['table_points']`` counts them."""
     profiles = list(profiles)
@@ -196,14 +234,16 @@ def align_profiles(profiles, theta: str = "latched", layout: CellLayout = DEFAUL
     if counts.sum() == 0:
         raise ValueError(f"all {len(profiles)} profiles are empty: nothing was in the probe's range")
     pts_P = np.concatenate([p.points_P for p in profiles])
-    nrm_P = np.concatenate([profile_normals_P(p.points_P, p.pixels) for p in profiles])
     owner = np.repeat(np.arange(len(profiles)), counts)
     R, t = X[owner, :3, :3], X[owner, :3, 3]
     pts = np.einsum("nij,nj->ni", R, pts_P) + t
-    nrm = np.einsum("nij,nj->ni", R, nrm_P)
+    nrm = None
+    if normals:
+        nrm_P = profiles_normals_P(pts_P, np.concatenate([np.asarray(p.pixels) for p in profiles]), counts)
+        nrm = np.einsum("nij,nj->ni", R, nrm_P)
     index = np.array([p.index for p in profiles])[owner]
     part = np.ones(len(pts), dtype=bool) if keep_table else pts[:, 2] > TABLE_TOLERANCE
-    return PointCloud(pts[part], nrm[part], index[part],
+    return PointCloud(pts[part], None if nrm is None else nrm[part], index[part],
                       meta={"theta": theta, "n_profiles": len(profiles), "table_points": int((~part).sum())})
 
 

@@ -64,27 +64,30 @@ def scanned_side(samples, normals, X_TP, line, radius: float = COVERAGE_RADIUS) 
     (n, 4, 4): within ``radius`` of its laser plane, inside the line's fan and the
     depth range, facing the probe (incidence below MAX_INCIDENCE_DEG).  Occlusion is
     not considered: an occluded sample counts as scanned side, and as missed."""
-    from scipy.spatial import cKDTree
-
     samples, normals = np.asarray(samples, dtype=float), np.asarray(normals, dtype=float)
     inside = np.zeros(len(samples), dtype=bool)
     lo, hi = line.depth_range
     standoff = line.layout.probe_standoff
     half_slope = 0.5 * line.line_length / standoff
     cos_max = np.cos(units.deg_to_rad(MAX_INCIDENCE_DEG))
-    # Every point of a field lies within this distance of its P (the fan's far corners).
-    reach = np.hypot(half_slope * hi, max(hi - standoff, standoff - lo)) + radius
-    tree = cKDTree(samples)
-    for X, near in zip(X_TP, tree.query_ball_point(X_TP[:, :3, 3], reach)):
-        near = np.asarray(near, dtype=np.int64)
-        if not len(near):
+    X_TP = np.asarray(X_TP, dtype=float).reshape(-1, 4, 4)
+    # The laser plane's slab (|y_P| <= radius) of every location at once, in batches
+    # of locations (one matrix product each), then the depth, fan and incidence tests
+    # on the (location, sample) pairs in a slab: a few % of all pairs.
+    batch = max(1, int(4_000_000 // max(len(samples), 1)))
+    for b in range(0, len(X_TP), batch):
+        X = X_TP[b:b + batch]
+        y_axis, t = X[:, :3, 1], X[:, :3, 3]
+        y = samples @ y_axis.T - np.einsum("ki,ki->k", t, y_axis)  # (samples, locations)
+        s_idx, k = np.nonzero(np.abs(y) <= radius)
+        if not len(s_idx):
             continue
-        R, t = X[:3, :3], X[:3, 3]
-        p = (samples[near] - t) @ R  # in P
+        R = X[k, :3, :3]
+        p = np.einsum("nji,nj->ni", R, samples[s_idx] - t[k])  # R^T (s - t): in P
         d = p[:, 2] + standoff  # depth from the flange
-        ok = ((np.abs(p[:, 1]) <= radius) & (d >= lo) & (d <= hi) & (np.abs(p[:, 0]) <= half_slope * d)
-              & (-(normals[near] @ R[:, 2]) > cos_max))
-        inside[near[ok]] = True
+        ok = ((d >= lo) & (d <= hi) & (np.abs(p[:, 0]) <= half_slope * d)
+              & (-np.einsum("ni,ni->n", normals[s_idx], R[:, :, 2]) > cos_max))
+        inside[s_idx[ok]] = True
     return inside
 
 
@@ -132,26 +135,39 @@ def _steps(progress: bool, total: int):
     return tqdm(total=total, desc="evaluating", unit="step", disable=not progress, leave=False)
 
 
+# The un-latched cloud's distances to the surface are computed on at most this many
+# of its points (a seeded random choice; its alignment error is on every point): it is
+# a comparison figure, and on a big cloud the second exact distance query was the
+# evaluation's largest cost.  None: every point.
+UNLATCHED_DISTANCE_POINTS = 200_000
+
+
 def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE_RADIUS, whole_part: bool = False,
              unlatched: bool = True, model=None, progress: bool = False, ceiling: bool = False,
-             keep_transfers: bool = False) -> dict:
+             keep_transfers: bool = False, unlatched_points: int | None = UNLATCHED_DISTANCE_POINTS) -> dict:
     """Accuracy (latched and un-latched), coverage of the exposed surface (all but the
-    face on the table) and of the scanned side, per pass and in total (see module
-    docstring).  ``model``: the probe model (for the noise at the scan's median
+    face on the table) and of the scanned side (a one-path scan; a multi-pass scan's
+    side is the exposed surface), per pass and in total (see module docstring).  ``model``: the probe model (for the noise at the scan's median
     range and incidence); ``ceiling`` (needs ``model``): also the share of the
     exposed surface the probe could see at all (``scanning.visibility``) and the
     coverage of that.  Profiles taken on the transfers between passes are left out
     (the probe's data is not used while the arm travels between passes: the
-    fastest, least accurate motion of the scan) unless ``keep_transfers``."""
+    fastest, least accurate motion of the scan) unless ``keep_transfers``.  The
+    un-latched distances are on ``unlatched_points`` of the cloud's points at most
+    (``UNLATCHED_DISTANCE_POINTS``; None: all), said in the result ('n' of its stats)."""
     t0 = time.perf_counter()
     bar = _steps(progress, 6)
     on_transfer = 0
-    if run.labels is not None and run.path is not None and len(run.profiles) and not keep_transfers:
-        on = np.asarray(run.labels)[profile_locations(run, layout)] >= 0
+    loc = None  # the path location of each profile (multi-pass runs)
+    if run.labels is not None and run.path is not None and len(run.profiles):
+        loc = profile_locations(run, layout)
+    if loc is not None and not keep_transfers:
+        on = np.asarray(run.labels)[loc] >= 0
         on_transfer = int((~on).sum())
         if on_transfer and on.any():
             run = replace(run, profiles=[p for p, k in zip(run.profiles, on) if k],
                           theta_true=None if run.theta_true is None else np.asarray(run.theta_true)[on])
+            loc = loc[on]
     mesh = SurfaceMesh.of_workpiece(run.workpiece)
     cloud = align_profiles(run.profiles, "latched", layout)
     t_align = time.perf_counter() - t0
@@ -164,7 +180,11 @@ def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE
     bar.set_postfix_str("distances (un-latched)"), bar.update()
     kinds = ["latched"]
     if unlatched and all(np.isfinite(p.theta_read_later) for p in run.profiles):
-        res["unlatched"] = cloud_accuracy(align_profiles(run.profiles, "read_later", layout), mesh, run.workpiece)
+        unl = align_profiles(run.profiles, "read_later", layout, normals=False)
+        if unlatched_points is not None and len(unl) > unlatched_points:
+            pick = np.sort(np.random.default_rng(0).choice(len(unl), unlatched_points, replace=False))
+            unl = PointCloud(unl.points[pick], None, unl.profile[pick], dict(unl.meta, of_points=len(unl)))
+        res["unlatched"] = cloud_accuracy(unl, mesh, run.workpiece)
         kinds.append("unlatched")
     if run.theta_true is not None:
         for kind in kinds:
@@ -189,14 +209,13 @@ def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE
     if ceiling and model is not None:
         res.update(coverage_of_visible(mesh, cloud.points, model, radius, progress=progress))
     bar.set_postfix_str("scanned side"), bar.update()
-    if run.path is not None and not whole_part:
+    if run.path is not None and not whole_part and run.labels is None:  # a multi-pass scan's side is the exposed surface
         ok = run.reachable if run.reachable is not None else np.ones(len(run.path), bool)
         side = scanned_side(samples, normals, run.path.X_TP[ok], line, radius)
         res["coverage_scanned_side"] = float(covered[side].mean()) if side.any() else 0.0
         res["scanned_side_share"] = float(side.mean())
     bar.set_postfix_str("passes"), bar.update()
-    if run.labels is not None and run.path is not None and len(run.profiles):
-        loc = profile_locations(run, layout)
+    if loc is not None:
         pass_of_profile = np.asarray(run.labels)[loc]
         # Each point's pass, through its profile's position in the run.
         index = np.array([p.index for p in run.profiles])
@@ -230,8 +249,9 @@ def summary_lines(res: dict) -> list:
         if key not in res:
             continue
         r, i = res[key]["rendered"], res[key]["ideal"]
+        of = f" (on {r['n']:,} of its {res['n_points']:,} points)" if r["n"] < res["n_points"] else ""
         out.append(f"  {label} distance to the rendered surface: RMS {mm(r['rms']):.4f} mm, p99 {mm(r['p99']):.4f} mm, "
-                   f"max {mm(r['max']):.4f} mm")
+                   f"max {mm(r['max']):.4f} mm{of}")
         out.append(f"  {label} distance to the ideal shape     : RMS {mm(i['rms']):.4f} mm, p99 {mm(i['p99']):.4f} mm, "
                    f"max {mm(i['max']):.4f} mm" + (" (planar faces: the rendered surface)" if i.get("same_as_rendered") else ""))
         if "alignment" in res[key]:
@@ -287,7 +307,7 @@ def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=(), pro
     return [step() for step in tqdm(steps, desc="writing", unit="file", disable=not progress, leave=False)]
 
 
-def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = 60000, covered=None) -> Path:
+def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = 30000, covered=None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")

@@ -49,23 +49,6 @@ TRANSFER_TURN_DEG = 6.0
 
 
 @dataclass
-class WholePartScan:
-    """What a scenario says about a whole-part scan (the proposed scenario field
-    ``scan_plan:``; absent = the scenario's single path): the passes of
-    ``propose_passes`` for the scenario's workpiece, ``step_mm`` apart along a pass,
-    then up to ``adaptive_rounds`` adaptive rounds in the simulation."""
-
-    step_mm: float = 6.0
-    adaptive_rounds: int = 0
-
-    def __post_init__(self):
-        if not (np.isfinite(self.step_mm) and 0.5 <= self.step_mm <= 50.0):
-            raise ValueError(f"scan_plan.step_mm must be within 0.5-50 mm, got {self.step_mm!r}")
-        if int(self.adaptive_rounds) != self.adaptive_rounds or self.adaptive_rounds < 0:
-            raise ValueError(f"scan_plan.adaptive_rounds must be a whole number >= 0, got {self.adaptive_rounds!r}")
-
-
-@dataclass
 class ScanPass:
     """One pass: a name and its path (locations in T)."""
 

@@ -7,9 +7,17 @@
 #
 # A one-scenario file (the fields at the top level) works with --scenario FILE.
 
-# The default scan: the cylinder, a helix around its side, the table run by its
-# firmware on the simulated table joint (what `make demo` runs).
-Default: {}
+# The default scan: the whole cylinder -- a band low on its side, a helix around the
+# side, a raster over the top, joined by transfer motions and planned as one -- the
+# table run by its firmware on the simulated table joint (what `make demo` and a plain
+# `scancell scan` run).
+Default:
+  scan_plan: !WholePart
+    step_mm: 6
+
+# One helix around the cylinder's side (the schema's default scan: one path).
+Helix:
+  scan_plan: !SinglePath {}
 
 # The firmware core on the simulated joint, spelled out: swap this one line for
 # !SerialTable or !LcmTable to drive a real table.

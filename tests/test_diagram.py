@@ -1,6 +1,7 @@
 """The whole-system Drake diagram with the simulated table: named scenarios, the flat
 builder, state in the Context (replay), bad scenarios."""
 
+import dataclasses as dc
 import math
 from pathlib import Path
 
@@ -10,7 +11,8 @@ import pytest
 from scancell.diagrams import table_contract as TF
 from scancell.diagrams.builder import build_diagram, prepare_scan
 from scancell.diagrams.planner_system import DONE
-from scancell.diagrams.scenario import Scenario, SimTable, load_scenario, scenario_names, scenario_to_yaml
+from scancell.diagrams.scenario import (Scenario, SimTable, SinglePath, WholePart, load_scenario, scenario_names,
+                                        scenario_to_yaml)
 from scancell.diagrams.simulate import check_trajectory, run_simulation
 
 SCENARIOS = scenario_names()
@@ -36,8 +38,10 @@ def test_scenario_file_has_a_default_and_one_per_driver():
     assert "Default" in SCENARIOS
     tags = {type(load_scenario(scenario_name=n).table).__name__ for n in SCENARIOS}
     assert tags == {"SimTable", "SerialTable", "LcmTable"}
-    # Default states nothing: it is the schema's defaults.
-    assert scenario_to_yaml(load_scenario(scenario_name="Default")) == scenario_to_yaml(Scenario())
+    # Default states only its scan plan (the whole part); the rest is the schema's defaults.
+    default = load_scenario(scenario_name="Default")
+    assert default.whole_part and not Scenario().whole_part
+    assert scenario_to_yaml(dc.replace(default, scan_plan=SinglePath())) == scenario_to_yaml(Scenario())
 
 
 @pytest.mark.parametrize("name", [n for n in SCENARIOS if isinstance(load_scenario(scenario_name=n).table, SimTable)])
@@ -118,6 +122,10 @@ BAD = [
     ("dt_s: 0.2\ndt_s: 0.3", "line 2: duplicate key 'dt_s'"),
     ("table:\n\tloop_hz: 5", "line 2, column 1: YAML syntax error"),
     ("flags: RIGHTY SIDEWAYS", "SIDEWAYS"),
+    ("scan_plan: !WholePart {step_mm: 0.1}", "scan_plan.step_mm"),
+    ("scan_plan: !WholePart {adaptive_rounds: -2}", "scan_plan.adaptive_rounds"),
+    ("scan_plan: !WholePart {}\npattern: planar", "pattern: 'planar' names one path"),
+    ("scan_plan: !Everything {}", "Everything"),
 ]
 
 
@@ -193,6 +201,31 @@ def test_part_setup_reaches_the_plant_and_places_the_path():
     np.testing.assert_allclose(X_TWp.inverse().GetAsMatrix4(), X_TO, atol=1e-12)
     with pytest.raises(ValueError, match="layout"):
         load_scenario(scenario_name="Default", scenario_text="{layout: {part_xy_mm: [400, 0]}}")  # off the table
+
+
+def test_the_default_scenario_scans_the_whole_part_and_others_keep_one_path():
+    """Default: the cylinder's passes joined by transfers, mapped as one, the pass of
+    each location known to the diagram; Helix, Sphere, MoldAdaptive: one path."""
+    from scancell.diagrams.builder import scan_path_of
+    from scancell.scanning.passes import join, propose_passes
+
+    default = load_scenario(scenario_name="Default", scenario_text="{max_locations: 70, map_angles: 90}")
+    assert default.scan_plan == WholePart(step_mm=6.0, adaptive_rounds=0)
+    prepared = prepare_scan(default)
+    path, labels = join(propose_passes("cylinder", standoff=0.150, dt=0.2, step=0.006))
+    np.testing.assert_allclose(prepared.path.X_TP, path.X_TP[:70], atol=1e-15)
+    np.testing.assert_array_equal(prepared.labels, labels[:70])
+    assert prepared.pass_names == ["side, low band", "side, helix", "top, raster"]
+    # The first 70 locations: the low band (63), then the transfer to the helix.
+    assert (prepared.labels[:63] == 0).all() and (prepared.labels[63:70] == -1).all()
+    assert prepared.cmap.n_locations == 70 and prepared.cmap.n_angles == 90
+    for name, workpiece in (("Helix", "cylinder"), ("Sphere", "sphere"), ("MoldAdaptive", "mold")):
+        one = load_scenario(scenario_name=name, scenario_text="{max_locations: 8}")
+        assert not one.whole_part and one.workpiece == workpiece
+        assert len(scan_path_of(one)) == 8
+    # A step of the scan plan reaches the path: 12 mm apart, about half the locations.
+    wide = load_scenario(scenario_name="Default", scenario_text="{scan_plan: !WholePart {step_mm: 12}}")
+    assert abs(len(scan_path_of(wide)) / len(path) - 0.5) < 0.15
 
 
 def test_replaying_a_cloned_context_gives_identical_planner_decisions():
