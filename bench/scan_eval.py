@@ -6,7 +6,9 @@ The cloud: area-uniform points on the workpiece's rendered surface (all but the
 bottom), moved along the face normal by the probe's noise (sigma 20 um), 1 % of them
 scattered by 1 mm (outliers: far points are the slow case of a grid search), in
 Morton (z-curve) order: spatially coherent, as a scan delivers its points profile by
-profile (a shuffled cloud runs the tree ~1.5x slower).
+profile (a shuffled cloud runs the tree ~1.5x slower).  The library path's time is
+split into its parts (mesh + tree, distance query, coverage tree, coverage query),
+wall and CPU, with a verdict (aim: <= 3 s).
 
     .venv/bin/python bench/scan_eval.py [--workpiece cylinder] [--points 1000000] [--no-reference]
 """
@@ -14,6 +16,7 @@ profile (a shuffled cloud runs the tree ~1.5x slower).
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -48,6 +51,19 @@ def morton_key(p) -> np.ndarray:
     return spread(k[:, 0]) | (spread(k[:, 1]) << 1) | (spread(k[:, 2]) << 2)
 
 
+class Clock:
+    """Wall and CPU (all threads) time since the last lap."""
+
+    def __init__(self):
+        self.t, self.c = time.perf_counter(), time.process_time()
+
+    def lap(self) -> tuple:
+        t, c = time.perf_counter(), time.process_time()
+        out = (t - self.t, c - self.c)
+        self.t, self.c = time.perf_counter(), time.process_time()
+        return out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workpiece", default="cylinder")
@@ -60,16 +76,28 @@ def main():
     print(f"{args.workpiece}: {len(cloud):,} cloud points, {len(mesh.triangles)} triangles, "
           f"{len(samples):,} coverage samples (radius {units.m_to_mm(COVERAGE_RADIUS):g} mm)")
 
-    t0, c0 = time.perf_counter(), time.process_time()
-    d = SurfaceMesh.of_workpiece(args.workpiece).distances(cloud)  # tree build included
-    t_dist = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    cov, covered = coverage(cloud, samples, COVERAGE_RADIUS)
-    t_cov = time.perf_counter() - t0
-    total, cpu = t_dist + t_cov, time.process_time() - c0
+    clock = Clock()
+    fresh = SurfaceMesh.of_workpiece(args.workpiece).build_tree()  # the mesh made and its tree built
+    t_load = clock.lap()
+    d = fresh.distances(cloud)
+    t_query = clock.lap()
+    tree = cKDTree(cloud, balanced_tree=False, compact_nodes=False)  # as scanning.point_cloud.coverage builds it
+    t_cov_build = clock.lap()
+    d_cov, _ = tree.query(samples, k=1, distance_upper_bound=COVERAGE_RADIUS, workers=-1)
+    t_cov_query = clock.lap()
+    cov, covered = coverage(cloud, samples, COVERAGE_RADIUS)  # the function itself, checked against the parts
+    assert np.array_equal(np.isfinite(d_cov), covered)
+    t_dist, t_cov = t_load[0] + t_query[0], t_cov_build[0] + t_cov_query[0]
+    total, cpu = t_dist + t_cov, t_load[1] + t_query[1] + t_cov_build[1] + t_cov_query[1]
     print(f"library  : distance {t_dist:6.2f} s + coverage {t_cov:5.2f} s = {total:6.2f} s "
-          f"({len(cloud) / total / 1e6:.2f} M points/s; aim <= 3 s)  RMS {units.m_to_mm(np.sqrt(np.mean(d**2))) * 1e3:.2f} um, "
+          f"({len(cloud) / total / 1e6:.2f} M points/s)  RMS {units.m_to_mm(np.sqrt(np.mean(d**2))) * 1e3:.2f} um, "
           f"coverage {cov:.2%}; CPU time {cpu:.2f} s (all threads; on a loaded machine wall > CPU / cores)")
+    for name, (wall, c) in (("mesh + AABB tree", t_load), ("libigl distance query", t_query),
+                            ("coverage KD-tree build", t_cov_build), ("coverage query", t_cov_query)):
+        print(f"  {name:<22}: {wall:6.3f} s wall, {c:6.3f} s CPU ({wall / total:4.0%} of the total)")
+    load = os.getloadavg()[0]
+    print(f"verdict: {total:.2f} s <= 3 s for {len(cloud):,} points: {'PASS' if total <= 3.0 else 'FAIL'} "
+          f"(load average {load:.2f} on {os.cpu_count()} cores)")
     if args.no_reference:
         return
     t0, c0 = time.perf_counter(), time.process_time()

@@ -172,6 +172,10 @@ def demo_command(args) -> int:
     from scancell.diagrams.cli import scenario_from_args
 
     scenario = scenario_from_args(args)
+    if args.quiet:  # Drake's own warnings too (its log goes through Python's logging)
+        import logging
+
+        logging.getLogger("drake").setLevel(logging.ERROR)
     with run_folder(target, replace_note=None if args.quiet else print) as run:
         files = run_demo(run.staging, args.angles, args.quiet, scenario)
     print("wrote:")
