@@ -19,10 +19,11 @@ WALL = 20  # location whose free angles are all >= 100 deg from the start angle
 
 @pytest.fixture(scope="module")
 def wall_scan():
-    """The default scan's first 40 locations with a wall: at location 20 only angles
-    >= 100 deg from the start stay free (a subset of the real free set, so the arm
-    reaches every location); the table cannot get there in time without a pause."""
-    scenario = load_scenario(scenario_name="Default", scenario_text="{max_locations: 40, map_angles: 120}")
+    """The helix's first 40 locations (one path around the cylinder's side) with a
+    wall: at location 20 only angles >= 100 deg from the start stay free (a subset of
+    the real free set, so the arm reaches every location); the table cannot get there
+    in time without a pause."""
+    scenario = load_scenario(scenario_name="Helix", scenario_text="{max_locations: 40, map_angles: 120}")
     prepared = prepare_scan(scenario)
     v = prepared.cmap.values.copy()
     off = np.abs((prepared.cmap.angles - prepared.theta0 + np.pi) % (2 * np.pi) - np.pi)
