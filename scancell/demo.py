@@ -29,9 +29,10 @@ from scancell.atomic import atomic_path
 class _Pictures:
     """Pictures drawn by one forked worker process while the demo goes on (the
     simulation runs on one core).  ``submit(fn, *args)`` queues ``fn(*args)`` (a
-    module-level function writing a file and returning its path); ``files()`` waits
-    for them all and gives their paths, in order; an error in one is raised there.
-    Forked at the start, before Drake or Meshcat hold threads."""
+    module-level function writing a file and returning its path) and returns a
+    placeholder; ``resolve(files)`` waits for them all and puts each picture's path
+    in its placeholder's place; an error in one is raised there.  Forked at the
+    start, before Drake or Meshcat hold threads."""
 
     def __init__(self):
         import multiprocessing as mp
@@ -40,17 +41,20 @@ class _Pictures:
         self._pool = ProcessPoolExecutor(1, mp_context=mp.get_context("fork"))
         self._jobs = []
 
-    def submit(self, fn, *args, **kwargs) -> None:
-        self._jobs.append(self._pool.submit(fn, *args, **kwargs))
+    def submit(self, fn, *args, **kwargs):
+        job = self._pool.submit(fn, *args, **kwargs)
+        self._jobs.append(job)
+        return job
 
-    def files(self, progress: bool = False) -> list:
+    def resolve(self, files: list, progress: bool = False) -> list:
         from tqdm import tqdm
 
         try:
-            return [job.result() for job in tqdm(self._jobs, desc="pictures", unit="file", disable=not progress,
-                                                 leave=False)]
+            done = {id(job): job.result() for job in tqdm(self._jobs, desc="pictures", unit="file",
+                                                          disable=not progress, leave=False)}
         finally:
             self._pool.shutdown(wait=True, cancel_futures=True)
+        return [done.get(id(f), f) for f in files]
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -135,7 +139,7 @@ def _run_demo(out: Path, n_angles: int, quiet: bool, scenario, pictures: _Pictur
     say(f"      {cmap.meta['time_kinematic_s'] + cmap.meta['time_collision_s']:.1f} s, free {cmap.free_fraction():.1%}, "
         f"table angles free for the whole scan: {int((~black).all(axis=1).sum())} (the table must turn)")
     files.append(cmap.save(out / "configuration_map.npz"))
-    pictures.submit(plot_map_cylinder, cmap, file=out / "configuration_map_cylinder.png")
+    files.append(pictures.submit(plot_map_cylinder, cmap, file=out / "configuration_map_cylinder.png"))
 
     step(4, "plan the table motion: exact optimum (state-lattice DP) and Ray Shooting")
     theta0 = cmap.brightest_angle(0)
@@ -149,16 +153,15 @@ def _run_demo(out: Path, n_angles: int, quiet: bool, scenario, pictures: _Pictur
         say(f"      {name:<13} C_path {c.c_path:8.2f} (C_acc {c.c_acc:6.2f}, C_gray {c.c_gray:7.2f}), "
             f"pauses {len(traj.pauses)}, min f_R {c.min_value:.2f}, "
             f"peak |a| {units.rad_to_deg(np.abs(traj.accel).max()):.1f} deg/s^2, planned in {dt * 1e3:.0f} ms")
-    pictures.submit(plot_map, cmap, plans, file=out / "plan_on_map.png",
-                    title="the scan: planned table angle over the configuration map")
-    pictures.submit(plot_motion, plans, file=out / "plan_motion.png")
+    files.append(pictures.submit(plot_map, cmap, plans, file=out / "plan_on_map.png",
+                                 title="the scan: planned table angle over the configuration map"))
+    files.append(pictures.submit(plot_motion, plans, file=out / "plan_motion.png"))
     files.append(_write_trajectory_csv(plans["ray shooting"], out / "table_trajectory_ray_shooting.csv"))
     files.append(_write_trajectory_csv(plans["optimum"], out / "table_trajectory_optimum.csv"))
 
-    sim_files = _simulate(out, scenario, path, cmap, step, say, quiet, labels,
-                          plan.names if plan is not None else None)
-    files[1:1] = pictures.files(progress=not quiet)  # beside the map, in the order drawn
-    files += sim_files
+    files += _simulate(out, scenario, path, cmap, step, say, quiet, pictures, labels,
+                       plan.names if plan is not None else None)
+    files = pictures.resolve(files, progress=not quiet)
     say(f"done in {time.perf_counter() - t_start:.1f} s")
     return files
 
@@ -184,7 +187,8 @@ def demo_command(args) -> int:
     return 0
 
 
-def _simulate(out: Path, scenario, path, cmap, step, say, quiet: bool, labels=None, pass_names=None) -> list:
+def _simulate(out: Path, scenario, path, cmap, step, say, quiet: bool, pictures, labels=None,
+              pass_names=None) -> list:
     import math
 
     from scancell.diagrams.builder import PreparedScan, build_diagram
@@ -215,11 +219,11 @@ def _simulate(out: Path, scenario, path, cmap, step, say, quiet: bool, labels=No
     chk = check_trajectory(cell, result, progress=not quiet)
     say(f"      logged trajectory: {chk.clearance_text()}, smallest joint-limit margin "
         f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
-    files += _point_cloud(cell, result, out / "scan", quiet, labels, pass_names)
+    files += _point_cloud(cell, result, out / "scan", quiet, pictures, labels, pass_names)
     return files
 
 
-def _point_cloud(cell, result, out: Path, quiet: bool, labels=None, pass_names=None) -> list:
+def _point_cloud(cell, result, out: Path, quiet: bool, pictures, labels=None, pass_names=None) -> list:
     """The probe's profiles aligned with the latched arm pose and table angle."""
     from scancell.scanning.evaluation import ScanRun, evaluate, summary_lines, write_outputs
     from scancell.scanning.probe_model import ProbeModel
@@ -234,7 +238,7 @@ def _point_cloud(cell, result, out: Path, quiet: bool, labels=None, pass_names=N
     res = evaluate(run, cell.probe.config.line, model=cell.probe.config.model or ProbeModel(), progress=not quiet)
     for line in summary_lines(res):
         print(f"      {line}")
-    return write_outputs(res, out, stem="cloud", progress=not quiet)
+    return write_outputs(res, out, stem="cloud", progress=not quiet, submit=pictures.submit)
 
 
 def _write_trajectory_csv(traj, file: Path) -> Path:

@@ -283,9 +283,13 @@ def summary_lines(res: dict) -> list:
     return out
 
 
-def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=(), progress: bool = False) -> list:
+def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=(), progress: bool = False,
+                  submit=None) -> list:
     """PLY + NPZ of the cloud, its picture and the coverage picture (PNG), the
-    summary (JSON + TXT) in ``out``; a progress bar over the files."""
+    summary (JSON + TXT) in ``out``; a progress bar over the files.  ``submit(fn,
+    *args, **kwargs)``: the two pictures are handed to it instead (e.g. a worker
+    process: their arguments are small, the cloud's picture points chosen here);
+    what it returns stands in their place in the returned list."""
     from tqdm import tqdm
 
     out = Path(out)
@@ -293,30 +297,48 @@ def write_outputs(res: dict, out: Path, stem: str = "cloud", extra_lines=(), pro
     cloud = res["cloud"]
     summary = {k: v for k, v in res.items() if k not in ("cloud", "covered_samples")}
     lines = summary_lines(res) + list(extra_lines)
-    steps = [lambda: cloud.write_ply(out / f"{stem}.ply"), lambda: cloud.save_npz(out / f"{stem}.npz"),
-             lambda: plot_cloud(cloud, out / f"{stem}.png", title=f"{res['workpiece']}: {len(cloud)} points")]
+    pictures = [(plot_cloud, (PointCloud(picture_points(cloud.points)), out / f"{stem}.png"),
+                 {"title": f"{res['workpiece']}: {len(cloud)} points"})]
     if "covered_samples" in res:
         samples, covered = res["covered_samples"]
-        steps.append(lambda: plot_coverage(SurfaceMesh.of_workpiece(res["workpiece"]), samples, covered,
-                                           out / f"{stem}_coverage.png",
-                                           title=f"{res['workpiece']}: {res['coverage_part']:.2%} of the exposed "
-                                                 f"surface measured"))
+        pictures.append((plot_workpiece_coverage, (res["workpiece"], samples, covered, out / f"{stem}_coverage.png"),
+                         {"title": f"{res['workpiece']}: {res['coverage_part']:.2%} of the exposed surface measured"}))
+    steps = [lambda: cloud.write_ply(out / f"{stem}.ply"), lambda: cloud.save_npz(out / f"{stem}.npz")]
+    if submit is None:
+        steps += [lambda fn=fn, a=a, k=k: fn(*a, **k) for fn, a, k in pictures]
+    else:
+        handed = [submit(fn, *a, **k) for fn, a, k in pictures]
+        steps += [lambda h=h: h for h in handed]
     steps.append(lambda: atomic_write_bytes(out / f"{stem}_summary.json",
                                             (json.dumps(summary, indent=2, default=float) + "\n").encode()))
     steps.append(lambda: atomic_write_bytes(out / f"{stem}_summary.txt", ("\n".join(lines) + "\n").encode()))
     return [step() for step in tqdm(steps, desc="writing", unit="file", disable=not progress, leave=False)]
 
 
-def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = 30000, covered=None) -> Path:
+# The cloud's picture shows this many of its points at most (a seeded random choice).
+PICTURE_POINTS = 30000
+
+
+def picture_points(points, max_points: int = PICTURE_POINTS) -> np.ndarray:
+    """The points a cloud's picture shows: all, or a seeded random ``max_points``."""
+    p = np.asarray(points)
+    if len(p) <= max_points:
+        return p
+    return p[np.random.default_rng(0).choice(len(p), max_points, replace=False)]
+
+
+def plot_workpiece_coverage(workpiece: str, samples, covered, file, title: str = "") -> Path:
+    """``plot_coverage`` on the workpiece's rendered mesh."""
+    return plot_coverage(SurfaceMesh.of_workpiece(workpiece), samples, covered, file, title)
+
+
+def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = PICTURE_POINTS, covered=None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rng = np.random.default_rng(0)
-    p = cloud.points
-    sel = rng.choice(len(p), min(len(p), max_points), replace=False) if len(p) > max_points else np.arange(len(p))
-    p = units.m_to_mm(p[sel])
+    p = units.m_to_mm(picture_points(cloud.points, max_points))
     fig = plt.figure(figsize=(10, 5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=0.2, c=p[:, 2], cmap="viridis")
