@@ -74,6 +74,12 @@ def main():
           f"stretch {worst:.1f} s at {times[i]:.1f}-{times[i + 1]:.1f} s, ended by: {events[i][1][:100]!r}")
     for gap, j in sorted(gaps, reverse=True)[1:4]:
         print(f"  next: {gap:.1f} s before {events[j][1][:80]!r}")
+    # Where the time goes: from each "[k/n] ..." step line to the next (the last to the end).
+    marks = [(t, text.split("]")[0] + "]") for t, text in events if text.startswith("[") and "/" in text.split("]")[0]]
+    if marks:
+        ends = [t for t, _ in marks[1:]] + [total]
+        print("  steps: " + ", ".join(f"{name} {end - t:.1f} s" for (t, name), end in zip(marks, ends))
+              + f" (before the first: {marks[0][0]:.1f} s)")
     print(f"  load average (1 min) {load0[0]:.2f} at the start, {load1[0]:.2f} at the end (2 cores here: "
           f"above ~1 the wall time is pessimistic)")
     ok_total, ok_gap = total <= args.max_total, worst <= args.max_gap
