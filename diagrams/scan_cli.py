@@ -188,7 +188,7 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
     plan = propose_passes(workpiece, standoff=units.mm_to_m(scenario.standoff_mm), dt=scenario.dt_s, step=step)
     say = (lambda *a: None) if quiet else print
     planned = S.plan_scan(plan, n_angles=angles or scenario.map_angles, flags=scenario.flags,
-                          progress=not quiet)
+                          progress=not quiet, layout=scenario.cell_layout, limits=scenario.table_limits)
     traj = planned.traj
     lines = [f"{workpiece}: whole-part scan, {len(plan.passes)} passes, locations {units.m_to_mm(step):g} mm apart"]
     lines += plan_lines(planned.plan, planned.labels)
@@ -211,7 +211,7 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
         model = ProbeModel()
         if kinematic:
             config = LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz)
-            run = S.kinematic_plan_scan(planned, config, flags=scenario.flags)
+            run = S.kinematic_plan_scan(planned, config, layout=scenario.cell_layout, flags=scenario.flags)
             mode = "kinematic scan (the arm at the IK of each location, the planned table angles)"
             line = config.line
         else:

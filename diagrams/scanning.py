@@ -200,7 +200,7 @@ def simulated_plan_scan(planned: PlannedScan, scenario, progress: bool = True, m
     from scancell.diagrams.builder import PreparedScan, build_diagram
     from scancell.diagrams.simulate import run_simulation
 
-    q_all, valid = K.ik(K.flange_target(planned.path.X_TP[0], planned.theta0))
+    q_all, valid = K.ik(K.flange_target(planned.path.X_TP[0], planned.theta0, scenario.cell_layout))
     branch = K.ConfigFlags.parse(scenario.flags).branch
     if not valid[branch]:
         raise ValueError(f"no IK solution with {scenario.flags} for the plan's first location at its start angle")
