@@ -135,9 +135,9 @@ def _run_demo(out: Path, n_angles: int, quiet: bool, scenario, pictures: _Pictur
     else:
         cmap = build_configuration_map(path, workpiece=workpiece, layout=layout, n_angles=n_angles,
                                        params=ValueParams(flags=scenario.flags), progress=not quiet)
-    black = cmap.black
+    n_free = int((~cmap.black).all(axis=1).sum())
     say(f"      {cmap.meta['time_kinematic_s'] + cmap.meta['time_collision_s']:.1f} s, free {cmap.free_fraction():.1%}, "
-        f"table angles free for the whole scan: {int((~black).all(axis=1).sum())} (the table must turn)")
+        f"table angles free for the whole scan: {n_free}" + (" (the table must turn)" if n_free == 0 else ""))
     files.append(cmap.save(out / "configuration_map.npz"))
     files.append(pictures.submit(plot_map_cylinder, cmap, file=out / "configuration_map_cylinder.png"))
 
