@@ -60,6 +60,39 @@ class _Pictures:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+class _Elapsed:
+    """A progress line for one step of unknown length: its name and the time it has
+    taken so far, refreshed twice a second by a thread (the step runs in this one)."""
+
+    def __init__(self, desc: str, enabled: bool = True):
+        self.desc, self.enabled = desc, enabled
+
+    def __enter__(self):
+        if not self.enabled:
+            return self
+        import threading
+
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=None, desc=self.desc, bar_format="{desc}: {elapsed}", leave=False)
+        self._stop = threading.Event()
+
+        def tick():
+            while not self._stop.wait(0.5):
+                self._bar.refresh()
+
+        self._thread = threading.Thread(target=tick, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self._stop.set()
+            self._thread.join()
+            self._bar.close()
+        return False
+
+
 def run_demo(out: Path, n_angles: int = 360, quiet: bool = False, scenario=None) -> list:
     """The demo of ``scenario`` (default: the named scenario Default): its scan (the
     whole part, or its one path), its layout, table driver and planner in the
@@ -203,7 +236,8 @@ def _simulate(out: Path, scenario, path, cmap, step, say, quiet: bool, pictures,
     prepared = PreparedScan(path=path, cmap=cmap, theta0=theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch],
                             labels=labels, pass_names=pass_names)
     meshcat = make_meshcat(serve=False)  # a recording only: no "listening" line
-    cell = build_diagram(scenario, prepared=prepared, meshcat=meshcat, probe=True)
+    with _Elapsed("building the diagram", enabled=not quiet):
+        cell = build_diagram(scenario, prepared=prepared, meshcat=meshcat, probe=True)
     start_recording(cell, live=False)  # the frames only stored, for the HTML file
     result = run_simulation(cell, progress=not quiet)
     sim_dir = out / "simulation"
