@@ -179,7 +179,8 @@ def _run_demo(out: Path, n_angles: int, quiet: bool, scenario, pictures: _Pictur
     plans = {}
     for name, planner in (("optimum", plan_optimal), ("ray shooting", plan_ray_shooting)):
         t0 = time.perf_counter()
-        plans[name] = planner(cmap, theta0, 0.0)
+        with _Elapsed(f"planning: {name}", enabled=not quiet):  # the first run compiles the DP's kernel
+            plans[name] = planner(cmap, theta0, 0.0)
         dt = time.perf_counter() - t0
         c = path_cost(plans[name], cmap)
         traj = plans[name]
