@@ -28,14 +28,10 @@ def plant_alone(seconds: float) -> float:
 
     from scancell.models.loader import add_scan_cell
 
-    from pydrake.geometry import Role
-
     b = DiagramBuilder()
     plant, sg = AddMultibodyPlantSceneGraph(b, time_step=1e-3)
-    inst = add_scan_cell(plant, "cylinder")
+    inst = add_scan_cell(plant, "cylinder", collision=False)  # as in the scan diagram
     plant.Finalize()
-    for gid in sg.model_inspector().GetAllGeometryIds(Role.kProximity):  # as in the scan diagram
-        sg.RemoveRole(plant.get_source_id(), gid, Role.kProximity)
     b.Connect(b.AddSystem(ConstantVectorSource(np.zeros(plant.num_actuators()))).get_output_port(),
               plant.get_actuation_input_port(inst.cell))
     sim = Simulator(b.Build())

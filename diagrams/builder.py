@@ -201,18 +201,16 @@ def add_lcm_buses(p: _Parts) -> None:
 
 def add_plant(p: _Parts) -> None:
     """Arm + probe + table + workpiece, discrete (scenario.plant_config)."""
-    from pydrake.geometry import Role
-
     p.plant, p.scene_graph = AddMultibodyPlant(p.scenario.plant_config, p.builder)
-    p.instances = add_scan_cell(p.plant, workpiece=p.scenario.workpiece, layout=p.scenario.cell_layout)
-    p.plant.Finalize()
     # Nothing in the cell may touch: the configuration map keeps the plan clear, and
     # the executed trajectory is checked for clearance afterwards with SceneGraph
-    # distance queries on the cell's collision geometry (simulate.check_trajectory).
-    # Without the proximity role the plant step does no contact search.
-    inspector = p.scene_graph.model_inspector()
-    for gid in inspector.GetAllGeometryIds(Role.kProximity):
-        p.scene_graph.RemoveRole(p.plant.get_source_id(), gid, Role.kProximity)
+    # distance queries on the cell's collision geometry (simulate.check_trajectory,
+    # its own plant).  This plant has no collision geometry (visual geometry only), so
+    # its step does no contact search and asks SceneGraph for nothing: geometry poses
+    # (and the probe renderer's) are updated only when the probe renders.
+    p.instances = add_scan_cell(p.plant, workpiece=p.scenario.workpiece, layout=p.scenario.cell_layout,
+                                collision=False)
+    p.plant.Finalize()
     p.idx = CellIndices.of(p.plant)
 
 

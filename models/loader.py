@@ -7,6 +7,7 @@ parses the models.  Files are found through the ``scancell`` package
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,26 +40,45 @@ def make_parser(plant) -> Parser:
     return parser
 
 
+_COLLISION = re.compile(r"<collision\b.*?</collision>\s*", re.S)
+
+
+def without_collision(urdf: str, package_dir: str = "") -> str:
+    """URDF text without its ``<collision>`` elements; relative mesh file names become
+    ``package://scancell/<package_dir>/...`` URIs (text is parsed without a file)."""
+    text = _COLLISION.sub("", urdf)
+    prefix = f"package://scancell/{package_dir + '/' if package_dir else ''}"
+    return re.sub(r'filename="(?![a-z]+://)([^"]+)"', lambda m: f'filename="{prefix}{m.group(1)}"', text)
+
+
 def add_scan_cell(plant, workpiece: str | None = "cylinder", layout: C.CellLayout = C.DEFAULT_LAYOUT,
-                  parser: Parser | None = None) -> CellInstances:
+                  parser: Parser | None = None, collision: bool = True) -> CellInstances:
     """Adds the cell and (unless ``workpiece`` is None) a workpiece welded to table_top
     at the layout's part setup ``X_TO`` (``CellLayout.part_xy``, ``part_yaw``).
 
     A non-default ``layout`` (from a scenario) is parsed from generated URDF text.
-    The plant is not finalized.
+    ``collision=False`` registers no collision geometry (visual only): a plant that
+    has none asks its SceneGraph nothing on a discrete step, where one with collision
+    geometry updates every geometry pose on every step (the renderer's too, when the
+    scene has one).  The plant is not finalized.
     """
     from pydrake.math import RigidTransform
 
     from scancell.planning.kinematics import X_TO
 
     parser = parser or make_parser(plant)
-    if layout.without_part_setup() == C.DEFAULT_LAYOUT:
+    if layout.without_part_setup() == C.DEFAULT_LAYOUT and collision:
         (cell,) = parser.AddModels(url=CELL_URL)
     else:
-        (cell,) = parser.AddModelsFromString(cell_urdf(layout), "urdf")
+        text = cell_urdf(layout)
+        (cell,) = parser.AddModelsFromString(text if collision else without_collision(text), "urdf")
     wp = None
     if workpiece is not None:
-        (wp,) = parser.AddModels(url=workpiece_url(workpiece))
+        if collision:
+            (wp,) = parser.AddModels(url=workpiece_url(workpiece))
+        else:
+            text = (MODELS_DIR / "workpieces" / f"{C.workpiece(workpiece).name}.urdf").read_text()
+            (wp,) = parser.AddModelsFromString(without_collision(text, "workpieces"), "urdf")
         plant.WeldFrames(plant.GetFrameByName("table_top", cell), plant.GetFrameByName("workpiece", wp),
                          RigidTransform(X_TO(layout)))
     return CellInstances(cell=cell, workpiece=wp)

@@ -160,3 +160,32 @@ def test_a_non_drake_urdf_parser_finds_the_frames_at_drakes_poses(cell):
     robot.update_cfg({**dict(zip(C.JOINT_NAMES, q)), "table_joint": theta})
     np.testing.assert_allclose(robot.get_transform("base", "world"), np.eye(4), atol=1e-15)
     np.testing.assert_allclose(robot.get_transform("tool0", "world"), K.fk(q), atol=1e-12)
+
+
+@pytest.mark.parametrize("workpiece", ["cylinder", "mold"])
+def test_cell_without_collision_has_the_same_bodies_and_visuals_and_no_collision_geometry(workpiece):
+    # The scan diagram's plant (builder.add_plant): visual geometry only, so its step
+    # asks SceneGraph for nothing; bodies, masses and every visual stay the same.
+    from pydrake.geometry import Role
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from scancell.models.loader import add_scan_cell
+
+    def load(collision):
+        plant, sg = AddMultibodyPlantSceneGraph(DiagramBuilder(), time_step=1e-3)
+        add_scan_cell(plant, workpiece, collision=collision)
+        plant.Finalize()
+        insp = sg.model_inspector()
+        visuals = sorted((insp.GetName(g), str(insp.GetShape(g))) for g in insp.GetAllGeometryIds(Role.kPerception))
+        from pydrake.multibody.tree import BodyIndex
+
+        bodies = [(plant.get_body(BodyIndex(i)).name(), plant.get_body(BodyIndex(i)).default_mass())
+                  for i in range(1, plant.num_bodies())]  # not the world (mass NaN)
+        return plant.num_collision_geometries(), visuals, bodies
+
+    n_full, visuals_full, bodies_full = load(True)
+    n_none, visuals_none, bodies_none = load(False)
+    assert n_full > 0 and n_none == 0
+    assert visuals_none == visuals_full and len(visuals_full) > 10
+    assert bodies_none == bodies_full
