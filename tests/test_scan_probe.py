@@ -119,3 +119,46 @@ def test_library_distances_equal_the_exact_grid_search():
         d_lib, d_ref = mesh.distances(pts), grid_search_distances(mesh.triangles, pts)
         assert d_lib.shape == d_ref.shape and d_ref.max() > 1e-3
         np.testing.assert_allclose(d_lib, d_ref, rtol=0, atol=1e-12)
+
+
+def _brute_first_hits(triangles, o, d):
+    """Reference first hits: every ray against every triangle (Moller-Trumbore, double)."""
+    a, e1, e2 = triangles[:, 0], triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    tri, t = np.full(len(o), -1), np.full(len(o), np.inf)
+    for i in range(len(o)):
+        p = np.cross(d[i], e2)
+        det = np.einsum("ij,ij->i", e1, p)
+        with np.errstate(all="ignore"):
+            s = o[i] - a
+            u = np.einsum("ij,ij->i", s, p) / det
+            q = np.cross(s, e1)
+            v = (q @ d[i]) / det
+            ti = np.einsum("ij,ij->i", e2, q) / det
+        ok = (np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (ti > 0)
+        if ok.any():
+            k = np.nonzero(ok)[0][np.argmin(ti[ok])]
+            tri[i], t[i] = k, ti[k]
+    return tri, t
+
+
+def test_first_ray_hits_equal_a_brute_force_reference():
+    """Embree's first hits (t solved again in double on the hit triangle) against every
+    ray x every triangle, on rays from all around each workpiece: the probe model's
+    camera line of sight and the visibility ceiling rest on these."""
+    rng = np.random.default_rng(5)
+    for wp in ("cylinder", "sphere", "mold", "block"):
+        mesh = SurfaceMesh.of_workpiece(wp)
+        lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+        o = rng.uniform(lo - 0.2, hi + 0.2, (300, 3))
+        d = rng.uniform(lo, hi, (300, 3)) - o  # toward the part ...
+        d[::3] = rng.normal(size=(100, 3))  # ... and anywhere
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        tri, t = mesh.first_hits(o, d)
+        ref_tri, ref_t = _brute_first_hits(mesh.triangles, o, d)
+        assert (ref_tri >= 0).sum() > 100 and (ref_tri < 0).sum() > 0
+        # Misses agree; hits agree in t to 1 nm (an edge may be shared: the t is the same).
+        np.testing.assert_array_equal(tri < 0, ref_tri < 0)
+        np.testing.assert_allclose(t[tri >= 0], ref_t[tri >= 0], rtol=0, atol=1e-9)
+        # max_t cuts hits beyond it.
+        tri_c, t_c = mesh.first_hits(o, d, max_t=0.2)
+        np.testing.assert_array_equal(tri_c >= 0, (ref_tri >= 0) & (ref_t <= 0.2))
