@@ -8,6 +8,11 @@ rotor inertia give the reflected inertia), and ``hardware.plant.motor_torque`` i
 motor's electrical law.  The Drake plant has no gear Coulomb friction (the emulator's
 ``TablePlant`` has); the firmware's friction feedforward then pushes slightly ahead,
 which the PID absorbs.
+
+All of the firmware's state is numeric discrete state: the controller's vector
+(``ControllerState.x``), the command bookkeeping, a log of refused commands and the
+outputs.  Drake's copies of it on each tick are vector copies (no Python object is
+copied) and the outputs are state output ports (no Python call to read them).
 """
 
 from __future__ import annotations
@@ -16,11 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from scancell.diagrams.table_messages import TableCommandBatch
-from scancell.hardware.firmware import ControllerState, TableController
-from scancell.hardware.protocol import ErrorReply, format_command
+from scancell.hardware import protocol as pr
+from scancell.hardware.firmware import STATE_SIZE, ControllerState, TableController
 from scancell.hardware.plant import motor_torque
 from scancell.hardware.table_params import TableParams
 
@@ -28,21 +33,24 @@ from scancell.diagrams.table_contract import (COMMAND, MOVING, POSITION_LATCHED,
                                               VELOCITY_MEASURED)
 
 
-@dataclass
-class _FirmwareMemory:
-    ctrl: ControllerState
-    last_seq: int = 0
-    last_trigger: float = 0.0
-    replies: int = 0
-    errors: int = 0
-    # Every refused command: (t, command text, code, name); a tuple, so copies share it.
-    error_log: tuple = ()
+# Refused commands kept in the log (their count, ``errors``, is always exact).
+ERROR_LOG_ROWS = 64
+_OPS = "HLPRSA"  # an op's code in the log is its index here (-1: another op)
+# Bookkeeping vector: [seq of the last batch done, trigger count seen, replies, errors].
+_SEQ, _TRIG, _REPLIES, _ERRORS = range(4)
 
-    def __deepcopy__(self, memo):
-        # Drake clones abstract state on every update; ControllerState.copy() is a
-        # full copy of plain fields, much cheaper than a generic deepcopy.
-        return _FirmwareMemory(self.ctrl.copy(), self.last_seq, self.last_trigger, self.replies, self.errors,
-                               self.error_log)
+
+@dataclass(frozen=True)
+class FirmwareMemory:
+    """What the firmware remembers, read from a context (``TableFirmwareSystem.memory``)."""
+
+    ctrl: ControllerState
+    last_seq: int
+    last_trigger: float
+    replies: int
+    errors: int
+    # The first ERROR_LOG_ROWS refused commands: (t, command text, code, name).
+    error_log: tuple
 
 
 class TableFirmwareSystem(LeafSystem):
@@ -66,6 +74,10 @@ class TableFirmwareSystem(LeafSystem):
     ``v_index`` pick the table joint in it.  ``table.actuation`` is the joint torque
     (N m), gear ratio times the motor torque.  Outputs come from state, so the system
     adds no algebraic loop.
+
+    State (discrete groups): the controller's vector, the bookkeeping
+    ``[last seq, last trigger, replies, errors]``, the error log
+    (``ERROR_LOG_ROWS`` x ``[t, op, value, code]``) and one group per output.
     """
 
     def __init__(self, q_index: int, v_index: int, state_size: int, theta0: float = 0.0,
@@ -77,42 +89,76 @@ class TableFirmwareSystem(LeafSystem):
         self._n = float(self.params.gear_ratio)
         self.theta0 = float(theta0)
         ctrl0 = self.controller.initial_state(self.controller.counts_from_angle(self.theta0))
-        self._mem = self.DeclareAbstractState(AbstractValue.Make(_FirmwareMemory(ctrl0)))
-        # [torque, position, speed, latched, moving]
-        self._out = self.DeclareDiscreteState(np.array([0.0, self.theta0, 0.0, self.theta0, 0.0]))
+        self._x = self.DeclareDiscreteState(ctrl0.x)
+        self._book = self.DeclareDiscreteState(np.zeros(4))
+        self._log = self.DeclareDiscreteState(np.zeros(4 * ERROR_LOG_ROWS))
         self._command_port = self.DeclareAbstractInputPort(COMMAND, AbstractValue.Make(TableCommandBatch()))
         self._trigger_port = self.DeclareVectorInputPort(TRIGGER, 1)
         self._joint_port = self.DeclareVectorInputPort("table.joint_state", state_size)
-        for i, name in enumerate(("table.actuation", POSITION_MEASURED, VELOCITY_MEASURED, POSITION_LATCHED, MOVING)):
-            self.DeclareVectorOutputPort(name, 1, lambda c, o, i=i: o.SetAtIndex(0, c.get_discrete_state(self._out).GetAtIndex(i)),
-                                         prerequisites_of_calc={self.discrete_state_ticket(self._out)})
+        out0 = (0.0, self.theta0, 0.0, self.theta0, 0.0)
+        self._outs = []
+        for name, value in zip(("table.actuation", POSITION_MEASURED, VELOCITY_MEASURED, POSITION_LATCHED, MOVING), out0):
+            group = self.DeclareDiscreteState(np.array([value]))
+            self._outs.append(group)
+            self.DeclareStateOutputPort(name, group)
+        # Unrestricted, so the tick comes before the plant's discrete step of the same
+        # instant (Drake: unrestricted, then discrete updates): the torque computed
+        # from the joint state at t drives the plant over [t, t + dt], as on the
+        # device; and a command sent at t (the planner's own unrestricted update) is
+        # seen at the next tick.  The state is numeric: Drake's copies are vector copies.
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.params.controller.dt, 0.0, self._tick)
 
     def _tick(self, context, state):
-        # ``state`` is already Drake's copy of the context's state: change it in place.
-        mem = state.get_mutable_abstract_state(self._mem).get_mutable_value()
-        x = self._joint_port.Eval(context)
-        theta, omega = float(x[self._qi]), float(x[self._vi])
-        ctrl, s = self.controller, mem.ctrl
+        # ``state`` starts as a copy of the context's: change it in place.
+        get = state.get_mutable_discrete_state
+        x = get(self._x).get_mutable_value()
+        joint = self._joint_port.Eval(context)
+        theta, omega = float(joint[self._qi]), float(joint[self._vi])
+        ctrl = self.controller
         counts = ctrl.counts_from_angle(theta)
         batch = self._command_port.Eval(context)
-        if batch.seq != mem.last_seq:
-            mem.last_seq = batch.seq
+        book = get(self._book).get_mutable_value()
+        if batch.seq != book[_SEQ]:
+            book[_SEQ] = batch.seq
+            s = ControllerState(x)
             for cmd in batch.commands:
                 reply = ctrl.command(s, cmd, counts)
-                mem.replies += 1
-                if isinstance(reply, ErrorReply):
-                    mem.errors += 1
-                    text = format_command(cmd).decode("ascii", "replace").strip()
-                    mem.error_log += ((context.get_time(), text, int(reply.code), reply.code.name.lower()),)
+                book[_REPLIES] += 1
+                if isinstance(reply, pr.ErrorReply):
+                    row = int(book[_ERRORS])
+                    book[_ERRORS] += 1
+                    if row < ERROR_LOG_ROWS:
+                        value = np.nan if cmd.value is None else float(cmd.value)
+                        get(self._log).get_mutable_value()[4 * row : 4 * row + 4] = (
+                            context.get_time(), _OPS.find(cmd.op), value, int(reply.code))
         trig = float(self._trigger_port.Eval(context)[0])
-        if trig != mem.last_trigger:
-            mem.last_trigger = trig
-            ctrl.latch(s, counts)
-        duty = ctrl.step(s, counts)
-        tau_joint = self._n * motor_torque(self.params, ctrl.voltage(duty), omega * self._n)
-        state.get_mutable_discrete_state(self._out).set_value(
-            np.array([tau_joint, ctrl.position(s), s.speed, ctrl.latched_position(s), float(s.moving)]))
+        if trig != book[_TRIG]:
+            book[_TRIG] = trig
+            ctrl.latch(ControllerState(x), counts)
+        duty = ctrl.step_vector(x, counts)
+        s = ControllerState(x)
+        outs = self._outs
+        get(outs[0]).SetAtIndex(0, self._n * motor_torque(self.params, ctrl.voltage(duty), omega * self._n))
+        get(outs[1]).SetAtIndex(0, ctrl.position(s))
+        get(outs[2]).SetAtIndex(0, s.speed)
+        get(outs[3]).SetAtIndex(0, ctrl.latched_position(s))
+        get(outs[4]).SetAtIndex(0, float(s.moving))
 
-    def memory(self, context) -> _FirmwareMemory:
-        return context.get_abstract_state(self._mem).get_value()
+    def memory(self, context) -> FirmwareMemory:
+        ds = context.get_discrete_state
+        book = ds(self._book).value()
+        log = ds(self._log).value().reshape(ERROR_LOG_ROWS, 4)
+        entries = []
+        for t, op, value, code in log[: min(int(book[_ERRORS]), ERROR_LOG_ROWS)]:
+            entries.append((float(t), _command_text(int(op), value), int(code), pr.ErrorCode(int(code)).name.lower()))
+        return FirmwareMemory(ControllerState(ds(self._x).value().copy()), int(book[_SEQ]), float(book[_TRIG]),
+                              int(book[_REPLIES]), int(book[_ERRORS]), tuple(entries))
+
+
+def _command_text(op: int, value: float) -> str:
+    """The wire text of a logged command (as the host would have sent it)."""
+    name = _OPS[op] if 0 <= op < len(_OPS) else "?"
+    try:
+        return pr.format_command(pr.Command(name, None if np.isnan(value) else value)).decode("ascii").strip()
+    except ValueError:  # not sendable as such (unknown op, missing number)
+        return f"{name}{'' if np.isnan(value) else value}"

@@ -2,8 +2,11 @@
 command handling; and :class:`TableSim`, the firmware stepped against the physics.
 
 The controller is a pure function of (params, state, input): :class:`TableController`
-holds only constants, all that changes lives in a :class:`ControllerState` (plain
-fields, ``copy()`` is a full copy).  One tick::
+holds only constants, all that changes lives in a :class:`ControllerState`: named
+fields over one float64 vector (``state.x``, layout ``STATE_FIELDS`` then the
+profile's segments), so a Drake system keeps it as numeric discrete state (no
+Python object copied per tick) and the tick itself is one compiled kernel
+(``_tick_kernel``, numba) on that vector.  One tick::
 
     duty = controller.step(state, encoder_counts)   # every 1/loop_hz s
 
@@ -15,9 +18,10 @@ physics) and the Drake firmware system (a MultibodyPlant joint) both drive this.
 
 from __future__ import annotations
 
-import copy
 import math
-from dataclasses import dataclass
+
+import numba
+import numpy as np
 
 from . import protocol as pr
 from .plant import TablePlant
@@ -86,40 +90,180 @@ def eval_profile(segs: tuple[Segment, ...], tau: float) -> tuple[float, float, f
     return x + v * dtau + 0.5 * a * dtau * dtau, v + a * dtau, a
 
 
-@dataclass
-class ControllerState:
-    """Everything the firmware remembers between ticks; SI, table side."""
+# The controller state's vector: these fields (ints and bools stored exactly as
+# float64), then MAX_SEGMENTS profile segments of 4.
+STATE_FIELDS = (
+    ("counts", int),  # last encoder reading
+    ("speed", float),  # filtered encoder speed, rad/s
+    ("moving", bool),
+    ("target", float),  # rad, last P/R target
+    ("target_mdeg", int),  # the same in whole millidegrees, as commanded (R adds to it)
+    ("n_segments", int),  # segments of the profile in use
+    ("segment", int),  # current profile segment
+    ("profile_tick", int),  # ticks since the profile started
+    ("x_ref", float),
+    ("v_ref", float),
+    ("a_ref", float),
+    ("speed_limit", float),  # S for the next motion, rad/s
+    ("accel_limit", float),  # A for the next motion, rad/s^2
+    ("motion_speed", float),  # S and A of the motion in progress
+    ("motion_accel", float),
+    ("i_term", float),  # integral contribution, duty units (bumpless gain switch)
+    ("d_filt", float),
+    ("e_prev", float),
+    ("settle_ticks", int),
+    ("duty", float),  # last output
+    ("latched_counts", int),
+    ("ticks", int),  # ticks since power-up
+    ("triggers", int),  # latch events since power-up
+)
+_I = {name: i for i, (name, _) in enumerate(STATE_FIELDS)}
+# A trapezoid has at most: brake, accelerate (or slow to the new top speed), cruise,
+# decelerate, rest (plan_trapezoid).
+MAX_SEGMENTS = 5
+PROFILE_START = len(STATE_FIELDS)
+STATE_SIZE = PROFILE_START + 4 * MAX_SEGMENTS
 
-    counts: int = 0  # last encoder reading
-    speed: float = 0.0  # filtered encoder speed, rad/s
-    moving: bool = False
-    target: float = 0.0  # rad, last P/R target
-    target_mdeg: int = 0  # the same in whole millidegrees, as commanded (R adds to it)
-    profile: tuple = ((0.0, 0.0, 0.0, 0.0),)
-    segment: int = 0  # current profile segment
-    profile_tick: int = 0  # ticks since the profile started
-    x_ref: float = 0.0
-    v_ref: float = 0.0
-    a_ref: float = 0.0
-    speed_limit: float = 0.0  # S for the next motion, rad/s
-    accel_limit: float = 0.0  # A for the next motion, rad/s^2
-    motion_speed: float = 0.0  # S and A of the motion in progress
-    motion_accel: float = 0.0
-    i_term: float = 0.0  # integral contribution, duty units (bumpless gain switch)
-    d_filt: float = 0.0
-    e_prev: float = 0.0
-    settle_ticks: int = 0
-    duty: float = 0.0  # last output
-    latched_counts: int = 0
-    ticks: int = 0  # ticks since power-up
-    triggers: int = 0  # latch events since power-up
+
+def _field(i: int, kind):
+    if kind is float:
+        return property(lambda self: float(self.x[i]), lambda self, v: self.x.__setitem__(i, v))
+    return property(lambda self: kind(self.x[i]), lambda self, v: self.x.__setitem__(i, float(v)))
+
+
+class ControllerState:
+    """Everything the firmware remembers between ticks; SI, table side.
+
+    Named fields (``STATE_FIELDS``) read and write the vector ``x`` (a view when
+    built on one: a Drake system's discrete state, updated in place); ``profile``
+    is the tuple of segments in use.  ``copy()`` is a full copy."""
+
+    __slots__ = ("x",)
+
+    def __init__(self, x: np.ndarray | None = None, **fields):
+        if x is None:
+            x = np.zeros(STATE_SIZE)
+            x[_I["n_segments"]] = 1
+        elif x.shape != (STATE_SIZE,) or x.dtype != np.float64:
+            raise ValueError(f"a controller state is a float64 vector of {STATE_SIZE}, got {x.dtype} {x.shape}")
+        self.x = x
+        for name, value in fields.items():
+            if not hasattr(type(self), name):
+                raise TypeError(f"ControllerState has no field {name!r}")
+            setattr(self, name, value)
+
+    @property
+    def profile(self) -> tuple:
+        n = int(self.x[_I["n_segments"]])
+        seg = self.x[PROFILE_START : PROFILE_START + 4 * n].reshape(n, 4)
+        return tuple(tuple(float(v) for v in row) for row in seg)
+
+    @profile.setter
+    def profile(self, segs) -> None:
+        if not 1 <= len(segs) <= MAX_SEGMENTS:
+            raise ValueError(f"a profile has 1..{MAX_SEGMENTS} segments, got {len(segs)}")
+        self.x[PROFILE_START : PROFILE_START + 4 * len(segs)] = np.asarray(segs, dtype=float).reshape(-1)
+        self.x[PROFILE_START + 4 * len(segs) :] = 0.0
+        self.x[_I["n_segments"]] = len(segs)
 
     def copy(self) -> "ControllerState":
-        # Every field is immutable, so a dict copy is a full copy (~1 us, where
-        # copy.copy takes ~10 us: the Drake wrapper clones the state every tick).
-        new = object.__new__(ControllerState)
-        new.__dict__.update(self.__dict__)
-        return new
+        return ControllerState(self.x.copy())
+
+    __copy__ = copy
+
+    def __deepcopy__(self, memo):
+        return self.copy()
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, ControllerState) and bool(np.array_equal(self.x, other.x))
+
+    def __repr__(self) -> str:
+        return "ControllerState(" + ", ".join(f"{n}={getattr(self, n)!r}" for n, _ in STATE_FIELDS) + ")"
+
+
+for _name, _kind in STATE_FIELDS:
+    setattr(ControllerState, _name, _field(_I[_name], _kind))
+
+# The kernel's constants (TableController._k): indices.
+(_K_RPC, _K_HZ, _K_DT, _K_ALPHA_V, _K_ALPHA_D, _K_RAMP_KP, _K_RAMP_KI, _K_RAMP_KD, _K_CRUISE_KP, _K_CRUISE_KI,
+ _K_CRUISE_KD, _K_KPOS, _K_ILIM, _K_PWM, _K_WIN, _K_VSTOP, _K_SETTLE_MAX, _K_FF_V, _K_FF_C, _K_FF_A) = range(20)
+(_COUNTS, _SPEED, _MOVING, _TARGET, _TARGET_MDEG, _NSEG, _SEGMENT, _PTICK, _XREF, _VREF, _AREF, _SLIM, _ALIM,
+ _MSPEED, _MACCEL, _ITERM, _DFILT, _EPREV, _SETTLE, _DUTY, _LATCHED, _TICKS, _TRIGGERS) = range(len(STATE_FIELDS))
+
+
+@numba.njit(cache=True)
+def _tick_kernel(x, counts, k):
+    """One control tick on the state vector ``x`` (in place); returns the duty.
+    The control law of :meth:`TableController.step` (its docstring)."""
+    rpc = k[_K_RPC]
+    x[_SPEED] += k[_K_ALPHA_V] * ((counts - x[_COUNTS]) * rpc * k[_K_HZ] - x[_SPEED])
+    x[_COUNTS] = counts
+    x[_TICKS] += 1.0
+    if x[_MOVING] == 0.0:
+        x[_DUTY] = 0.0
+        return 0.0
+    # Reference from the profile.
+    x[_PTICK] += 1.0
+    tau = x[_PTICK] * k[_K_DT]
+    i = int(x[_SEGMENT])
+    last = int(x[_NSEG]) - 1
+    while i < last and tau >= x[PROFILE_START + 4 * (i + 1)]:
+        i += 1
+    x[_SEGMENT] = i
+    b = PROFILE_START + 4 * i
+    t0, xr, vr, ar = x[b], x[b + 1], x[b + 2], x[b + 3]
+    dtau = tau - t0
+    xr += vr * dtau + 0.5 * ar * dtau * dtau
+    vr += ar * dtau
+    x[_XREF], x[_VREF], x[_AREF] = xr, vr, ar
+    pos = counts * rpc
+    if i == last:
+        # Profile done: stop once on target and still (or after the timeout).
+        if (abs(pos - x[_TARGET]) <= k[_K_WIN] and abs(x[_SPEED]) <= k[_K_VSTOP]) or x[_SETTLE] >= k[_K_SETTLE_MAX]:
+            _stop_kernel(x, rpc)
+            return 0.0
+        x[_SETTLE] += 1.0
+    if ar != 0.0:
+        kp, ki, kd = k[_K_RAMP_KP], k[_K_RAMP_KI], k[_K_RAMP_KD]
+    else:
+        kp, ki, kd = k[_K_CRUISE_KP], k[_K_CRUISE_KI], k[_K_CRUISE_KD]
+    e = vr + k[_K_KPOS] * (xr - pos) - x[_SPEED]
+    x[_DFILT] += k[_K_ALPHA_D] * ((e - x[_EPREV]) * k[_K_HZ] - x[_DFILT])
+    x[_EPREV] = e
+    u = kp * e + kd * x[_DFILT]
+    if vr != 0.0:
+        u += k[_K_FF_V] * vr + (k[_K_FF_C] if vr > 0.0 else -k[_K_FF_C]) + k[_K_FF_A] * ar
+    ilim = k[_K_ILIM]
+    i_new = x[_ITERM] + ki * e * k[_K_DT]
+    if i_new > ilim:
+        i_new = ilim
+    elif i_new < -ilim:
+        i_new = -ilim
+    # Anti-windup: integrate only while unsaturated or when it unwinds.
+    un = u + i_new
+    if -1.0 <= un <= 1.0 or (un > 1.0 and e < 0.0) or (un < -1.0 and e > 0.0):
+        x[_ITERM] = i_new
+    u += x[_ITERM]
+    if u > 1.0:
+        u = 1.0
+    elif u < -1.0:
+        u = -1.0
+    pwm = k[_K_PWM]
+    u = np.rint(u * pwm) / pwm  # half to even, as Python's round()
+    x[_DUTY] = u
+    return u
+
+
+@numba.njit(cache=True)
+def _stop_kernel(x, rpc):
+    x[_MOVING] = 0.0
+    x[_DUTY] = 0.0
+    x[_ITERM] = 0.0
+    x[_DFILT] = 0.0
+    x[_EPREV] = 0.0
+    x[_VREF] = 0.0
+    x[_AREF] = 0.0
+    x[_XREF] = x[_COUNTS] * rpc
 
 
 class TableController:
@@ -153,6 +297,15 @@ class TableController:
             self._ff_a = p.total_motor_inertia * n * m.resistance / (m.torque_constant * vs)
         else:
             self._ff_v = self._ff_c = self._ff_a = 0.0
+        k = np.zeros(20)
+        k[[_K_RPC, _K_HZ, _K_DT, _K_ALPHA_V, _K_ALPHA_D]] = self.rad_per_count, self._hz, self.dt, self._alpha_v, self._alpha_d
+        k[[_K_RAMP_KP, _K_RAMP_KI, _K_RAMP_KD]] = self._ramp.kp, self._ramp.ki, self._ramp.kd
+        k[[_K_CRUISE_KP, _K_CRUISE_KI, _K_CRUISE_KD]] = self._cruise.kp, self._cruise.ki, self._cruise.kd
+        k[[_K_KPOS, _K_ILIM, _K_PWM, _K_WIN, _K_VSTOP, _K_SETTLE_MAX]] = (self._kpos, self._ilim, self._pwm, self._win,
+                                                                         self._vstop, self._settle_max)
+        k[[_K_FF_V, _K_FF_C, _K_FF_A]] = self._ff_v, self._ff_c, self._ff_a
+        k.setflags(write=False)
+        self._k = k
 
     def initial_state(self, counts: int = 0) -> ControllerState:
         c = self.params.controller
@@ -165,66 +318,23 @@ class TableController:
     # ------------------------------------------------------------ the loop
 
     def step(self, s: ControllerState, counts: int) -> float:
-        """One control tick: read the encoder, return the PWM duty in [-1, 1]."""
-        rpc = self.rad_per_count
-        s.speed += self._alpha_v * ((counts - s.counts) * rpc * self._hz - s.speed)
-        s.counts = counts
-        s.ticks += 1
-        if not s.moving:
-            s.duty = 0.0
-            return 0.0
-        # Reference from the profile.
-        s.profile_tick += 1
-        tau = s.profile_tick * self.dt
-        segs = s.profile
-        i = s.segment
-        last = len(segs) - 1
-        while i < last and tau >= segs[i + 1][0]:
-            i += 1
-        s.segment = i
-        t0, xr, vr, ar = segs[i]
-        dtau = tau - t0
-        xr += vr * dtau + 0.5 * ar * dtau * dtau
-        vr += ar * dtau
-        s.x_ref, s.v_ref, s.a_ref = xr, vr, ar
-        x = counts * rpc
-        if i == last:
-            # Profile done: stop once on target and still (or after the timeout).
-            if (abs(x - s.target) <= self._win and abs(s.speed) <= self._vstop) or s.settle_ticks >= self._settle_max:
-                self._stop(s)
-                return 0.0
-            s.settle_ticks += 1
-        g = self._ramp if ar != 0.0 else self._cruise
-        e = vr + self._kpos * (xr - x) - s.speed
-        s.d_filt += self._alpha_d * ((e - s.e_prev) * self._hz - s.d_filt)
-        s.e_prev = e
-        u = g.kp * e + g.kd * s.d_filt
-        if vr != 0.0:
-            u += self._ff_v * vr + (self._ff_c if vr > 0.0 else -self._ff_c) + self._ff_a * ar
-        i_new = s.i_term + g.ki * e * self.dt
-        if i_new > self._ilim:
-            i_new = self._ilim
-        elif i_new < -self._ilim:
-            i_new = -self._ilim
-        # Anti-windup: integrate only while unsaturated or when it unwinds.
-        un = u + i_new
-        if -1.0 <= un <= 1.0 or (un > 1.0 and e < 0.0) or (un < -1.0 and e > 0.0):
-            s.i_term = i_new
-        u += s.i_term
-        if u > 1.0:
-            u = 1.0
-        elif u < -1.0:
-            u = -1.0
-        u = round(u * self._pwm) / self._pwm
-        s.duty = u
-        return u
+        """One control tick: read the encoder, return the PWM duty in [-1, 1].
+
+        Speed from the counter difference (first-order filter); while moving, the
+        reference (x, v, a) from the profile at the tick; velocity PID on
+        ``v_ref + position_gain (x_ref - x) - speed`` (ramp or cruise gains, the
+        derivative filtered, the integral clamped with anti-windup) plus the
+        feedforward (back-EMF, friction, inertia); duty clamped to [-1, 1] and
+        quantized to the PWM steps.  At the profile's end the motion stops once on
+        target and still, or after the settle timeout (``_tick_kernel`` runs it)."""
+        return _tick_kernel(s.x, counts, self._k)
+
+    def step_vector(self, x: np.ndarray, counts: int) -> float:
+        """:meth:`step` on a state vector (``ControllerState.x``) in place."""
+        return _tick_kernel(x, counts, self._k)
 
     def _stop(self, s: ControllerState) -> None:
-        s.moving = False
-        s.duty = 0.0
-        s.i_term = s.d_filt = s.e_prev = 0.0
-        s.v_ref = s.a_ref = 0.0
-        s.x_ref = s.counts * self.rad_per_count
+        _stop_kernel(s.x, self.rad_per_count)
 
     # ----------------------------------------------------- inputs besides PWM
 
