@@ -25,7 +25,7 @@ from pydrake.systems.framework import LeafSystem
 
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
-from scancell.hardware.firmware import STATE_SIZE, ControllerState, TableController
+from scancell.hardware.firmware import STATE_SIZE, ControllerState, TableController, field_index
 from scancell.hardware.plant import motor_torque
 from scancell.hardware.table_params import TableParams
 
@@ -36,8 +36,12 @@ from scancell.diagrams.table_contract import (COMMAND, MOVING, POSITION_LATCHED,
 # Refused commands kept in the log (their count, ``errors``, is always exact).
 ERROR_LOG_ROWS = 64
 _OPS = "HLPRSA"  # an op's code in the log is its index here (-1: another op)
-# Bookkeeping vector: [seq of the last batch done, trigger count seen, replies, errors].
-_SEQ, _TRIG, _REPLIES, _ERRORS = range(4)
+# The memory vector: the controller's state, then [seq of the last batch done,
+# trigger count seen, replies, errors], then the error log (rows [t, op, value, code]).
+_SEQ, _TRIG, _REPLIES, _ERRORS = STATE_SIZE + np.arange(4)
+_LOG = STATE_SIZE + 4
+_SPEED, _MOVING, _LATCHED, _TICKS = (field_index(name) for name in ("speed", "moving", "latched_counts", "ticks"))
+_MEMORY_SIZE = _LOG + 4 * ERROR_LOG_ROWS
 
 
 @dataclass(frozen=True)
@@ -75,9 +79,10 @@ class TableFirmwareSystem(LeafSystem):
     (N m), gear ratio times the motor torque.  Outputs come from state, so the system
     adds no algebraic loop.
 
-    State (discrete groups): the controller's vector, the bookkeeping
-    ``[last seq, last trigger, replies, errors]``, the error log
-    (``ERROR_LOG_ROWS`` x ``[t, op, value, code]``) and one group per output.
+    State (discrete groups): the memory vector (the controller's state, the
+    bookkeeping ``[last seq, last trigger, replies, errors]``, the error log of
+    ``ERROR_LOG_ROWS`` x ``[t, op, value, code]``), the joint torque and the measured
+    position (the two outputs read on every step: state output ports).
     """
 
     def __init__(self, q_index: int, v_index: int, state_size: int, theta0: float = 0.0,
@@ -89,18 +94,22 @@ class TableFirmwareSystem(LeafSystem):
         self._n = float(self.params.gear_ratio)
         self.theta0 = float(theta0)
         ctrl0 = self.controller.initial_state(self.controller.counts_from_angle(self.theta0))
-        self._x = self.DeclareDiscreteState(ctrl0.x)
-        self._book = self.DeclareDiscreteState(np.zeros(4))
-        self._log = self.DeclareDiscreteState(np.zeros(4 * ERROR_LOG_ROWS))
+        self._mem = self.DeclareDiscreteState(np.concatenate([ctrl0.x, np.zeros(_MEMORY_SIZE - STATE_SIZE)]))
+        self._tau = self.DeclareDiscreteState(np.zeros(1))
+        self._pos = self.DeclareDiscreteState(np.array([self.theta0]))
         self._command_port = self.DeclareAbstractInputPort(COMMAND, AbstractValue.Make(TableCommandBatch()))
         self._trigger_port = self.DeclareVectorInputPort(TRIGGER, 1)
         self._joint_port = self.DeclareVectorInputPort("table.joint_state", state_size)
-        out0 = (0.0, self.theta0, 0.0, self.theta0, 0.0)
-        self._outs = []
-        for name, value in zip(("table.actuation", POSITION_MEASURED, VELOCITY_MEASURED, POSITION_LATCHED, MOVING), out0):
-            group = self.DeclareDiscreteState(np.array([value]))
-            self._outs.append(group)
-            self.DeclareStateOutputPort(name, group)
+        self.DeclareStateOutputPort("table.actuation", self._tau)
+        self.DeclareStateOutputPort(POSITION_MEASURED, self._pos)
+        mem = {self.discrete_state_ticket(self._mem)}
+        rpc = self.controller.rad_per_count
+        self.DeclareVectorOutputPort(VELOCITY_MEASURED, 1, lambda c, o: o.SetAtIndex(0, self._x(c)[_SPEED]), mem)
+        # Before the first tick the latch reads the start angle itself (as the position does).
+        self.DeclareVectorOutputPort(
+            POSITION_LATCHED, 1,
+            lambda c, o: o.SetAtIndex(0, self._x(c)[_LATCHED] * rpc if self._x(c)[_TICKS] else self.theta0), mem)
+        self.DeclareVectorOutputPort(MOVING, 1, lambda c, o: o.SetAtIndex(0, self._x(c)[_MOVING]), mem)
         # Unrestricted, so the tick comes before the plant's discrete step of the same
         # instant (Drake: unrestricted, then discrete updates): the torque computed
         # from the joint state at t drives the plant over [t, t + dt], as on the
@@ -108,51 +117,49 @@ class TableFirmwareSystem(LeafSystem):
         # seen at the next tick.  The state is numeric: Drake's copies are vector copies.
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.params.controller.dt, 0.0, self._tick)
 
+    def _x(self, context) -> np.ndarray:
+        return context.get_discrete_state(self._mem).value()
+
     def _tick(self, context, state):
         # ``state`` starts as a copy of the context's: change it in place.
-        get = state.get_mutable_discrete_state
-        x = get(self._x).get_mutable_value()
-        joint = self._joint_port.Eval(context)
+        dv = state.get_mutable_discrete_state()
+        m = dv.get_mutable_vector(self._mem).get_mutable_value()
+        x = m[:STATE_SIZE]
+        joint = self._joint_port.EvalBasicVector(context).value()
         theta, omega = float(joint[self._qi]), float(joint[self._vi])
         ctrl = self.controller
         counts = ctrl.counts_from_angle(theta)
-        batch = self._command_port.Eval(context)
-        book = get(self._book).get_mutable_value()
-        if batch.seq != book[_SEQ]:
-            book[_SEQ] = batch.seq
+        batch = self._command_port.EvalAbstract(context).get_value()
+        if batch.seq != m[_SEQ]:
+            m[_SEQ] = batch.seq
             s = ControllerState(x)
             for cmd in batch.commands:
                 reply = ctrl.command(s, cmd, counts)
-                book[_REPLIES] += 1
+                m[_REPLIES] += 1
                 if isinstance(reply, pr.ErrorReply):
-                    row = int(book[_ERRORS])
-                    book[_ERRORS] += 1
+                    row = int(m[_ERRORS])
+                    m[_ERRORS] += 1
                     if row < ERROR_LOG_ROWS:
                         value = np.nan if cmd.value is None else float(cmd.value)
-                        get(self._log).get_mutable_value()[4 * row : 4 * row + 4] = (
-                            context.get_time(), _OPS.find(cmd.op), value, int(reply.code))
-        trig = float(self._trigger_port.Eval(context)[0])
-        if trig != book[_TRIG]:
-            book[_TRIG] = trig
+                        m[_LOG + 4 * row : _LOG + 4 * row + 4] = (context.get_time(), _OPS.find(cmd.op), value,
+                                                                  int(reply.code))
+        trig = self._trigger_port.EvalBasicVector(context).GetAtIndex(0)
+        if trig != m[_TRIG]:
+            m[_TRIG] = trig
             ctrl.latch(ControllerState(x), counts)
         duty = ctrl.step_vector(x, counts)
-        s = ControllerState(x)
-        outs = self._outs
-        get(outs[0]).SetAtIndex(0, self._n * motor_torque(self.params, ctrl.voltage(duty), omega * self._n))
-        get(outs[1]).SetAtIndex(0, ctrl.position(s))
-        get(outs[2]).SetAtIndex(0, s.speed)
-        get(outs[3]).SetAtIndex(0, ctrl.latched_position(s))
-        get(outs[4]).SetAtIndex(0, float(s.moving))
+        dv.get_mutable_vector(self._tau).SetAtIndex(
+            0, self._n * motor_torque(self.params, ctrl.voltage(duty), omega * self._n))
+        dv.get_mutable_vector(self._pos).SetAtIndex(0, counts * ctrl.rad_per_count)
 
     def memory(self, context) -> FirmwareMemory:
-        ds = context.get_discrete_state
-        book = ds(self._book).value()
-        log = ds(self._log).value().reshape(ERROR_LOG_ROWS, 4)
-        entries = []
-        for t, op, value, code in log[: min(int(book[_ERRORS]), ERROR_LOG_ROWS)]:
-            entries.append((float(t), _command_text(int(op), value), int(code), pr.ErrorCode(int(code)).name.lower()))
-        return FirmwareMemory(ControllerState(ds(self._x).value().copy()), int(book[_SEQ]), float(book[_TRIG]),
-                              int(book[_REPLIES]), int(book[_ERRORS]), tuple(entries))
+        m = self._x(context)
+        errors = int(m[_ERRORS])
+        log = m[_LOG:].reshape(ERROR_LOG_ROWS, 4)[: min(errors, ERROR_LOG_ROWS)]
+        entries = tuple((float(t), _command_text(int(op), value), int(code), pr.ErrorCode(int(code)).name.lower())
+                        for t, op, value, code in log)
+        return FirmwareMemory(ControllerState(m[:STATE_SIZE].copy()), int(m[_SEQ]), float(m[_TRIG]),
+                              int(m[_REPLIES]), errors, entries)
 
 
 def _command_text(op: int, value: float) -> str:

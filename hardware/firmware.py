@@ -118,6 +118,11 @@ STATE_FIELDS = (
     ("triggers", int),  # latch events since power-up
 )
 _I = {name: i for i, (name, _) in enumerate(STATE_FIELDS)}
+
+
+def field_index(name: str) -> int:
+    """Where a named field sits in the state vector ``ControllerState.x``."""
+    return _I[name]
 # A trapezoid has at most: brake, accelerate (or slow to the new top speed), cruise,
 # decelerate, rest (plan_trapezoid).
 MAX_SEGMENTS = 5
@@ -306,6 +311,8 @@ class TableController:
         k[[_K_FF_V, _K_FF_C, _K_FF_A]] = self._ff_v, self._ff_c, self._ff_a
         k.setflags(write=False)
         self._k = k
+        # Compile (or load from numba's cache) now, not inside the first tick.
+        _tick_kernel(self.initial_state().x, 0, k)
 
     def initial_state(self, counts: int = 0) -> ControllerState:
         c = self.params.controller

@@ -292,3 +292,45 @@ def test_controller_driven_from_a_joint_angle_matches_plant_counting():
         assert abs(ctrl.counts_from_angle(sim.plant.angle) - sim.plant.counts) <= 1
     assert ctrl.voltage(sim.state.duty) == sim.state.duty * 12.0
     assert ctrl.counts_from_angle(2 * math.pi) == 983040
+
+
+def test_drake_firmware_system_runs_the_same_core_tick_for_tick():
+    """The Drake wrapper (numeric discrete state, state output ports) against the
+    controller stepped by hand on the same encoder readings: same state vector after
+    every tick, same outputs; commands, a refused command and a trigger included."""
+    from pydrake.systems.analysis import Simulator
+
+    from scancell.diagrams.table_firmware import TableFirmwareSystem
+    from scancell.diagrams.table_messages import TableCommandBatch
+    from scancell.hardware.firmware import STATE_SIZE, ControllerState
+
+    fw = TableFirmwareSystem(q_index=0, v_index=1, state_size=2, theta0=0.1)
+    sim = Simulator(fw)
+    ctx = sim.get_mutable_context()
+    ctrl = TableController(fw.params)
+    s = ctrl.initial_state(ctrl.counts_from_angle(0.1))
+    batch = TableCommandBatch(1, (_cmd("S", 30.0), _cmd("S", 500.0), _cmd("P", 20.0)))
+    fw.GetInputPort("table.command").FixValue(ctx, batch)
+    rng = np.random.default_rng(2)
+    theta, trig = 0.1, 0.0
+    for k in range(300):
+        theta += deg_to_rad(rng.uniform(0.0, 0.05))
+        trig += float(k % 37 == 5)
+        fw.GetInputPort("table.joint_state").FixValue(ctx, [theta, 0.3])
+        fw.GetInputPort("table.trigger").FixValue(ctx, [trig])
+        counts = ctrl.counts_from_angle(theta)
+        if k == 0:
+            replies = [ctrl.command(s, c, counts) for c in batch.commands]
+        if k % 37 == 5:  # the trigger count changed: latch
+            ctrl.latch(s, counts)
+        ctrl.step(s, counts)
+        sim.AdvanceTo((k + 0.5) * fw.params.controller.dt)  # the tick at k dt done
+        mem = fw.memory(ctx)
+        assert mem.ctrl == s, f"tick {k}"
+    assert replies[1] == pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE) and s.triggers == 8
+    assert mem.replies == 3 and mem.errors == 1 and mem.error_log[0][1:] == ("S500.000", 3, "out_of_range")
+    assert fw.GetOutputPort("table.position_measured").Eval(ctx)[0] == ctrl.position(s)
+    assert fw.GetOutputPort("table.position_latched").Eval(ctx)[0] == ctrl.latched_position(s)
+    assert fw.GetOutputPort("table.velocity_measured").Eval(ctx)[0] == s.speed and s.moving
+    assert fw.GetOutputPort("table.moving").Eval(ctx)[0] == 1.0 and len(s.x) == STATE_SIZE
+    assert isinstance(mem.ctrl, ControllerState)
