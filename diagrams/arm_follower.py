@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
@@ -25,8 +26,28 @@ from scancell.planning import kinematics as K
 from scancell.planning.value import smoothstep
 
 
-def _wrap(a):
-    return (a + np.pi) % math.tau - np.pi
+@numba.njit(cache=True)
+def _pose_at(p, quat, s, X):
+    """X (4, 4) <- the pose at fractional location index s of the path's positions p
+    (n, 3) and quaternions quat (n, 4) [x, y, z, w]: position lerp, quaternion nlerp
+    (s clamped to the path)."""
+    n = p.shape[0]
+    s = min(max(s, 0.0), n - 1.0)
+    j = min(int(np.floor(s)), n - 2) if n > 1 else 0
+    w = s - j if n > 1 else 0.0
+    jn = min(j + 1, n - 1)
+    x = (1 - w) * quat[j, 0] + w * quat[jn, 0]
+    y = (1 - w) * quat[j, 1] + w * quat[jn, 1]
+    z = (1 - w) * quat[j, 2] + w * quat[jn, 2]
+    qw = (1 - w) * quat[j, 3] + w * quat[jn, 3]
+    m = 1.0 / np.sqrt(x * x + y * y + z * z + qw * qw)
+    x, y, z, qw = x * m, y * m, z * m, qw * m
+    X[0, 0], X[0, 1], X[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * qw), 2 * (x * z + y * qw)
+    X[1, 0], X[1, 1], X[1, 2] = 2 * (x * y + z * qw), 1 - 2 * (x * x + z * z), 2 * (y * z - x * qw)
+    X[2, 0], X[2, 1], X[2, 2] = 2 * (x * z - y * qw), 2 * (y * z + x * qw), 1 - 2 * (x * x + y * y)
+    for i in range(3):
+        X[i, 3] = (1 - w) * p[j, i] + w * p[jn, i]
+    X[3, 0], X[3, 1], X[3, 2], X[3, 3] = 0.0, 0.0, 0.0, 1.0
 
 
 class ArmFollower(LeafSystem):
@@ -50,10 +71,17 @@ class ArmFollower(LeafSystem):
     gravity torque at the desired q, one entry per actuator.  ``planner.progress``
     is the planner's ``PlannerProgress``.
 
-    State (discrete groups, updated at ``rate_hz``): ``q`` and ``v`` (the held
+    State (one discrete vector, updated at ``rate_hz``): ``q`` and ``v`` (the held
     output: q at ``t_update``, moving at v), ``q_hold`` (the pose a pause holds),
-    ``t_update``, ``theta`` (the measured table angle), ``ik_failures``, ``gravity``.
+    ``t_update``, ``theta`` (the measured table angle), ``ik_failures``, ``gravity``
+    (every entry but ``ik_failures`` changes on every update, so one group costs the
+    outputs no extra recomputation).
     """
+
+    # Slices of the state vector.
+    _Q, _V, _Q_HOLD, _T, _THETA, _FAILS, _GRAVITY = (slice(0, 6), slice(6, 12), slice(12, 18), 18, 19, 20,
+                                                     slice(21, 27))
+    _SIZE = 27
 
     def __init__(self, path, flags, q0, dt: float, indices, rate_hz: float = 100.0,
                  cell_layout=C.DEFAULT_LAYOUT, resume_time: float = 1.0, gravity=None):
@@ -68,74 +96,54 @@ class ArmFollower(LeafSystem):
         self.layout = cell_layout
         self._X_PF = K.invert_transform(K.X_FP(cell_layout))
         self.resume_time = float(resume_time)
-        self._p = self.X_TP[:, :3, 3]
+        self._p = np.ascontiguousarray(self.X_TP[:, :3, 3])
         quat = Rotation.from_matrix(self.X_TP[:, :3, :3]).as_quat()
         # Consecutive quaternions on the same hemisphere, so nlerp takes the short way.
         for i in range(1, len(quat)):
             if np.dot(quat[i], quat[i - 1]) < 0:
                 quat[i] = -quat[i]
-        self._quat = quat
+        self._quat = np.ascontiguousarray(quat)
         self.q0 = np.asarray(q0, dtype=float)
         g0 = self.gravity(self.q0) if self.gravity else np.zeros(6)
-        self._q = self.DeclareDiscreteState(self.q0)
-        self._v = self.DeclareDiscreteState(6)
-        self._q_hold = self.DeclareDiscreteState(self.q0)
-        self._t_update = self.DeclareDiscreteState(1)
-        self._theta = self.DeclareDiscreteState(1)
-        self._ik_failures = self.DeclareDiscreteState(1)
-        self._gravity = self.DeclareDiscreteState(g0)
+        x0 = np.zeros(self._SIZE)
+        x0[self._Q], x0[self._Q_HOLD], x0[self._GRAVITY] = self.q0, self.q0, g0
+        self._x = self.DeclareDiscreteState(x0)
         self._table_port = self.DeclareVectorInputPort("table.position_measured", 1)
         self._progress_port = self.DeclareAbstractInputPort("planner.progress", AbstractValue.Make(PlannerProgress()))
         # Held between updates (with the desired speed as feedforward to the servo),
         # so the plant's 1 kHz step does not re-evaluate it.
-        held = {self.discrete_state_ticket(g) for g in (self._q, self._v, self._theta)}
+        held = {self.discrete_state_ticket(self._x)}
         self.DeclareVectorOutputPort("arm.desired_state", indices.n_state, self._calc_desired,
                                      prerequisites_of_calc=held)
         self.DeclareVectorOutputPort("arm.feedforward", indices.n_actuators, self._calc_feedforward,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._gravity)})
+                                     prerequisites_of_calc=held)
         self.DeclareVectorOutputPort("arm.ik_failures", 1,
-                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._ik_failures).value()),
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._ik_failures)})
+                                     lambda c, o: o.SetAtIndex(0, c.get_discrete_state(self._x).GetAtIndex(self._FAILS)),
+                                     prerequisites_of_calc=held)
         self.DeclarePeriodicDiscreteUpdateEvent(self.h, 0.0, self._update)
+        # Compile (or load from numba's cache) now, not inside the first update.
+        self.solve(self.pose_at(0.0), 0.0, self.q0)
 
     def pose_at(self, s: float) -> np.ndarray:
         """X_TP at fractional location index s (clamped to the path)."""
-        s = min(max(s, 0.0), self.n - 1.0)
-        j = min(int(np.floor(s)), self.n - 2) if self.n > 1 else 0
-        w = s - j if self.n > 1 else 0.0
-        jn = min(j + 1, self.n - 1)
-        p = (1 - w) * self._p[j] + w * self._p[jn]
-        x, y, z, qw = (1 - w) * self._quat[j] + w * self._quat[jn]
-        n = 1.0 / np.sqrt(x * x + y * y + z * z + qw * qw)
-        x, y, z, qw = x * n, y * n, z * n, qw * n
-        X = np.eye(4)
-        X[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * qw), 2 * (x * z + y * qw)],
-                     [2 * (x * y + z * qw), 1 - 2 * (x * x + z * z), 2 * (y * z - x * qw)],
-                     [2 * (x * z - y * qw), 2 * (y * z + x * qw), 1 - 2 * (x * x + y * y)]]
-        X[:3, 3] = p
+        X = np.empty((4, 4))
+        _pose_at(self._p, self._quat, float(s), X)
         return X
 
     def solve(self, X_TP, theta, q_prev):
         """IK with the scan's flags nearest to q_prev; (q, ok)."""
         X_WF = K.X_WT(theta, self.layout) @ X_TP @ self._X_PF
-        q, valid = K.ik(X_WF, q4_prev=q_prev[3], check=False)
-        q, ok = q[self.flags.branch], bool(valid[self.flags.branch])
-        if ok:
-            # The 2 pi shift nearest the previous q, where the limits allow.
-            near = q_prev + _wrap(q - q_prev)
-            inside = (near >= C.JOINT_LOWER) & (near <= C.JOINT_UPPER)
-            q = np.where(inside, near, q)
+        q = np.empty(6)
+        ok = bool(K.ik_near_kernel(X_WF, np.asarray(q_prev, dtype=float), self.flags.branch, q))
         return q, ok
 
     def _update(self, context, discrete_state):
-        ds = context.get_discrete_state
-        q_held, v_held = ds(self._q).value(), ds(self._v).value()
-        q_hold = ds(self._q_hold).value().copy()
-        t_last = ds(self._t_update).GetAtIndex(0)
-        fails = ds(self._ik_failures).GetAtIndex(0)
+        x = context.get_discrete_state(self._x).value()
+        q_held, v_held, q_hold = x[self._Q], x[self._V], x[self._Q_HOLD]
+        t_last, fails = x[self._T], x[self._FAILS]
         t = context.get_time()
-        theta = float(self._table_port.Eval(context)[0])
-        prog = self._progress_port.Eval(context)
+        theta = self._table_port.EvalBasicVector(context).GetAtIndex(0)
+        prog = self._progress_port.EvalAbstract(context).get_value()
         phase, k = int(prog.phase), int(prog.step)
         q_prev = q_held + v_held * (t - t_last)  # where the held output is now
         if phase == SCAN:
@@ -156,26 +164,24 @@ class ArmFollower(LeafSystem):
             q = q_prev if phase == DONE else q_hold
         if phase in (SCAN, DONE):
             q_hold = q  # the pose a pause would hold
-        out = discrete_state.get_mutable_vector
-        out(self._q).set_value(q_prev)
-        out(self._v).set_value((q - q_prev) / self.h)
-        out(self._q_hold).set_value(q_hold)
-        out(self._t_update).SetAtIndex(0, t)
-        out(self._theta).SetAtIndex(0, theta)
-        out(self._ik_failures).SetAtIndex(0, fails)
-        if self.gravity:
-            out(self._gravity).set_value(self.gravity(q))
+        new = np.empty(self._SIZE)
+        new[self._Q] = q_prev
+        new[self._V] = (q - q_prev) / self.h
+        new[self._Q_HOLD] = q_hold
+        new[self._T], new[self._THETA], new[self._FAILS] = t, theta, fails
+        new[self._GRAVITY] = self.gravity(q) if self.gravity else x[self._GRAVITY]
+        discrete_state.get_mutable_vector(self._x).set_value(new)
 
     def _calc_desired(self, context, out):
-        ds = context.get_discrete_state
-        q, v = ds(self._q).value(), ds(self._v).value()
+        x = context.get_discrete_state(self._x).value()
+        q, v = x[self._Q], x[self._V]
         xd = np.zeros(self.idx.n_state)
         xd[self.idx.arm_q] = q + v * (0.5 * self.h)  # mid-interval of the hold
         xd[self.idx.arm_v] = v
-        xd[self.idx.table_q] = ds(self._theta).GetAtIndex(0)
+        xd[self.idx.table_q] = x[self._THETA]
         out.SetFromVector(xd)
 
     def _calc_feedforward(self, context, out):
         u = np.zeros(self.idx.n_actuators)
-        u[self.idx.arm_actuators] = context.get_discrete_state(self._gravity).value()
+        u[self.idx.arm_actuators] = context.get_discrete_state(self._x).value()[self._GRAVITY]
         out.SetFromVector(u)

@@ -342,6 +342,27 @@ def _ik_batch_parallel(X, q4_prev, lo, hi, q_out, valid_out, check):
 _PARALLEL_MIN = 4096
 
 
+@numba.njit(cache=True, error_model="numpy")
+def ik_near_kernel(X_WF, q_prev, branch, q_out):
+    """IK of one flange pose X_WF (4, 4) on one branch, for an online follower: the
+    branch's q (as ``ik``: shifted into the limits) into ``q_out`` (6,), then each
+    joint moved by the multiple of 2 pi that brings it nearest ``q_prev`` where the
+    limits allow; returns whether the branch is valid (``q_out`` is meaningless
+    otherwise).  ``q_prev[3]`` is kept for q4 at the wrist singularity."""
+    q = np.empty((N_BRANCHES, 6))
+    valid = np.empty(N_BRANCHES, dtype=np.bool_)
+    _ik_one(X_WF, q_prev[3], _LO, _HI, q, valid)
+    ok = valid[branch]
+    for i in range(6):
+        v = q[branch, i]
+        if ok:
+            near = q_prev[i] + ((v - q_prev[i] + np.pi) % (2.0 * np.pi) - np.pi)
+            if _LO[i] <= near <= _HI[i]:
+                v = near
+        q_out[i] = v
+    return ok
+
+
 def ik(X_WF, q4_prev=0.0, check: bool = True):
     """Closed-form IK of flange poses.
 

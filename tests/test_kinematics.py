@@ -166,3 +166,23 @@ def test_bad_flags_and_joint_vectors_raise():
         K.fk([0, 0, np.nan, 0, 0, 0])
     with pytest.raises(ValueError, match="6 numbers"):
         K.location_to_transform([1, 2, 3])
+
+
+def test_ik_near_kernel_equals_batched_ik_with_the_nearest_2pi_shift():
+    """The arm follower's one-pose kernel against ik() + branch pick + the 2 pi shift
+    nearest the previous q (where the limits allow), written in numpy."""
+    rng = np.random.default_rng(11)
+    q_true = rng.uniform(C.JOINT_LOWER * 0.9, C.JOINT_UPPER * 0.9, size=(300, 6))
+    X = K.fk(q_true)
+    q_prev = q_true + rng.normal(0, 0.3, q_true.shape) + rng.choice([-2 * np.pi, 0, 2 * np.pi], q_true.shape)
+    for branch in (0, 3, 5):
+        q_all, valid = K.ik(X, q4_prev=q_prev[:, 3])
+        for i in range(len(X)):
+            out = np.empty(6)
+            ok = K.ik_near_kernel(X[i], q_prev[i], branch, out)
+            assert ok == valid[i, branch]
+            if ok:
+                q = q_all[i, branch]
+                near = q_prev[i] + ((q - q_prev[i] + np.pi) % (2 * np.pi) - np.pi)
+                inside = (near >= C.JOINT_LOWER) & (near <= C.JOINT_UPPER)
+                np.testing.assert_array_equal(out, np.where(inside, near, q))
