@@ -1,33 +1,50 @@
 """The default whole-part scan in the whole-cell simulation, with and without the
-probe: simulated seconds per wall second, and where the wall time goes.
+probe: simulated seconds per wall second (and per CPU second), the verdict against
+the 10x aim, and where the time goes.
 
 The default scan (the cylinder's passes joined by transfers, 6 mm steps) is planned
-once; then the same plan is simulated twice in the scenario's diagram (plant 1 ms,
-table firmware 1 kHz, online Ray Shooting, arm follower, trigger): with the laser
-probe (render + probe model per profile) and without it.  A profile of the probed
-run sorts its wall time into the diagram's parts.
+once; then the same plan is simulated in the scenario's diagram (plant 1 ms, table
+firmware 1 kHz, online Ray Shooting, arm follower, trigger) without the probe and
+with it (render + probe model per profile), ``--repeat`` times each (median and
+worst printed).  Then, with the probe:
 
-    .venv/bin/python bench/scan_simulate.py [--locations N] [--no-profile]
+- a run with timers around the diagram's Python callbacks (no profiler: the rest
+  of the wall time is Drake's C++, the plant's step above all), in ms per simulated
+  second;
+- a cProfile run (unless ``--no-profile``), its own time sorted into the same parts
+  (cProfile inflates Python calls, so its shares lean toward Python).
+
+The machine is shared: the load average is printed beside the figures, and the
+process CPU time too (includes the renderer's threads).
+
+    .venv/bin/python bench/scan_simulate.py [--locations N] [--repeat R] [--no-profile]
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import os
 import pstats
+import statistics
 import time
+from contextlib import contextmanager
+
+AIM = 10.0  # simulated seconds per wall second, with the probe
 
 # File (or function) name fragments -> the part of the diagram they belong to.
 PARTS = (("table_firmware", "table firmware system"), ("hardware/firmware", "firmware core (PID, profile)"),
-         ("arm_follower", "arm follower (IK, gravity)"), ("planner_system", "online planner"),
+         ("hardware/plant", "firmware core (PID, profile)"),
+         ("arm_follower", "arm follower (IK, gravity)"), ("diagrams/builder", "arm follower (IK, gravity)"),
+         ("kinematics", "arm follower (IK, gravity)"), ("planner_system", "online planner"),
          ("ray_shooting", "online planner"), ("probe_model", "probe model"), ("point_cloud", "probe model"),
          ("diagrams/probe", "probe system"), ("alignment", "probe system"), ("probe_trigger", "trigger"),
          ("copy.py", "deep copies (context state)"))
 
 
-def breakdown(stats: pstats.Stats, total: float):
-    """(part, seconds) of own (tottime) wall time, the rest under AdvanceTo's C++;
-    and the largest entries of what no part claims."""
+def breakdown(stats: pstats.Stats):
+    """(part, seconds) of own (tottime) time, the rest under AdvanceTo's C++; and the
+    largest entries of what no part claims."""
     parts, other = {}, []
     for (file, line, func), (_, ncalls, tottime, _, _) in stats.stats.items():
         name = next((label for key, label in PARTS if key in file), None)
@@ -42,10 +59,56 @@ def breakdown(stats: pstats.Stats, total: float):
     return sorted(parts.items(), key=lambda kv: -kv[1]), sorted(other, reverse=True)[:5]
 
 
+def timed_parts():
+    """(class, method, label) of the diagram's Python callbacks, for PartTimers."""
+    from scancell.diagrams import arm_follower, planner_system, probe, probe_trigger, table_firmware
+
+    return ((probe.LaserProbe, "_depth_row", "probe render (RgbdSensor depth image, VTK)"),
+            (probe.LaserProbe, "_complete", "probe model + profile (line of sight, incidence, noise)"),
+            (table_firmware.TableFirmwareSystem, "_tick", "table firmware tick (1 kHz)"),
+            (arm_follower.ArmFollower, "_update", "arm follower update (100 Hz: IK, gravity)"),
+            (arm_follower.ArmFollower, "_calc_desired", "arm follower outputs"),
+            (arm_follower.ArmFollower, "_calc_feedforward", "arm follower outputs"),
+            (planner_system.RayShootingPlannerSystem, "_update", "online planner (5 Hz)"),
+            (probe_trigger.ProbeTrigger, "_calc_count", "trigger count (read by the firmware)"),
+            (probe_trigger.ProbeTrigger, "_latch", "trigger arm latch"))
+
+
+@contextmanager
+def part_timers(acc: dict):
+    """Wall time of each callback of ``timed_parts`` summed into acc[label] = [s, calls]
+    (the class methods are wrapped while the diagram is built and run)."""
+    saved = []
+    for cls, name, label in timed_parts():
+        f = getattr(cls, name)
+        saved.append((cls, name, f))
+
+        def wrapped(*a, _f=f, _label=label, **k):
+            t0 = time.perf_counter()
+            try:
+                return _f(*a, **k)
+            finally:
+                slot = acc.setdefault(_label, [0.0, 0])
+                slot[0] += time.perf_counter() - t0
+                slot[1] += 1
+
+        setattr(cls, name, wrapped)
+    try:
+        yield acc
+    finally:
+        for cls, name, f in saved:
+            setattr(cls, name, f)
+
+
+def load() -> str:
+    return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--locations", type=int, default=0, help="only the first N locations of the joined path")
-    ap.add_argument("--no-profile", action="store_true", help="no cProfile (its overhead is ~10-20 %%)")
+    ap.add_argument("--repeat", type=int, default=1, help="timed runs of each kind (median and worst printed)")
+    ap.add_argument("--no-profile", action="store_true", help="skip the cProfile run (its overhead inflates Python)")
     args = ap.parse_args()
 
     from scancell.diagrams import scanning as S
@@ -67,29 +130,64 @@ def main():
         cmap = ConfigurationMap(values=cmap.values[:, :n], dt=cmap.dt, meta=dict(cmap.meta), path=path)
     q, _ = K.ik(K.flange_target(path.X_TP[0], planned.theta0))
     prepared = PreparedScan(path=path, cmap=cmap, theta0=planned.theta0, q0=q[K.ConfigFlags.parse(scenario.flags).branch])
-    print(f"default whole-part scan: {len(path)} locations x {path.dt:g} s (planned in {time.perf_counter() - t0:.1f} s)")
+    print(f"default whole-part scan: {len(path)} locations x {path.dt:g} s (planned in {time.perf_counter() - t0:.1f} s); "
+          f"{os.cpu_count()} CPUs, {load()}")
+
+    def run(probe: bool, profile=None):
+        cell = build_diagram(scenario, prepared=prepared, probe=probe)
+        c0 = time.process_time()
+        if profile:
+            profile.enable()
+        result = run_simulation(cell, progress=False)
+        if profile:
+            profile.disable()
+        cpu = time.process_time() - c0
+        n_prof = len(cell.probe.profiles(result.context)) if probe else 0
+        return result, cpu, n_prof
+
     rates = {}
     for probe in (False, True):
-        cell = build_diagram(scenario, prepared=prepared, probe=probe)
-        prof = cProfile.Profile() if (probe and not args.no_profile) else None
-        if prof:
-            prof.enable()
-        result = run_simulation(cell, progress=False)
-        if prof:
-            prof.disable()
-        rates[probe] = result.sim_time / result.wall_time
-        n_prof = len(cell.probe.profiles(result.context)) if probe else 0
-        print(f"  {'with' if probe else 'without'} the probe: simulated {result.sim_time:.1f} s in {result.wall_time:.1f} s "
-              f"= {rates[probe]:.2f}x real time (aim >= 10x with the probe)"
-              + (f", {n_prof} profiles" if probe else "") + ("" if result.completed else " NOT completed"))
-        if prof:
-            stats = pstats.Stats(prof)
-            print(f"  where the probed run's {result.wall_time:.1f} s went (cProfile, own time):")
-            parts, other = breakdown(stats, result.wall_time)
-            for part, sec in parts:
-                print(f"    {part:<56} {sec:6.2f} s  {sec / result.wall_time:5.1%}")
-            print("    largest of 'other': " + "; ".join(f"{name} {sec:.2f} s" for sec, name in other))
-    print(f"probe cost: without / with = {rates[False] / rates[True]:.2f}")
+        walls, cpus = [], []
+        for _ in range(max(1, args.repeat)):
+            result, cpu, n_prof = run(probe)
+            walls.append(result.wall_time)
+            cpus.append(cpu)
+        sim = result.sim_time
+        w_med, w_max, c_med = statistics.median(walls), max(walls), statistics.median(cpus)
+        rates[probe] = (sim / w_med, sim / w_max, sim / c_med)
+        print(f"  {'with' if probe else 'without'} the probe: simulated {sim:.1f} s in {w_med:.2f} s wall "
+              f"(worst {w_max:.2f} s of {len(walls)}), {c_med:.2f} s CPU = {sim / w_med:.2f}x real time "
+              f"(worst {sim / w_max:.2f}x; per CPU second {sim / c_med:.2f}x)"
+              + (f", {n_prof} profiles" if probe else "") + ("" if result.completed else " NOT completed")
+              + f"  [{load()}]")
+    wall_rate, worst_rate, cpu_rate = rates[True]
+    verdict = "MET" if wall_rate >= AIM else ("met per CPU second only (machine shared)" if cpu_rate >= AIM else "NOT met")
+    print(f"aim: with the probe >= {AIM:g}x real time: {verdict} (median {wall_rate:.2f}x wall, {cpu_rate:.2f}x CPU); "
+          f"probe cost: without / with = {rates[False][0] / wall_rate:.2f}")
+
+    # Where the time goes, without a profiler: timers around the Python callbacks.
+    acc: dict = {}
+    with part_timers(acc):
+        result, cpu, _ = run(True)
+    sim, wall = result.sim_time, result.wall_time
+    print(f"  where the probed run's {wall:.2f} s wall went (timers, no profiler; ms per simulated second):")
+    python = 0.0
+    for label, (sec, calls) in sorted(acc.items(), key=lambda kv: -kv[1][0]):
+        python += sec
+        print(f"    {label:<58} {sec / sim * 1e3:6.1f} ms/s  {sec / wall:5.1%}  ({calls} calls, {sec / calls * 1e6:6.1f} us each)")
+    print(f"    {'the rest: Drake C++ (plant step, events, ports) + glue':<58} {(wall - python) / sim * 1e3:6.1f} ms/s  "
+          f"{(wall - python) / wall:5.1%}")
+    print(f"    {'total':<58} {wall / sim * 1e3:6.1f} ms/s  (aim: {1e3 / AIM:.0f} ms/s)  [{load()}]")
+
+    if not args.no_profile:
+        prof = cProfile.Profile()
+        result, cpu, _ = run(True, prof)
+        stats = pstats.Stats(prof)
+        print(f"  cProfile of a probed run ({result.wall_time:.2f} s wall under the profiler), own time:")
+        parts, other = breakdown(stats)
+        for part, sec in parts:
+            print(f"    {part:<58} {sec:6.2f} s  {sec / result.wall_time:5.1%}")
+        print("    largest of 'other': " + "; ".join(f"{name} {sec:.2f} s" for sec, name in other))
 
 
 if __name__ == "__main__":
