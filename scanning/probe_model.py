@@ -1,6 +1,6 @@
 """What a real laser-line triangulation probe returns of the points its laser lights.
 
-Pure numpy + libigl (no Drake).  The renderer gives the laser's own view: for every
+Pure numpy + Embree (the ray test) + numba (the per-point judgement; no Drake).  The renderer gives the laser's own view: for every
 pixel of the line, the first surface point along the laser's ray (so the laser's
 line of sight is the render's).  ``measure`` then decides, per point, whether the
 probe returns it and how noisy it is (docs/scanning.md gives the reasoning and the
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from scancell import units
@@ -123,6 +124,78 @@ def edge_pixels(pixels, depth, normals, model: ProbeModel, into=None) -> np.ndar
     return edge
 
 
+@numba.njit(cache=True)
+def _judge(p, pix, R, tri, t_hit, dist, ray, normals, standoff, los_tol, edge_jump, cos_edge, a_max, a0,
+           sigma_ref, depth_ref, u_drop, z_noise, noisy, depth, inc, keep, lost):
+    """The per-point part of ``measure`` (its docstring), one pass: camera line of
+    sight (the ray's first hit at the point, on a face turned to the camera),
+    incidence, steep edges between consecutive seen points, dropouts from the uniform
+    draws ``u_drop``, beam noise from the normal draws ``z_noise``.  Writes noisy
+    points (n, 3), depth, incidence (pi/2 where not seen), keep, and lost =
+    [camera, incidence, edge, dropout]."""
+    n = p.shape[0]
+    seen = np.zeros(n, dtype=np.bool_)
+    edge = np.zeros(n, dtype=np.bool_)
+    beam = np.empty((n, 3))
+    nrm = np.empty((n, 3))
+    for i in range(n):
+        f = tri[i] if tri[i] >= 0 else 0
+        nrm[i, 0], nrm[i, 1], nrm[i, 2] = normals[f, 0], normals[f, 1], normals[f, 2]
+        facing = ray[i, 0] * nrm[i, 0] + ray[i, 1] * nrm[i, 1] + ray[i, 2] * nrm[i, 2] < 0
+        seen[i] = tri[i] >= 0 and t_hit[i] >= dist[i] - los_tol and facing
+        bx, by, bz = p[i, 0], p[i, 1], p[i, 2] + standoff  # from the emitter, in P
+        depth[i] = bz
+        b = np.sqrt(bx * bx + by * by + bz * bz)
+        bx, by, bz = bx / b, by / b, bz / b
+        beam[i, 0], beam[i, 1], beam[i, 2] = bx, by, bz
+        if seen[i]:
+            # The beam in T against the face normal.
+            tx = R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz
+            ty = R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz
+            tz = R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz
+            c = -(tx * nrm[i, 0] + ty * nrm[i, 1] + tz * nrm[i, 2])
+            inc[i] = np.arccos(min(max(c, -1.0), 1.0))
+        else:
+            inc[i] = np.pi / 2  # unknown (not seen): no return anyway
+    # Steep edges: between consecutive seen points, a pixel gap, a depth jump or a
+    # crease; the first and last seen points are the line's ends.
+    prev, first = -1, -1
+    for i in range(n):
+        if not seen[i]:
+            continue
+        if prev < 0:
+            first = i
+        else:
+            gap = pix[i] - pix[prev] != 1
+            jump = abs(depth[i] - depth[prev]) > edge_jump
+            crease = (nrm[i, 0] * nrm[prev, 0] + nrm[i, 1] * nrm[prev, 1] + nrm[i, 2] * nrm[prev, 2]) < cos_edge
+            if gap or jump or crease:
+                edge[prev] = True
+                edge[i] = True
+        prev = i
+    if first >= 0:
+        edge[first] = True
+        edge[prev] = True
+    lost[:] = 0
+    for i in range(n):
+        steep = seen[i] and inc[i] > a_max
+        p_drop = min(max((inc[i] - a0) / max(a_max - a0, 1e-12), 0.0), 1.0)
+        dropped = u_drop[i] < p_drop
+        keep[i] = seen[i] and not steep and not edge[i] and not dropped
+        if not seen[i]:
+            lost[0] += 1
+        elif steep:
+            lost[1] += 1
+        elif edge[i]:
+            lost[2] += 1
+        elif dropped:
+            lost[3] += 1
+        r = depth[i] / depth_ref
+        sigma = sigma_ref * (r * r) / np.cos(min(inc[i], a_max))
+        for k in range(3):
+            noisy[i, k] = p[i, k] + (z_noise[i] * sigma) * beam[i, k]
+
+
 def measure(points_P, pixels, X_TP, mesh, model: ProbeModel, standoff: float, seed: int, index: int) -> Measurement:
     """The returns of one profile (module docstring).  ``points_P`` (n, 3): the lit
     surface points in P, exact (from the render), ordered by ``pixels``; ``X_TP``:
@@ -132,39 +205,29 @@ def measure(points_P, pixels, X_TP, mesh, model: ProbeModel, standoff: float, se
     One ray per point, from the camera toward it: where it first meets the part at
     the point (the camera sees it), the triangle it meets gives the normal for the
     incidence and the edge tests; a point the camera does not see is lost whatever
-    its incidence (counted as ``camera``)."""
-    p = np.asarray(points_P, dtype=float).reshape(-1, 3)
+    its incidence (counted as ``camera``).  The per-point judgement is one compiled
+    pass (``_judge``); the draws come from numpy's generator, as before."""
+    p = np.ascontiguousarray(np.asarray(points_P, dtype=float).reshape(-1, 3))
     pix = np.asarray(pixels, dtype=np.int64).reshape(-1)
     rng = np.random.default_rng([int(seed), int(index)])
-    lost = {"camera": 0, "incidence": 0, "edge": 0, "dropout": 0}
     if not len(p):
+        lost = {"camera": 0, "incidence": 0, "edge": 0, "dropout": 0}
         return Measurement(np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), lost)
-    R, t = X_TP[:3, :3], X_TP[:3, 3]
+    R, t = np.ascontiguousarray(X_TP[:3, :3], dtype=float), X_TP[:3, 3]
     p_T = p @ R.T + t
-    emitter_P = np.array([0.0, 0.0, -standoff])
     camera_T = R @ model.camera_in_P(standoff) + t
     ray = p_T - camera_T
     dist = np.linalg.norm(ray, axis=1)
     ray /= dist[:, None]
     tri, t_hit = mesh.first_hits(np.broadcast_to(camera_T, p_T.shape), ray)
-    seen = (tri >= 0) & (t_hit >= dist - model.los_tolerance)
-    nrm = mesh.face_normals()[np.maximum(tri, 0)]
-    seen &= np.einsum("ij,ij->i", ray, nrm) < 0  # the face turned toward the camera
-    beam_P = p - emitter_P
-    depth = beam_P[:, 2].copy()  # from the emitter, along z_P
-    beam_P /= np.linalg.norm(beam_P, axis=1, keepdims=True)
-    beam_T = beam_P @ R.T
-    inc = np.arccos(np.clip(-np.einsum("ij,ij->i", beam_T, nrm), -1.0, 1.0))
-    inc[~seen] = np.pi / 2  # unknown (not seen): no return anyway
-    edge = edge_pixels(pix[seen], depth[seen], nrm[seen], model, into=seen)
-    a_max = units.deg_to_rad(model.max_incidence_deg)
-    a0 = units.deg_to_rad(model.dropout_start_deg)
-    too_steep = seen & (inc > a_max)
-    p_drop = np.clip((inc - a0) / max(a_max - a0, 1e-12), 0.0, 1.0)
-    dropped = rng.random(len(p)) < p_drop
-    keep = seen & ~too_steep & ~edge & ~dropped
-    lost = {"camera": int((~seen).sum()), "incidence": int(too_steep.sum()),
-            "edge": int((seen & ~too_steep & edge).sum()), "dropout": int((seen & ~too_steep & ~edge & dropped).sum())}
-    noise = rng.normal(0.0, 1.0, len(p)) * model.sigma(depth, np.minimum(inc, a_max))
-    noisy = p + noise[:, None] * beam_P
+    n = len(p)
+    u_drop = rng.random(n)
+    z_noise = rng.normal(0.0, 1.0, n)
+    noisy, depth, inc = np.empty((n, 3)), np.empty(n), np.empty(n)
+    keep, lost = np.empty(n, dtype=np.bool_), np.zeros(4, dtype=np.int64)
+    _judge(p, pix, R, tri, t_hit, dist, ray, mesh.face_normals(), float(standoff), model.los_tolerance,
+           model.edge_jump, np.cos(units.deg_to_rad(model.edge_angle_deg)), units.deg_to_rad(model.max_incidence_deg),
+           units.deg_to_rad(model.dropout_start_deg), model.sigma_ref, model.depth_ref, u_drop, z_noise,
+           noisy, depth, inc, keep, lost)
+    lost = {"camera": int(lost[0]), "incidence": int(lost[1]), "edge": int(lost[2]), "dropout": int(lost[3])}
     return Measurement(noisy[keep], pix[keep], depth[keep], inc[keep], lost)

@@ -164,3 +164,60 @@ def test_simulated_block_walls_are_as_accurate_as_the_kinematic_scan():
     lat = res["latched"]["rendered"]
     assert lat["rms"] <= 2 * res["noise_at_median"]["sigma"], lat
     assert lat["max"] < 0.3e-3, lat
+
+
+def _measure_reference(p, pix, X_TP, mesh, model, standoff, seed, index):
+    """The probe model written plainly in numpy (the compiled ``_judge`` must agree)."""
+    from scancell import units
+    from scancell.scanning.probe_model import edge_pixels
+
+    rng = np.random.default_rng([seed, index])
+    R, t = X_TP[:3, :3], X_TP[:3, 3]
+    p_T = p @ R.T + t
+    cam = R @ model.camera_in_P(standoff) + t
+    ray = p_T - cam
+    dist = np.linalg.norm(ray, axis=1)
+    ray /= dist[:, None]
+    tri, t_hit = mesh.first_hits(np.broadcast_to(cam, p_T.shape), ray)
+    nrm = mesh.face_normals()[np.maximum(tri, 0)]
+    seen = (tri >= 0) & (t_hit >= dist - model.los_tolerance) & (np.einsum("ij,ij->i", ray, nrm) < 0)
+    beam = p - [0.0, 0.0, -standoff]
+    depth = beam[:, 2].copy()
+    beam /= np.linalg.norm(beam, axis=1, keepdims=True)
+    inc = np.where(seen, np.arccos(np.clip(-np.einsum("ij,ij->i", beam @ R.T, nrm), -1, 1)), np.pi / 2)
+    edge = edge_pixels(pix[seen], depth[seen], nrm[seen], model, into=seen)
+    a_max, a0 = units.deg_to_rad(model.max_incidence_deg), units.deg_to_rad(model.dropout_start_deg)
+    steep = seen & (inc > a_max)
+    dropped = rng.random(len(p)) < np.clip((inc - a0) / (a_max - a0), 0, 1)
+    keep = seen & ~steep & ~edge & ~dropped
+    lost = {"camera": int((~seen).sum()), "incidence": int(steep.sum()), "edge": int((seen & ~steep & edge).sum()),
+            "dropout": int((seen & ~steep & ~edge & dropped).sum())}
+    noisy = p + (rng.normal(0, 1, len(p)) * model.sigma(depth, np.minimum(inc, a_max)))[:, None] * beam
+    return noisy[keep], pix[keep], inc[keep], lost
+
+
+def test_compiled_probe_model_equals_the_numpy_reference():
+    """Profiles across the cylinder's side and top edge, seen from steep to square:
+    every return, every loss reason and every noisy point as the plain numpy model."""
+    from scancell.planning import kinematics as K
+
+    mesh = SurfaceMesh.of_workpiece("cylinder")
+    model = ProbeModel()
+    rng = np.random.default_rng(4)
+    for index in range(40):
+        # A line of lit points along the side near the top edge, the probe tilted.
+        z = rng.uniform(0.12, 0.16)
+        a = rng.uniform(-0.3, 0.3) + np.linspace(-0.3, 0.3, 300)
+        tilt = rng.uniform(-1.0, 1.0)
+        R = K.rot_z(rng.uniform(-0.2, 0.2)) @ np.array([[0, np.sin(tilt), np.cos(tilt)], [1, 0, 0],
+                                                        [0, np.cos(tilt), -np.sin(tilt)]]).T
+        X_TP = K.make_transform(R.T, [0.06 + 0.15, 0.0, z])
+        p_T = np.c_[0.06 * np.cos(a), 0.06 * np.sin(a), np.minimum(z + 0.02 * np.sin(5 * a), 0.15)]
+        p_P = (p_T - X_TP[:3, 3]) @ X_TP[:3, :3]
+        pix = np.arange(300) + (np.arange(300) > 150) * 3  # a gap in the line
+        got = measure(p_P, pix, X_TP, mesh, model, 0.15, 7, index)
+        ref = _measure_reference(p_P, pix, X_TP, mesh, model, 0.15, 7, index)
+        assert got.lost == ref[3]
+        np.testing.assert_array_equal(got.pixels, ref[1])
+        np.testing.assert_allclose(got.points_P, ref[0], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(got.incidence, ref[2], rtol=0, atol=1e-12)
