@@ -5,7 +5,8 @@ every probe trigger.
 ``add_laser_probe(builder, plant, scene_graph, config)`` adds
 
 - a ``RenderEngineVtk`` renderer named ``config.renderer`` (headless; reused if the
-  scene graph already has one of that name),
+  scene graph already has one of that name), without the geometry the camera can
+  never see (``UNSEEN_BODIES``: the probe itself, the wrist and the forearm),
 - an ``RgbdSensor`` on the ``probe_body`` frame at the flange origin, looking along
   z_P (Drake's camera frame: +z forward, +x right, +y down -- the probe frame's axes
   exactly, so X_BC is the identity), ``width_px x height_px`` pixels with the line
@@ -63,6 +64,14 @@ from scancell.scanning.alignment import LaserLine, Profile, add_beam_noise, dept
 from scancell.scanning.probe_model import ProbeModel, measure
 
 PROBE_BODY = "probe_body"
+# Bodies whose geometry the probe's camera can never see, so the renderer does not
+# draw them (each drawn geometry costs the render time): the probe body and link6
+# sit inside the near clipping plane or behind the camera, rigidly; link5 turns about
+# the camera's axis behind it; link4 and link3 (the forearm and the elbow) lie along
+# the forearm, which joint 5's +-120 deg keeps at >= 60 deg from the camera's axis,
+# far outside its few-degree field of view.  tests/test_scan_probe.py checks this
+# over random arm configurations within the joint limits.
+UNSEEN_BODIES = ("probe_body", "link6", "link5", "link4", "link3")
 # The near clipping plane: beyond the probe's own window (94 mm from the flange),
 # short of the 100 mm range start.
 _NEAR_CLIP = 0.095
@@ -230,6 +239,22 @@ class LaserProbe(LeafSystem):
         return out
 
 
+def hide_unseen_geometry(plant, scene_graph) -> int:
+    """Removes the perception role (what renderers draw) from the geometry of
+    ``UNSEEN_BODIES``; returns how many geometries lost it."""
+    from pydrake.geometry import Role
+
+    inspector = scene_graph.model_inspector()
+    removed = 0
+    for name in UNSEEN_BODIES:
+        if not plant.HasBodyNamed(name):
+            continue
+        frame = plant.GetBodyFrameIdOrThrow(plant.GetBodyByName(name).index())
+        for gid in inspector.GetGeometries(frame, Role.kPerception):
+            removed += scene_graph.RemoveRole(plant.get_source_id(), gid, Role.kPerception)
+    return removed
+
+
 def workpiece_in(plant) -> str:
     """The name of the workpiece welded in the plant (``models.loader.add_scan_cell``)."""
     from scancell.models.cell import WORKPIECES
@@ -254,6 +279,7 @@ def add_laser_probe(builder, plant, scene_graph, config: LaserProbeConfig = Lase
         config = replace(config, workpiece=workpiece_in(plant))
     if not scene_graph.HasRenderer(config.renderer):
         scene_graph.AddRenderer(config.renderer, MakeRenderEngineVtk(RenderEngineVtkParams()))
+    hide_unseen_geometry(plant, scene_graph)
     line = config.line
     core = RenderCameraCore(config.renderer, camera_info(line), ClippingRange(_NEAR_CLIP, line.depth_range[1] + 0.01),
                             RigidTransform())
@@ -270,4 +296,5 @@ def add_laser_probe(builder, plant, scene_graph, config: LaserProbeConfig = Lase
     return probe
 
 
-__all__ = ["LaserProbe", "LaserProbeConfig", "add_laser_probe", "camera_info", "workpiece_in"]
+__all__ = ["LaserProbe", "LaserProbeConfig", "UNSEEN_BODIES", "add_laser_probe", "camera_info", "hide_unseen_geometry",
+           "workpiece_in"]

@@ -162,3 +162,67 @@ def test_first_ray_hits_equal_a_brute_force_reference():
         # max_t cuts hits beyond it.
         tri_c, t_c = mesh.first_hits(o, d, max_t=0.2)
         np.testing.assert_array_equal(tri_c >= 0, (ref_tri >= 0) & (ref_t <= 0.2))
+
+
+def test_geometry_the_renderer_leaves_out_is_never_in_the_cameras_view():
+    """UNSEEN_BODIES (drawn by no renderer) against the camera's view: points on
+    their surfaces, for random arm configurations within the joint limits, never fall
+    between the clipping planes inside (a widened) field of view -- while the bodies
+    the renderer keeps (the base, links 1-2, the table) do, in some configurations."""
+    from pydrake.geometry import Box, Cylinder, Role
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from scancell.diagrams.probe import _NEAR_CLIP, PROBE_BODY, UNSEEN_BODIES
+    from scancell.models import cell as C
+    from scancell.models.loader import add_scan_cell
+
+    builder = DiagramBuilder()
+    plant, sg = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+    add_scan_cell(plant, "cylinder", collision=False)
+    plant.Finalize()
+    ctx = plant.CreateDefaultContext()
+    insp = sg.model_inspector()
+    rng = np.random.default_rng(0)
+    shapes = []  # (body name, body, surface points in the body frame)
+    for gid in insp.GetAllGeometryIds(Role.kPerception):
+        shape, body = insp.GetShape(gid), plant.GetBodyFromFrameId(insp.GetFrameId(gid))
+        if isinstance(shape, Box):
+            half = np.array([shape.width(), shape.depth(), shape.height()]) / 2
+            p = rng.uniform(-1, 1, (300, 3))
+            k = rng.integers(0, 3, 300)
+            p[np.arange(300), k] = np.sign(p[np.arange(300), k])
+            p *= half
+        elif isinstance(shape, Cylinder):
+            a, z = rng.uniform(0, 2 * np.pi, 300), rng.uniform(-0.5, 0.5, 300) * shape.length()
+            r = np.where(np.arange(300) % 3 == 0, shape.radius() * np.sqrt(rng.random(300)), shape.radius())
+            z = np.where(r < shape.radius(), np.sign(z) * shape.length() / 2, z)  # caps, then the side
+            p = np.c_[r * np.cos(a), r * np.sin(a), z]
+        else:
+            continue  # the workpiece mesh: always drawn
+        X_BG = insp.GetPoseInFrame(gid).GetAsMatrix4()
+        shapes.append((body.name(), body, p @ X_BG[:3, :3].T + X_BG[:3, 3]))
+    line = LaserLine()
+    tan_x, tan_y = 1.5 * (line.width_px / 2) / line.focal_px, 50 * (line.height_px / 2) / line.focal_px
+    far = line.depth_range[1] + 0.01
+    qi = [plant.GetJointByName(n).position_start() for n in C.JOINT_NAMES]
+    x = np.zeros(plant.num_positions())
+    seen = set()
+    camera = plant.GetBodyByName(PROBE_BODY)
+    for _ in range(600):
+        x[qi] = rng.uniform(C.JOINT_LOWER, C.JOINT_UPPER)
+        plant.SetPositions(ctx, x)
+        X_CW = plant.EvalBodyPoseInWorld(ctx, camera).inverse()
+        for name, body, p in shapes:
+            X_CB = (X_CW @ plant.EvalBodyPoseInWorld(ctx, body)).GetAsMatrix4()
+            c = p @ X_CB[:3, :3].T + X_CB[:3, 3]
+            z = c[:, 2]
+            if np.any((z >= _NEAR_CLIP) & (z <= far) & (np.abs(c[:, 0]) <= tan_x * z) & (np.abs(c[:, 1]) <= tan_y * z)):
+                seen.add(name)
+    assert not seen & set(UNSEEN_BODIES), f"in the camera's view: {seen & set(UNSEEN_BODIES)}"
+    assert {"base_link", "link1", "table_disc"} <= seen  # the check finds what can be seen
+    from scancell.diagrams.probe import hide_unseen_geometry
+
+    assert hide_unseen_geometry(plant, sg) >= len(UNSEEN_BODIES)
+    left = {plant.GetBodyFromFrameId(insp.GetFrameId(g)).name() for g in insp.GetAllGeometryIds(Role.kPerception)}
+    assert not left & set(UNSEEN_BODIES) and {"base_link", "link1", "link2", "workpiece"} <= left
