@@ -38,7 +38,7 @@ ERROR_LOG_ROWS = 64
 _OPS = "HLPRSA"  # an op's code in the log is its index here (-1: another op)
 # The memory vector: the controller's state, then [seq of the last batch done,
 # trigger count seen, replies, errors], then the error log (rows [t, op, value, code]).
-_SEQ, _TRIG, _REPLIES, _ERRORS = STATE_SIZE + np.arange(4)
+_SEQ, _TRIG, _REPLIES, _ERRORS = range(STATE_SIZE, STATE_SIZE + 4)
 _LOG = STATE_SIZE + 4
 _SPEED, _MOVING, _LATCHED, _TICKS = (field_index(name) for name in ("speed", "moving", "latched_counts", "ticks"))
 _MEMORY_SIZE = _LOG + 4 * ERROR_LOG_ROWS
