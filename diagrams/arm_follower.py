@@ -12,7 +12,6 @@ q and are counted.
 
 from __future__ import annotations
 
-import math
 
 import numba
 import numpy as np
