@@ -12,7 +12,6 @@ q and are counted.
 
 from __future__ import annotations
 
-
 import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
