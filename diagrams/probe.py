@@ -158,6 +158,10 @@ class LaserProbe(LeafSystem):
 
             self._mesh = SurfaceMesh.of_workpiece(config.workpiece)
             self._mesh.build_tree()  # here, not lazily inside an update
+            # Compile (or load from numba's cache) the model's kernel now, not in the
+            # first profile: one lit point, judged and thrown away.
+            measure(np.array([[0.0, 0.0, 0.0]]), np.array([0]), np.eye(4), self._mesh, config.model,
+                    config.line.layout.probe_standoff, 0, 0)
         self._trigger = self.DeclareVectorInputPort("probe.trigger", 1)
         self._q = self.DeclareVectorInputPort("arm.position_latched", 6)
         self._theta = self.DeclareVectorInputPort("table.position_latched", 1)
@@ -219,6 +223,12 @@ class LaserProbe(LeafSystem):
 
     def _calc_count(self, context, output):
         output.SetAtIndex(0, context.get_abstract_state(self._mem).get_value().n)
+
+    def warm_up(self, root_context) -> None:
+        """Renders the depth image of the current state once (the renderer's first
+        render sets up VTK, ~50 ms); the cached image is the one the next acquisition
+        at this state would take, so nothing it records changes."""
+        self._depth.Eval(self.GetMyContextFromRoot(root_context))
 
     # -- results -------------------------------------------------------------------------
     def profiles(self, root_context) -> list:

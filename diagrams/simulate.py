@@ -71,6 +71,8 @@ def run_simulation(cell: CellDiagram, duration: float | None = None, progress: b
     # Whole scan plus room for pauses (each up to a half turn at the limits) and the start.
     t_end = duration or scenario.duration_s or (n * dt + 20.0 + 0.25 * n * dt)
     simulator.Initialize()
+    if cell.probe is not None:
+        cell.probe.warm_up(context)  # the renderer's one-time set-up, before the timed loop
     # The 1 kHz Python systems allocate many short-lived objects; the cyclic GC's
     # passes over the long-lived ones (the whole pydrake world) cost ~5 % here.
     gc.collect()
