@@ -67,8 +67,6 @@ def timed_parts():
             (probe.LaserProbe, "_complete", "probe model + profile (line of sight, incidence, noise)"),
             (table_firmware.TableFirmwareSystem, "_tick", "table firmware tick (1 kHz)"),
             (arm_follower.ArmFollower, "_update", "arm follower update (100 Hz: IK, gravity)"),
-            (arm_follower.ArmFollower, "_calc_desired", "arm follower outputs"),
-            (arm_follower.ArmFollower, "_calc_feedforward", "arm follower outputs"),
             (planner_system.RayShootingPlannerSystem, "_update", "online planner (5 Hz)"),
             (probe_trigger.ProbeTrigger, "_calc_count", "trigger count (read by the firmware)"),
             (probe_trigger.ProbeTrigger, "_latch", "trigger arm latch"))

@@ -69,11 +69,11 @@ class ArmFollower(LeafSystem):
     gravity torque at the desired q, one entry per actuator.  ``planner.progress``
     is the planner's ``PlannerProgress``.
 
-    State (one discrete vector, updated at ``rate_hz``): ``q`` and ``v`` (the held
+    State (discrete, updated at ``rate_hz``): one vector of ``q`` and ``v`` (the held
     output: q at ``t_update``, moving at v), ``q_hold`` (the pose a pause holds),
-    ``t_update``, ``theta`` (the measured table angle), ``ik_failures``, ``gravity``
-    (every entry but ``ik_failures`` changes on every update, so one group costs the
-    outputs no extra recomputation).
+    ``t_update``, ``theta`` (the measured table angle), ``ik_failures``, ``gravity``;
+    and the two outputs computed from it (``arm.desired_state``, ``arm.feedforward``:
+    state output ports).
     """
 
     # Slices of the state vector.
@@ -106,15 +106,17 @@ class ArmFollower(LeafSystem):
         x0 = np.zeros(self._SIZE)
         x0[self._Q], x0[self._Q_HOLD], x0[self._GRAVITY] = self.q0, self.q0, g0
         self._x = self.DeclareDiscreteState(x0)
+        # The two outputs the plant's step reads, kept as state (state output ports:
+        # read without a Python call), written by each update from the vector above.
+        self._desired = self.DeclareDiscreteState(self._desired_of(x0))
+        self._feedforward = self.DeclareDiscreteState(self._feedforward_of(x0))
         self._table_port = self.DeclareVectorInputPort("table.position_measured", 1)
         self._progress_port = self.DeclareAbstractInputPort("planner.progress", AbstractValue.Make(PlannerProgress()))
         # Held between updates (with the desired speed as feedforward to the servo),
         # so the plant's 1 kHz step does not re-evaluate it.
+        self.DeclareStateOutputPort("arm.desired_state", self._desired)
+        self.DeclareStateOutputPort("arm.feedforward", self._feedforward)
         held = {self.discrete_state_ticket(self._x)}
-        self.DeclareVectorOutputPort("arm.desired_state", indices.n_state, self._calc_desired,
-                                     prerequisites_of_calc=held)
-        self.DeclareVectorOutputPort("arm.feedforward", indices.n_actuators, self._calc_feedforward,
-                                     prerequisites_of_calc=held)
         self.DeclareVectorOutputPort("arm.ik_failures", 1,
                                      lambda c, o: o.SetAtIndex(0, c.get_discrete_state(self._x).GetAtIndex(self._FAILS)),
                                      prerequisites_of_calc=held)
@@ -168,18 +170,22 @@ class ArmFollower(LeafSystem):
         new[self._Q_HOLD] = q_hold
         new[self._T], new[self._THETA], new[self._FAILS] = t, theta, fails
         new[self._GRAVITY] = self.gravity(q) if self.gravity else x[self._GRAVITY]
-        discrete_state.get_mutable_vector(self._x).set_value(new)
+        get = discrete_state.get_mutable_vector
+        get(self._x).set_value(new)
+        get(self._desired).set_value(self._desired_of(new))
+        get(self._feedforward).set_value(self._feedforward_of(new))
 
-    def _calc_desired(self, context, out):
-        x = context.get_discrete_state(self._x).value()
+    def _desired_of(self, x) -> np.ndarray:
+        """``arm.desired_state`` of a state vector: the held q at mid-interval, v, theta."""
         q, v = x[self._Q], x[self._V]
         xd = np.zeros(self.idx.n_state)
         xd[self.idx.arm_q] = q + v * (0.5 * self.h)  # mid-interval of the hold
         xd[self.idx.arm_v] = v
         xd[self.idx.table_q] = x[self._THETA]
-        out.SetFromVector(xd)
+        return xd
 
-    def _calc_feedforward(self, context, out):
+    def _feedforward_of(self, x) -> np.ndarray:
+        """``arm.feedforward`` of a state vector: the gravity torques on the arm's actuators."""
         u = np.zeros(self.idx.n_actuators)
-        u[self.idx.arm_actuators] = context.get_discrete_state(self._x).value()[self._GRAVITY]
-        out.SetFromVector(u)
+        u[self.idx.arm_actuators] = x[self._GRAVITY]
+        return u
