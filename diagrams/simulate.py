@@ -71,6 +71,8 @@ def run_simulation(cell: CellDiagram, duration: float | None = None, progress: b
     # Whole scan plus room for pauses (each up to a half turn at the limits) and the start.
     t_end = duration or scenario.duration_s or (n * dt + 20.0 + 0.25 * n * dt)
     simulator.Initialize()
+    if cell.probe is not None:
+        cell.probe.warm_up(context)  # the renderer's one-time set-up, before the timed loop
     # The 1 kHz Python systems allocate many short-lived objects; the cyclic GC's
     # passes over the long-lived ones (the whole pydrake world) cost ~5 % here.
     gc.collect()
@@ -144,9 +146,11 @@ class TrajectoryCheck:
 CHECK_DISTANCE = 0.10
 
 
-def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1) -> TrajectoryCheck:
+def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1,
+                     progress: bool = False) -> TrajectoryCheck:
     """Joint limits and clearance of every logged sample, by the plant's own
-    SceneGraph signed-distance queries (batched over worker processes)."""
+    SceneGraph signed-distance queries (batched over worker processes; a progress
+    bar with ``progress``)."""
     from scancell.models import cell as C
     from scancell.planning.value import CollisionChecker, min_distances
 
@@ -155,7 +159,7 @@ def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1
     # Pairs with the probe body first, then the arm's links (a probe-arm pair is the probe's).
     groups = ({"probe_body"}, {"base_link", *(f"link{i}" for i in range(1, 7))})
     d = min_distances(q, theta, max_distance=CHECK_DISTANCE, workpiece=cell.scenario.workpiece,
-                      layout=cell.scenario.cell_layout, groups=groups)
+                      layout=cell.scenario.cell_layout, groups=groups, progress=progress)
     margin = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q).min(axis=0)
     dm = d.min(axis=1)
     # Name the closest pair of each group at its worst sample (one query each).
