@@ -91,15 +91,22 @@ TableDriver = typing.Union[SimTable, SerialTable, LcmTable]
 
 @dc.dataclass
 class RayShooting:
-    """The paper's online planner: rays of constant acceleration, p steps ahead."""
+    """The paper's online planner: rays of constant acceleration, p steps ahead.
+    ``terminal_value`` (an option, not the paper's): price where each ray ends by the
+    backward DP's cost-to-go on a coarse lattice (``value_speed_steps`` speed steps),
+    and pause where that says a pause is cheaper; it lowers Ray Shooting's gap to the
+    optimum most of the options measured (docs/planners.md; there with lookahead 15)."""
 
     lookahead: int = 45
     n_rays: int = 21
+    terminal_value: bool = False
+    value_speed_steps: int = 10
 
     def params(self):
         from scancell.planning.ray_shooting import RayShootingParams
 
-        return RayShootingParams(lookahead=self.lookahead, n_rays=self.n_rays)
+        return RayShootingParams(lookahead=self.lookahead, n_rays=self.n_rays, terminal_value=self.terminal_value,
+                                 value_speed_steps=self.value_speed_steps)
 
 
 from scancell.diagrams.policy_planner_system import OptimalPolicy  # noqa: E402  (the policy's config)
@@ -254,6 +261,8 @@ class Scenario:
                 bad("planner.lookahead", f"must be in [1, 10000], got {self.planner.lookahead}")
             if not (3 <= self.planner.n_rays <= 1001):
                 bad("planner.n_rays", f"must be in [3, 1001], got {self.planner.n_rays}")
+            if not (2 <= self.planner.value_speed_steps <= 100):
+                bad("planner.value_speed_steps", f"must be in [2, 100], got {self.planner.value_speed_steps}")
         if isinstance(self.planner, OptimalPolicy):
             for field_name, why in self.planner.problems():
                 bad(field_name, why)

@@ -33,7 +33,8 @@ def wall_scan():
     return scenario, dataclasses.replace(prepared, cmap=cmap)
 
 
-@pytest.mark.parametrize("planner", ["!RayShooting {}", "!OptimalPolicy {horizon: 8}"])
+@pytest.mark.parametrize("planner", ["!RayShooting {}", "!RayShooting {terminal_value: true, lookahead: 15}",
+                                     "!OptimalPolicy {horizon: 8}"])
 def test_online_pause_path_pauses_turns_resumes_and_finishes_off_black(wall_scan, planner):
     scenario, prepared = wall_scan
     scenario = dataclasses.replace(scenario, planner=load_scenario(data=f"planner: {planner}").planner)
@@ -69,7 +70,9 @@ def test_optimal_policy_in_the_scenario_schema_and_the_diagram():
                                         ("planner: !OptimalPolicy {speed_step: 3}", "speed_step"),
                                         ("planner: !OptimalPolicy {rejoin_time: 0.0}", "planner.rejoin_time"),
                                         ("planner: !OptimalPolicy {speed_noise_deg_s: -1.0}",
-                                         "planner.speed_noise_deg_s")])
+                                         "planner.speed_noise_deg_s"),
+                                        ("planner: !RayShooting {value_speed_steps: 1}", "planner.value_speed_steps"),
+                                        ("planner: !RayShooting {terminal_value: 3}", "terminal_value")])
 def test_bad_policy_settings_name_the_field(text, word):
     with pytest.raises(ValueError, match=word):
         load_scenario(data=text)
