@@ -141,27 +141,10 @@ def profile_normals_P(points_P, pixels) -> np.ndarray:
     A single profile does not see the slope across the line; it is taken as 0.
     Points without a close neighbour get -z_P (facing the probe)."""
     p = np.asarray(points_P, dtype=float).reshape(-1, 3)
-    n = np.tile([0.0, 0.0, -1.0], (len(p), 1))
-    if len(p) < 2:
-        return n
-    pix = np.asarray(pixels)
-    # Neighbours: adjacent pixels and close in space (no tangent across a depth jump).
-    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    spacing = np.median(step) if len(step) else 0.0
-    linked = (np.diff(pix) == 1) & (step <= 4.0 * max(spacing, 1e-6))
-    prev_ok = np.concatenate([[False], linked])
-    next_ok = np.concatenate([linked, [False]])
-    i = np.arange(len(p))
-    lo = np.where(prev_ok, i - 1, i)
-    hi = np.where(next_ok, i + 1, i)
-    t = p[hi] - p[lo]
-    has = hi > lo
-    # In-plane normal of tangent (tx, 0, tz): (-tz, 0, tx), turned to face the probe.
-    nn = np.column_stack([-t[:, 2], np.zeros(len(p)), t[:, 0]])
-    nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-300)
-    nn[nn[:, 2] > 0] *= -1.0
-    n[has] = nn[has]
-    return n
+    # Neighbours: adjacent pixels and close in space (no tangent across a depth jump);
+    # the in-plane normal of the tangent (tx, 0, tz) is (-tz, 0, tx), turned to face
+    # the probe.  One profile is the batched form's single profile.
+    return profiles_normals_P(p, pixels, [len(p)])
 
 
 def profiles_normals_P(points_P, pixels, counts) -> np.ndarray:
