@@ -76,6 +76,10 @@ def plan_trapezoid(x0: float, v0: float, target: float, vmax: float, amax: float
         if vp > 0.0:
             segs.append((t, x, s * vp, -s * amax))
             t += vp / amax
+        if not segs:
+            # A distance too small for any motion (amax * dist underflows): the profile
+            # still starts where the table is, and ends on the target at once.
+            segs.append((t, x, v, 0.0))
     segs.append((t, target, 0.0, 0.0))
     return tuple(segs)
 
@@ -359,8 +363,8 @@ class TableController:
         """Motor terminal voltage (V) for a duty from :meth:`step`."""
         return duty * self.params.motor.supply_voltage
 
-    def position(self, s: ControllerState, counts: int | None = None) -> float:
-        """Table angle (rad, multi-turn) of ``counts`` (default: the last reading)."""
+    def position(self, s: ControllerState | None, counts: int | None = None) -> float:
+        """Table angle (rad, multi-turn) of ``counts`` (default: ``s``'s last reading)."""
         return (s.counts if counts is None else counts) * self.rad_per_count
 
     def latched_position(self, s: ControllerState) -> float:
