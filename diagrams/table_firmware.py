@@ -35,7 +35,7 @@ from scancell.diagrams.table_contract import (COMMAND, MOVING, POSITION_LATCHED,
 
 # Refused commands kept in the log (their count, ``errors``, is always exact).
 ERROR_LOG_ROWS = 64
-_OPS = "HLPRSA"  # an op's code in the log is its index here (-1: another op)
+_OPS = "".join(sorted(pr.OPS))  # an op's code in the log is its index here (-1: another op)
 # The memory vector: the controller's state, then [seq of the last batch done,
 # trigger count seen, replies, errors], then the error log (rows [t, op, value, code]).
 _SEQ, _TRIG, _REPLIES, _ERRORS = range(STATE_SIZE, STATE_SIZE + 4)
@@ -150,7 +150,7 @@ class TableFirmwareSystem(LeafSystem):
         duty = ctrl.step_vector(x, counts)
         dv.get_mutable_vector(self._tau).SetAtIndex(
             0, self._n * motor_torque(self.params, ctrl.voltage(duty), omega * self._n))
-        dv.get_mutable_vector(self._pos).SetAtIndex(0, counts * ctrl.rad_per_count)
+        dv.get_mutable_vector(self._pos).SetAtIndex(0, ctrl.position(None, counts))
 
     def memory(self, context) -> FirmwareMemory:
         m = self._x(context)
@@ -164,7 +164,7 @@ class TableFirmwareSystem(LeafSystem):
 
 def _command_text(op: int, value: float) -> str:
     """The wire text of a logged command (as the host would have sent it)."""
-    name = _OPS[op] if 0 <= op < len(_OPS) else "?"
+    name = _OPS[op] if 0 <= op < len(_OPS) else pr.NO_OP
     try:
         return pr.format_command(pr.Command(name, None if np.isnan(value) else value)).decode("ascii").strip()
     except ValueError:  # not sendable as such (unknown op, missing number)
