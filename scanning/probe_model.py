@@ -63,7 +63,8 @@ class ProbeModel:
 
     def sigma(self, depth, incidence) -> np.ndarray:
         """Noise along the beam (m) at a depth from the emitter (m) and an incidence (rad)."""
-        return self.sigma_ref * (np.asarray(depth) / self.depth_ref) ** 2 / np.cos(np.asarray(incidence))
+        return noise_sigma(self.sigma_ref, self.depth_ref, np.asarray(depth, dtype=float),
+                           np.asarray(incidence, dtype=float))
 
     def camera_in_P(self, standoff: float) -> np.ndarray:
         """The camera's position in the probe frame P (the emitter is the flange origin,
@@ -122,6 +123,15 @@ def edge_pixels(pixels, depth, normals, model: ProbeModel, into=None) -> np.ndar
         out[np.asarray(into, dtype=bool)] = edge
         return out
     return edge
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def noise_sigma(sigma_ref, depth_ref, depth, incidence):
+    """The probe's noise along the beam (m): sigma_ref (depth / depth_ref)^2 /
+    cos(incidence) (module docstring); one formula for ``ProbeModel.sigma`` and the
+    compiled ``_judge``."""
+    r = depth / depth_ref
+    return sigma_ref * (r * r) / np.cos(incidence)
 
 
 @numba.njit(cache=True)
@@ -190,8 +200,7 @@ def _judge(p, pix, R, tri, t_hit, dist, ray, normals, standoff, los_tol, edge_ju
             lost[2] += 1
         elif dropped:
             lost[3] += 1
-        r = depth[i] / depth_ref
-        sigma = sigma_ref * (r * r) / np.cos(min(inc[i], a_max))
+        sigma = noise_sigma(sigma_ref, depth_ref, depth[i], min(inc[i], a_max))
         for k in range(3):
             noisy[i, k] = p[i, k] + (z_noise[i] * sigma) * beam[i, k]
 
