@@ -102,29 +102,6 @@ def camera_sees(points_T, normals, camera_T, mesh, tol: float) -> np.ndarray:
     return out
 
 
-def edge_pixels(pixels, depth, normals, model: ProbeModel, into=None) -> np.ndarray:
-    """(n,) True where a return is at a steep edge (module docstring): a neighbour
-    pixel without a return, a depth jump, or a crease to the neighbour.  With
-    ``into`` (a mask of m >= n entries, n of them True) the result is scattered onto
-    the True entries of an (m,) array."""
-    n = len(pixels)
-    edge = np.zeros(n, dtype=bool)
-    if n == 0:
-        return edge if into is None else np.zeros(len(into), dtype=bool)
-    gap = np.diff(pixels) != 1
-    jump = np.abs(np.diff(depth)) > model.edge_jump
-    crease = np.einsum("ij,ij->i", normals[1:], normals[:-1]) < np.cos(units.deg_to_rad(model.edge_angle_deg))
-    bad = gap | jump | crease  # between k and k + 1
-    edge[:-1] |= bad
-    edge[1:] |= bad
-    edge[0] = edge[-1] = True  # the line's ends: the silhouette (or the fan's edge)
-    if into is not None:
-        out = np.zeros(len(into), dtype=bool)
-        out[np.asarray(into, dtype=bool)] = edge
-        return out
-    return edge
-
-
 @numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
 def noise_sigma(sigma_ref, depth_ref, depth, incidence):
     """The probe's noise along the beam (m): sigma_ref (depth / depth_ref)^2 /

@@ -4,6 +4,7 @@ and what they are worth (coverage, latched vs un-latched on a non-symmetric part
 import numpy as np
 import pytest
 
+from scancell import units
 from scancell.scanning.point_cloud import SurfaceMesh
 from scancell.scanning.probe_model import ProbeModel, camera_sees, measure
 from scancell.scanning.passes import TRANSFER_STEP, join, propose_passes
@@ -166,10 +167,31 @@ def test_simulated_block_walls_are_as_accurate_as_the_kinematic_scan():
     assert lat["max"] < 0.3e-3, lat
 
 
+def edge_pixels(pixels, depth, normals, model, into=None):
+    """The steep-edge test written plainly in numpy: (n,) True where a return is at a steep edge: a neighbour
+    pixel without a return, a depth jump, or a crease to the neighbour.  With
+    ``into`` (a mask of m >= n entries, n of them True) the result is scattered onto
+    the True entries of an (m,) array."""
+    n = len(pixels)
+    edge = np.zeros(n, dtype=bool)
+    if n == 0:
+        return edge if into is None else np.zeros(len(into), dtype=bool)
+    gap = np.diff(pixels) != 1
+    jump = np.abs(np.diff(depth)) > model.edge_jump
+    crease = np.einsum("ij,ij->i", normals[1:], normals[:-1]) < np.cos(units.deg_to_rad(model.edge_angle_deg))
+    bad = gap | jump | crease  # between k and k + 1
+    edge[:-1] |= bad
+    edge[1:] |= bad
+    edge[0] = edge[-1] = True  # the line's ends: the silhouette (or the fan's edge)
+    if into is not None:
+        out = np.zeros(len(into), dtype=bool)
+        out[np.asarray(into, dtype=bool)] = edge
+        return out
+    return edge
+
+
 def _measure_reference(p, pix, X_TP, mesh, model, standoff, seed, index):
     """The probe model written plainly in numpy (the compiled ``_judge`` must agree)."""
-    from scancell import units
-    from scancell.scanning.probe_model import edge_pixels
 
     rng = np.random.default_rng([seed, index])
     R, t = X_TP[:3, :3], X_TP[:3, 3]
