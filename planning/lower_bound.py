@@ -44,6 +44,7 @@ than float64, tested to agree within that allowance).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -247,3 +248,348 @@ def _round_down32(x):
     over = np.isfinite(x) & (y.astype(np.float64) > x)
     y[over] = np.nextafter(y[over], np.float32(-np.inf))
     return y
+
+
+# -- branch-and-bound over corridors -------------------------------------------------
+#
+# The cell relaxation above on a *restricted* cell set: per layer t and speed row b an
+# arc of angle bins (start s[t, b], length n[t, b], wrapping; n = 0 a dead row).  A
+# layer's cell values are one flat array, row b at off[b] .. off[b] + n[b].  The same
+# steps, step costs, grey bounds and pauses as ``_relaxed_dp``, in float64.
+
+
+@numba.njit(cache=True)
+def _box_qp_min(x0, x1, y0, y1, A, C, p, q):
+    """min of A*(y - x)^2 + C*x^2 + p*y + q*x over the box [x0, x1] x [y0, y1]
+    (A > 0, C >= 0: convex), exactly: the stationary point if inside, else the
+    best of the four edges' clipped 1-D minima."""
+    best = np.inf
+    if C > 0.0:
+        xs = -(p + q) / (2.0 * C)
+        ys = xs - p / (2.0 * A)
+        if x0 <= xs <= x1 and y0 <= ys <= y1:
+            return A * (ys - xs) ** 2 + C * xs * xs + p * ys + q * xs
+    for x in (x0, x1):  # x fixed: y* = x - p/(2A)
+        y = min(max(x - p / (2.0 * A), y0), y1)
+        v = A * (y - x) ** 2 + C * x * x + p * y + q * x
+        best = v if v < best else best
+    for y in (y0, y1):  # y fixed: x* = (2Ay - q)/(2A + 2C)
+        x = min(max((2.0 * A * y - q) / (2.0 * A + 2.0 * C), x0), x1)
+        v = A * (y - x) ** 2 + C * x * x + p * y + q * x
+        best = v if v < best else best
+    return best
+
+
+@numba.njit(cache=True, parallel=True)
+def _relax_rows(src, src_off, src_s, src_n, dst, dst_off, dst_s, dst_n, N, allowed, lo, hi,
+                lo_w, hi_w, A, C, mu_from, mu_to, backward):
+    """dst row b2, arc position k2 (angle i2) = min over source rows b (allowed[b, b2])
+    and source angles i in [i2 - hi[b, b2], i2 - lo[b, b2]] of src + the step's cost.
+    The step's cost: the least k_a a^2 + k_w omega^2 + mu_to*omega' - mu_from*omega
+    over the two speed bins (``_box_qp_min``; omega the step's start speed: the
+    source row forward, the destination row ``backward``)."""
+    S = src_s.shape[0]
+    for b2 in numba.prange(S):
+        n2 = dst_n[b2]
+        if n2 == 0:
+            continue
+        o2 = dst_off[b2]
+        for k2 in range(n2):
+            dst[o2 + k2] = np.inf
+        s2 = dst_s[b2]
+        for b in range(S):
+            n = src_n[b]
+            if n == 0 or not allowed[b, b2]:
+                continue
+            o1 = src_off[b]
+            if backward:
+                c = _box_qp_min(lo_w[b2], hi_w[b2], lo_w[b], hi_w[b], A, C, mu_to, -mu_from)
+            else:
+                c = _box_qp_min(lo_w[b], hi_w[b], lo_w[b2], hi_w[b2], A, C, mu_to, -mu_from)
+            c -= 1e-12 * (1.0 + abs(c))  # float rounding: stay below the exact minimum
+            w = hi[b, b2] - lo[b, b2] + 1
+            k = (s2 - hi[b, b2] - src_s[b]) % N  # arc position of the window's first source angle
+            for k2 in range(n2):
+                m = np.inf
+                kk = k
+                for _ in range(w):
+                    if kk < n:
+                        v = src[o1 + kk]
+                        if v < m:
+                            m = v
+                    kk += 1
+                    if kk == N:
+                        kk = 0
+                v = m + c
+                if v < dst[o2 + k2]:
+                    dst[o2 + k2] = v
+                k += 1
+                if k == N:
+                    k = 0
+
+
+@numba.njit(cache=True)
+def _turn_transform(E, turn_bin):
+    """E[i] <- min over j of E[j] + turn_bin * (circular bin distance from i to j)."""
+    N = E.shape[0]
+    if turn_bin <= 0.0:
+        e = E.min()
+        E[:] = e
+        return
+    for lap in range(2):
+        for i in range(N):
+            p = i - 1 if i > 0 else N - 1
+            if E[p] + turn_bin < E[i]:
+                E[i] = E[p] + turn_bin
+        for i in range(N - 1, -1, -1):
+            p = i + 1 if i < N - 1 else 0
+            if E[p] + turn_bin < E[i]:
+                E[i] = E[p] + turn_bin
+
+
+@numba.njit(cache=True)
+def _pause_in(src, off, s, n, N, add, rows, E):
+    """E[i] = min over rows b with rows[b] of src at angle i + add[b] (inf elsewhere)."""
+    E[:] = np.inf
+    for b in range(s.shape[0]):
+        if not rows[b]:
+            continue
+        for k in range(n[b]):
+            i = s[b] + k
+            if i >= N:
+                i -= N
+            v = src[off[b] + k] + add[b]
+            if v < E[i]:
+                E[i] = v
+
+
+@numba.njit(cache=True)
+def _pause_out(dst, off, s, n, N, add, rows, E):
+    """dst at angle i of rows b with rows[b] <- min(itself, E[i] + add[b])."""
+    for b in range(s.shape[0]):
+        if not rows[b]:
+            continue
+        for k in range(n[b]):
+            i = s[b] + k
+            if i >= N:
+                i -= N
+            v = E[i] + add[b]
+            if v < dst[off[b] + k]:
+                dst[off[b] + k] = v
+
+
+@numba.njit(cache=True)
+def _add_grey(val, off, s, n, N, g):
+    for b in range(s.shape[0]):
+        for k in range(n[b]):
+            i = s[b] + k
+            if i >= N:
+                i -= N
+            val[off[b] + k] += g[i]
+
+
+@numba.njit(cache=True)
+def _survivor_arcs(F, B, off, s, n, N, limit, out_s, out_n):
+    """Per row, the shortest arc holding every cell with F + B <= limit (n = 0: none)."""
+    for b in range(s.shape[0]):
+        first, last, cnt, best_gap, gap_end = -1, -1, 0, 0, -1
+        prev = -1
+        for k in range(n[b]):
+            if F[off[b] + k] + B[off[b] + k] <= limit:
+                if first < 0:
+                    first = k
+                elif k - prev - 1 > best_gap:
+                    best_gap, gap_end = k - prev - 1, k
+                prev = k
+                last = k
+                cnt += 1
+        if cnt == 0:
+            out_s[b], out_n[b] = 0, 0
+            continue
+        if n[b] == N:  # a full circle: drop the largest gap (the wrap-around one included)
+            wrap = first + (N - 1 - last)
+            if wrap >= best_gap:
+                out_s[b], out_n[b] = s[b] + first, last - first + 1
+            else:
+                out_s[b], out_n[b] = s[b] + gap_end, N - best_gap
+        else:
+            out_s[b], out_n[b] = s[b] + first, last - first + 1
+        out_s[b] %= N
+
+
+def _bin_quad_min(lo, hi, C, q):
+    """min over omega in [lo, hi] (arrays) of C*omega^2 + q*omega (C >= 0)."""
+    ends = np.minimum(C * lo ** 2 + q * lo, C * hi ** 2 + q * hi)
+    if C > 0.0:
+        w = np.clip(-q / (2.0 * C), lo, hi)
+        ends = np.minimum(ends, C * w ** 2 + q * w)
+    return ends
+
+
+def speed_potential(traj, weights: CostWeights | None = None) -> np.ndarray:
+    """mu_j (per location) for the potential Phi_j(omega) = mu_j*omega that makes the
+    relaxed step costs stationary along ``traj`` (docs/planners.md): the derivative
+    of k_a a^2 + k_w omega^2 by the speed at location j, from the step arriving there
+    (-2 k_a a_{j-1}/dt) and the step leaving it (2 k_w omega_j - 2 k_a a_j/dt),
+    averaged; 0 at the last location.  Any mu gives a valid bound; this one makes it
+    tight near ``traj``."""
+    weights = weights or CostWeights()
+    n, dt = traj.n, traj.dt
+    a = np.asarray(traj.accel, dtype=float)
+    om = np.asarray(traj.omega, dtype=float)
+    motion = np.ones(n - 1, dtype=bool)
+    motion[list(traj.pauses)] = False
+    arrive = np.full(n, np.nan)
+    leave = np.full(n, np.nan)
+    arrive[1:] = np.where(motion, -2.0 * weights.k_a * a / dt, np.nan)
+    leave[:-1] = np.where(motion, 2.0 * weights.k_w * om[:-1] - 2.0 * weights.k_a * a / dt, np.nan)
+    mu = np.nanmean(np.vstack([arrive, leave]), axis=0) if n > 1 else np.zeros(n)
+    mu = np.where(np.isfinite(mu), mu, 0.0)
+    mu[-1] = 0.0
+    return mu
+
+
+@dataclass
+class CorridorBound:
+    """The branch-and-bound result: ``value`` = min(upper, the last level's bound), a
+    certified lower bound on the continuous optimum; per level its speed bins, angle
+    bins, bound, live cells and time."""
+
+    value: float
+    upper: float
+    levels: list
+
+
+def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limits: TableLimits | None = None,
+                         weights: CostWeights | None = None, speed_bins: int = 30, max_levels: int = 5,
+                         max_cells: float = 6e7, time_budget: float = np.inf, potential=None, tol: float = 1e-9,
+                         log=None, trace=None) -> CorridorBound:
+    """A certified lower bound by branch-and-bound over corridors (docs/planners.md).
+
+    ``upper`` is the cost of any plan (or any number: the result is a bound whatever
+    it is; it prunes only when it is a real plan's cost).  ``potential``: mu_j per
+    location (``speed_potential`` of the incumbent plan; None: 0), added to every
+    step as mu_{j+1}*omega_{j+1} - mu_j*omega_j, which telescopes (the plan's cost is
+    unchanged; the start's mu_0*omega_0 and the end's -mu*omega are added), so the
+    relaxation of the shifted costs is still a bound, and tight where the shifted
+    step costs are flat (near the incumbent).  Level 0 is the cell relaxation with
+    ``speed_bins`` on every cell, the step's speed cost minimized jointly over the
+    two speed bins (``_box_qp_min``); each level computes forward (cost-to-come F)
+    and backward (cost-to-go B) relaxed values on its live cells, and a cell with
+    F + B > upper holds no continuous plan cheaper than ``upper`` (F + B is a lower
+    bound on every plan through it).  The next level halves the bins inside the live
+    cells only (each child inside its parent).  Any plan cheaper than ``upper`` lies
+    in the live cells of every level, so min(upper, the best level's relaxed
+    optimum) is below the continuous optimum.  Stops after ``max_levels`` levels,
+    when a level would hold more than ``max_cells`` cells, when ``time_budget`` (s)
+    is spent, or when the bound reaches ``upper``."""
+    import time as _time
+
+    limits = limits or TableLimits()
+    weights = weights or CostWeights()
+    t_start = _time.perf_counter()
+    L, dt = cmap.n_locations, float(cmap.dt)
+    S = int(speed_bins)
+    if S < 1:
+        raise ValueError(f"speed_bins must be >= 1, got {S}")
+    mu = np.zeros(L) if potential is None else np.asarray(potential, dtype=float)
+    if mu.shape != (L,) or not np.isfinite(mu).all():
+        raise ValueError(f"potential must be {L} finite numbers (one per location), got shape {mu.shape}")
+    h_w0 = 2.0 * limits.omega_max / S
+    N = int(max(2 * cmap.n_angles, math.ceil(math.tau / (h_w0 * dt) - 1e-9)))
+    s_arc = np.zeros((L, S), dtype=np.int64)
+    n_arc = np.full((L, S), N, dtype=np.int64)
+    levels = []
+    best = -np.inf
+    f0 = float(cmap.lookup(theta0, 0))
+    limit = upper + tol * max(1.0, abs(upper))
+    A, C = weights.k_a / dt ** 2, weights.k_w
+    pauses = weights.c_pause < np.inf
+    for level in range(max_levels):
+        t_level = _time.perf_counter()
+        h = math.tau / N
+        edges = np.linspace(-limits.omega_max, limits.omega_max, S + 1)
+        lo_w, hi_w = edges[:-1].copy(), edges[1:].copy()
+        grey = _grey_bounds(cmap, N)
+        allowed, gap, o_lo, o_hi = _angle_windows(lo_w, hi_w, dt, h, limits.accel_max)
+        # a pause from location t: min over the bin of k_w omega^2 - mu_t omega, + c_pause (lands at rest, Phi 0)
+        pause_add = np.array([_bin_quad_min(lo_w, hi_w, C, -m) for m in mu]) + weights.c_pause
+        pause_add -= 1e-12 * (1.0 + np.abs(pause_add))
+        end_add = _bin_quad_min(lo_w, hi_w, 0.0, -mu[-1])  # -Phi at the end
+        rest = (lo_w <= 0.0) & (0.0 <= hi_w)
+        all_rows = np.ones(S, dtype=bool)
+        zeros = np.zeros(S)
+        turn_bin = weights.c_turn * h
+        # the start cell(s)
+        i0 = int(math.floor((theta0 % math.tau) / h)) % N
+        b0 = (lo_w <= omega0) & (omega0 <= hi_w)
+        n_arc[0] = np.where(b0 & (((i0 - s_arc[0]) % N) < n_arc[0]), 1, 0)
+        s_arc[0] = i0
+        if not n_arc[0].any():
+            break
+        cells = n_arc.sum(axis=1)
+        offs = np.zeros((L, S), dtype=np.int64)
+        offs[:, 1:] = np.cumsum(n_arc, axis=1)[:, :-1]
+        base = np.r_[0, np.cumsum(cells)]
+        Bs = np.empty(int(base[-1]), dtype=np.float32)  # backward values, rounded down
+        # backward: B_t = min over steps of cost + grey_{t+1} + B_{t+1}
+        nxt = np.repeat(end_add, n_arc[L - 1])
+        Bs[base[L - 1]:base[L]] = _below32(nxt)
+        E = np.empty(N)
+        aT, loT, hiT = allowed.T.copy(), (-o_hi).T.copy(), (-o_lo).T.copy()
+        for t in range(L - 2, -1, -1):
+            _add_grey(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
+            cur = np.empty(int(cells[t]))
+            _relax_rows(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], cur, offs[t], s_arc[t], n_arc[t], N,
+                        aT, loT, hiT, lo_w, hi_w, A, C, mu[t], mu[t + 1], True)
+            if pauses:
+                _pause_in(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, zeros, rest, E)
+                _turn_transform(E, turn_bin)
+                _pause_out(cur, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
+            Bs[base[t]:base[t + 1]] = _below32(cur)
+            nxt = cur
+        # forward: F_{t+1} = min over steps of F_t + cost, + grey_{t+1}; survivors
+        new_s = np.zeros((L, S), dtype=np.int64)
+        new_n = np.zeros((L, S), dtype=np.int64)
+        F = np.full(int(cells[0]), 1.0 - f0 + mu[0] * omega0)
+        _survivor_arcs(F, Bs[base[0]:base[1]].astype(np.float64), offs[0], s_arc[0], n_arc[0], N, limit,
+                       new_s[0], new_n[0])
+        for t in range(L - 1):
+            nF = np.empty(int(cells[t + 1]))
+            _relax_rows(F, offs[t], s_arc[t], n_arc[t], nF, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N,
+                        allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], False)
+            if pauses:
+                _pause_in(F, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
+                _turn_transform(E, turn_bin)
+                _pause_out(nF, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, zeros, rest, E)
+            _add_grey(nF, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
+            F = nF
+            _survivor_arcs(F, Bs[base[t + 1]:base[t + 2]].astype(np.float64), offs[t + 1], s_arc[t + 1],
+                           n_arc[t + 1], N, limit, new_s[t + 1], new_n[t + 1])
+            if trace is not None:
+                tot = F + Bs[base[t + 1]:base[t + 2]]
+                kmin = int(np.argmin(tot))
+                bb = int(np.searchsorted(offs[t + 1], kmin, side="right") - 1)
+                trace.append((level, t + 1, bb, (s_arc[t + 1, bb] + kmin - offs[t + 1, bb]) % N, float(tot[kmin]),
+                              0.5 * (lo_w[bb] + hi_w[bb]), ((s_arc[t + 1, bb] + kmin - offs[t + 1, bb]) % N + 0.5) * h))
+        value = float((F + np.repeat(end_add, n_arc[L - 1])).min()) if F.size else np.inf
+        best = max(best, value)
+        levels.append(dict(speed_bins=S, angle_bins=N, bound=value, cells=int(base[-1]),
+                           time=_time.perf_counter() - t_level))
+        if log:
+            log(f"    level {level}: {S} speed x {N} angle bins, {base[-1] / 1e6:.1f} M live cells, "
+                f"bound {value:.4f} ({levels[-1]['time']:.1f} s)")
+        if best >= upper or level + 1 >= max_levels or _time.perf_counter() - t_start > time_budget:
+            break
+        # the next level: each live arc's cells split in two, in angle and in speed
+        s_arc = np.repeat(2 * new_s, 2, axis=1)
+        n_arc = np.repeat(2 * new_n, 2, axis=1)
+        S, N = 2 * S, 2 * N
+        if n_arc.sum() > max_cells:
+            break
+    return CorridorBound(value=float(min(upper, best)), upper=float(upper), levels=levels)
+
+
+def _below32(x):
+    """float64 -> float32 no larger (relative 1e-6 off first; inf stays inf)."""
+    return np.where(x > 0, x * (1.0 - 1e-6), x * (1.0 + 1e-6)).astype(np.float32)
