@@ -20,7 +20,7 @@ import numpy as np
 
 from scancell.planning.baselines import plan_local_maxima, plan_still
 from scancell.planning.cost import path_cost
-from scancell.planning.lower_bound import continuous_lower_bound
+from scancell.planning.lower_bound import continuous_lower_bound, plan_lower_bound
 from scancell.planning.optimal import plan_optimal
 from scancell.planning.optimal_policy import OptimalPolicyStepper, plan_policy
 from scancell.planning.random_maps import random_map
@@ -135,9 +135,13 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
         lb = None
         if lower_bound:
             t0 = time.perf_counter()
-            lb = continuous_lower_bound(cmap, theta0, 0.0, limits, weights)
+            if opt_cost is None:  # no incumbent: the plain cell relaxation
+                lb, levels = continuous_lower_bound(cmap, theta0, 0.0, limits, weights), []
+            else:  # branch-and-bound over corridors, the refined optimum as incumbent
+                res = plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights)
+                lb, levels = res.value, res.levels
             rows.append(dict(map=name, planner="lower_bound", c_path=lb, time=time.perf_counter() - t0,
-                             shape=list(cmap.values.shape)))
+                             shape=list(cmap.values.shape), levels=levels))
         for planner in PLANNER_NAMES:
             tr = trajs.get(planner)
             row = dict(map=name, planner=planner, shape=list(cmap.values.shape))
@@ -153,7 +157,7 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
             rows.append(row)
         if log:
             got = {r["planner"]: r for r in rows if r["map"] == name}
-            lb_txt = f"  lower bound {lb:8.2f}" if lb else ""
+            lb_txt = f"  lower bound {lb:8.2f} (gap {opt_cost / lb:.4f})" if lb and opt_cost else ""
             log(f"  {name:32s} optimum " + ("infeasible" if opt_cost is None else
                                             f"{opt_cost:8.2f} ({opt.info['time']:.1f} s)") + lb_txt
                 + "  ratio RS {:.3f}  RS+V {:.3f}  policy {:.3f}".format(

@@ -282,12 +282,16 @@ def _box_qp_min(x0, x1, y0, y1, A, C, p, q):
 
 @numba.njit(cache=True, parallel=True)
 def _relax_rows(src, src_off, src_s, src_n, dst, dst_off, dst_s, dst_n, N, allowed, lo, hi,
-                lo_w, hi_w, A, C, mu_from, mu_to, backward):
+                lo_w, hi_w, A, C, mu_x, mu_y, c_x, c_y, low_x, low_y, limit, backward):
     """dst row b2, arc position k2 (angle i2) = min over source rows b (allowed[b, b2])
     and source angles i in [i2 - hi[b, b2], i2 - lo[b, b2]] of src + the step's cost.
-    The step's cost: the least k_a a^2 + k_w omega^2 + mu_to*omega' - mu_from*omega
-    over the two speed bins (``_box_qp_min``; omega the step's start speed: the
-    source row forward, the destination row ``backward``)."""
+    The step's cost: the least k_a a^2 + k_w omega^2 + mu_y*omega' - mu_x*omega
+    over the two speed bins (``_box_qp_min``; omega the step's start speed, in the
+    source row forward and the destination row ``backward``; Phi = mu*omega + c per
+    row of the step's start (x) and end (y) layer).  A pair of rows is skipped when
+    low_x (a lower bound of the cost-to-come on the start row) + the step's cost +
+    low_y (of grey + cost-to-go on the end row) > limit: no path through it can be
+    cheaper than the incumbent, so the values it would lower are pruned anyway."""
     S = src_s.shape[0]
     for b2 in numba.prange(S):
         n2 = dst_n[b2]
@@ -303,9 +307,13 @@ def _relax_rows(src, src_off, src_s, src_n, dst, dst_off, dst_s, dst_n, N, allow
                 continue
             o1 = src_off[b]
             if backward:
-                c = _box_qp_min(lo_w[b2], hi_w[b2], lo_w[b], hi_w[b], A, C, mu_to, -mu_from)
+                c = _box_qp_min(lo_w[b2], hi_w[b2], lo_w[b], hi_w[b], A, C, mu_y[b], -mu_x[b2]) + c_y[b] - c_x[b2]
+                if low_x[b2] + c + low_y[b] > limit:
+                    continue
             else:
-                c = _box_qp_min(lo_w[b], hi_w[b], lo_w[b2], hi_w[b2], A, C, mu_to, -mu_from)
+                c = _box_qp_min(lo_w[b], hi_w[b], lo_w[b2], hi_w[b2], A, C, mu_y[b2], -mu_x[b]) + c_y[b2] - c_x[b]
+                if low_x[b] + c + low_y[b2] > limit:
+                    continue
             c -= 1e-12 * (1.0 + abs(c))  # float rounding: stay below the exact minimum
             w = hi[b, b2] - lo[b, b2] + 1
             k = (s2 - hi[b, b2] - src_s[b]) % N  # arc position of the window's first source angle
@@ -389,6 +397,16 @@ def _add_grey(val, off, s, n, N, g):
 
 
 @numba.njit(cache=True)
+def _row_minima(val, off, n, out):
+    for b in range(n.shape[0]):
+        m = np.inf
+        for k in range(n[b]):
+            v = val[off[b] + k]
+            m = v if v < m else m
+        out[b] = m
+
+
+@numba.njit(cache=True)
 def _survivor_arcs(F, B, off, s, n, N, limit, out_s, out_n):
     """Per row, the shortest arc holding every cell with F + B <= limit (n = 0: none)."""
     for b in range(s.shape[0]):
@@ -426,27 +444,33 @@ def _bin_quad_min(lo, hi, C, q):
     return ends
 
 
-def speed_potential(traj, weights: CostWeights | None = None) -> np.ndarray:
-    """mu_j (per location) for the potential Phi_j(omega) = mu_j*omega that makes the
-    relaxed step costs stationary along ``traj`` (docs/planners.md): the derivative
-    of k_a a^2 + k_w omega^2 by the speed at location j, from the step arriving there
-    (-2 k_a a_{j-1}/dt) and the step leaving it (2 k_w omega_j - 2 k_a a_j/dt),
-    averaged; 0 at the last location.  Any mu gives a valid bound; this one makes it
-    tight near ``traj``."""
-    weights = weights or CostWeights()
-    n, dt = traj.n, traj.dt
-    a = np.asarray(traj.accel, dtype=float)
-    om = np.asarray(traj.omega, dtype=float)
-    motion = np.ones(n - 1, dtype=bool)
-    motion[list(traj.pauses)] = False
+def _profile_potential(omega, dt, weights, motion=None):
+    """mu_j from a speed profile (see ``speed_potential``)."""
+    n = omega.size
+    a = np.diff(omega) / dt
+    motion = np.ones(n - 1, dtype=bool) if motion is None else motion
     arrive = np.full(n, np.nan)
     leave = np.full(n, np.nan)
     arrive[1:] = np.where(motion, -2.0 * weights.k_a * a / dt, np.nan)
-    leave[:-1] = np.where(motion, 2.0 * weights.k_w * om[:-1] - 2.0 * weights.k_a * a / dt, np.nan)
-    mu = np.nanmean(np.vstack([arrive, leave]), axis=0) if n > 1 else np.zeros(n)
-    mu = np.where(np.isfinite(mu), mu, 0.0)
+    leave[:-1] = np.where(motion, 2.0 * weights.k_w * omega[:-1] - 2.0 * weights.k_a * a / dt, np.nan)
+    both = np.vstack([arrive, leave])
+    cnt = np.isfinite(both).sum(axis=0)
+    mu = np.where(cnt > 0, np.nansum(both, axis=0) / np.maximum(cnt, 1), 0.0)
     mu[-1] = 0.0
     return mu
+
+
+def speed_potential(traj, weights: CostWeights | None = None) -> np.ndarray:
+    """mu_j of a plan, for the potential Phi_j(omega) = mu_j*omega that
+    makes the relaxed step costs stationary along ``traj`` (docs/planners.md): mu_j
+    is the derivative of k_a a^2 + k_w omega^2 by the speed at location j, from the
+    step arriving there (-2 k_a a_{j-1}/dt) and the step leaving it (2 k_w omega_j -
+    2 k_a a_j/dt), averaged (pause steps skipped); 0 at the last location.  Any mu
+    gives a valid bound; this one makes it tight near ``traj``."""
+    weights = weights or CostWeights()
+    motion = np.ones(traj.n - 1, dtype=bool)
+    motion[list(traj.pauses)] = False
+    return _profile_potential(np.asarray(traj.omega, dtype=float), traj.dt, weights, motion)
 
 
 @dataclass
@@ -463,7 +487,7 @@ class CorridorBound:
 def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limits: TableLimits | None = None,
                          weights: CostWeights | None = None, speed_bins: int = 30, max_levels: int = 5,
                          max_cells: float = 6e7, time_budget: float = np.inf, potential=None, tol: float = 1e-9,
-                         log=None, trace=None) -> CorridorBound:
+                         potential_from: int = 0, log=None) -> CorridorBound:
     """A certified lower bound by branch-and-bound over corridors (docs/planners.md).
 
     ``upper`` is the cost of any plan (or any number: the result is a bound whatever
@@ -492,9 +516,9 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     S = int(speed_bins)
     if S < 1:
         raise ValueError(f"speed_bins must be >= 1, got {S}")
-    mu = np.zeros(L) if potential is None else np.asarray(potential, dtype=float)
-    if mu.shape != (L,) or not np.isfinite(mu).all():
-        raise ValueError(f"potential must be {L} finite numbers (one per location), got shape {mu.shape}")
+    mu_j = np.zeros(L) if potential is None else np.asarray(potential, dtype=float)
+    if mu_j.shape != (L,) or not np.isfinite(mu_j).all():
+        raise ValueError(f"potential must be {L} finite numbers (one slope per location), got shape {mu_j.shape}")
     h_w0 = 2.0 * limits.omega_max / S
     N = int(max(2 * cmap.n_angles, math.ceil(math.tau / (h_w0 * dt) - 1e-9)))
     s_arc = np.zeros((L, S), dtype=np.int64)
@@ -503,6 +527,8 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     best = -np.inf
     f0 = float(cmap.lookup(theta0, 0))
     limit = upper + tol * max(1.0, abs(upper))
+    low_F = np.full((L, S), -np.inf)  # no pair skipped on level 0
+    low_G = np.full((L, S), -np.inf)
     A, C = weights.k_a / dt ** 2, weights.k_w
     pauses = weights.c_pause < np.inf
     for level in range(max_levels):
@@ -512,13 +538,20 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         lo_w, hi_w = edges[:-1].copy(), edges[1:].copy()
         grey = _grey_bounds(cmap, N)
         allowed, gap, o_lo, o_hi = _angle_windows(lo_w, hi_w, dt, h, limits.accel_max)
-        # a pause from location t: min over the bin of k_w omega^2 - mu_t omega, + c_pause (lands at rest, Phi 0)
-        pause_add = np.array([_bin_quad_min(lo_w, hi_w, C, -m) for m in mu]) + weights.c_pause
-        pause_add -= 1e-12 * (1.0 + np.abs(pause_add))
-        end_add = _bin_quad_min(lo_w, hi_w, 0.0, -mu[-1])  # -Phi at the end
         rest = (lo_w <= 0.0) & (0.0 <= hi_w)
+        # Phi_t(omega) = mu[t, bin]*omega + cst[t, bin] (the kernels take per-bin slopes and offsets;
+        # here one slope per location, the same on every level, so the levels nest)
+        mu = np.repeat((mu_j if level >= potential_from else 0.0 * mu_j)[:, None], S, axis=1)
+        if level == potential_from and level > 0:  # other costs than the last level's: its minima do not bound these
+            low_F = np.full((L, S), -np.inf)
+            low_G = np.full((L, S), -np.inf)
+        cst = np.zeros_like(mu)
+        # a pause from location t: min over the bin of k_w omega^2 - Phi_t, + c_pause; it lands at rest (Phi_{t+1}(0))
+        pause_add = _bin_quad_min(lo_w[None, :], hi_w[None, :], C, -mu) - cst + weights.c_pause
+        pause_add -= 1e-12 * (1.0 + np.abs(pause_add))
+        land_add = np.where(rest[None, :], cst, 0.0)
+        end_add = _bin_quad_min(lo_w, hi_w, 0.0, -mu[-1]) - cst[-1]  # -Phi at the end
         all_rows = np.ones(S, dtype=bool)
-        zeros = np.zeros(S)
         turn_bin = weights.c_turn * h
         # the start cell(s)
         i0 = int(math.floor((theta0 % math.tau) / h)) % N
@@ -541,9 +574,10 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
             _add_grey(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
             cur = np.empty(int(cells[t]))
             _relax_rows(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], cur, offs[t], s_arc[t], n_arc[t], N,
-                        aT, loT, hiT, lo_w, hi_w, A, C, mu[t], mu[t + 1], True)
+                        aT, loT, hiT, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t], low_G[t + 1],
+                        limit, True)
             if pauses:
-                _pause_in(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, zeros, rest, E)
+                _pause_in(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
                 _turn_transform(E, turn_bin)
                 _pause_out(cur, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
             Bs[base[t]:base[t + 1]] = _below32(cur)
@@ -551,27 +585,30 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         # forward: F_{t+1} = min over steps of F_t + cost, + grey_{t+1}; survivors
         new_s = np.zeros((L, S), dtype=np.int64)
         new_n = np.zeros((L, S), dtype=np.int64)
-        F = np.full(int(cells[0]), 1.0 - f0 + mu[0] * omega0)
+        row_F = np.full((L, S), np.inf)  # this level's row minima: lower bounds for the next level's rows
+        row_G = np.full((L, S), np.inf)
+        row_G[0] = -np.inf
+        F = np.repeat(1.0 - f0 + mu[0] * omega0 + cst[0], n_arc[0])
         _survivor_arcs(F, Bs[base[0]:base[1]].astype(np.float64), offs[0], s_arc[0], n_arc[0], N, limit,
                        new_s[0], new_n[0])
+        _row_minima(F, offs[0], n_arc[0], row_F[0])
         for t in range(L - 1):
             nF = np.empty(int(cells[t + 1]))
             _relax_rows(F, offs[t], s_arc[t], n_arc[t], nF, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N,
-                        allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], False)
+                        allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t],
+                        low_G[t + 1], limit, False)
             if pauses:
                 _pause_in(F, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
                 _turn_transform(E, turn_bin)
-                _pause_out(nF, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, zeros, rest, E)
+                _pause_out(nF, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
             _add_grey(nF, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
             F = nF
+            _row_minima(F, offs[t + 1], n_arc[t + 1], row_F[t + 1])
+            G = Bs[base[t + 1]:base[t + 2]].astype(np.float64)
+            _add_grey(G, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
+            _row_minima(G, offs[t + 1], n_arc[t + 1], row_G[t + 1])
             _survivor_arcs(F, Bs[base[t + 1]:base[t + 2]].astype(np.float64), offs[t + 1], s_arc[t + 1],
                            n_arc[t + 1], N, limit, new_s[t + 1], new_n[t + 1])
-            if trace is not None:
-                tot = F + Bs[base[t + 1]:base[t + 2]]
-                kmin = int(np.argmin(tot))
-                bb = int(np.searchsorted(offs[t + 1], kmin, side="right") - 1)
-                trace.append((level, t + 1, bb, (s_arc[t + 1, bb] + kmin - offs[t + 1, bb]) % N, float(tot[kmin]),
-                              0.5 * (lo_w[bb] + hi_w[bb]), ((s_arc[t + 1, bb] + kmin - offs[t + 1, bb]) % N + 0.5) * h))
         value = float((F + np.repeat(end_add, n_arc[L - 1])).min()) if F.size else np.inf
         best = max(best, value)
         levels.append(dict(speed_bins=S, angle_bins=N, bound=value, cells=int(base[-1]),
@@ -584,6 +621,8 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         # the next level: each live arc's cells split in two, in angle and in speed
         s_arc = np.repeat(2 * new_s, 2, axis=1)
         n_arc = np.repeat(2 * new_n, 2, axis=1)
+        low_F = np.repeat(row_F, 2, axis=1)
+        low_G = np.repeat(row_G, 2, axis=1)
         S, N = 2 * S, 2 * N
         if n_arc.sum() > max_cells:
             break
@@ -593,3 +632,21 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
 def _below32(x):
     """float64 -> float32 no larger (relative 1e-6 off first; inf stays inf)."""
     return np.where(x > 0, x * (1.0 - 1e-6), x * (1.0 + 1e-6)).astype(np.float32)
+
+
+def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimits | None = None,
+                     weights: CostWeights | None = None, **kw) -> CorridorBound:
+    """The certified lower bound the comparison reports: ``corridor_lower_bound`` with
+    ``plan`` (a feasible plan, e.g. the refined optimum) as the incumbent (its cost
+    by ``path_cost`` prunes) and the source of the speed potential; the defaults
+    (30 speed bins on level 0, four levels up to 240 speed bins, the potential from
+    level 2 (120 bins) on, where it helps: measured in docs/planners.md) can be
+    overridden by keyword."""
+    from scancell.planning.cost import path_cost
+
+    weights = weights or CostWeights()
+    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2)
+    opts.update(kw)
+    upper = path_cost(plan, cmap, weights).c_path
+    return corridor_lower_bound(cmap, theta0, omega0, upper, limits, weights,
+                                potential=speed_potential(plan, weights), **opts)

@@ -1,0 +1,90 @@
+"""The branch-and-bound lower bound (``corridor_lower_bound``): a real bound on the
+continuous problem whatever its incumbent and potential, and tighter than the plain
+cell relaxation."""
+
+import numpy as np
+import pytest
+
+from scancell.planning.cost import path_cost
+from scancell.planning.lower_bound import (continuous_lower_bound, corridor_lower_bound, plan_lower_bound,
+                                           speed_potential)
+from scancell.planning.optimal import plan_optimal
+from scancell.planning.random_maps import random_map
+from scancell.planning.ray_shooting import plan_ray_shooting
+from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory
+from tests.test_planners_core import _walls
+
+
+def _perturbed_plans(traj, cmap, limits, rng, n=60, scale=0.05):
+    """Feasible continuous plans near ``traj`` (smooth random accelerations added,
+    clipped to the limits, pauses kept); those that leave range are dropped."""
+    out = []
+    for _ in range(n):
+        kick = np.convolve(rng.standard_normal(traj.n + 8), np.ones(9) / 3.0, mode="valid")[: traj.n - 1]
+        a = np.clip(traj.accel + scale * limits.accel_max * kick, -limits.accel_max, limits.accel_max)
+        a[list(traj.pauses)] = 0.0
+        landing = {k: float(traj.theta[k + 1]) for k in traj.pauses}
+        cand = TableTrajectory.integrate(traj.theta[0], traj.omega[0], a, traj.dt, landing)
+        om_x, a_x = cand.limit_excess(limits)
+        if om_x <= 1 and a_x <= 1 and cmap.inrange(cand.theta, np.arange(cand.n)).all():
+            out.append(cand)
+    return out
+
+
+@pytest.mark.parametrize("seed,c_turn", [(100, 0.0), (101, 1.0)])
+def test_corridor_bound_is_below_every_plan_whatever_the_incumbent_and_potential(seed, c_turn):
+    cmap, theta0 = random_map(seed, n_angles=36, n_locations=40, dt=0.2)
+    limits, weights = TableLimits(), CostWeights(c_pause=5.0, c_turn=c_turn)
+    opt = plan_optimal(cmap, theta0, 0.0, limits, weights, policy_start=False)
+    rs = plan_ray_shooting(cmap, theta0, 0.0, limits=limits, weights=weights)
+    rng = np.random.default_rng(seed)
+    plans = [opt, opt.info["lattice_trajectory"], rs] + _perturbed_plans(opt, cmap, limits, rng)
+    assert len(plans) > 12
+    costs = [path_cost(p, cmap, weights).c_path for p in plans]
+    best = min(costs)
+    # the refined optimum as incumbent; then a loose incumbent (prunes little), a
+    # potential from another plan and a random one: every result is below every plan
+    cases = [dict(upper=2 * best, potential=speed_potential(rs, weights)),
+             dict(upper=1.2 * best, potential=rng.normal(0.0, 30.0, cmap.n_locations), potential_from=0)]
+    for kw in cases:
+        res = corridor_lower_bound(cmap, theta0, 0.0, limits=limits, weights=weights, speed_bins=16, max_levels=3,
+                                   **kw)
+        assert 0 < res.value <= best + 1e-9, kw
+        assert len(res.levels) >= 2
+    # the comparison's bound: the refined optimum as incumbent and potential source
+    assert plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights, speed_bins=16, max_levels=3).value <= best + 1e-9
+    if c_turn:
+        return
+    # pruning drops no cell a plan cheaper than the incumbent could use: the last level
+    # (64 bins) in the corridor equals the same level on every cell (no incumbent),
+    # which is at least the plain relaxation (the speed cost minimized jointly)
+    pruned = corridor_lower_bound(cmap, theta0, 0.0, upper=best, limits=limits, weights=weights, speed_bins=16,
+                                  max_levels=3)
+    full = corridor_lower_bound(cmap, theta0, 0.0, upper=np.inf, limits=limits, weights=weights, speed_bins=16,
+                                max_levels=3)
+    assert pruned.levels[-1]["bound"] == pytest.approx(full.levels[-1]["bound"], rel=1e-9)
+    assert pruned.levels[-1]["cells"] < 0.5 * full.levels[-1]["cells"]
+    plain = continuous_lower_bound(cmap, theta0, 0.0, limits, weights, speed_bins=64,
+                                   angle_bins=pruned.levels[-1]["angle_bins"], single=False)
+    assert plain <= pruned.levels[-1]["bound"] <= best + 1e-9
+
+
+def test_corridor_level_zero_is_the_cell_relaxation_at_least_and_pauses_count():
+    cmap, theta0 = random_map(7, n_angles=36, n_locations=40, dt=0.2)
+    res = corridor_lower_bound(cmap, theta0, 0.0, upper=np.inf, speed_bins=20, max_levels=1)
+    plain = continuous_lower_bound(cmap, theta0, 0.0, speed_bins=20, angle_bins=res.levels[0]["angle_bins"],
+                                   single=False)
+    assert plain <= res.levels[0]["bound"] <= 1.05 * plain  # the same cells, the speed cost minimized jointly
+    walls = _walls((180, 0, 180), (10, 25, 40))
+    opt = plan_optimal(walls, 0.0, 0.0)
+    assert len(opt.pauses) == 3
+    lb = plan_lower_bound(walls, 0.0, 0.0, opt, speed_bins=10, max_levels=3)
+    assert 3 * 50.0 <= lb.value <= path_cost(opt, walls).c_path + 1e-9
+
+
+def test_corridor_bound_rejects_a_bad_potential():
+    cmap, theta0 = random_map(7, n_angles=36, n_locations=40, dt=0.2)
+    with pytest.raises(ValueError, match="potential must be 40 finite numbers"):
+        corridor_lower_bound(cmap, theta0, 0.0, upper=10.0, potential=np.zeros(39))
+    with pytest.raises(ValueError, match="speed_bins must be >= 1"):
+        corridor_lower_bound(cmap, theta0, 0.0, upper=10.0, speed_bins=0)
