@@ -33,6 +33,13 @@ own accelerations): the gap closes roughly in proportion to h_omega (60 -> 90 ->
 120 bins: 14 % -> 12 % -> 10 % on a 360 x 480 map) at a cost growing like
 h_omega^-3, so a 1 % bound this way is out of reach at scan sizes.
 
+``corridor_lower_bound`` (``plan_lower_bound`` with a plan as incumbent: what the
+comparison reports) tightens it where it matters: a branch-and-bound over corridors
+(cells whose forward + backward relaxed values exceed the incumbent's cost are
+dropped, the bins halved inside the rest, level by level) with the speed cost
+minimized jointly over each pair of bins and a telescoping speed potential from the
+incumbent, which removes the relaxation's first-order loss near it (docs/planners.md).
+
 Solver: numba, the target speed rows of a layer in parallel; the angle windows are
 sliding minima of each source row, shared by its targets.  float32 by default: the
 step costs are rounded *down* to float32, and the float32 sums' rounding (each of
@@ -505,8 +512,9 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     cells only (each child inside its parent).  Any plan cheaper than ``upper`` lies
     in the live cells of every level, so min(upper, the best level's relaxed
     optimum) is below the continuous optimum.  Stops after ``max_levels`` levels,
-    when a level would hold more than ``max_cells`` cells, when ``time_budget`` (s)
-    is spent, or when the bound reaches ``upper``."""
+    when a level would hold more than ``max_cells`` cells, when the next level's
+    predicted time (this level's per cell, doubled) would overrun ``time_budget`` (s),
+    or when the bound reaches ``upper``."""
     import time as _time
 
     limits = limits or TableLimits()
@@ -621,6 +629,10 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         # the next level: each live arc's cells split in two, in angle and in speed
         s_arc = np.repeat(2 * new_s, 2, axis=1)
         n_arc = np.repeat(2 * new_n, 2, axis=1)
+        # its time, predicted from this level's per cell (twice the rows each cell reads)
+        predicted = 2.0 * levels[-1]["time"] * n_arc.sum() / max(levels[-1]["cells"], 1)
+        if _time.perf_counter() - t_start + predicted > time_budget:
+            break
         low_F = np.repeat(row_F, 2, axis=1)
         low_G = np.repeat(row_G, 2, axis=1)
         S, N = 2 * S, 2 * N
@@ -640,12 +652,13 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     ``plan`` (a feasible plan, e.g. the refined optimum) as the incumbent (its cost
     by ``path_cost`` prunes) and the source of the speed potential; the defaults
     (30 speed bins on level 0, four levels up to 240 speed bins, the potential from
-    level 2 (120 bins) on, where it helps: measured in docs/planners.md) can be
-    overridden by keyword."""
+    level 2 (120 bins) on, where it helps: measured in docs/planners.md; a time budget
+    of 0.08 s per location, which keeps ``scancell compare`` within about twice its
+    time without it) can be overridden by keyword."""
     from scancell.planning.cost import path_cost
 
     weights = weights or CostWeights()
-    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2)
+    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2, time_budget=0.08 * cmap.n_locations)
     opts.update(kw)
     upper = path_cost(plan, cmap, weights).c_path
     return corridor_lower_bound(cmap, theta0, omega0, upper, limits, weights,
