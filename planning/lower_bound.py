@@ -653,12 +653,12 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     by ``path_cost`` prunes) and the source of the speed potential; the defaults
     (30 speed bins on level 0, four levels up to 240 speed bins, the potential from
     level 2 (120 bins) on, where it helps: measured in docs/planners.md; a time budget
-    of 0.08 s per location, which keeps ``scancell compare`` within about twice its
+    of 0.2 s per location, which keeps ``scancell compare`` within about twice its
     time without it) can be overridden by keyword."""
     from scancell.planning.cost import path_cost
 
     weights = weights or CostWeights()
-    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2, time_budget=0.08 * cmap.n_locations)
+    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2, time_budget=0.2 * cmap.n_locations)
     opts.update(kw)
     upper = path_cost(plan, cmap, weights).c_path
     return corridor_lower_bound(cmap, theta0, omega0, upper, limits, weights,
