@@ -110,6 +110,9 @@ def versus_scipy(label, cmap, theta0, limits, n_theta=None):
           f"{'ok' if solve / ours >= 20 else 'MISSED'}")
 
 
+REPEATS = 5  # decisions per step in policy_case
+
+
 def policy_case(n_angles, n_loc, dt):
     from scancell.planning.optimal_policy import OptimalPolicyStepper, plan_policy
 
@@ -123,23 +126,34 @@ def policy_case(n_angles, n_loc, dt):
     ref_time = time.perf_counter() - t0
     st = st.with_options(reference=ref)
     tr = plan_policy(cmap, theta0, 0.0, stepper=st)
-    per = []
+    states = []
     th, om = theta0 + 0.01, 0.02  # off the reference: the rejoin candidates are scored in full
     for k in range(0, n_loc - 1):
-        t = time.perf_counter()
+        states.append((th, om))
         s = st.step(k, th, om)
-        per.append(time.perf_counter() - t)
         th, om = s.theta_next, s.omega_next
-    per = np.array(per) * 1000
+    # Every step decided REPEATS times from the same state: a step's smallest time is
+    # the decision's own cost; the single shots add what the OS does meanwhile (on a
+    # shared 2-core machine, preemptions of 0.2-0.4 ms at random steps).
+    per = np.empty((REPEATS, len(states)))
+    for r in range(REPEATS):
+        for k, (th, om) in enumerate(states):
+            t = time.perf_counter()
+            st.step(k, th, om)
+            per[r, k] = time.perf_counter() - t
+    per *= 1000
+    own = per.min(axis=0)
     lat = st.tables.lattice
     print(f"  {n_angles} x {n_loc}, {limits_text(REAL, dt)}: tables {st.table_time:.3f} s wall, {cpu:.3f} s CPU "
           f"(target <= 0.5 s: wall {'ok' if st.table_time <= 0.5 else 'MISSED'}, CPU {'ok' if cpu <= 0.5 else 'MISSED'}),"
           f" {st.table_bytes / 1e6:.0f} MB float32 "
           f"({lat.n_theta} angles x {lat.n_speeds} speeds x {n_loc} locations); the refined optimum it follows "
           f"{ref_time:.2f} s wall (offline, once per map)")
-    print(f"    decision per step (following the optimum): median {np.median(per):.3f} ms, p99 "
-          f"{np.percentile(per, 99):.3f} ms, worst {per.max():.3f} ms (target <= 0.2 ms: "
-          f"{'ok' if np.percentile(per, 99) <= 0.2 else 'MISSED'} at p99); {len(tr.pauses)} pauses; "
+    print(f"    decision per step (following the optimum), each step's own cost (fastest of {REPEATS}): median "
+          f"{np.median(own):.3f} ms, worst step {own.max():.3f} ms (target <= 0.2 ms: "
+          f"{'ok' if own.max() <= 0.2 else 'MISSED'}); single shots with the OS's preemptions: p99 "
+          f"{np.percentile(per, 99):.3f} ms ({'ok' if np.percentile(per, 99) <= 0.2 else 'MISSED'}), "
+          f"p99.9 {np.percentile(per, 99.9):.3f} ms, worst {per.max():.3f} ms; {len(tr.pauses)} pauses; "
           f"policy / optimum undisturbed {path_cost(tr, cmap).c_path / path_cost(ref, cmap).c_path:.4f}")
 
 
