@@ -647,14 +647,14 @@ def _below32(x):
 
 
 def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimits | None = None,
-                     weights: CostWeights | None = None, **kw) -> CorridorBound:
+                     weights: CostWeights | None = None, plain_speed_bins: int = 120, **kw) -> CorridorBound:
     """The certified lower bound the comparison reports: ``corridor_lower_bound`` with
     ``plan`` (a feasible plan, e.g. the refined optimum) as the incumbent (its cost
     by ``path_cost`` prunes) and the source of the speed potential, and never below
-    the plain ``continuous_lower_bound`` (120 speed bins; both are bounds, so is the
-    larger).  The corridor's defaults (30 speed bins on level 0, four levels up to
+    the plain ``continuous_lower_bound`` (``plain_speed_bins``; both are bounds, so is
+    the larger).  The corridor's defaults (30 speed bins on level 0, four levels up to
     240 speed bins, the potential from level 2 (120 bins) on, where it helps:
-    measured in docs/planners.md; a time budget of 0.1 s per location, which keeps
+    measured in docs/planners.md; a time budget of 0.3 s per location, which keeps
     ``scancell compare`` within about twice its time without it) can be overridden
     by keyword.  ``levels`` gets a last entry for the plain bound."""
     import time as _time
@@ -662,13 +662,13 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     from scancell.planning.cost import path_cost
 
     weights = weights or CostWeights()
-    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2, time_budget=0.1 * cmap.n_locations)
+    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2, time_budget=0.3 * cmap.n_locations)
     opts.update(kw)
     upper = path_cost(plan, cmap, weights).c_path
     res = corridor_lower_bound(cmap, theta0, omega0, upper, limits, weights,
                                potential=speed_potential(plan, weights), **opts)
     t0 = _time.perf_counter()
-    plain = continuous_lower_bound(cmap, theta0, omega0, limits, weights)
-    res.levels.append(dict(plain=True, speed_bins=120, bound=plain, time=_time.perf_counter() - t0))
+    plain = continuous_lower_bound(cmap, theta0, omega0, limits, weights, speed_bins=plain_speed_bins)
+    res.levels.append(dict(plain=True, speed_bins=plain_speed_bins, bound=plain, time=_time.perf_counter() - t0))
     res.value = float(min(upper, max(res.value, plain)))
     return res

@@ -52,7 +52,8 @@ def test_corridor_bound_is_below_every_plan_whatever_the_incumbent_and_potential
         assert 0 < res.value <= best + 1e-9, kw
         assert len(res.levels) >= 2
     # the comparison's bound: the refined optimum as incumbent and potential source
-    assert plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights, speed_bins=16, max_levels=3).value <= best + 1e-9
+    assert plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights, plain_speed_bins=32, speed_bins=16,
+                            max_levels=3).value <= best + 1e-9
     if c_turn:
         return
     # pruning drops no cell a plan cheaper than the incumbent could use: the last level
@@ -78,8 +79,9 @@ def test_corridor_level_zero_is_the_cell_relaxation_at_least_and_pauses_count():
     walls = _walls((180, 0, 180), (10, 25, 40))
     opt = plan_optimal(walls, 0.0, 0.0)
     assert len(opt.pauses) == 3
-    lb = plan_lower_bound(walls, 0.0, 0.0, opt, speed_bins=10, max_levels=3)
+    lb = plan_lower_bound(walls, 0.0, 0.0, opt, plain_speed_bins=20, speed_bins=10, max_levels=3)
     assert 3 * 50.0 <= lb.value <= path_cost(opt, walls).c_path + 1e-9
+    assert lb.value >= lb.levels[-1]["bound"]  # never below the plain relaxation
 
 
 def test_corridor_bound_rejects_a_bad_potential():
