@@ -10,8 +10,9 @@ with ``kinematics.X_WT`` and ``kinematics.probe_pose`` (the one definition of bo
 The laser line model (``LaserLine``): the probe's camera sits at the flange origin
 looking along z_F = z_P; the laser plane is the image's centre row (y = 0), its
 line along x_P.  A depth value d of pixel u is the distance along z from the flange,
-so the point is (x, 0, d) in F with x = (u - c_x) d / f_x, and (x, 0, d - standoff)
-in P.  Only depths inside the probe's 100-200 mm range count.
+so the point is (x, 0, d) in F with x = (u + 0.5 - c_x) d / f_x (the renderer's ray
+goes through the pixel's centre, u + 0.5 in its pixel coordinates), and
+(x, 0, d - standoff) in P.  Only depths inside the probe's 100-200 mm range count.
 
 Noise model (``add_beam_noise``): each point moves along its own beam (the ray from
 the camera through it) by a Gaussian error of standard deviation ``sigma`` (default
@@ -66,14 +67,22 @@ class LaserLine:
         """Focal length in pixels: the line spans width_px at the stand-off."""
         return self.width_px * self.layout.probe_standoff / self.line_length
 
+    # Pixel coordinates as Drake's renderer casts them: pixel u covers [u, u + 1), its
+    # ray goes through its centre u + 0.5.  The principal point is the image centre:
+    # the laser plane (y = 0) is the centre row's centre, the line's middle x = 0.
     @property
     def center_x(self) -> float:
-        """Principal point (pixel index units; pixel u's centre is at u)."""
-        return self.width_px / 2.0 - 0.5
+        """Principal point x (pixel coordinates: pixel u's centre is at u + 0.5)."""
+        return self.width_px / 2.0
 
     @property
     def center_y(self) -> float:
-        return self.height_px / 2.0 - 0.5
+        """Principal point y: the centre row's centre (height_px is odd)."""
+        return self.height_px / 2.0
+
+    def pixel_x(self, u, depth):
+        """x in the flange frame (m) of pixel ``u``'s ray at ``depth`` along z."""
+        return (np.asarray(u, dtype=float) + 0.5 - self.center_x) / self.focal_px * depth
 
 
 @dataclass
@@ -118,7 +127,7 @@ def depth_line_to_probe_points(depth_row, line: LaserLine):
     lo, hi = line.depth_range
     u = np.nonzero(np.isfinite(d) & (d >= lo) & (d <= hi))[0]
     z = d[u]
-    x = (u - line.center_x) / line.focal_px * z
+    x = line.pixel_x(u, z)
     p_F = np.column_stack([x, np.zeros_like(z), z])
     p_P = p_F - K.X_FP(line.layout)[:3, 3]  # X_FP is a pure translation along z
     return p_P, u

@@ -226,3 +226,27 @@ def test_geometry_the_renderer_leaves_out_is_never_in_the_cameras_view():
     assert hide_unseen_geometry(plant, sg) >= len(UNSEEN_BODIES)
     left = {plant.GetBodyFromFrameId(insp.GetFrameId(g)).name() for g in insp.GetAllGeometryIds(Role.kPerception)}
     assert not left & set(UNSEEN_BODIES) and {"base_link", "link1", "link2", "workpiece"} <= left
+
+
+def test_noise_free_profiles_lie_on_the_surface_whatever_the_view():
+    """An ideal probe (no noise, no model) sees the block's top from views tilted
+    30 deg along the laser line and 30 deg across it: every point lies on the face.
+    The renderer casts pixel u's ray through its centre (u + 0.5 in its pixel
+    coordinates); a half-pixel slip (0.05 mm at 150 mm) moves points along x_P or
+    y_P, which a tilted face shows: ~25 um here."""
+    from scancell.planning.scan_paths import _frames_from_view
+    from scancell.scanning.passes import ScanPass, ScanPlan
+
+    x = np.linspace(-0.03, 0.03, 5)
+    top = np.column_stack([x, np.zeros_like(x), np.full_like(x, 0.06)])
+    t = np.deg2rad(30.0)
+    X = []
+    for view, line_dir in (((np.sin(t), 0.0, -np.cos(t)), (1.0, 0.0, 0.0)),  # tilted along the line
+                           ((0.0, np.sin(t), -np.cos(t)), (1.0, 0.0, 0.0))):  # tilted across it
+        X.append(_frames_from_view(top, np.tile(view, (len(x), 1)), np.tile(line_dir, (len(x), 1)), 0.150))
+    path = ScanPath(np.concatenate(X), dt=0.2, workpiece="block")
+    planned = S.plan_scan(ScanPlan("block", [ScanPass("tilted", path)]), n_angles=36)
+    run = S.kinematic_plan_scan(planned, LaserProbeConfig(line=LaserLine(sigma=0.0), model=None))
+    assert len(run.profiles) == 10
+    d = SurfaceMesh.of_workpiece("block").distances(align_profiles(run.profiles).points)
+    assert len(d) > 3000 and d.max() < 2e-6, d.max()
