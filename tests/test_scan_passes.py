@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from scancell import units
+from scancell.scanning.alignment import LaserLine
 from scancell.scanning.point_cloud import SurfaceMesh
 from scancell.scanning.probe_model import ProbeModel, camera_sees, measure
 from scancell.scanning.passes import TRANSFER_STEP, join, propose_passes
@@ -95,14 +96,21 @@ def test_bad_plan_input_is_named():
 
 @pytest.fixture(scope="module")
 def block_scan():
+    """The block's whole-part scan as ``scancell plan-scan --workpiece block`` runs it:
+    the passes 6 mm apart, one map and one Ray Shooting plan, simulated in the whole
+    cell (arm servo, table firmware, trigger, latches, the probe)."""
     from scancell.diagrams import scanning as S
-    from scancell.diagrams.probe import LaserProbeConfig
+    from scancell.diagrams.scan_cli import S_SIM_STEP
+    from scancell.diagrams.scenario import load_scenario
     from scancell.scanning import evaluation as E
 
-    planned = S.plan_scan(propose_passes("block", step=0.004), n_angles=36)
-    config = LaserProbeConfig()
-    run = S.kinematic_plan_scan(planned, config)
-    return planned, E.evaluate(run, config.line, model=ProbeModel())
+    scenario = load_scenario(scenario_name="Default", scenario_text="{workpiece: block}")
+    plan = propose_passes("block", standoff=scenario.standoff_mm / 1e3, dt=scenario.dt_s, step=S_SIM_STEP)
+    planned = S.plan_scan(plan, n_angles=scenario.map_angles, flags=scenario.flags, layout=scenario.cell_layout,
+                          limits=scenario.table_limits)
+    run, _, result = S.simulated_plan_scan(planned, scenario, progress=False)
+    assert result.completed
+    return planned, E.evaluate(run, LaserLine(), model=ProbeModel())
 
 
 def test_block_multi_pass_covers_the_exposed_surface(block_scan):
@@ -114,19 +122,24 @@ def test_block_multi_pass_covers_the_exposed_surface(block_scan):
     # Every pass alone covers less than the whole.
     assert max(p["coverage"] for p in res["passes"]) < res["coverage_part"]
     sigma = res["noise_at_median"]["sigma"]
-    assert res["latched"]["rendered"]["rms"] <= 2 * sigma
+    # The render and the latch see the same instant, the table and the arm both
+    # moving: the latched cloud is as accurate as the noise, on the walls too (a
+    # step between them -- sampled plant output ports -- put whole profiles ~1 mm off).
+    lat = res["latched"]["rendered"]
+    assert lat["rms"] <= 2 * sigma and lat["max"] < 0.3e-3, lat
+    assert all(p["rms"] <= 2 * sigma for p in res["passes"][:3]), res["passes"]
 
 
 def test_latched_beats_unlatched_on_the_block(block_scan):
-    """The block is not round: an angle error turns its faces, so the distance to the
+    """The block is not round: an angle error turns its walls, so the distance to the
     surface shows it (on a cylinder it slides points along the surface).  The
-    un-latched angle is read one acquisition period (40 ms) later; with the table at
-    ~13 deg/s that is ~0.5 deg, ~0.3 mm RMS across a 120 mm face: measured 7x the
-    latched RMS (the probe noise).  Asserted >= 5x (the 10x the issue asks for needs
-    a faster table or a longer read delay; see docs/scanning.md)."""
+    un-latched angle is read one acquisition period (40 ms) later, with the table at
+    up to ~22 deg/s as planned: ~0.5 deg, a wall point moved along its normal by
+    that angle times its distance along the wall (up to 60 mm).  Measured 12.9x the
+    latched RMS (the probe's noise); the alignment error itself ~2500x."""
     _, res = block_scan
     lat, unl = res["latched"]["rendered"]["rms"], res["unlatched"]["rendered"]["rms"]
-    assert unl >= 5 * lat, (lat, unl)
+    assert unl >= 10 * lat, (lat, unl, unl / lat)
     assert res["unlatched"]["alignment"]["rms"] >= 100 * res["latched"]["alignment"]["rms"]
 
 
@@ -142,29 +155,6 @@ def test_plan_scan_command_plans_and_names_bad_input(tmp_path, capsys):
     assert main(["plan-scan", "--workpiece", "vase", "--plan-only", "--out", str(tmp_path / "bad")]) == 1
     assert "unknown workpiece 'vase'" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
-
-
-def test_simulated_block_walls_are_as_accurate_as_the_kinematic_scan():
-    """The whole-cell simulation of a stretch of the block's wall band (the table and
-    the arm both moving): the render and the latch see the same instant, so the
-    latched cloud is as accurate as the noise (a step between them -- sampled plant
-    output ports -- put whole profiles ~1 mm off)."""
-    from scancell.diagrams import scanning as S
-    from scancell.diagrams.scenario import load_scenario
-    from scancell.scanning import evaluation as E
-    from scancell.scanning.alignment import LaserLine
-    from scancell.scanning.passes import ScanPass, ScanPlan
-
-    walls = propose_passes("block", step=0.006).passes[1]
-    part = ScanPass(walls.name, walls.path.__class__(walls.path.X_TP[:40], dt=walls.path.dt, workpiece="block"))
-    planned = S.plan_scan(ScanPlan("block", [part]), n_angles=72)
-    scenario = load_scenario(scenario_name="Default", scenario_text="{workpiece: block}")
-    run, _, result = S.simulated_plan_scan(planned, scenario, progress=False)
-    assert result.completed and len(run.profiles) > 150
-    res = E.evaluate(run, LaserLine(), model=ProbeModel())
-    lat = res["latched"]["rendered"]
-    assert lat["rms"] <= 2 * res["noise_at_median"]["sigma"], lat
-    assert lat["max"] < 0.3e-3, lat
 
 
 def edge_pixels(pixels, depth, normals, model, into=None):
