@@ -134,18 +134,33 @@ class Workpiece:
 
     name: str
     kind: str
-    size: tuple  # cylinder: (radius, height); sphere: (radius,); mold: (x, y, z, wall, floor); box: (x, y, z)
+    # cylinder: (radius, height); sphere: (radius, stem radius, stem length);
+    # mold: (x, y, z, wall, floor); box: (x, y, z)
+    size: tuple
 
     @property
     def height(self) -> float:
         if self.kind == "sphere":
-            return 2.0 * self.size[0]
+            return self.sphere_centre_z + self.size[0]
         return float(self.size[1] if self.kind == "cylinder" else self.size[2])
+
+    @property
+    def sphere_centre_z(self) -> float:
+        """A sphere's centre height above the table top: the stem (from the table top,
+        ``stem length`` long) meets the sphere where its radius cuts it."""
+        if self.kind != "sphere":
+            raise ValueError(f"workpiece {self.name!r} is a {self.kind}, not a sphere")
+        r, r_stem, stem = self.size
+        return float(stem + np.sqrt(r * r - r_stem * r_stem))
 
 
 WORKPIECES = {
     "cylinder": Workpiece("cylinder", "cylinder", (0.06, 0.15)),
-    "sphere": Workpiece("sphere", "sphere", (0.07,)),
+    # A 140 mm sphere on a stem, as a reference sphere is mounted (docs/cell.md): a
+    # 25 mm stem, 130 mm long from the table top to the sphere, so the probe can look
+    # up at the sphere's underside down to the stem with its flange still ~40 mm
+    # above the table disc.  Its centre is 199 mm above the table top.
+    "sphere": Workpiece("sphere", "sphere", (0.07, 0.0125, 0.13)),
     # A block with an open rectangular cavity: outer 0.16 x 0.12 x 0.08, walls 0.015,
     # floor 0.02 thick (cavity 0.13 x 0.09, 0.06 deep).
     "mold": Workpiece("mold", "mold", (0.16, 0.12, 0.08, 0.015, 0.02)),

@@ -252,7 +252,7 @@ def cell_urdf(layout: C.CellLayout = C.DEFAULT_LAYOUT) -> str:
 # -- workpiece visual meshes ----------------------------------------------------------
 # Cylinder and sphere facet counts: the rendered surface deviates from the ideal one
 # by at most r (1 - cos(pi / n)): 0.6 um for the 60 mm cylinder at 720 facets, ~17 um
-# for the 70 mm sphere at 144 x 72.
+# for the 70 mm sphere at 144 x 72 (its stem: 3 um).
 CYLINDER_FACETS = 720
 SPHERE_FACETS = (144, 72)  # (around, pole to pole)
 
@@ -289,6 +289,46 @@ def _mesh_from_quads(quads):
     return np.array(V, dtype=float), np.array(F, dtype=np.int64), np.array(labels)
 
 
+def _sphere_on_stem_mesh(wp: C.Workpiece):
+    """The sphere and its stem as one closed surface: the sphere's rings (polar angle
+    from the top pole, about SPHERE_FACETS[1] rings over the half turn) down to the
+    ring where the stem meets it (radius = the stem's), the stem's side from that ring
+    to the table top, the stem's foot.  Labels: 'side' (the sphere), 'stem', 'bottom'."""
+    r, r_stem, stem = wp.size
+    c = wp.sphere_centre_z
+    n_az, n_el = SPHERE_FACETS
+    el_max = np.pi - np.arcsin(r_stem / r)  # the junction ring
+    k = int(np.ceil(el_max / (np.pi / n_el)))
+    el = el_max * np.arange(1, k + 1) / k
+    az = 2 * np.pi * np.arange(n_az) / n_az
+    E, A = np.meshgrid(el, az, indexing="ij")
+    rings = np.stack([r * np.sin(E) * np.cos(A), r * np.sin(E) * np.sin(A), c + r * np.cos(E)], axis=-1).reshape(-1, 3)
+    junction = rings[-n_az:]
+    foot = junction * [1.0, 1.0, 0.0]  # the stem's ring on the table top (z = 0)
+    V = np.vstack([rings, foot, [[0.0, 0.0, c + r], [0.0, 0.0, 0.0]]])
+    pole, centre = len(V) - 2, len(V) - 1
+    f0 = len(rings)  # first foot vertex
+    a = np.arange(n_az)
+    b = (a + 1) % n_az
+    idx = lambda e, j: e * n_az + j  # noqa: E731
+    F = [np.column_stack([np.full(n_az, pole), idx(0, a), idx(0, b)])]
+    for e in range(k - 1):
+        F += [np.column_stack([idx(e, a), idx(e + 1, a), idx(e + 1, b)]),
+              np.column_stack([idx(e, a), idx(e + 1, b), idx(e, b)])]
+    n_sphere = sum(len(f) for f in F)
+    j0 = idx(k - 1, 0)
+    stem_faces = [np.column_stack([j0 + a, f0 + a, f0 + b]), np.column_stack([j0 + a, f0 + b, j0 + b])]
+    foot_faces = [np.column_stack([np.full(n_az, centre), f0 + b, f0 + a])]
+    F = np.concatenate(F + stem_faces + foot_faces).astype(np.int64)
+    labels = np.array(["side"] * n_sphere + ["stem"] * (2 * n_az) + ["bottom"] * n_az)
+    return V, F, labels
+
+
+# Face labels that are not the part's exposed surface: the face standing on the table,
+# and a sphere's stem (the holder, not the measured part: its coverage is not counted).
+UNEXPOSED_LABELS = ("bottom", "stem")
+
+
 def workpiece_visual_mesh(wp: C.Workpiece):
     """The workpiece's rendered surface in its own frame (bottom centre, z up):
     (vertices (n, 3) m, triangles (m, 3) int, labels (m,) str).  Triangles wind
@@ -311,23 +351,7 @@ def workpiece_visual_mesh(wp: C.Workpiece):
         labels = np.array(["side"] * (2 * n) + ["top"] * n + ["bottom"] * n)
         return V, F, labels
     if wp.kind == "sphere":
-        (r,) = wp.size
-        n_az, n_el = SPHERE_FACETS
-        el = np.pi * np.arange(1, n_el) / n_el  # polar angle of the inner rings
-        az = 2 * np.pi * np.arange(n_az) / n_az
-        E, A = np.meshgrid(el, az, indexing="ij")
-        ring_pts = np.stack([np.sin(E) * np.cos(A), np.sin(E) * np.sin(A), np.cos(E)], axis=-1).reshape(-1, 3)
-        V = r * np.vstack([ring_pts, [[0, 0, 1.0], [0, 0, -1.0]]]) + [0.0, 0.0, r]
-        top_i, bot_i = len(ring_pts), len(ring_pts) + 1
-        F = []
-        idx = lambda e, a: e * n_az + (a % n_az)  # noqa: E731
-        for a in range(n_az):
-            F.append((top_i, idx(0, a), idx(0, a + 1)))
-            F.append((bot_i, idx(n_el - 2, a + 1), idx(n_el - 2, a)))
-            for e in range(n_el - 2):
-                F.append((idx(e, a), idx(e + 1, a), idx(e + 1, a + 1)))
-                F.append((idx(e, a), idx(e + 1, a + 1), idx(e, a + 1)))
-        return V, np.array(F, dtype=np.int64), np.array(["side"] * len(F))
+        return _sphere_on_stem_mesh(wp)
     if wp.kind == "box":
         x, y, z = wp.size
         return _mesh_from_quads(_box_quads((-x / 2, -y / 2, 0.0), (x / 2, y / 2, z)))
@@ -383,9 +407,11 @@ def workpiece_urdf(wp: C.Workpiece) -> str:
         geoms += _geom("body", "cylinder", (r, h), (0, 0, h / 2), visual=False)
         com, box = (0, 0, h / 2), (2 * r, 2 * r, h)
     elif wp.kind == "sphere":
-        (r,) = wp.size
-        geoms += _geom("body", "sphere", (r,), (0, 0, r), visual=False)
-        com, box = (0, 0, r), (2 * r,) * 3
+        r, r_stem, stem = wp.size
+        c = wp.sphere_centre_z
+        geoms += _geom("body", "sphere", (r,), (0, 0, c), visual=False)
+        geoms += _geom("stem", "cylinder", (r_stem, stem), (0, 0, stem / 2), visual=False)
+        com, box = (0, 0, c), (2 * r,) * 3
     elif wp.kind == "box":
         x, y, z = wp.size
         geoms += _geom("body", "box", (x, y, z), (0, 0, z / 2), visual=False)

@@ -260,16 +260,17 @@ def cylinder_pattern(radius: float, height: float, standoff: float = 0.150, turn
 
 
 def sphere_pattern(radius: float, standoff: float = 0.150, turns: float = 4.0, per_turn: int = 100,
-                   lat_top_deg: float = 75.0, lat_bottom_deg: float = -5.0, dt: float = 0.2) -> ScanPath:
-    """A spiral on a sphere resting on the table (centre at z = radius), from near the
-    top down to just below the equator (lower, the flange dips under the table top),
+                   lat_top_deg: float = 75.0, lat_bottom_deg: float = -5.0, dt: float = 0.2,
+                   centre_z: float | None = None) -> ScanPath:
+    """A spiral on a sphere with its centre ``centre_z`` above the table top (default
+    ``radius``: resting on it), from near the top down to just below the equator,
     probe aimed at the centre, laser line along meridians."""
     n = max(2, int(round(turns * per_turn)))
     s = np.arange(n) / n
     phi = 2 * np.pi * turns * s
     lat = units.deg_to_rad(lat_top_deg + (lat_bottom_deg - lat_top_deg) * s)
     n_out = np.stack([np.cos(lat) * np.cos(phi), np.cos(lat) * np.sin(phi), np.sin(lat)], axis=-1)
-    centre = np.array([0.0, 0.0, radius])
+    centre = np.array([0.0, 0.0, radius if centre_z is None else centre_z])
     meridian = np.stack([-np.sin(lat) * np.cos(phi), -np.sin(lat) * np.sin(phi), np.cos(lat)], axis=-1)
     X = _frames_from_view(centre + radius * n_out, -n_out, meridian, standoff)
     return ScanPath(X, dt=dt, standoff=standoff, name="sphere")
@@ -356,7 +357,8 @@ def predefined_path(workpiece: str = "cylinder", pattern: str | None = None, sta
         path = cylinder_pattern(r, h, standoff=standoff, dt=dt, **kw)
     elif pattern == "sphere":
         r = wp.size[0] if wp.kind == "sphere" else 0.5 * max(wp.size[:2]) if wp.kind != "cylinder" else wp.size[0]
-        path = sphere_pattern(r, standoff=standoff, dt=dt, **kw)
+        centre_z = wp.sphere_centre_z if wp.kind == "sphere" else None
+        path = sphere_pattern(r, standoff=standoff, dt=dt, centre_z=centre_z, **kw)
     elif pattern == "planar":
         if wp.kind == "cylinder":
             sx = sy = np.sqrt(2) * wp.size[0]  # the square inscribed in the top disc

@@ -362,7 +362,7 @@ def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = PICTU
 def plot_coverage(mesh: SurfaceMesh, samples, covered, file, title: str = "") -> Path:
     """The part's mesh, each triangle coloured by the share of its surface samples
     that were measured (green) or not (red); two views (from the front-above and
-    from the back-above).  The face on the table is grey."""
+    from the back-above).  The face on the table (and a sphere's stem) is grey."""
     import io
 
     import matplotlib
@@ -379,7 +379,9 @@ def plot_coverage(mesh: SurfaceMesh, samples, covered, file, title: str = "") ->
     share = np.where(count > 0, hits / np.maximum(count, 1), np.nan)
     cmap = LinearSegmentedColormap.from_list("cov", ["#d62728", "#ffdd57", "#2ca02c"])
     colours = cmap(np.nan_to_num(share, nan=1.0))
-    colours[np.isnan(share) | (mesh.labels == "bottom")] = (0.7, 0.7, 0.7, 1.0)
+    from scancell.models.generate import UNEXPOSED_LABELS
+
+    colours[np.isnan(share) | np.isin(mesh.labels, UNEXPOSED_LABELS)] = (0.7, 0.7, 0.7, 1.0)
     T = units.m_to_mm(mesh.triangles)
     fig = plt.figure(figsize=(11, 5))
     for i, azim in enumerate((-60, 120)):

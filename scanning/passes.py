@@ -105,6 +105,14 @@ def _disc_raster(radius, top_z, standoff, step=STEP):
     return _frames_from_view(pts, np.tile([0.0, 0.0, -1.0], (n, 1)), np.tile([0.0, 1.0, 0.0], (n, 1)), standoff)
 
 
+# The sphere's bands under the equator: (latitude of the aim point, view tilt down
+# from the inward horizontal, deg; negative: looking up).  The incidence at the aim
+# point is the latitude's depth minus the upward tilt.
+SPHERE_BANDS = ((-20.0, -10.0), (-40.0, -20.0), (-58.0, -25.0), (-72.0, -25.0))
+# At most this table speed (deg/s) on a band around the axis: two thirds of the
+# planner's default 30 deg/s limit, room for the arm's side-to-side corrections.
+BAND_TABLE_SPEED_DEG = 20.0
+
 # Ends of a pass this far inside an edge: a laser line exactly on an edge straddles
 # it and gives no return (probe_model), so the last profile goes just inside.
 EDGE_MARGIN = 0.0015
@@ -157,19 +165,21 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("side, helix", helix.X_TP),
                   make("top, raster", _disc_raster(r, h, standoff, step))]
     elif wp.kind == "sphere":
-        (r,) = wp.size
+        r, c = wp.size[0], wp.sphere_centre_z
         # From near the pole (the cap is seen from every azimuth) to below the
         # equator, 20 deg of latitude a turn (the line spans ~33 deg), step-spaced.
         spiral = sphere_pattern(r, standoff=standoff, turns=4.5, per_turn=int(round(2 * np.pi * r / step)),
-                                lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt)
+                                lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt, centre_z=c)
         passes = [make("upper spiral", spiral.X_TP)]
-        # Bands below the equator, the probe looking nearly level (it may not dip
-        # under the table top): at -20 deg, and at -40 deg down to what the probe can
-        # see at all (~-50 deg, scanning.visibility).
-        for k, (lat_deg, tilt) in enumerate(((-20.0, 10.0), (-40.0, 12.0))):
+        # Bands under the equator, the probe below the sphere looking up at it (the
+        # stem lifts the sphere so the probe fits under it), down to the stem.
+        for k, (lat_deg, tilt) in enumerate(SPHERE_BANDS):
             lat = units.deg_to_rad(lat_deg)
-            n_ring = int(round(2 * np.pi * r * np.cos(lat) / step))
-            band = _ring(r + r * np.sin(lat), r, tilt, n_ring, standoff, dt, target_radius=r * np.cos(lat))
+            # A band turns the table once around (the arm stays on its side of the
+            # part): a short ring gets more locations, so the table need not turn
+            # faster than BAND_TABLE_SPEED_DEG.
+            n_ring = max(int(round(2 * np.pi * r * np.cos(lat) / step)), int(np.ceil(360.0 / (BAND_TABLE_SPEED_DEG * dt))))
+            band = _ring(c + r * np.sin(lat), r, tilt, n_ring, standoff, dt, target_radius=r * np.cos(lat))
             passes.append(make(f"band at {lat_deg:g} deg", band[::-1] if k % 2 == 0 else band))
     elif wp.kind in ("box", "mold"):
         sx, sy, h = wp.size[0], wp.size[1], wp.height

@@ -352,11 +352,14 @@ class SurfaceMesh:
             tri[k[miss]], t[k[miss]] = -1, np.inf
         return tri, t
 
-    def sample(self, spacing: float, exclude=("bottom",), seed: int = 0, mask=None):
+    def sample(self, spacing: float, exclude=None, seed: int = 0, mask=None):
         """Area-uniform random surface samples, about one per spacing^2 of area:
         (points (s, 3), normals (s, 3), labels (s,)).  ``exclude``: face labels to
-        leave out (the bottom stands on the table); ``mask`` (m,) bool: faces to use."""
-        keep = ~np.isin(self.labels, list(exclude))
+        leave out (default ``UNEXPOSED_LABELS``: the bottom stands on the table, a
+        sphere's stem holds it); ``mask`` (m,) bool: faces to use."""
+        from scancell.models.generate import UNEXPOSED_LABELS
+
+        keep = ~np.isin(self.labels, list(UNEXPOSED_LABELS if exclude is None else exclude))
         if mask is not None:
             keep &= np.asarray(mask, dtype=bool)
         T, n, lab = self.triangles[keep], self.face_normals()[keep], self.labels[keep]
@@ -387,8 +390,13 @@ def ideal_distances(points, workpiece: str) -> np.ndarray | None:
         sdf = np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
         return np.abs(sdf)
     if wp.kind == "sphere":
-        (r,) = wp.size
-        return np.abs(np.linalg.norm(p - [0.0, 0.0, r], axis=1) - r)
+        # The sphere, and its stem (a cylinder from the table top to the junction):
+        # the nearer of the two.
+        r, r_stem, stem = wp.size
+        d_sphere = np.abs(np.linalg.norm(p - [0.0, 0.0, wp.sphere_centre_z], axis=1) - r)
+        q = np.stack([np.hypot(p[:, 0], p[:, 1]) - r_stem, np.abs(p[:, 2] - stem / 2) - stem / 2], axis=1)
+        d_stem = np.abs(np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0))
+        return np.minimum(d_sphere, d_stem)
     return None
 
 

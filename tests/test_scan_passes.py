@@ -143,6 +143,53 @@ def test_latched_beats_unlatched_on_the_block(block_scan):
     assert res["unlatched"]["alignment"]["rms"] >= 100 * res["latched"]["alignment"]["rms"]
 
 
+def test_sphere_on_its_stem_is_one_closed_surface_and_the_stem_is_not_counted():
+    """The sphere's mesh: the sphere down to the ring where the stem meets it, the
+    stem, its foot; closed and turned outward (volume = sphere + stem less the cap
+    inside the stem, within the facets' 0.3 %); the stem and the foot are left out of
+    the surface samples that coverage counts; ideal distances see both."""
+    from scancell.models import cell as C
+    from scancell.scanning.point_cloud import ideal_distances
+
+    wp = C.workpiece("sphere")
+    r, r_stem, stem = wp.size
+    mesh = SurfaceMesh.of_workpiece("sphere")
+    edges = np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]])
+    directed = {tuple(e) for e in edges}
+    assert len(directed) == len(edges) and all((b, a) in directed for a, b in directed)  # closed, consistent
+    T = mesh.triangles
+    volume = np.einsum("ij,ij->i", T.mean(axis=1), np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])).sum() / 6
+    assert volume == pytest.approx(4 / 3 * np.pi * r**3 + np.pi * r_stem**2 * stem, rel=3e-3)
+    pts, _, labels = mesh.sample(0.002)
+    assert set(labels) == {"side"} and pts[:, 2].min() >= stem - 1e-9
+    # The lowest sampled point is at the stem's ring: the junction, 80 deg below the equator.
+    assert np.rad2deg(np.arcsin((pts[:, 2].min() - wp.sphere_centre_z) / r)) == pytest.approx(-79.7, abs=0.2)
+    on_stem = np.c_[r_stem * np.cos([0.3, 2.0]), r_stem * np.sin([0.3, 2.0]), [0.02, 0.1]]
+    np.testing.assert_allclose(ideal_distances(on_stem, "sphere"), 0.0, atol=1e-12)
+    # Samples on the facets: a quad's middle lies up to ~33 um inside the ideal sphere.
+    np.testing.assert_allclose(ideal_distances(pts, "sphere"), 0.0, atol=35e-6)
+
+
+def test_sphere_bands_reach_under_the_equator_down_to_the_stem():
+    """Every location of the sphere's passes -- the bands under the equator, the probe
+    below the sphere looking up, included -- is reachable and collision-free at some
+    table angle (the configuration map: nothing left out), and a kinematic scan of
+    them covers >= 99 % of the sphere (its stem is the holder, not counted)."""
+    from scancell.diagrams import scanning as S
+    from scancell.diagrams.probe import LaserProbeConfig
+    from scancell.scanning import evaluation as E
+
+    plan = propose_passes("sphere", step=0.003)
+    assert plan.names[-1] == "band at -72 deg"
+    planned = S.plan_scan(plan, n_angles=72)
+    assert planned.dropped == {} and planned.plan.names == plan.names
+    config = LaserProbeConfig()
+    res = E.evaluate(S.kinematic_plan_scan(planned, config), config.line, model=ProbeModel())
+    assert res["coverage_part"] >= 0.99, res["coverage_part"]
+    assert all(p["n_points"] > 5000 for p in res["passes"]), [p["n_points"] for p in res["passes"]]
+    assert res["latched"]["rendered"]["rms"] <= 2 * res["noise_at_median"]["sigma"]
+
+
 def test_plan_scan_command_plans_and_names_bad_input(tmp_path, capsys):
     from scancell.cli import main
 
