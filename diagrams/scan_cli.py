@@ -215,11 +215,18 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
             mode = "kinematic scan (the arm at the IK of each location, the planned table angles)"
             line = config.line
         else:
+            from scancell.diagrams.simulate import check_trajectory
+
             run, cell, result = S.simulated_plan_scan(planned, scenario, progress=not quiet)
             line = cell.probe.config.line
+            # The executed trajectory against the joint limits and the cell's geometry
+            # (the plant's signed distances), as the demo checks it.
+            chk = check_trajectory(cell, result, progress=not quiet)
             mode = (f"simulation ({result.sim_time:.1f} s simulated in {result.wall_time:.1f} s, "
                     f"{result.sim_time / max(result.wall_time, 1e-9):.1f}x real time, "
-                    f"{'completed' if result.completed else 'NOT completed'})")
+                    f"{'completed' if result.completed else 'NOT completed'}); logged trajectory: "
+                    f"{chk.clearance_text()}, smallest joint-limit margin "
+                    f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
         if not run.profiles:
             raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
         rounds = []

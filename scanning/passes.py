@@ -116,6 +116,9 @@ BAND_TABLE_SPEED_DEG = 20.0
 # Ends of a pass this far inside an edge: a laser line exactly on an edge straddles
 # it and gives no return (probe_model), so the last profile goes just inside.
 EDGE_MARGIN = 0.0015
+# A band along the outer walls rounds each corner in steps of this turn of the view
+# (the flange, ~0.15 m from the edge, moves ~11 mm a step: a transfer's step).
+CORNER_TURN_DEG = 4.5
 
 
 def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP):
@@ -126,19 +129,34 @@ def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margi
     walls = [((hx, 0.0), (0.0, 1.0), hy), ((0.0, hy), (-1.0, 0.0), hx),
              ((-hx, 0.0), (0.0, -1.0), hy), ((0.0, -hy), (1.0, 0.0), hx)]
     t = units.deg_to_rad(tilt_deg)
+    down = np.array([0.0, 0.0, -1.0])
+
+    def frames(pts, n_out):
+        view = -np.cos(t) * n_out + np.sin(t) * down
+        return _frames_from_view(pts, view, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), standoff)
+
     out = []
     for z in heights:
         poses = []
-        for (cx, cy), (dx, dy), half in walls:
+        for w, ((cx, cy), (dx, dy), half) in enumerate(walls):
             n_out = np.array([cx, cy, 0.0]) / np.hypot(cx, cy)  # the wall's outward normal
             if inward:
                 n_out = -n_out
+            if w and not inward:
+                # Round the outer corner before this wall: the probe swings about the
+                # corner's edge, aimed at it, the view turning CORNER_TURN_DEG a location
+                # (one step from one wall's view to the next had swung the flange ~0.2 m
+                # in one location's time, unchecked by the map, past joint limits).
+                corner = np.array([cx - half * dx, cy - half * dy, z])
+                k = int(np.ceil(90.0 / CORNER_TURN_DEG))
+                a = units.deg_to_rad(90.0) * (np.arange(1, k) / k - 1.0)  # from the last wall's normal
+                n_arc = np.column_stack([np.cos(a) * n_out[0] - np.sin(a) * n_out[1],
+                                         np.sin(a) * n_out[0] + np.cos(a) * n_out[1], np.zeros(len(a))])
+                poses.append(frames(np.tile(corner, (len(a), 1)), n_arc))
             n = int(np.ceil((2 * (half - margin)) / step)) + 1  # ends exactly at the margins
             s = np.linspace(-half + margin, half - margin, n)
             pts = np.column_stack([cx + s * dx, cy + s * dy, np.full(len(s), z)])
-            view = -np.cos(t) * n_out + np.sin(t) * np.array([0.0, 0.0, -1.0])
-            poses.append(_frames_from_view(pts, np.tile(view, (len(s), 1)), np.tile([0.0, 0.0, 1.0], (len(s), 1)),
-                                           standoff))
+            poses.append(frames(pts, np.tile(n_out, (len(s), 1))))
         out.append(np.concatenate(poses))
     return out
 
@@ -172,14 +190,19 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                                 lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt, centre_z=c)
         passes = [make("upper spiral", spiral.X_TP)]
         # Bands under the equator, the probe below the sphere looking up at it (the
-        # stem lifts the sphere so the probe fits under it), down to the stem.
+        # stem lifts the sphere so the probe fits under it), down to the stem.  Each
+        # starts (and, a full turn later, ends) at the azimuth where the spiral ended,
+        # so a transfer is a short move down the same side, not half way around.
+        end = spiral.X_TP[-1, :3, 3]
+        phi_end = float(np.arctan2(end[1], end[0]))
         for k, (lat_deg, tilt) in enumerate(SPHERE_BANDS):
             lat = units.deg_to_rad(lat_deg)
             # A band turns the table once around (the arm stays on its side of the
             # part): a short ring gets more locations, so the table need not turn
             # faster than BAND_TABLE_SPEED_DEG.
             n_ring = max(int(round(2 * np.pi * r * np.cos(lat) / step)), int(np.ceil(360.0 / (BAND_TABLE_SPEED_DEG * dt))))
-            band = _ring(c + r * np.sin(lat), r, tilt, n_ring, standoff, dt, target_radius=r * np.cos(lat))
+            band = _ring(c + r * np.sin(lat), r, tilt, n_ring, standoff, dt, target_radius=r * np.cos(lat),
+                         phi0=phi_end + (2 * np.pi / n_ring if k % 2 == 0 else 0.0))
             passes.append(make(f"band at {lat_deg:g} deg", band[::-1] if k % 2 == 0 else band))
     elif wp.kind in ("box", "mold"):
         sx, sy, h = wp.size[0], wp.size[1], wp.height

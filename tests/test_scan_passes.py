@@ -108,13 +108,15 @@ def block_scan():
     plan = propose_passes("block", standoff=scenario.standoff_mm / 1e3, dt=scenario.dt_s, step=S_SIM_STEP)
     planned = S.plan_scan(plan, n_angles=scenario.map_angles, flags=scenario.flags, layout=scenario.cell_layout,
                           limits=scenario.table_limits)
-    run, _, result = S.simulated_plan_scan(planned, scenario, progress=False)
+    from scancell.diagrams.simulate import check_trajectory
+
+    run, cell, result = S.simulated_plan_scan(planned, scenario, progress=False)
     assert result.completed
-    return planned, E.evaluate(run, LaserLine(), model=ProbeModel())
+    return planned, E.evaluate(run, LaserLine(), model=ProbeModel()), check_trajectory(cell, result)
 
 
 def test_block_multi_pass_covers_the_exposed_surface(block_scan):
-    planned, res = block_scan
+    planned, res, _ = block_scan
     assert res["coverage_part"] >= 0.99, res["coverage_part"]
     names = [p["name"] for p in res["passes"]]
     assert names[:3] == planned.plan.names
@@ -130,14 +132,24 @@ def test_block_multi_pass_covers_the_exposed_surface(block_scan):
     assert all(p["rms"] <= 2 * sigma for p in res["passes"][:3]), res["passes"]
 
 
+def test_block_scan_stays_within_the_joint_limits_and_clear_of_the_part(block_scan):
+    """The executed trajectory (every logged sample) against the joint limits and the
+    cell's geometry.  The wall bands round the block's corners a few degrees a
+    location: one step from wall to wall had swung the arm past joint 4's limit (by
+    39 deg) and the probe body into the block (0.7 mm)."""
+    *_, chk = block_scan
+    assert chk.ok, (chk.clearance_text(), np.rad2deg(chk.joint_margin))
+    assert chk.probe_clearance > 0.01 and chk.arm_clearance > 0.01, chk.clearance_text()
+
+
 def test_latched_beats_unlatched_on_the_block(block_scan):
     """The block is not round: an angle error turns its walls, so the distance to the
     surface shows it (on a cylinder it slides points along the surface).  The
     un-latched angle is read one acquisition period (40 ms) later, with the table at
-    up to ~22 deg/s as planned: ~0.5 deg, a wall point moved along its normal by
-    that angle times its distance along the wall (up to 60 mm).  Measured 12.9x the
-    latched RMS (the probe's noise); the alignment error itself ~2500x."""
-    _, res = block_scan
+    up to ~13 deg/s as planned (faster round the corners): a wall point moves along
+    its normal by that angle times its distance along the wall (up to 60 mm).
+    Measured 12.7x the latched RMS (the probe's noise); the alignment error ~1500x."""
+    _, res, _ = block_scan
     lat, unl = res["latched"]["rendered"]["rms"], res["unlatched"]["rendered"]["rms"]
     assert unl >= 10 * lat, (lat, unl, unl / lat)
     assert res["unlatched"]["alignment"]["rms"] >= 100 * res["latched"]["alignment"]["rms"]
