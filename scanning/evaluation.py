@@ -362,7 +362,8 @@ def plot_cloud(cloud: PointCloud, file, title: str = "", max_points: int = PICTU
 def plot_coverage(mesh: SurfaceMesh, samples, covered, file, title: str = "") -> Path:
     """The part's mesh, each triangle coloured by the share of its surface samples
     that were measured (green) or not (red); two views (from the front-above and
-    from the back-above).  The face on the table (and a sphere's stem) is grey."""
+    from the back-above, or from the back-below for a part whose exposed surface
+    faces down in good part, like a sphere's underside).  The face on the table (and a sphere's stem) is grey."""
     import io
 
     import matplotlib
@@ -384,13 +385,18 @@ def plot_coverage(mesh: SurfaceMesh, samples, covered, file, title: str = "") ->
     colours[np.isnan(share) | np.isin(mesh.labels, UNEXPOSED_LABELS)] = (0.7, 0.7, 0.7, 1.0)
     T = units.m_to_mm(mesh.triangles)
     fig = plt.figure(figsize=(11, 5))
-    for i, azim in enumerate((-60, 120)):
+    # The second view from below when a good part of the exposed surface faces down
+    # (a sphere's underside), else from the back-above.
+    exposed = ~np.isin(mesh.labels, UNEXPOSED_LABELS)
+    a = mesh.areas()
+    down = a[exposed & (mesh.face_normals()[:, 2] < -0.3)].sum() > 0.05 * a[exposed].sum()
+    for i, (elev, azim) in enumerate(((30, -60), (-30 if down else 30, 120))):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
         ax.add_collection3d(Poly3DCollection(T, facecolors=colours, edgecolors="none"))
         lo, hi = T.reshape(-1, 3).min(axis=0), T.reshape(-1, 3).max(axis=0)
         ax.set_xlim(lo[0], hi[0]), ax.set_ylim(lo[1], hi[1]), ax.set_zlim(lo[2], hi[2])
         ax.set_box_aspect(hi - lo + 1e-9)
-        ax.view_init(elev=30, azim=azim)
+        ax.view_init(elev=elev, azim=azim)
         ax.set_xlabel("x mm"), ax.set_ylabel("y mm"), ax.set_zlabel("z mm")
     sm = plt.cm.ScalarMappable(cmap=cmap)
     fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="share of the triangle measured")
