@@ -277,14 +277,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     q = sub.add_parser("plan-scan", help="scan the whole part: passes joined by transfers, planned, simulated, merged",
                        description=plan_scan_command.__doc__ + "\n\nPasses per workpiece: cylinder = low band + helix "
-                       "+ top raster; sphere = spiral + low band; block = top + two wall bands; mold = those + "
+                       "+ top raster; sphere (on its stem) = spiral + four bands under the equator; block = top + two "
+                       "wall bands; stepped = both tops + two wall bands; mold = those of the block + "
                        "the cavity.  Writes the joined path (NPZ + pass labels CSV), the merged cloud (PLY, NPZ), "
                        "pictures (cloud, coverage) and a summary (TXT, JSON): per pass and in total points, "
                        "RMS/p99/max distance to the rendered surface, coverage of the exposed surface and of "
                        "what the probe can see at all.",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_scenario_arguments(q, overrides=())
-    q.add_argument("--workpiece", metavar="W", help="cylinder, sphere, block or mold (default: the scenario's)")
+    q.add_argument("--workpiece", metavar="W", help="cylinder, sphere, block, stepped or mold (default: the scenario's)")
     q.add_argument("--out", default="out/plan_scan", metavar="DIR",
                    help="output folder, replaced whole by this run (default out/plan_scan)")
     q.add_argument("--step-mm", type=float, metavar="MM",

@@ -130,18 +130,21 @@ DEFAULT_LAYOUT = CellLayout()
 # -- Workpieces (placed on table_top, their frame origin at the table top centre) -----
 @dataclass(frozen=True)
 class Workpiece:
-    """A workpiece class and size.  ``kind`` in {cylinder, sphere, mold, box}."""
+    """A workpiece class and size.  ``kind`` in {cylinder, sphere, mold, box, stepped}."""
 
     name: str
     kind: str
     # cylinder: (radius, height); sphere: (radius, stem radius, stem length);
-    # mold: (x, y, z, wall, floor); box: (x, y, z)
+    # mold: (x, y, z, wall, floor); box: (x, y, z); stepped: (x, y, z of the low
+    # half (x < 0), z of the high half (x > 0))
     size: tuple
 
     @property
     def height(self) -> float:
         if self.kind == "sphere":
             return self.sphere_centre_z + self.size[0]
+        if self.kind == "stepped":
+            return float(self.size[3])
         return float(self.size[1] if self.kind == "cylinder" else self.size[2])
 
     @property
@@ -165,6 +168,10 @@ WORKPIECES = {
     # floor 0.02 thick (cavity 0.13 x 0.09, 0.06 deep).
     "mold": Workpiece("mold", "mold", (0.16, 0.12, 0.08, 0.015, 0.02)),
     "block": Workpiece("block", "box", (0.12, 0.12, 0.06)),
+    # A two-step block, 0.2 x 0.08 m: the half at x < 0 is 0.04 m tall, the half at
+    # x > 0 0.08 m (one riser across the middle): a part with no symmetry about the
+    # table axis and long walls (0.1 m either side of it).
+    "stepped": Workpiece("stepped", "stepped", (0.20, 0.08, 0.04, 0.08)),
 }
 
 

@@ -355,6 +355,26 @@ def workpiece_visual_mesh(wp: C.Workpiece):
     if wp.kind == "box":
         x, y, z = wp.size
         return _mesh_from_quads(_box_quads((-x / 2, -y / 2, 0.0), (x / 2, y / 2, z)))
+    if wp.kind == "stepped":
+        x, y, zl, zh = wp.size
+        X, Y = x / 2, y / 2
+        # The true boundary, every face split where another face's corner meets its
+        # edge (no T-junctions): low half x < 0 (zl tall), high half x > 0 (zh).
+        quads = [
+            ("bottom", [(-X, Y, 0.0), (0.0, Y, 0.0), (0.0, -Y, 0.0), (-X, -Y, 0.0)]),
+            ("bottom", [(0.0, Y, 0.0), (X, Y, 0.0), (X, -Y, 0.0), (0.0, -Y, 0.0)]),
+            ("top", [(-X, -Y, zl), (0.0, -Y, zl), (0.0, Y, zl), (-X, Y, zl)]),
+            ("top", [(0.0, -Y, zh), (X, -Y, zh), (X, Y, zh), (0.0, Y, zh)]),
+            ("side", [(0.0, Y, zl), (0.0, -Y, zl), (0.0, -Y, zh), (0.0, Y, zh)]),  # the riser, facing -x
+            ("side", [(-X, Y, 0.0), (-X, -Y, 0.0), (-X, -Y, zl), (-X, Y, zl)]),  # the low end, -x
+            ("side", [(X, -Y, 0.0), (X, Y, 0.0), (X, Y, zl), (X, -Y, zl)]),  # the high end, +x
+            ("side", [(X, -Y, zl), (X, Y, zl), (X, Y, zh), (X, -Y, zh)]),
+        ]
+        for sy in (1.0, -1.0):  # the long walls, facing +y and -y
+            for x0, x1, z0, z1 in ((-X, 0.0, 0.0, zl), (0.0, X, 0.0, zl), (0.0, X, zl, zh)):
+                a, b = (x1, x0) if sy > 0 else (x0, x1)
+                quads.append(("side", [(a, sy * Y, z0), (b, sy * Y, z0), (b, sy * Y, z1), (a, sy * Y, z1)]))
+        return _mesh_from_quads(quads)
     if wp.kind == "mold":
         x, y, z, w, fl = wp.size
         X, Y, ix, iy = x / 2, y / 2, x / 2 - w, y / 2 - w
@@ -416,6 +436,11 @@ def workpiece_urdf(wp: C.Workpiece) -> str:
         x, y, z = wp.size
         geoms += _geom("body", "box", (x, y, z), (0, 0, z / 2), visual=False)
         com, box = (0, 0, z / 2), (x, y, z)
+    elif wp.kind == "stepped":
+        x, y, zl, zh = wp.size
+        geoms += _geom("low", "box", (x, y, zl), (0, 0, zl / 2), visual=False)
+        geoms += _geom("high", "box", (x / 2, y, zh - zl), (x / 4, 0, (zl + zh) / 2), visual=False)
+        com, box = (x / 8, 0, zh / 3), (x, y, zh)
     elif wp.kind == "mold":
         x, y, z, w, fl = wp.size
         geoms += _geom("floor", "box", (x, y, fl), (0, 0, fl / 2), visual=False)

@@ -321,7 +321,7 @@ def mold_pattern(size_x: float, size_y: float, depth: float, wall: float, floor:
 
 PATTERNS = ("cylinder", "sphere", "planar", "mold")
 # The pattern that suits each workpiece class when none is named.
-DEFAULT_PATTERN = {"cylinder": "cylinder", "sphere": "sphere", "mold": "mold", "box": "planar"}
+DEFAULT_PATTERN = {"cylinder": "cylinder", "sphere": "sphere", "mold": "mold", "box": "planar", "stepped": "planar"}
 
 
 def load_or_make_path(path_file=None, workpiece: str = "cylinder", pattern: str | None = None,

@@ -11,6 +11,8 @@ surface (all but the face on the table):
 - sphere: a spiral from near the pole to below the equator, and two bands lower
   down (the probe looking nearly level);
 - block: a raster over the top, two bands along the walls;
+- stepped (a two-step block): rasters over both tops, a band round the footprint and
+  one round the high half (its walls above the low half and the riser);
 - mold: the rim (raster over the top), the outer walls (two bands), the inner walls
   (two bands from inside), the cavity floor (two rasters, the probe turned half a
   turn between them); adaptive rounds fill what is left.
@@ -121,10 +123,12 @@ EDGE_MARGIN = 0.0015
 CORNER_TURN_DEG = 4.5
 
 
-def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP):
+def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP,
+                centre_x=0.0):
     """Passes along the four vertical walls of a box (outer walls, or the inner walls
     of a cavity with ``inward``), one band per height, counter-clockwise; the view
-    into the wall tilted down by ``tilt_deg``, the laser line in the vertical plane."""
+    into the wall tilted down by ``tilt_deg``, the laser line in the vertical plane;
+    the box centred at (``centre_x``, 0)."""
     hx, hy = size_x / 2, size_y / 2
     walls = [((hx, 0.0), (0.0, 1.0), hy), ((0.0, hy), (-1.0, 0.0), hx),
              ((-hx, 0.0), (0.0, -1.0), hy), ((0.0, -hy), (1.0, 0.0), hx)]
@@ -147,7 +151,7 @@ def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margi
                 # corner's edge, aimed at it, the view turning CORNER_TURN_DEG a location
                 # (one step from one wall's view to the next had swung the flange ~0.2 m
                 # in one location's time, unchecked by the map, past joint limits).
-                corner = np.array([cx - half * dx, cy - half * dy, z])
+                corner = np.array([centre_x + cx - half * dx, cy - half * dy, z])
                 k = int(np.ceil(90.0 / CORNER_TURN_DEG))
                 a = units.deg_to_rad(90.0) * (np.arange(1, k) / k - 1.0)  # from the last wall's normal
                 n_arc = np.column_stack([np.cos(a) * n_out[0] - np.sin(a) * n_out[1],
@@ -155,7 +159,7 @@ def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margi
                 poses.append(frames(np.tile(corner, (len(a), 1)), n_arc))
             n = int(np.ceil((2 * (half - margin)) / step)) + 1  # ends exactly at the margins
             s = np.linspace(-half + margin, half - margin, n)
-            pts = np.column_stack([cx + s * dx, cy + s * dy, np.full(len(s), z)])
+            pts = np.column_stack([centre_x + cx + s * dx, cy + s * dy, np.full(len(s), z)])
             poses.append(frames(pts, np.tile(n_out, (len(s), 1))))
         out.append(np.concatenate(poses))
     return out
@@ -229,6 +233,26 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
             flipped = fl[::-1].copy()
             flipped[:, :3, :2] *= -1.0  # the probe turned half a turn about its view
             passes += [make("cavity floor", fl), make("cavity floor, turned", flipped)]
+    elif wp.kind == "stepped":
+        sx, sy, zl, zh = wp.size
+
+        def raster(cx, top_z, turned=False):
+            X = planar_pattern(sx / 2, sy, top_z, standoff=standoff, line_spacing=RASTER_SPACING, step=step,
+                               margin=EDGE_MARGIN, dt=dt).X_TP.copy()
+            X[:, 0, 3] += cx
+            if turned:  # the probe half a turn about its view: the camera on the other side
+                X = X[::-1].copy()
+                X[:, :3, :2] *= -1.0
+            return X
+
+        # The low top with the camera on the far side from the riser (on the near side
+        # the riser hides the top's strip beside it from the camera); the walls: one
+        # band round the whole footprint (the low half's walls and the foot of the
+        # high half's), one round the high half (its upper walls and the riser).
+        (low,) = _wall_bands(sx, sy, (0.5 * zl,), 35.0, standoff, step=step)
+        (high,) = _wall_bands(sx / 2, sy, (0.5 * (zl + zh),), 35.0, standoff, step=step, centre_x=sx / 4)
+        passes = [make("high top", raster(sx / 4, zh)), make("low top", raster(-sx / 4, zl, turned=True)),
+                  make("walls, high band", high), make("walls, low band", low)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
     return ScanPlan(workpiece, passes)

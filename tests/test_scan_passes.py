@@ -112,7 +112,8 @@ def block_scan():
 
     run, cell, result = S.simulated_plan_scan(planned, scenario, progress=False)
     assert result.completed
-    return planned, E.evaluate(run, LaserLine(), model=ProbeModel()), check_trajectory(cell, result)
+    # Every second logged sample (20 ms apart): the wrist flips it guards against lasted 60 ms.
+    return planned, E.evaluate(run, LaserLine(), model=ProbeModel()), check_trajectory(cell, result, every=2)
 
 
 def test_block_multi_pass_covers_the_exposed_surface(block_scan):
@@ -200,6 +201,34 @@ def test_sphere_bands_reach_under_the_equator_down_to_the_stem():
     assert res["coverage_part"] >= 0.99, res["coverage_part"]
     assert all(p["n_points"] > 5000 for p in res["passes"]), [p["n_points"] for p in res["passes"]]
     assert res["latched"]["rendered"]["rms"] <= 2 * res["noise_at_median"]["sigma"]
+
+
+def test_stepped_part_is_its_true_boundary_and_its_passes_reach_everywhere():
+    """The two-step block: faces turned outward, its volume and area those of the two
+    steps (no face inside the solid), the bottom alone on the table; its passes (both
+    tops, the two wall bands) all reachable on a configuration map."""
+    from scancell.diagrams import scanning as S
+    from scancell.models import cell as C
+
+    x, y, zl, zh = C.workpiece("stepped").size
+    mesh = SurfaceMesh.of_workpiece("stepped")
+    T, n = mesh.triangles, mesh.face_normals()
+    c = T.mean(axis=1)
+
+    def inside(p):
+        return ((np.abs(p[:, 0]) < x / 2) & (np.abs(p[:, 1]) < y / 2) & (p[:, 2] > 0)
+                & (p[:, 2] < np.where(p[:, 0] < 0, zl, zh)))
+
+    assert not inside(c + 1e-4 * n).any() and inside(c - 1e-4 * n).all()
+    volume = np.einsum("ij,ij->i", c, np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])).sum() / 6
+    assert volume == pytest.approx(x * y * zl + x / 2 * y * (zh - zl), rel=1e-12)
+    # tops + bottom, the two ends, the long walls, the riser
+    area = 2 * x * y + y * (zl + zh) + x * (zl + zh) + y * (zh - zl)
+    assert mesh.areas().sum() == pytest.approx(area, rel=1e-12)
+    assert set(mesh.labels[n[:, 2] < -0.5]) == {"bottom"}
+    planned = S.plan_scan(propose_passes("stepped", step=0.006), n_angles=36)
+    assert planned.dropped == {} and planned.plan.names == ["high top", "low top", "walls, high band",
+                                                           "walls, low band"]
 
 
 def test_plan_scan_command_plans_and_names_bad_input(tmp_path, capsys):

@@ -146,7 +146,7 @@ def test_first_ray_hits_equal_a_brute_force_reference():
     ray x every triangle, on rays from all around each workpiece: the probe model's
     camera line of sight and the visibility ceiling rest on these."""
     rng = np.random.default_rng(5)
-    for wp in ("cylinder", "sphere", "mold", "block"):
+    for wp in ("cylinder", "sphere", "mold", "block", "stepped"):
         mesh = SurfaceMesh.of_workpiece(wp)
         lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
         o = rng.uniform(lo - 0.2, hi + 0.2, (300, 3))
