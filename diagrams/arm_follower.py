@@ -5,9 +5,15 @@ the builder's explicit joint PD (Drake MatrixGain + Adder primitives on a TAMSI
 plant) and the gravity feedforward.  While scanning, the probe
 moves from location k to k+1 over Δt (position lerp, quaternion nlerp); the IK of
 that pose at the *measured* table angle, with the scan's configuration flags, gives
-q.  During a pause the arm holds still; on resume it moves in joint space onto the
-next location.  IK failures (the table off the plan, at a black cell) hold the last
-q and are counted.
+q.  A pause turns the table under a still arm, so first (with ``envelope``, the
+part's swept envelope) the probe goes out of the turning part's reach as a real cell
+does it: backed off along its view and, if need be, straight up above the part
+(scanning/passes.py: ``retract_pose``), following the part while the table brakes to
+rest; the arm then holds while the table turns, and on resume moves in joint space onto
+the next location's way out (outside the envelope) and in along it.  A location whose
+probe is already outside the envelope needs none of it: the arm holds there and
+moves in joint space onto the next location, as without ``envelope``.  IK failures
+(the table off the plan, at a black cell) hold the last q and are counted.
 """
 
 from __future__ import annotations
@@ -18,10 +24,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from scipy.spatial.transform import Rotation
 
-from scancell.diagrams.planner_system import DONE, RESUME, SCAN, PlannerProgress
+from scancell.diagrams.planner_system import DONE, PAUSE, RESUME, SCAN, PlannerProgress
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
 from scancell.planning.value import smoothstep
+from scancell.scanning import passes as SP
 
 
 @numba.njit(cache=True)
@@ -82,8 +89,14 @@ class ArmFollower(LeafSystem):
     _SIZE = 27
 
     def __init__(self, path, flags, q0, dt: float, indices, rate_hz: float = 100.0,
-                 cell_layout=C.DEFAULT_LAYOUT, resume_time: float = 1.0, gravity=None):
+                 cell_layout=C.DEFAULT_LAYOUT, resume_time: float = 1.0, gravity=None, envelope=None,
+                 retract_time: float = 0.0):
         super().__init__()
+        # (radius, top) of the part's swept envelope in T (passes.swept_envelope), and
+        # the time the planner gives the probe to go out before a pause turns the
+        # table (its retract_time); None / 0: the arm holds still through a pause.
+        self.envelope = None if envelope is None or retract_time <= 0 else tuple(map(float, envelope))
+        self.retract_time = float(retract_time)
         self.gravity = gravity
         self.idx = indices
         self.X_TP = path.X_TP
@@ -152,6 +165,31 @@ class ArmFollower(LeafSystem):
             if not ok:
                 fails += 1
                 q = q_prev
+        elif phase == PAUSE and self.envelope is not None:
+            if t < prog.turn_from:  # the probe going out, following the part as it brakes
+                w = float(smoothstep(min(max((t - prog.time) / self.retract_time, 0.0), 1.0)))
+                q, ok = self.solve(SP.retract_pose(self.X_TP[max(k - 1, 0)], self.envelope, w, self.layout), theta,
+                                   q_prev)
+                if not ok:
+                    fails += 1
+                    q = q_prev
+                q_hold = q
+            else:  # out: held while the table turns
+                q = q_hold
+        elif phase == RESUME and self._comes_in(prog):
+            # First half: in joint space (out of the envelope, above the part) onto the
+            # next location's way out; second half: in along it.
+            u = min(max((t - prog.resume_from) / self.resume_time, 0.0), 1.0)
+            if u < 0.5:
+                q_out, ok = self.solve(SP.retract_pose(self.X_TP[k], self.envelope, 1.0, self.layout), theta, q_hold)
+                w = float(smoothstep(2 * u))
+                q = (1 - w) * q_hold + w * q_out
+            else:
+                w = 1.0 - float(smoothstep(2 * u - 1))
+                q, ok = self.solve(SP.retract_pose(self.X_TP[k], self.envelope, w, self.layout), theta, q_prev)
+            if not ok:
+                fails += 1
+                q = q_prev
         elif phase == RESUME:
             q_goal, ok = self.solve(self.pose_at(k), theta, q_prev)
             if not ok:
@@ -174,6 +212,14 @@ class ArmFollower(LeafSystem):
         get(self._x).set_value(new)
         get(self._desired).set_value(self._desired_of(new))
         get(self._feedforward).set_value(self._feedforward_of(new))
+
+    def _comes_in(self, prog) -> bool:
+        """Whether this resume ends a pause whose way out or in leaves the envelope
+        (then the probe comes in along ``come_in_pose``; otherwise in joint space)."""
+        if self.envelope is None or not prog.turn_from <= prog.resume_from or prog.step < 1:
+            return False
+        return any(len(SP.retract_waypoints(self.X_TP[j], self.envelope, self.layout)) > 1
+                   for j in (prog.step - 1, prog.step))
 
     def _desired_of(self, x) -> np.ndarray:
         """``arm.desired_state`` of a state vector: the held q at mid-interval, v, theta."""

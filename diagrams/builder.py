@@ -39,6 +39,9 @@ TABLE_HOLD_HZ = 20.0
 LOG_PERIOD = 0.01
 # Time the arm takes to move onto the next location after a pause (s).
 RESUME_TIME = 1.0
+# Time a pause gives the arm to take the probe out of the part's swept envelope
+# before the table turns (the table braking to rest meanwhile; diagrams/arm_follower.py).
+RETRACT_TIME = 1.0
 
 
 @dataclass(frozen=True)
@@ -355,7 +358,8 @@ def _ray_shooting(p: _Parts, config: RayShooting):
     from scancell.planning.ray_shooting import RayShootingStepper
 
     stepper = RayShootingStepper(p.prepared.cmap, p.scenario.table_limits, params=config.params())
-    return p.builder.AddNamedSystem("planner", RayShootingPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
+    return p.builder.AddNamedSystem("planner", RayShootingPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME,
+                                                                                RETRACT_TIME))
 
 
 @planner_factory(OptimalPolicy)
@@ -370,7 +374,8 @@ def _optimal_policy(p: _Parts, config: OptimalPolicy):
         reference = plan_optimal(p.prepared.cmap, p.prepared.theta0, 0.0, p.scenario.table_limits)
     stepper = OptimalPolicyStepper(p.prepared.cmap, p.scenario.table_limits, params=config.params(),
                                    reference=reference)
-    return p.builder.AddNamedSystem("planner", OptimalPolicyPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME))
+    return p.builder.AddNamedSystem("planner", OptimalPolicyPlannerSystem(stepper, p.prepared.theta0, RESUME_TIME,
+                                                                                  RETRACT_TIME))
 
 
 def add_planner(p: _Parts, table):
@@ -389,10 +394,12 @@ def add_planner(p: _Parts, table):
 
 def add_arm_follower(p: _Parts, table, planner):
     from scancell.diagrams.arm_follower import ArmFollower
+    from scancell.scanning.passes import swept_envelope
 
     arm = p.builder.AddNamedSystem("arm", ArmFollower(
         p.prepared.path, p.scenario.flags, p.prepared.q0, p.prepared.path.dt, indices=p.idx, rate_hz=ARM_RATE_HZ,
-        cell_layout=p.scenario.cell_layout, resume_time=RESUME_TIME, gravity=p.gravity))
+        cell_layout=p.scenario.cell_layout, resume_time=RESUME_TIME, gravity=p.gravity,
+        envelope=swept_envelope(p.scenario.workpiece, p.scenario.cell_layout), retract_time=RETRACT_TIME))
     b = p.builder
     b.Connect(table.GetOutputPort(TC.POSITION_MEASURED), arm.GetInputPort(TC.POSITION_MEASURED))
     b.Connect(planner.GetOutputPort("planner.progress"), arm.GetInputPort("planner.progress"))

@@ -9,9 +9,11 @@ firmware takes commands mid-motion and starts a new profile from where it is):
   acceleration, so the profile ramps as planned), then ``P θ_{k+1} + stop(ω_{k+1})``:
   the target lies one braking distance past θ_{k+1}, so the trapezoid is still
   cruising at ω_{k+1} when the next step's command arrives;
-- at a pause (Algorithm 1): ``S``/``A`` at the table limits and ``P`` to the allowed
-  angle; the scan waits until the table has arrived, then the arm moves (in joint
-  space) onto location k+1 and the scan resumes at rest.
+- at a pause (Algorithm 1): the table brakes to rest while the arm takes the probe
+  out of the part's swept envelope (``retract_time``; diagrams/arm_follower.py), then
+  ``S``/``A`` at the table limits and ``P`` to the allowed angle; the scan waits until
+  the table has arrived, then the arm brings the probe onto location k+1
+  (``resume_time``) and the scan resumes at rest.
 
 Phases: ``START`` (turning to the start angle), ``SCAN``, ``PAUSE``, ``RESUME``, ``DONE``.
 """
@@ -40,12 +42,14 @@ PHASE_NAMES = {START: "start", SCAN: "scan", PAUSE: "pause", RESUME: "resume", D
 class PlannerProgress:
     """Where the scan stands (the ``planner.progress`` port): the arm follows
     location ``step`` from ``time`` (interpolating toward step + 1 while scanning);
-    after a pause it moves onto ``step`` from ``resume_from``."""
+    after a pause it moves onto ``step`` from ``resume_from``.  In a pause (from
+    ``time``) the table turns from ``turn_from`` (inf: not yet, the probe going out)."""
 
     phase: int = START
     step: int = 0
     time: float = 0.0
     resume_from: float = 0.0
+    turn_from: float = math.inf
 
 # Arrival: within this angle and speed of a pause / start target (rad, rad/s).
 ARRIVE_ANGLE = units.deg_to_rad(0.3)
@@ -61,6 +65,7 @@ class PlannerMemory:
     commands: tuple = ()
     target: float = 0.0  # start / pause target angle
     resume_from: float = 0.0  # time the arm started moving onto location k
+    turn_from: float = math.inf  # time a pause's turn was commanded (inf: not yet)
     pauses: tuple = ()
     # Planned (theta, omega, accel) of the step leaving location k.
     plan: tuple = (0.0, 0.0, 0.0)
@@ -96,7 +101,7 @@ class RayShootingPlannerSystem(LeafSystem):
     (``memory(context).steps``, ``.pauses``).
     """
 
-    def __init__(self, stepper, theta0: float, resume_time: float = 1.0):
+    def __init__(self, stepper, theta0: float, resume_time: float = 1.0, retract_time: float = 0.0):
         super().__init__()
         self.stepper = stepper
         self.cmap = stepper.cmap
@@ -104,6 +109,7 @@ class RayShootingPlannerSystem(LeafSystem):
         self.n = int(self.cmap.n_locations)
         self.theta0 = float(theta0)
         self.resume_time = float(resume_time)
+        self.retract_time = float(retract_time)
         self.limits = stepper.limits
         mem = PlannerMemory(target=self.theta0)
         self._mem = self.DeclareAbstractState(AbstractValue.Make(mem))
@@ -131,7 +137,7 @@ class RayShootingPlannerSystem(LeafSystem):
 
     def _calc_progress(self, context, out):
         m = self._m(context)
-        out.set_value(PlannerProgress(m.phase, m.k, m.t_k, m.resume_from))
+        out.set_value(PlannerProgress(m.phase, m.k, m.t_k, m.resume_from, m.turn_from))
 
     def _calc_plan(self, context, out):
         m = self._m(context)
@@ -148,7 +154,12 @@ class RayShootingPlannerSystem(LeafSystem):
         t = context.get_time()
         theta = float(self.get_input_port(0).Eval(context)[0])
         omega = float(self.get_input_port(1).Eval(context)[0])
-        if m.phase in (START, PAUSE):
+        if m.phase == PAUSE and m.turn_from == math.inf:
+            # Braking to rest while the probe goes out: the turn once both are done.
+            if t - m.t_k >= self.retract_time - 1e-9 and abs(omega) <= ARRIVE_SPEED:
+                m.turn_from = t
+                self._send(m, turn_commands(m.target, self.limits))
+        elif m.phase in (START, PAUSE):
             if m.seq == 0 or not m.commands:  # first time: turn to the target
                 self._send(m, turn_commands(m.target, self.limits))
             if abs(theta - m.target) <= ARRIVE_ANGLE and abs(omega) <= ARRIVE_SPEED:
@@ -186,9 +197,13 @@ class RayShootingPlannerSystem(LeafSystem):
         m.steps += ((t, m.k, theta, omega, step.accel, step.theta_next, step.omega_next, float(step.paused)),)
         if step.paused:
             m.pauses += (m.k,)
-            m.phase, m.target, m.commands = PAUSE, step.theta_next, ()
+            m.phase, m.target, m.turn_from = PAUSE, step.theta_next, math.inf
             m.k += 1  # the pause ends on location k + 1
-            self._send(m, turn_commands(m.target, self.limits))
+            if self.retract_time > 0:
+                self._send(m, end_commands(theta, omega, self.limits))  # to rest first
+            else:  # the arm stays where it is: turn at once
+                m.turn_from = t
+                self._send(m, turn_commands(m.target, self.limits))
             return
         self._send(m, step_commands(step.theta_next, step.omega_next, step.accel, self.limits))
 

@@ -84,12 +84,12 @@ class OptimalPolicyPlannerSystem(RayShootingPlannerSystem):
     decision differs: the policy's ``step`` from the estimated state.
     """
 
-    def __init__(self, stepper, theta0: float, resume_time: float = 1.0):
+    def __init__(self, stepper, theta0: float, resume_time: float = 1.0, retract_time: float = 0.0):
         from scancell.planning.optimal_policy import OptimalPolicyStepper
 
         if not isinstance(stepper, OptimalPolicyStepper):
             raise TypeError(f"OptimalPolicyPlannerSystem needs an OptimalPolicyStepper, got {type(stepper).__name__}")
-        super().__init__(stepper, theta0, resume_time)
+        super().__init__(stepper, theta0, resume_time, retract_time)
 
     def _decide(self, m, theta: float, omega: float):
         # The state the last decision leads to, if it was the step into this location

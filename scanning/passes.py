@@ -146,20 +146,28 @@ def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margi
             n_out = np.array([cx, cy, 0.0]) / np.hypot(cx, cy)  # the wall's outward normal
             if inward:
                 n_out = -n_out
-            if w and not inward:
-                # Round the outer corner before this wall: the probe swings about the
-                # corner's edge, aimed at it, the view turning CORNER_TURN_DEG a location
-                # (one step from one wall's view to the next had swung the flange ~0.2 m
-                # in one location's time, unchecked by the map, past joint limits).
-                corner = np.array([centre_x + cx - half * dx, cy - half * dy, z])
+            n = int(np.ceil((2 * (half - margin)) / step)) + 1  # ends exactly at the margins
+            s = np.linspace(-half + margin, half - margin, n)
+            pts = np.column_stack([centre_x + cx + s * dx, cy + s * dy, np.full(len(s), z)])
+            if w:
+                # Turn round the corner before this wall, the view turning CORNER_TURN_DEG
+                # a location (one step from one wall's view to the next had swung the
+                # flange ~0.2 m in one location's time, unchecked by the map, past joint
+                # limits, and into a cavity's walls).  An outer corner: the probe swings
+                # about the corner's edge, aimed at it.  A cavity's (inner) corner: the
+                # aim point goes straight across from the last wall's end to this wall's
+                # start (aimed at the corner, the probe body would meet the next wall).
                 k = int(np.ceil(90.0 / CORNER_TURN_DEG))
                 a = units.deg_to_rad(90.0) * (np.arange(1, k) / k - 1.0)  # from the last wall's normal
                 n_arc = np.column_stack([np.cos(a) * n_out[0] - np.sin(a) * n_out[1],
                                          np.sin(a) * n_out[0] + np.cos(a) * n_out[1], np.zeros(len(a))])
-                poses.append(frames(np.tile(corner, (len(a), 1)), n_arc))
-            n = int(np.ceil((2 * (half - margin)) / step)) + 1  # ends exactly at the margins
-            s = np.linspace(-half + margin, half - margin, n)
-            pts = np.column_stack([centre_x + cx + s * dx, cy + s * dy, np.full(len(s), z)])
+                if inward:
+                    f = (np.arange(1, k) / k)[:, None]
+                    aim = (1 - f) * last_end + f * pts[0]
+                else:
+                    aim = np.tile([centre_x + cx - half * dx, cy - half * dy, z], (len(a), 1))
+                poses.append(frames(aim, n_arc))
+            last_end = pts[-1]
             poses.append(frames(pts, np.tile(n_out, (len(s), 1))))
         out.append(np.concatenate(poses))
     return out
@@ -354,3 +362,91 @@ def plan_lines(plan: ScanPlan, labels=None) -> list:
         n_t = int((np.asarray(labels) < 0).sum())
         out.append(f"  transfers: {n_t} locations; whole scan {len(labels)} locations")
     return out
+
+
+# -- pauses: the probe out of the part's reach while the table turns -----------------------
+# A pause turns the table with the arm still: first the probe backs off along its view
+# (TRANSFER_RETREAT, as a transfer does) and, unless that is enough, rises straight up
+# until its body is this far above the part's top (any turn of the body about the
+# flange included), clear of everything the turning part sweeps.
+PAUSE_CLEARANCE = 0.02
+
+
+def swept_envelope(workpiece: str, layout=DEFAULT_LAYOUT) -> tuple:
+    """(radius, top) of what the part sweeps as the table turns: the cylinder about
+    the table axis (in T) that holds the part's surface (m)."""
+    from scancell.scanning.point_cloud import SurfaceMesh
+
+    V = SurfaceMesh.of_workpiece(workpiece).vertices
+    V = V @ K.X_TO(layout)[:3, :3].T + K.X_TO(layout)[:3, 3]
+    return float(np.hypot(V[:, 0], V[:, 1]).max()), float(V[:, 2].max())
+
+
+def _body_corners(X_TP, layout=DEFAULT_LAYOUT) -> np.ndarray:
+    """(..., 8, 3) corners of the probe body (probe_box, its base on the flange) of
+    probe poses X_TP (..., 4, 4), in their frame."""
+    bx, by, bz = layout.probe_box
+    c = np.array([[sx * bx / 2, sy * by / 2, z] for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, bz)])
+    c[:, 2] -= layout.probe_standoff  # from P back to the flange
+    X_TP = np.asarray(X_TP, dtype=float)
+    return np.einsum("...ij,kj->...ki", X_TP[..., :3, :3], c) + X_TP[..., None, :3, 3]
+
+
+def envelope_gap(X_TP, envelope, layout=DEFAULT_LAYOUT) -> np.ndarray:
+    """How far (m) the probe body of poses X_TP (..., 4, 4) in T stays outside the
+    swept ``envelope`` (radius, top): over its corners, the least of (height above
+    the top, or distance outside the radius, whichever is larger); < 0: inside."""
+    p = _body_corners(X_TP, layout)
+    radius, top = envelope
+    return np.maximum(p[..., 2] - top, np.hypot(p[..., 0], p[..., 1]) - radius).min(axis=-1)
+
+
+def safe_height(envelope, layout=DEFAULT_LAYOUT, clearance: float = PAUSE_CLEARANCE) -> float:
+    """Flange height (in T) from which the probe body, turned any way about the flange,
+    stays ``clearance`` above the swept envelope's top."""
+    bx, by, bz = layout.probe_box
+    return envelope[1] + clearance + float(np.sqrt(bz**2 + (bx / 2) ** 2 + (by / 2) ** 2))
+
+
+def retract_waypoints(X_TP, envelope, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT,
+                      clearance: float = PAUSE_CLEARANCE) -> np.ndarray:
+    """(m, 3) flange positions (in T) of the way out of location X_TP before a pause
+    turns the table, the orientation kept: the location's flange; if its body is
+    within ``clearance`` of the swept ``envelope``, backed off ``retreat`` along the
+    view; if still within, straight up to ``safe_height``.  m = 1: already clear."""
+    X_TP = np.asarray(X_TP, dtype=float)
+    z = X_TP[:3, 2]
+    f = X_TP[:3, 3] - layout.probe_standoff * z
+    if envelope_gap(X_TP, envelope, layout) >= clearance:
+        return f[None]
+    X_back = X_TP.copy()
+    X_back[:3, 3] -= retreat * z
+    f1 = f - retreat * z
+    if envelope_gap(X_back, envelope, layout) >= clearance:
+        return np.array([f, f1])
+    h = max(safe_height(envelope, layout, clearance), f1[2])
+    return np.array([f, f1, [f1[0], f1[1], h]])
+
+
+def _polyline_at(P, w):
+    """The point at fraction w (0..1) of the arc length along the polyline P (m, 3),
+    and the index of its segment."""
+    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    if arc[-1] <= 0.0:
+        return P[-1].copy(), len(P) - 2
+    a = min(max(w, 0.0), 1.0) * arc[-1]
+    i = int(min(np.searchsorted(arc, a, side="right") - 1, len(seg) - 1))
+    u = (a - arc[i]) / seg[i] if seg[i] > 0 else 1.0
+    return P[i] + u * (P[i + 1] - P[i]), i
+
+
+def retract_pose(X_TP, envelope, w: float, layout=DEFAULT_LAYOUT) -> np.ndarray:
+    """The probe pose (4, 4, in T) at fraction w of the way out of location X_TP
+    (``retract_waypoints``, walked at even arc length)."""
+    P = retract_waypoints(X_TP, envelope, layout)
+    X = np.array(X_TP, dtype=float)
+    if len(P) > 1:
+        f, _ = _polyline_at(P, w)
+        X[:3, 3] = f + layout.probe_standoff * X[:3, 2]
+    return X

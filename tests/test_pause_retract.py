@@ -1,0 +1,110 @@
+"""A Ray Shooting pause inside a cavity: the probe goes out of the part's swept
+envelope before the table turns and comes back in after (diagrams/arm_follower.py),
+and the cavity's corners are turned in small steps (scanning/passes.py).  With the arm
+held through the pause, the cavity's wall turns into the probe body."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from scancell.diagrams import builder as B
+from scancell.diagrams import scanning as S
+from scancell.diagrams.planner_system import PAUSE, RESUME
+from scancell.diagrams.scenario import load_scenario
+from scancell.diagrams.simulate import check_trajectory, run_simulation
+from scancell.hardware.firmware import stopping_distance
+from scancell.planning import kinematics as K
+from scancell.planning.configuration_map import ConfigurationMap
+from scancell.scanning import passes as SP
+
+N = 45  # the cavity's low band: its first wall, the corner, the second wall
+WALL = 34  # a location on the second wall whose free angles are >= 100 deg from the start
+
+
+@pytest.fixture(scope="module")
+def cavity_pause():
+    """The first N locations of the mold's low cavity band, mapped (120 angles), with
+    a wall at WALL: only angles >= 100 deg from the start stay free there (a subset of
+    the real free set), so Ray Shooting pauses with the probe down in the cavity."""
+    plan = SP.propose_passes("mold", step=0.006)
+    band = plan.passes[4]
+    assert band.name == "cavity walls, low band"
+    sub = SP.ScanPlan("mold", [SP.ScanPass(band.name, dataclasses.replace(band.path, X_TP=band.path.X_TP[:N]))])
+    planned = S.plan_scan(sub, n_angles=120)
+    v = planned.cmap.values.copy()
+    off = np.abs((planned.cmap.angles - planned.theta0 + np.pi) % (2 * np.pi) - np.pi)
+    v[off < np.deg2rad(100), WALL] = 0.0
+    assert (v[:, WALL] > 0).any()
+    cmap = ConfigurationMap(values=v, dt=planned.cmap.dt, meta=planned.cmap.meta, path=planned.cmap.path)
+    scenario = dataclasses.replace(load_scenario(scenario_name="Default"), workpiece="mold")
+    q_all, _ = K.ik(K.flange_target(planned.path.X_TP[0], planned.theta0, scenario.cell_layout))
+    q0 = q_all[K.ConfigFlags.parse(scenario.flags).branch]
+    prepared = B.PreparedScan(path=planned.path, cmap=cmap, theta0=planned.theta0, q0=q0)
+    return scenario, prepared
+
+
+def _run(scenario, prepared):
+    cell = B.build_diagram(scenario, prepared=prepared)
+    result = run_simulation(cell, progress=False)
+    assert result.completed and result.ik_failures == 0 and result.firmware_errors == 0
+    assert len(result.pauses) == 1
+    return cell, result
+
+
+def test_a_pause_in_the_cavity_takes_the_probe_out_before_the_table_turns(cavity_pause):
+    scenario, prepared = cavity_pause
+    cell, result = _run(scenario, prepared)
+    # The probe was down in the cavity, inside what the turning part sweeps.
+    env = SP.swept_envelope("mold")
+    k = result.pauses[0]
+    assert SP.envelope_gap(prepared.path.X_TP[k], env) < 0
+    chk = check_trajectory(cell, result, every=2)
+    assert chk.ok, (chk.clearance_text(), np.rad2deg(chk.joint_margin))
+    # The table turned far (>= 100 deg) in the pause, only after the probe was out:
+    # in the pause's first RETRACT_TIME it only brakes to rest from the speed it had.
+    pause = np.flatnonzero(result.phase == PAUSE)
+    t0 = result.t[pause[0]]
+    early = pause[result.t[pause] < t0 + B.RETRACT_TIME - 0.05]
+    turn = np.abs(np.diff(np.unwrap(result.theta[pause]))).sum()
+    assert turn > np.deg2rad(100)
+    omega = result.plan[result.plan[:, 6] == 1][0, 2]  # measured at the pause's decision
+    braking = abs(stopping_distance(omega, scenario.table_limits.accel_max))
+    assert np.ptp(result.theta[early]) <= braking + np.deg2rad(0.5)
+    settled = early[result.t[early] > t0 + B.RETRACT_TIME - 0.3]
+    assert np.ptp(result.theta[settled]) < np.deg2rad(0.1)  # at rest before the turn
+    # While it turned, the probe body stayed clear of the part by the pause clearance.
+    turning = pause[result.t[pause] >= t0 + B.RETRACT_TIME]
+    from scancell.planning.value import min_distances
+
+    d = min_distances(result.q[turning][::5], result.theta[turning][::5], max_distance=0.1, workpiece="mold",
+                      layout=scenario.cell_layout, groups=({"probe_body"},))
+    assert d.min() >= 0.5 * SP.PAUSE_CLEARANCE
+    assert (result.phase == RESUME).any()
+
+
+def test_with_the_arm_held_through_the_pause_the_cavity_wall_turns_into_the_probe(cavity_pause, monkeypatch):
+    scenario, prepared = cavity_pause
+    monkeypatch.setattr(B, "RETRACT_TIME", 0.0)  # the arm holds still while the table turns
+    cell, result = _run(scenario, prepared)
+    assert check_trajectory(cell, result, every=2).probe_clearance < -0.005
+
+
+def test_ways_out_leave_the_envelope_and_cavity_corners_turn_in_small_steps():
+    env = SP.swept_envelope("mold")
+    assert env == pytest.approx((np.hypot(0.08, 0.06), 0.08), abs=1e-6)
+    plan = SP.propose_passes("mold", step=0.006)
+    for p in plan.passes:
+        X = p.path.X_TP
+        for j in range(0, len(X), 7):
+            out = SP.retract_pose(X[j], env, 1.0)
+            assert SP.envelope_gap(out, env) >= SP.PAUSE_CLEARANCE - 1e-9
+            assert np.allclose(SP.retract_pose(X[j], env, 0.0), X[j])
+            np.testing.assert_allclose(out[:3, :3], X[j][:3, :3])
+        # consecutive views turn at most the corner step (no 90 deg turn in one step)
+        z = X[:, :3, 2]
+        turn = np.rad2deg(np.arccos(np.clip(np.sum(z[1:] * z[:-1], axis=1), -1, 1)))
+        if "walls" in p.name:
+            assert turn.max() <= SP.CORNER_TURN_DEG + 1e-6, p.name
+    # the top raster's probe is above the part already: no way out
+    assert len(SP.retract_waypoints(plan.passes[0].path.X_TP[0], env)) == 1
