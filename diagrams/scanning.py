@@ -133,6 +133,24 @@ class MappedPlan:
     dropped: dict = field(default_factory=dict)
 
 
+def _q4_bounded(cmap, plan, path, labels, layout, flags):
+    """The map with the angles where joint 4 passes a pass's ``q4_max_deg`` made
+    black at its locations (scanning/passes.py: ``ScanPass``)."""
+    from scancell.planning.configuration_map import ConfigurationMap
+    from scancell.scanning.passes import _q4_within
+
+    bounded = [k for k, p in enumerate(plan.passes) if p.q4_max_deg is not None]
+    if not bounded:
+        return cmap
+    branch = K.ConfigFlags.parse(cmap.meta.get("flags", flags)).branch
+    v = cmap.values.copy()
+    for k in bounded:
+        j = np.flatnonzero(labels == k)
+        X_WF = K.flange_target(path.X_TP[j][None], cmap.angles[:, None], layout)
+        v[:, j] *= _q4_within(X_WF, branch, plan.passes[k].q4_max_deg)
+    return ConfigurationMap(values=v, dt=cmap.dt, meta=cmap.meta, path=cmap.path)
+
+
 def map_plan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: bool = False,
              layout=DEFAULT_LAYOUT, tries: int = 4, max_locations: int = 0) -> MappedPlan:
     """One configuration map over every location of the plan (passes and transfers).
@@ -151,6 +169,7 @@ def map_plan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: 
             path, labels = replace(path, X_TP=path.X_TP[:max_locations]), labels[:max_locations]
         cmap = build_configuration_map(path, workpiece=plan.workpiece, params=ValueParams(flags=flags),
                                        n_angles=n_angles, progress=progress, layout=layout)
+        cmap = _q4_bounded(cmap, plan, path, labels, layout, flags)
         never = cmap.values.max(axis=0) <= 0
         if not never.any():
             break
@@ -165,7 +184,7 @@ def map_plan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: 
             if bad.any():
                 dropped[p.name] = dropped.get(p.name, 0) + int(bad.sum())
             if (~bad).any():
-                passes.append(ScanPass(p.name, replace(p.path, X_TP=p.path.X_TP[~bad])))
+                passes.append(replace(p, path=replace(p.path, X_TP=p.path.X_TP[~bad])))
         plan = ScanPlan(plan.workpiece, passes)
     return MappedPlan(plan, path, labels, cmap, dropped)
 
@@ -322,7 +341,8 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
         best = {}
         for i, (j, tilt, X) in enumerate(sweeps):
             reach = free[owner == i]
-            if reach.any() and (j not in best or reach.sum() > best[j][0]):
+            # (a pass of one location is one profile, and a plan needs two)
+            if reach.sum() >= 2 and (j not in best or reach.sum() > best[j][0]):
                 best[j] = (int(reach.sum()), X[reach], tilt)
         passes = [ScanPass(f"round {k}: region {j + 1} ({tilt:g} deg)",
                            ScanPath(X, dt=scenario.dt_s, standoff=scenario.standoff_mm / 1e3, workpiece=workpiece))

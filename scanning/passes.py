@@ -52,10 +52,18 @@ TRANSFER_TURN_DEG = 6.0
 
 @dataclass
 class ScanPass:
-    """One pass: a name and its path (locations in T)."""
+    """One pass: a name and its path (locations in T).  ``q4_max_deg``: if set, the
+    table angles of its locations are limited to those where joint 4 is within
+    +-q4_max_deg (below its +-190 deg limit by more than a step's turn): a probe that
+    reaches a cavity's walls at any table angle would otherwise, the table still,
+    wind the wrist round the cavity past joint 4's limit, which the map (IK per
+    location, joint 4 modulo a turn) does not see but the arm, following the path
+    continuously, meets.  Within the bound at every location, the arm's continuous
+    joint 4 is the map's."""
 
     name: str
     path: ScanPath
+    q4_max_deg: float | None = None
 
 
 @dataclass
@@ -121,6 +129,18 @@ EDGE_MARGIN = 0.0015
 # A band along the outer walls rounds each corner in steps of this turn of the view
 # (the flange, ~0.15 m from the edge, moves ~11 mm a step: a transfer's step).
 CORNER_TURN_DEG = 4.5
+
+
+# The cavity's wall bands: joint 4 within this (deg) at their locations
+# (ScanPass.q4_max_deg).
+CAVITY_Q4_MAX_DEG = 150.0
+
+
+def _q4_within(X_WF, branch: int, q4_max_deg: float) -> np.ndarray:
+    """(...) bool: the branch's IK reaches the flange poses X_WF (..., 4, 4) with
+    |q4| <= q4_max_deg (q4 as the IK gives it, in (-180, 180])."""
+    q, valid = K.ik(X_WF)
+    return valid[..., branch] & (np.abs(q[..., branch, 3]) <= units.deg_to_rad(q4_max_deg))
 
 
 def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP,
@@ -225,14 +245,18 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
         if wp.kind == "mold":
             _, _, depth, wall, floor = wp.size
             cx, cy = sx - 2 * wall, sy - 2 * wall
-            # The inner walls from inside, 25 mm clear of the corners (nearer, the probe
-            # meets the next wall), two bands: the high one tilted 40 deg down into the
-            # wall, the low one 50 deg (flatter, the probe body would dip under the rim).
+            # The inner walls from inside, 30 mm clear of the corners (at 25 mm the
+            # probe body touches the next wall), two bands: the high one tilted 40 deg
+            # down into the wall, the low one 50 deg (flatter, the probe body would dip
+            # under the rim); the corners between, turned in steps (_wall_bands).
             (high,) = _wall_bands(cx, cy, (floor + 0.75 * (depth - floor),), 40.0, standoff, inward=True,
-                                  margin=0.025, step=step)
+                                  margin=0.030, step=step)
             (low,) = _wall_bands(cx, cy, (floor + 0.3 * (depth - floor),), 50.0, standoff, inward=True,
-                                 margin=0.025, step=step)
-            passes += [make("cavity walls, high band", high), make("cavity walls, low band", low)]
+                                 margin=0.030, step=step)
+            cavity = [make("cavity walls, high band", high), make("cavity walls, low band", low)]
+            for p in cavity:
+                p.q4_max_deg = CAVITY_Q4_MAX_DEG
+            passes += cavity
             # The floor: rasters with the camera on either side of the laser plane (one
             # side's wall hides the floor beside it from the camera).
             # From 180 mm (in the 100-200 mm range): the probe body stays above the rim.

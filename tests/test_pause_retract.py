@@ -18,23 +18,24 @@ from scancell.planning import kinematics as K
 from scancell.planning.configuration_map import ConfigurationMap
 from scancell.scanning import passes as SP
 
-N = 45  # the cavity's low band: its first wall, the corner, the second wall
-WALL = 34  # a location on the second wall whose free angles are >= 100 deg from the start
+N = 35  # the cavity's low band: its first wall, the corner, the start of the second wall
+WALL = 4  # a location on the first wall whose free angles are >= 150 deg from the start
 
 
 @pytest.fixture(scope="module")
 def cavity_pause():
     """The first N locations of the mold's low cavity band, mapped (120 angles), with
-    a wall at WALL: only angles >= 100 deg from the start stay free there (a subset of
-    the real free set), so Ray Shooting pauses with the probe down in the cavity."""
+    a wall at WALL: only angles >= 150 deg from the start stay free there (a subset of
+    the real free set, too far to turn to in time), so Ray Shooting pauses with the
+    probe down in the cavity."""
     plan = SP.propose_passes("mold", step=0.006)
     band = plan.passes[4]
     assert band.name == "cavity walls, low band"
-    sub = SP.ScanPlan("mold", [SP.ScanPass(band.name, dataclasses.replace(band.path, X_TP=band.path.X_TP[:N]))])
+    sub = SP.ScanPlan("mold", [dataclasses.replace(band, path=dataclasses.replace(band.path, X_TP=band.path.X_TP[:N]))])
     planned = S.plan_scan(sub, n_angles=120)
     v = planned.cmap.values.copy()
     off = np.abs((planned.cmap.angles - planned.theta0 + np.pi) % (2 * np.pi) - np.pi)
-    v[off < np.deg2rad(100), WALL] = 0.0
+    v[off < np.deg2rad(150), WALL] = 0.0
     assert (v[:, WALL] > 0).any()
     cmap = ConfigurationMap(values=v, dt=planned.cmap.dt, meta=planned.cmap.meta, path=planned.cmap.path)
     scenario = dataclasses.replace(load_scenario(scenario_name="Default"), workpiece="mold")
@@ -61,7 +62,7 @@ def test_a_pause_in_the_cavity_takes_the_probe_out_before_the_table_turns(cavity
     assert SP.envelope_gap(prepared.path.X_TP[k], env) < 0
     chk = check_trajectory(cell, result, every=2)
     assert chk.ok, (chk.clearance_text(), np.rad2deg(chk.joint_margin))
-    # The table turned far (>= 100 deg) in the pause, only after the probe was out:
+    # The table turned far (> 100 deg) in the pause, only after the probe was out:
     # in the pause's first RETRACT_TIME it only brakes to rest from the speed it had.
     pause = np.flatnonzero(result.phase == PAUSE)
     t0 = result.t[pause[0]]
@@ -88,6 +89,19 @@ def test_with_the_arm_held_through_the_pause_the_cavity_wall_turns_into_the_prob
     monkeypatch.setattr(B, "RETRACT_TIME", 0.0)  # the arm holds still while the table turns
     cell, result = _run(scenario, prepared)
     assert check_trajectory(cell, result, every=2).probe_clearance < -0.005
+
+
+def test_cavity_locations_keep_joint_4_off_its_wrap(cavity_pause):
+    """Where the map lets the table stand for a cavity location, joint 4 is within
+    CAVITY_Q4_MAX_DEG, so the arm's continuous joint 4 never has to wrap a turn."""
+    scenario, prepared = cavity_pause
+    a, j = np.nonzero(prepared.cmap.values > 0)
+    q, valid = K.ik(K.flange_target(prepared.path.X_TP[j], prepared.cmap.angles[a], scenario.cell_layout))
+    branch = K.ConfigFlags.parse(scenario.flags).branch
+    assert valid[:, branch].all()
+    assert np.abs(np.rad2deg(q[:, branch, 3])).max() <= SP.CAVITY_Q4_MAX_DEG
+    # ... and the bound does black out some angles (the wrap is reachable without it)
+    assert (prepared.cmap.values[:, :WALL] == 0).any()
 
 
 def test_ways_out_leave_the_envelope_and_cavity_corners_turn_in_small_steps():
