@@ -50,6 +50,7 @@ of profiles costs O(1) per trigger.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -288,6 +289,13 @@ def add_laser_probe(builder, plant, scene_graph, config: LaserProbeConfig = Lase
     if config.model is not None and config.workpiece is None:
         config = replace(config, workpiece=workpiece_in(plant))
     if not scene_graph.HasRenderer(config.renderer):
+        # Mesa's software rasterizer (llvmpipe: no GPU here) renders the 400 x 3 image
+        # in the calling thread, without its worker threads: handing a render that
+        # small to them and waiting costs more than it saves (0.70 -> 0.50 ms a render
+        # standalone, 0.97 -> 0.65 ms in the loop on 2 cores; the image is the same,
+        # bitwise).  Read when the renderer makes its GL context, i.e. after this;
+        # a user's own LP_NUM_THREADS wins.
+        os.environ.setdefault("LP_NUM_THREADS", "0")
         scene_graph.AddRenderer(config.renderer, MakeRenderEngineVtk(RenderEngineVtkParams()))
     hide_unseen_geometry(plant, scene_graph)
     line = config.line
