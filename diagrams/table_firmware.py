@@ -19,14 +19,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
-from scancell.hardware.firmware import STATE_SIZE, ControllerState, TableController, field_index
-from scancell.hardware.plant import motor_torque
+from scancell.hardware.firmware import (STATE_SIZE, ControllerState, TableController, counts_of_angle_kernel,
+                                        field_index, latch_kernel, tick_kernel)
+from scancell.hardware.plant import shaft_torque_kernel
 from scancell.hardware.table_params import TableParams
 
 from scancell.diagrams.table_contract import (COMMAND, MOVING, POSITION_LATCHED, POSITION_MEASURED, TRIGGER,
@@ -55,6 +57,31 @@ class FirmwareMemory:
     errors: int
     # The first ERROR_LOG_ROWS refused commands: (t, command text, code, name).
     error_log: tuple
+
+
+# The joint kernel's constants (TableFirmwareSystem._jk): gear ratio, the motor's
+# torque constant, back-EMF constant, resistance and supply voltage.
+_J_N, _J_KT, _J_KE, _J_R, _J_VS = range(5)
+
+
+@numba.njit(cache=True)
+def _joint_tick(m, joint, qi, vi, trigger, k, jk):
+    """One firmware tick on the memory vector ``m`` (in place) from the plant's
+    joint state: the encoder counter of the joint angle, the latch if the trigger
+    count changed, the controller's tick; returns the motor's torque at the joint
+    (N m: gear ratio times the shaft torque at the duty's voltage and the motor
+    speed) and the measured position (rad) -- what ``TableController`` and
+    ``hardware.plant.motor_torque`` do, in one compiled call (the commands, rare,
+    are handled before it in Python)."""
+    n, vs = jk[_J_N], jk[_J_VS]
+    rpc = k[0]  # TableController.constants: rad_per_count first
+    counts = counts_of_angle_kernel(joint[qi], rpc)
+    x = m[:STATE_SIZE]
+    if trigger != m[_TRIG]:
+        m[_TRIG] = trigger
+        latch_kernel(x, counts)
+    duty = tick_kernel(x, counts, k)
+    return n * shaft_torque_kernel(jk[_J_KT], jk[_J_KE], jk[_J_R], vs, duty * vs, joint[vi] * n), counts * rpc
 
 
 class TableFirmwareSystem(LeafSystem):
@@ -94,6 +121,11 @@ class TableFirmwareSystem(LeafSystem):
         self._n = float(self.params.gear_ratio)
         self.theta0 = float(theta0)
         ctrl0 = self.controller.initial_state(self.controller.counts_from_angle(self.theta0))
+        motor = self.params.motor
+        self._jk = np.array([self._n, motor.torque_constant, motor.back_emf_constant, motor.resistance,
+                             motor.supply_voltage])
+        self._jk.setflags(write=False)
+        self._k = self.controller.constants
         self._mem = self.DeclareDiscreteState(np.concatenate([ctrl0.x, np.zeros(_MEMORY_SIZE - STATE_SIZE)]))
         self._tau = self.DeclareDiscreteState(np.zeros(1))
         self._pos = self.DeclareDiscreteState(np.array([self.theta0]))
@@ -116,41 +148,43 @@ class TableFirmwareSystem(LeafSystem):
         # device; and a command sent at t (the planner's own unrestricted update) is
         # seen at the next tick.  The state is numeric: Drake's copies are vector copies.
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.params.controller.dt, 0.0, self._tick)
+        # Compile (or load from numba's cache) now, with the argument types of a tick.
+        _joint_tick(self._x(self.CreateDefaultContext()).copy(), np.zeros(state_size), self._qi, self._vi,
+                    np.float64(0.0), self._k, self._jk)
 
     def _x(self, context) -> np.ndarray:
         return context.get_discrete_state(self._mem).value()
 
     def _tick(self, context, state):
-        # ``state`` starts as a copy of the context's: change it in place.
+        # ``state`` starts as a copy of the context's: change it in place.  The order
+        # of a tick: the commands that arrived (with the counter now), the latch, the
+        # control step, the outputs (``_joint_tick`` from the latch on).
         dv = state.get_mutable_discrete_state()
         m = dv.get_mutable_vector(self._mem).get_mutable_value()
-        x = m[:STATE_SIZE]
-        joint = self._joint_port.EvalBasicVector(context).value()
-        theta, omega = float(joint[self._qi]), float(joint[self._vi])
-        ctrl = self.controller
-        counts = ctrl.counts_from_angle(theta)
+        joint = self._joint_port.Eval(context)
         batch = self._command_port.EvalAbstract(context).get_value()
         if batch.seq != m[_SEQ]:
-            m[_SEQ] = batch.seq
-            s = ControllerState(x)
-            for cmd in batch.commands:
-                reply = ctrl.command(s, cmd, counts)
-                m[_REPLIES] += 1
-                if isinstance(reply, pr.ErrorReply):
-                    row = int(m[_ERRORS])
-                    m[_ERRORS] += 1
-                    if row < ERROR_LOG_ROWS:
-                        value = np.nan if cmd.value is None else float(cmd.value)
-                        m[_LOG + 4 * row : _LOG + 4 * row + 4] = (context.get_time(), _OPS.find(cmd.op), value,
-                                                                  int(reply.code))
-        trig = self._trigger_port.EvalBasicVector(context).GetAtIndex(0)
-        if trig != m[_TRIG]:
-            m[_TRIG] = trig
-            ctrl.latch(ControllerState(x), counts)
-        duty = ctrl.step_vector(x, counts)
-        dv.get_mutable_vector(self._tau).SetAtIndex(
-            0, self._n * motor_torque(self.params, ctrl.voltage(duty), omega * self._n))
-        dv.get_mutable_vector(self._pos).SetAtIndex(0, ctrl.position(None, counts))
+            self._commands(context, m, batch, self.controller.counts_from_angle(float(joint[self._qi])))
+        tau, pos = _joint_tick(m, joint, self._qi, self._vi, self._trigger_port.Eval(context)[0], self._k, self._jk)
+        dv.get_mutable_vector(self._tau).SetAtIndex(0, tau)
+        dv.get_mutable_vector(self._pos).SetAtIndex(0, pos)
+
+    def _commands(self, context, m, batch, counts):
+        """A new batch of commands, executed in order (replies counted, refused ones
+        logged)."""
+        ctrl = self.controller
+        m[_SEQ] = batch.seq
+        s = ControllerState(m[:STATE_SIZE])
+        for cmd in batch.commands:
+            reply = ctrl.command(s, cmd, counts)
+            m[_REPLIES] += 1
+            if isinstance(reply, pr.ErrorReply):
+                row = int(m[_ERRORS])
+                m[_ERRORS] += 1
+                if row < ERROR_LOG_ROWS:
+                    value = np.nan if cmd.value is None else float(cmd.value)
+                    m[_LOG + 4 * row : _LOG + 4 * row + 4] = (context.get_time(), _OPS.find(cmd.op), value,
+                                                              int(reply.code))
 
     def memory(self, context) -> FirmwareMemory:
         m = self._x(context)

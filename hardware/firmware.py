@@ -6,7 +6,7 @@ holds only constants, all that changes lives in a :class:`ControllerState`: name
 fields over one float64 vector (``state.x``, layout ``STATE_FIELDS`` then the
 profile's segments), so a Drake system keeps it as numeric discrete state (no
 Python object copied per tick) and the tick itself is one compiled kernel
-(``_tick_kernel``, numba) on that vector.  One tick::
+(``tick_kernel``, numba) on that vector.  One tick::
 
     duty = controller.step(state, encoder_counts)   # every 1/loop_hz s
 
@@ -201,7 +201,7 @@ for _name, _kind in STATE_FIELDS:
 
 
 @numba.njit(cache=True)
-def _tick_kernel(x, counts, k):
+def tick_kernel(x, counts, k):
     """One control tick on the state vector ``x`` (in place); returns the duty.
     The control law of :meth:`TableController.step` (its docstring)."""
     rpc = k[_K_RPC]
@@ -275,6 +275,23 @@ def _stop_kernel(x, rpc):
     x[_XREF] = x[_COUNTS] * rpc
 
 
+@numba.njit(cache=True)
+def latch_kernel(x, counts):
+    """:meth:`TableController.latch` on a state vector (in place)."""
+    x[_LATCHED] = counts
+    x[_TRIGGERS] += 1.0
+
+
+def counts_of_angle(table_angle: float, rad_per_count: float) -> int:
+    """The encoder counter of a table angle (rad) at ``rad_per_count``
+    (:meth:`TableController.counts_from_angle`; ``counts_of_angle_kernel`` is this
+    same function compiled, for kernels)."""
+    return math.floor(table_angle / rad_per_count + 1e-9)
+
+
+counts_of_angle_kernel = numba.njit(cache=True)(counts_of_angle)
+
+
 class TableController:
     """The firmware's control law and command handling; stateless (see module doc)."""
 
@@ -316,7 +333,14 @@ class TableController:
         k.setflags(write=False)
         self._k = k
         # Compile (or load from numba's cache) now, not inside the first tick.
-        _tick_kernel(self.initial_state().x, 0, k)
+        tick_kernel(self.initial_state().x, 0, k)
+        latch_kernel(self.initial_state().x, 0)
+
+    @property
+    def constants(self) -> np.ndarray:
+        """The control law's constants as :func:`tick_kernel` takes them (read-only;
+        ``rad_per_count`` first)."""
+        return self._k
 
     def initial_state(self, counts: int = 0) -> ControllerState:
         c = self.params.controller
@@ -337,12 +361,12 @@ class TableController:
         derivative filtered, the integral clamped with anti-windup) plus the
         feedforward (back-EMF, friction, inertia); duty clamped to [-1, 1] and
         quantized to the PWM steps.  At the profile's end the motion stops once on
-        target and still, or after the settle timeout (``_tick_kernel`` runs it)."""
-        return _tick_kernel(s.x, counts, self._k)
+        target and still, or after the settle timeout (``tick_kernel`` runs it)."""
+        return tick_kernel(s.x, counts, self._k)
 
     def step_vector(self, x: np.ndarray, counts: int) -> float:
         """:meth:`step` on a state vector (``ControllerState.x``) in place."""
-        return _tick_kernel(x, counts, self._k)
+        return tick_kernel(x, counts, self._k)
 
     def _stop(self, s: ControllerState) -> None:
         _stop_kernel(s.x, self.rad_per_count)
@@ -351,13 +375,12 @@ class TableController:
 
     def latch(self, s: ControllerState, counts: int) -> None:
         """The probe's sync trigger: capture the encoder counter (hardware capture)."""
-        s.latched_counts = counts
-        s.triggers += 1
+        latch_kernel(s.x, counts)
 
     def counts_from_angle(self, table_angle: float) -> int:
         """Encoder counter for a table angle (rad): what a simulator with a table
         joint (no plant.py) feeds to :meth:`step` and :meth:`latch`."""
-        return math.floor(table_angle / self.rad_per_count + 1e-9)
+        return counts_of_angle(table_angle, self.rad_per_count)
 
     def voltage(self, duty: float) -> float:
         """Motor terminal voltage (V) for a duty from :meth:`step`."""

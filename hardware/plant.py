@@ -9,15 +9,27 @@ from __future__ import annotations
 
 import math
 
+import numba
+
 from .table_params import TableParams
+
+
+def shaft_torque(torque_constant: float, back_emf_constant: float, resistance: float, supply_voltage: float,
+                 voltage: float, motor_speed: float) -> float:
+    """The motor's electrical law on plain numbers (``motor_torque`` on a motor's
+    parameters; ``shaft_torque_kernel`` is this same function compiled, for kernels)."""
+    v = min(max(voltage, -supply_voltage), supply_voltage)
+    return torque_constant * (v - back_emf_constant * motor_speed) / resistance
+
+
+shaft_torque_kernel = numba.njit(cache=True)(shaft_torque)
 
 
 def motor_torque(params: TableParams, voltage: float, motor_speed: float) -> float:
     """Shaft torque (N m) of the motor at ``voltage`` (V, clamped to the supply) and
     ``motor_speed`` (rad/s, motor side); no inductance (L/R << loop period)."""
     m = params.motor
-    v = min(max(voltage, -m.supply_voltage), m.supply_voltage)
-    return m.torque_constant * (v - m.back_emf_constant * motor_speed) / m.resistance
+    return shaft_torque(m.torque_constant, m.back_emf_constant, m.resistance, m.supply_voltage, voltage, motor_speed)
 
 
 class TablePlant:

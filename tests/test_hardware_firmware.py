@@ -303,6 +303,7 @@ def test_drake_firmware_system_runs_the_same_core_tick_for_tick():
     from scancell.diagrams.table_firmware import TableFirmwareSystem
     from scancell.diagrams.table_messages import TableCommandBatch
     from scancell.hardware.firmware import STATE_SIZE, ControllerState
+    from scancell.hardware.plant import motor_torque
 
     fw = TableFirmwareSystem(q_index=0, v_index=1, state_size=2, theta0=0.1)
     sim = Simulator(fw)
@@ -327,6 +328,10 @@ def test_drake_firmware_system_runs_the_same_core_tick_for_tick():
         sim.AdvanceTo((k + 0.5) * fw.params.controller.dt)  # the tick at k dt done
         mem = fw.memory(ctx)
         assert mem.ctrl == s, f"tick {k}"
+        # The joint torque: gear ratio times the motor's law at the duty's voltage.
+        n = fw.params.gear_ratio
+        assert fw.GetOutputPort("table.actuation").Eval(ctx)[0] == n * motor_torque(
+            fw.params, ctrl.voltage(s.duty), 0.3 * n), f"tick {k}"
     assert replies[1] == pr.ErrorReply(pr.ErrorCode.OUT_OF_RANGE) and s.triggers == 8
     assert mem.replies == 3 and mem.errors == 1 and mem.error_log[0][1:] == ("S500.000", 3, "out_of_range")
     assert fw.GetOutputPort("table.position_measured").Eval(ctx)[0] == ctrl.position(s)
