@@ -15,9 +15,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 from scipy.spatial.transform import Rotation
 
+from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.diagrams.planner_system import DONE, RESUME, SCAN, PlannerProgress
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
@@ -48,7 +48,7 @@ def _pose_at(p, quat, s, X):
     X[3, 0], X[3, 1], X[3, 2], X[3, 3] = 0.0, 0.0, 0.0, 1.0
 
 
-class ArmFollower(LeafSystem):
+class ArmFollower(CellLeafSystem):
     """Desired arm state for the plant's joint servo (an explicit PD from Drake
     primitives in the builder, plus the gravity feedforward this system outputs).
 

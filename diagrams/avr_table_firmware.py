@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 
+from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.diagrams.table_contract import (COMMAND, MOVING, POSITION_LATCHED, POSITION_MEASURED, TRIGGER,
                                               VELOCITY_MEASURED)
 from scancell.diagrams.table_messages import TableCommandBatch
@@ -53,7 +53,7 @@ class _AvrMemory:
                           self.error_log, self.rx)
 
 
-class AvrTableFirmwareSystem(LeafSystem):
+class AvrTableFirmwareSystem(CellLeafSystem):
     """The AVR firmware (in simavr) on the plant's table joint.
 
     .. pydrake_system::

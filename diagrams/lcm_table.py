@@ -45,10 +45,11 @@ from pathlib import Path
 
 from pydrake.common.value import AbstractValue
 from pydrake.lcm import DrakeLcm
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 
 from scancell.atomic import write_text
+from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.diagrams.lcmtypes import table_command_t, table_status_t
 from scancell.diagrams.scenario import LcmTable
 from scancell.diagrams.serial_table import IO_LEAD_S
@@ -198,7 +199,7 @@ class _LcmMemory:
     seen_at: float = 0.0  # simulated time it was first seen
 
 
-class LcmTableTranslator(LeafSystem):
+class LcmTableTranslator(CellLeafSystem):
     """Batches to command messages, status messages to the table ports.
 
     .. pydrake_system::

@@ -26,8 +26,8 @@ import numpy as np
 
 from scancell import units
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 
+from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
 from scancell.hardware.motion_commands import TableStep, end_commands, step_commands, turn_commands
@@ -75,7 +75,7 @@ class PlannerMemory:
         return copy.copy(self)
 
 
-class RayShootingPlannerSystem(LeafSystem):
+class RayShootingPlannerSystem(CellLeafSystem):
     """Online Ray Shooting at the scan's time step.
 
     .. pydrake_system::

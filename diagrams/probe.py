@@ -58,9 +58,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import (ClippingRange, DepthRange, DepthRenderCamera, MakeRenderEngineVtk, RenderCameraCore,
                               RenderEngineVtkParams)
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, RgbdSensor
 
+from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.scanning.alignment import LaserLine, Profile, add_beam_noise, depth_line_to_probe_points, probe_in_table
 from scancell.scanning.probe_model import ProbeModel, measure
 
@@ -143,7 +143,7 @@ def profiles_after(memory, count: int) -> list:
     return out
 
 
-class LaserProbe(LeafSystem):
+class LaserProbe(CellLeafSystem):
     """Depth line -> profiles in P on each trigger (module docstring)."""
 
     def __init__(self, config: LaserProbeConfig = LaserProbeConfig()):

@@ -12,10 +12,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+
+from scancell.diagrams.leaf_system import CellLeafSystem
 
 
-class ProbeTrigger(LeafSystem):
+class ProbeTrigger(CellLeafSystem):
     """.. pydrake_system::
 
         name: ProbeTrigger

@@ -43,8 +43,8 @@ from pydrake.geometry import Box as MeshcatBox
 from pydrake.geometry import Cylinder, Meshcat, Rgba
 from pydrake.math import RigidTransform
 from pydrake.perception import BaseField, Fields, PointCloud
-from pydrake.systems.framework import LeafSystem
 
+from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.diagrams.planner_system import SCAN, PlannerProgress
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
@@ -58,7 +58,7 @@ EXECUTED_RGBA = Rgba(0.95, 0.55, 0.1, 1.0)
 PLANNED_RGBA = Rgba(0.1, 0.45, 0.95, 1.0)
 
 
-class ScanVisualizer(LeafSystem):
+class ScanVisualizer(CellLeafSystem):
     """Scan path, laser, growing cloud and table angles in Meshcat (module docstring)."""
 
     def __init__(self, meshcat: Meshcat, path, arm_q_index, state_size: int, layout: C.CellLayout = C.DEFAULT_LAYOUT,

@@ -42,8 +42,8 @@ import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 
+from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.diagrams.scenario import SerialTable
 from scancell.diagrams.table_contract import (OUTPUT_PORTS, TableDriverError, COMMAND, MOVING, POSITION_LATCHED, POSITION_MEASURED, TRIGGER,
                                               VELOCITY_MEASURED)
@@ -68,7 +68,7 @@ class _SerialMemory:
     commands_sent: int = 0
 
 
-class SerialTableSystem(LeafSystem):
+class SerialTableSystem(CellLeafSystem):
     """The table over a serial line (real time; see the module docstring).
 
     .. pydrake_system::

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 
+from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
 from scancell.hardware.firmware import (STATE_SIZE, ControllerState, TableController, counts_of_angle_kernel,
@@ -84,7 +84,7 @@ def _joint_tick(m, joint, qi, vi, trigger, k, jk):
     return n * shaft_torque_kernel(jk[_J_KT], jk[_J_KE], jk[_J_R], vs, duty * vs, joint[vi] * n), counts * rpc
 
 
-class TableFirmwareSystem(LeafSystem):
+class TableFirmwareSystem(CellLeafSystem):
     """The table's controller on the plant's table joint.
 
     .. pydrake_system::

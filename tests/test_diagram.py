@@ -78,6 +78,27 @@ def test_table_firmware_ports_are_the_documented_names(short_run):
     assert {"probe.trigger", "arm.position_latched"} <= _port_names(cell.trigger)[1]
 
 
+def test_python_systems_report_no_witness_functions_and_are_cheap_to_ask(short_run):
+    """Every Python system of the scan diagram derives from CellLeafSystem (whose
+    witness query pybind11 answers from its cache: diagrams/leaf_system.py); asking
+    each and the whole diagram gives no witness functions (the C++ default runs: the
+    marker attribute is never called), and the diagram simulated (short_run)."""
+    from pydrake.systems.framework import LeafSystem
+
+    from scancell.diagrams.leaf_system import CellLeafSystem
+
+    cell, result = short_run
+    ctx = result.context
+    python = [s for s in cell.diagram.GetSystems() if isinstance(s, LeafSystem) and type(s).__module__.startswith("scancell")]
+    assert {type(s).__name__ for s in python} >= {"TableFirmwareSystem", "RayShootingPlannerSystem", "ArmFollower",
+                                                  "ProbeTrigger"}
+    for s in python:
+        assert isinstance(s, CellLeafSystem), type(s).__name__
+        assert s.GetWitnessFunctions(s.GetMyContextFromRoot(ctx)) == []
+    assert cell.diagram.GetWitnessFunctions(ctx) == []
+    assert result.completed
+
+
 def test_latched_table_angle_is_the_angle_at_the_trigger(short_run):
     cell, result = short_run
     # Re-run briefly and compare the firmware's latch with the plant angle at the trigger instants.
