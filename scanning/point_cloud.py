@@ -26,6 +26,7 @@ import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -237,6 +238,25 @@ def _drop_trees():
         mesh._aabb = None
 
 
+@numba.njit(cache=True)
+def _hit_parameters(tri, normals, triangles, o, d, max_t, t):
+    """In place: the ray parameter t of each ray's hit triangle ``tri`` (Embree's
+    ids; >= the face count: no hit), solved in double precision on the triangle's
+    plane, n.(a - o) / n.d; tri -1 and t inf where no hit or t > max_t."""
+    m = triangles.shape[0]
+    for i in range(tri.shape[0]):
+        f = tri[i]
+        if f < 0 or f >= m:  # Embree's invalid id (unsigned -1)
+            tri[i], t[i] = -1, np.inf
+            continue
+        n, a = normals[f], triangles[f, 0]
+        num = n[0] * (a[0] - o[i, 0]) + n[1] * (a[1] - o[i, 1]) + n[2] * (a[2] - o[i, 2])
+        ti = num / (n[0] * d[i, 0] + n[1] * d[i, 1] + n[2] * d[i, 2])
+        if not ti <= max_t:
+            tri[i], ti = -1, np.inf
+        t[i] = ti
+
+
 @dataclass(eq=False)
 class SurfaceMesh:
     """A triangle mesh (the workpiece frame): exact point distances through libigl's
@@ -342,14 +362,8 @@ class SurfaceMesh:
         hit = self._rays().run(o.astype(np.float32), d.astype(np.float32), output=1,
                                dists=np.full(len(o), far, dtype=np.float32))
         tri = np.asarray(hit["primID"], dtype=np.int64)
-        tri[tri >= len(self.faces)] = -1  # Embree's invalid id (unsigned -1)
-        t = np.full(len(o), np.inf)
-        k = np.nonzero(tri >= 0)[0]
-        if len(k):
-            n, a = self._normals[tri[k]], self.triangles[tri[k], 0]
-            t[k] = np.einsum("ij,ij->i", n, a - o[k]) / np.einsum("ij,ij->i", n, d[k])
-            miss = ~(t[k] <= max_t)
-            tri[k[miss]], t[k[miss]] = -1, np.inf
+        t = np.empty(len(o))
+        _hit_parameters(tri, self._normals, self.triangles, o, d, float(max_t), t)
         return tri, t
 
     def sample(self, spacing: float, exclude=("bottom",), seed: int = 0, mask=None):
