@@ -68,8 +68,7 @@ def timed_parts():
             (table_firmware.TableFirmwareSystem, "_tick", "table firmware tick (1 kHz)"),
             (arm_follower.ArmFollower, "_update", "arm follower update (100 Hz: IK, gravity)"),
             (planner_system.RayShootingPlannerSystem, "_update", "online planner (5 Hz)"),
-            (probe_trigger.ProbeTrigger, "_calc_count", "trigger count (read by the firmware)"),
-            (probe_trigger.ProbeTrigger, "_latch", "trigger arm latch"))
+            (probe_trigger.ArmLatch, "_latch", "trigger arm latch"))
 
 
 @contextmanager

@@ -87,11 +87,18 @@ def test_python_systems_report_no_witness_functions_and_are_cheap_to_ask(short_r
 
     from scancell.diagrams.leaf_system import CellLeafSystem
 
+    from pydrake.systems.framework import Diagram
+
     cell, result = short_run
     ctx = result.context
-    python = [s for s in cell.diagram.GetSystems() if isinstance(s, LeafSystem) and type(s).__module__.startswith("scancell")]
+
+    def leaves(diagram):
+        for s in diagram.GetSystems():
+            yield from leaves(s) if isinstance(s, Diagram) else (s,)
+
+    python = [s for s in leaves(cell.diagram) if isinstance(s, LeafSystem) and type(s).__module__.startswith("scancell")]
     assert {type(s).__name__ for s in python} >= {"TableFirmwareSystem", "RayShootingPlannerSystem", "ArmFollower",
-                                                  "ProbeTrigger"}
+                                                  "ArmLatch"}
     for s in python:
         assert isinstance(s, CellLeafSystem), type(s).__name__
         assert s.GetWitnessFunctions(s.GetMyContextFromRoot(ctx)) == []
@@ -274,3 +281,22 @@ def test_replaying_a_cloned_context_gives_identical_planner_decisions():
     assert first.steps == second.steps and first.pauses == second.pauses
     np.testing.assert_array_equal(
         first_arm, cell.arm.GetOutputPort("arm.desired_state").Eval(cell.arm.GetMyContextFromRoot(clone)))
+
+
+def test_trigger_count_in_cpp_equals_the_formula_at_every_tick():
+    """``probe.trigger`` (a SymbolicVectorSystem of time, evaluated in C++) gives
+    ``count_at`` (the same formula in Python) at every 1 ms tick of 200 s, trigger
+    instants included, for the default rate and an odd one."""
+    from scancell.diagrams.probe_trigger import ProbeTrigger
+
+    for rate in (25.0, 33.0):
+        trig = ProbeTrigger(rate, list(range(6)), 12, np.zeros(6))
+        ctx = trig.CreateDefaultContext()
+        port = trig.GetOutputPort("probe.trigger")
+        counts = []
+        for m in range(200_000):
+            ctx.SetTime(m * 1e-3)
+            counts.append(port.Eval(ctx)[0])
+        expected = [trig.count_at(m * 1e-3) for m in range(200_000)]
+        assert counts == expected
+        assert expected[-1] == math.floor(199.999 * rate + 1e-9) and len(set(expected)) > 4000
