@@ -8,9 +8,10 @@ firmware 1 kHz, online Ray Shooting, arm follower, trigger) without the probe an
 with it (render + probe model per profile), ``--repeat`` times each (median and
 worst printed).  Then, with the probe:
 
-- a run with timers around the diagram's Python callbacks (no profiler: the rest
-  of the wall time is Drake's C++, the plant's step above all), in ms per simulated
-  second;
+- a run with timers around the diagram's Python callbacks (no profiler), in ms per
+  simulated second; the rest of the wall time is Drake's, split into the plant's
+  own step (a plant-only run of the same config, ``bench/simulate.py``) and the
+  rest (event dispatch, port evaluations, state copies, the calls into Python);
 - a cProfile run (unless ``--no-profile``), its own time sorted into the same parts
   (cProfile inflates Python calls, so its shares lean toward Python).
 
@@ -172,8 +173,17 @@ def main():
     for label, (sec, calls) in sorted(acc.items(), key=lambda kv: -kv[1][0]):
         python += sec
         print(f"    {label:<58} {sec / sim * 1e3:6.1f} ms/s  {sec / wall:5.1%}  ({calls} calls, {sec / calls * 1e6:6.1f} us each)")
-    print(f"    {'the rest: Drake C++ (plant step, events, ports) + glue':<58} {(wall - python) / sim * 1e3:6.1f} ms/s  "
-          f"{(wall - python) / wall:5.1%}")
+    rest = wall - python
+    # The plant's own step, from a plant-only run of the same config and step
+    # (bench/simulate.py), and what is left: Drake's event dispatch, port
+    # evaluations, state copies and the pybind11 calls into the Python callbacks.
+    from simulate import plant_alone
+
+    plant = min(sim / plant_alone(sim, scenario.plant_config), rest)
+    print(f"    {'Drake: the plant step alone (plant-only run, same config)':<58} {plant / sim * 1e3:6.1f} ms/s  "
+          f"{plant / wall:5.1%}")
+    print(f"    {'Drake: events, ports, state copies, calls into Python':<58} {(rest - plant) / sim * 1e3:6.1f} ms/s  "
+          f"{(rest - plant) / wall:5.1%}")
     print(f"    {'total':<58} {wall / sim * 1e3:6.1f} ms/s  (aim: {1e3 / AIM:.0f} ms/s)  [{load()}]")
 
     if not args.no_profile:
