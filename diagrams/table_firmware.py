@@ -26,8 +26,8 @@ from pydrake.common.value import AbstractValue
 from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.diagrams.table_messages import TableCommandBatch
 from scancell.hardware import protocol as pr
-from scancell.hardware.firmware import (STATE_SIZE, ControllerState, TableController, counts_of_angle_kernel,
-                                        field_index, latch_kernel, tick_kernel)
+from scancell.hardware.firmware import (K_RAD_PER_COUNT, STATE_SIZE, ControllerState, TableController,
+                                        counts_of_angle_kernel, field_index, latch_kernel, tick_kernel)
 from scancell.hardware.plant import shaft_torque_kernel
 from scancell.hardware.table_params import TableParams
 
@@ -74,7 +74,7 @@ def _joint_tick(m, joint, qi, vi, trigger, k, jk):
     ``hardware.plant.motor_torque`` do, in one compiled call (the commands, rare,
     are handled before it in Python)."""
     n, vs = jk[_J_N], jk[_J_VS]
-    rpc = k[0]  # TableController.constants: rad_per_count first
+    rpc = k[K_RAD_PER_COUNT]
     counts = counts_of_angle_kernel(joint[qi], rpc)
     x = m[:STATE_SIZE]
     if trigger != m[_TRIG]:

@@ -196,6 +196,8 @@ for _name, _kind in STATE_FIELDS:
 # The kernel's constants (TableController._k): indices.
 (_K_RPC, _K_HZ, _K_DT, _K_ALPHA_V, _K_ALPHA_D, _K_RAMP_KP, _K_RAMP_KI, _K_RAMP_KD, _K_CRUISE_KP, _K_CRUISE_KI,
  _K_CRUISE_KD, _K_KPOS, _K_ILIM, _K_PWM, _K_WIN, _K_VSTOP, _K_SETTLE_MAX, _K_FF_V, _K_FF_C, _K_FF_A) = range(20)
+# Where rad_per_count sits in TableController.constants (for kernels built on tick_kernel).
+K_RAD_PER_COUNT = _K_RPC
 (_COUNTS, _SPEED, _MOVING, _TARGET, _TARGET_MDEG, _NSEG, _SEGMENT, _PTICK, _XREF, _VREF, _AREF, _SLIM, _ALIM,
  _MSPEED, _MACCEL, _ITERM, _DFILT, _EPREV, _SETTLE, _DUTY, _LATCHED, _TICKS, _TRIGGERS) = range(len(STATE_FIELDS))
 
@@ -339,7 +341,7 @@ class TableController:
     @property
     def constants(self) -> np.ndarray:
         """The control law's constants as :func:`tick_kernel` takes them (read-only;
-        ``rad_per_count`` first)."""
+        ``rad_per_count`` at ``K_RAD_PER_COUNT``)."""
         return self._k
 
     def initial_state(self, counts: int = 0) -> ControllerState:
