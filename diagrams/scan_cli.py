@@ -215,11 +215,18 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
             mode = "kinematic scan (the arm at the IK of each location, the planned table angles)"
             line = config.line
         else:
+            from scancell.diagrams.simulate import check_trajectory
+
             run, cell, result = S.simulated_plan_scan(planned, scenario, progress=not quiet)
             line = cell.probe.config.line
+            # The executed trajectory against the joint limits and the cell's geometry
+            # (the plant's signed distances), as the demo checks it.
+            chk = check_trajectory(cell, result, progress=not quiet)
             mode = (f"simulation ({result.sim_time:.1f} s simulated in {result.wall_time:.1f} s, "
                     f"{result.sim_time / max(result.wall_time, 1e-9):.1f}x real time, "
-                    f"{'completed' if result.completed else 'NOT completed'})")
+                    f"{'completed' if result.completed else 'NOT completed'}); logged trajectory: "
+                    f"{chk.clearance_text()}, smallest joint-limit margin "
+                    f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
         if not run.profiles:
             raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
         rounds = []
@@ -270,14 +277,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     q = sub.add_parser("plan-scan", help="scan the whole part: passes joined by transfers, planned, simulated, merged",
                        description=plan_scan_command.__doc__ + "\n\nPasses per workpiece: cylinder = low band + helix "
-                       "+ top raster; sphere = spiral + low band; block = top + two wall bands; mold = those + "
+                       "+ top raster; sphere (on its stem) = spiral + four bands under the equator; block = top + two "
+                       "wall bands; stepped = both tops + two wall bands; mold = those of the block + "
                        "the cavity.  Writes the joined path (NPZ + pass labels CSV), the merged cloud (PLY, NPZ), "
                        "pictures (cloud, coverage) and a summary (TXT, JSON): per pass and in total points, "
                        "RMS/p99/max distance to the rendered surface, coverage of the exposed surface and of "
                        "what the probe can see at all.",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_scenario_arguments(q, overrides=())
-    q.add_argument("--workpiece", metavar="W", help="cylinder, sphere, block or mold (default: the scenario's)")
+    q.add_argument("--workpiece", metavar="W", help="cylinder, sphere, block, stepped or mold (default: the scenario's)")
     q.add_argument("--out", default="out/plan_scan", metavar="DIR",
                    help="output folder, replaced whole by this run (default out/plan_scan)")
     q.add_argument("--step-mm", type=float, metavar="MM",

@@ -11,6 +11,8 @@ surface (all but the face on the table):
 - sphere: a spiral from near the pole to below the equator, and two bands lower
   down (the probe looking nearly level);
 - block: a raster over the top, two bands along the walls;
+- stepped (a two-step block): rasters over both tops, a band round the footprint and
+  one round the high half (its walls above the low half and the riser);
 - mold: the rim (raster over the top), the outer walls (two bands), the inner walls
   (two bands from inside), the cavity floor (two rasters, the probe turned half a
   turn between them); adaptive rounds fill what is left.
@@ -105,32 +107,60 @@ def _disc_raster(radius, top_z, standoff, step=STEP):
     return _frames_from_view(pts, np.tile([0.0, 0.0, -1.0], (n, 1)), np.tile([0.0, 1.0, 0.0], (n, 1)), standoff)
 
 
+# The sphere's bands under the equator: (latitude of the aim point, view tilt down
+# from the inward horizontal, deg; negative: looking up).  The incidence at the aim
+# point is the latitude's depth minus the upward tilt.
+SPHERE_BANDS = ((-20.0, -10.0), (-40.0, -20.0), (-58.0, -25.0), (-72.0, -25.0))
+# At most this table speed (deg/s) on a band around the axis: two thirds of the
+# planner's default 30 deg/s limit, room for the arm's side-to-side corrections.
+BAND_TABLE_SPEED_DEG = 20.0
+
 # Ends of a pass this far inside an edge: a laser line exactly on an edge straddles
 # it and gives no return (probe_model), so the last profile goes just inside.
 EDGE_MARGIN = 0.0015
+# A band along the outer walls rounds each corner in steps of this turn of the view
+# (the flange, ~0.15 m from the edge, moves ~11 mm a step: a transfer's step).
+CORNER_TURN_DEG = 4.5
 
 
-def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP):
+def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP,
+                centre_x=0.0):
     """Passes along the four vertical walls of a box (outer walls, or the inner walls
     of a cavity with ``inward``), one band per height, counter-clockwise; the view
-    into the wall tilted down by ``tilt_deg``, the laser line in the vertical plane."""
+    into the wall tilted down by ``tilt_deg``, the laser line in the vertical plane;
+    the box centred at (``centre_x``, 0)."""
     hx, hy = size_x / 2, size_y / 2
     walls = [((hx, 0.0), (0.0, 1.0), hy), ((0.0, hy), (-1.0, 0.0), hx),
              ((-hx, 0.0), (0.0, -1.0), hy), ((0.0, -hy), (1.0, 0.0), hx)]
     t = units.deg_to_rad(tilt_deg)
+    down = np.array([0.0, 0.0, -1.0])
+
+    def frames(pts, n_out):
+        view = -np.cos(t) * n_out + np.sin(t) * down
+        return _frames_from_view(pts, view, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), standoff)
+
     out = []
     for z in heights:
         poses = []
-        for (cx, cy), (dx, dy), half in walls:
+        for w, ((cx, cy), (dx, dy), half) in enumerate(walls):
             n_out = np.array([cx, cy, 0.0]) / np.hypot(cx, cy)  # the wall's outward normal
             if inward:
                 n_out = -n_out
+            if w and not inward:
+                # Round the outer corner before this wall: the probe swings about the
+                # corner's edge, aimed at it, the view turning CORNER_TURN_DEG a location
+                # (one step from one wall's view to the next had swung the flange ~0.2 m
+                # in one location's time, unchecked by the map, past joint limits).
+                corner = np.array([centre_x + cx - half * dx, cy - half * dy, z])
+                k = int(np.ceil(90.0 / CORNER_TURN_DEG))
+                a = units.deg_to_rad(90.0) * (np.arange(1, k) / k - 1.0)  # from the last wall's normal
+                n_arc = np.column_stack([np.cos(a) * n_out[0] - np.sin(a) * n_out[1],
+                                         np.sin(a) * n_out[0] + np.cos(a) * n_out[1], np.zeros(len(a))])
+                poses.append(frames(np.tile(corner, (len(a), 1)), n_arc))
             n = int(np.ceil((2 * (half - margin)) / step)) + 1  # ends exactly at the margins
             s = np.linspace(-half + margin, half - margin, n)
-            pts = np.column_stack([cx + s * dx, cy + s * dy, np.full(len(s), z)])
-            view = -np.cos(t) * n_out + np.sin(t) * np.array([0.0, 0.0, -1.0])
-            poses.append(_frames_from_view(pts, np.tile(view, (len(s), 1)), np.tile([0.0, 0.0, 1.0], (len(s), 1)),
-                                           standoff))
+            pts = np.column_stack([centre_x + cx + s * dx, cy + s * dy, np.full(len(s), z)])
+            poses.append(frames(pts, np.tile(n_out, (len(s), 1))))
         out.append(np.concatenate(poses))
     return out
 
@@ -157,19 +187,26 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("side, helix", helix.X_TP),
                   make("top, raster", _disc_raster(r, h, standoff, step))]
     elif wp.kind == "sphere":
-        (r,) = wp.size
+        r, c = wp.size[0], wp.sphere_centre_z
         # From near the pole (the cap is seen from every azimuth) to below the
         # equator, 20 deg of latitude a turn (the line spans ~33 deg), step-spaced.
         spiral = sphere_pattern(r, standoff=standoff, turns=4.5, per_turn=int(round(2 * np.pi * r / step)),
-                                lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt)
+                                lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt, centre_z=c)
         passes = [make("upper spiral", spiral.X_TP)]
-        # Bands below the equator, the probe looking nearly level (it may not dip
-        # under the table top): at -20 deg, and at -40 deg down to what the probe can
-        # see at all (~-50 deg, scanning.visibility).
-        for k, (lat_deg, tilt) in enumerate(((-20.0, 10.0), (-40.0, 12.0))):
+        # Bands under the equator, the probe below the sphere looking up at it (the
+        # stem lifts the sphere so the probe fits under it), down to the stem.  Each
+        # starts (and, a full turn later, ends) at the azimuth where the spiral ended,
+        # so a transfer is a short move down the same side, not half way around.
+        end = spiral.X_TP[-1, :3, 3]
+        phi_end = float(np.arctan2(end[1], end[0]))
+        for k, (lat_deg, tilt) in enumerate(SPHERE_BANDS):
             lat = units.deg_to_rad(lat_deg)
-            n_ring = int(round(2 * np.pi * r * np.cos(lat) / step))
-            band = _ring(r + r * np.sin(lat), r, tilt, n_ring, standoff, dt, target_radius=r * np.cos(lat))
+            # A band turns the table once around (the arm stays on its side of the
+            # part): a short ring gets more locations, so the table need not turn
+            # faster than BAND_TABLE_SPEED_DEG.
+            n_ring = max(int(round(2 * np.pi * r * np.cos(lat) / step)), int(np.ceil(360.0 / (BAND_TABLE_SPEED_DEG * dt))))
+            band = _ring(c + r * np.sin(lat), r, tilt, n_ring, standoff, dt, target_radius=r * np.cos(lat),
+                         phi0=phi_end + (2 * np.pi / n_ring if k % 2 == 0 else 0.0))
             passes.append(make(f"band at {lat_deg:g} deg", band[::-1] if k % 2 == 0 else band))
     elif wp.kind in ("box", "mold"):
         sx, sy, h = wp.size[0], wp.size[1], wp.height
@@ -196,6 +233,26 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
             flipped = fl[::-1].copy()
             flipped[:, :3, :2] *= -1.0  # the probe turned half a turn about its view
             passes += [make("cavity floor", fl), make("cavity floor, turned", flipped)]
+    elif wp.kind == "stepped":
+        sx, sy, zl, zh = wp.size
+
+        def raster(cx, top_z, turned=False):
+            X = planar_pattern(sx / 2, sy, top_z, standoff=standoff, line_spacing=RASTER_SPACING, step=step,
+                               margin=EDGE_MARGIN, dt=dt).X_TP.copy()
+            X[:, 0, 3] += cx
+            if turned:  # the probe half a turn about its view: the camera on the other side
+                X = X[::-1].copy()
+                X[:, :3, :2] *= -1.0
+            return X
+
+        # The low top with the camera on the far side from the riser (on the near side
+        # the riser hides the top's strip beside it from the camera); the walls: one
+        # band round the whole footprint (the low half's walls and the foot of the
+        # high half's), one round the high half (its upper walls and the riser).
+        (low,) = _wall_bands(sx, sy, (0.5 * zl,), 35.0, standoff, step=step)
+        (high,) = _wall_bands(sx / 2, sy, (0.5 * (zl + zh),), 35.0, standoff, step=step, centre_x=sx / 4)
+        passes = [make("high top", raster(sx / 4, zh)), make("low top", raster(-sx / 4, zl, turned=True)),
+                  make("walls, high band", high), make("walls, low band", low)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
     return ScanPlan(workpiece, passes)

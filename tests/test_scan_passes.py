@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from scancell import units
+from scancell.scanning.alignment import LaserLine
 from scancell.scanning.point_cloud import SurfaceMesh
 from scancell.scanning.probe_model import ProbeModel, camera_sees, measure
 from scancell.scanning.passes import TRANSFER_STEP, join, propose_passes
@@ -95,18 +96,28 @@ def test_bad_plan_input_is_named():
 
 @pytest.fixture(scope="module")
 def block_scan():
+    """The block's whole-part scan as ``scancell plan-scan --workpiece block`` runs it:
+    the passes 6 mm apart, one map and one Ray Shooting plan, simulated in the whole
+    cell (arm servo, table firmware, trigger, latches, the probe)."""
     from scancell.diagrams import scanning as S
-    from scancell.diagrams.probe import LaserProbeConfig
+    from scancell.diagrams.scan_cli import S_SIM_STEP
+    from scancell.diagrams.scenario import load_scenario
     from scancell.scanning import evaluation as E
 
-    planned = S.plan_scan(propose_passes("block", step=0.004), n_angles=36)
-    config = LaserProbeConfig()
-    run = S.kinematic_plan_scan(planned, config)
-    return planned, E.evaluate(run, config.line, model=ProbeModel())
+    scenario = load_scenario(scenario_name="Default", scenario_text="{workpiece: block}")
+    plan = propose_passes("block", standoff=scenario.standoff_mm / 1e3, dt=scenario.dt_s, step=S_SIM_STEP)
+    planned = S.plan_scan(plan, n_angles=scenario.map_angles, flags=scenario.flags, layout=scenario.cell_layout,
+                          limits=scenario.table_limits)
+    from scancell.diagrams.simulate import check_trajectory
+
+    run, cell, result = S.simulated_plan_scan(planned, scenario, progress=False)
+    assert result.completed
+    # Every second logged sample (20 ms apart): the wrist flips it guards against lasted 60 ms.
+    return planned, E.evaluate(run, LaserLine(), model=ProbeModel()), check_trajectory(cell, result, every=2)
 
 
 def test_block_multi_pass_covers_the_exposed_surface(block_scan):
-    planned, res = block_scan
+    planned, res, _ = block_scan
     assert res["coverage_part"] >= 0.99, res["coverage_part"]
     names = [p["name"] for p in res["passes"]]
     assert names[:3] == planned.plan.names
@@ -114,20 +125,110 @@ def test_block_multi_pass_covers_the_exposed_surface(block_scan):
     # Every pass alone covers less than the whole.
     assert max(p["coverage"] for p in res["passes"]) < res["coverage_part"]
     sigma = res["noise_at_median"]["sigma"]
-    assert res["latched"]["rendered"]["rms"] <= 2 * sigma
+    # The render and the latch see the same instant, the table and the arm both
+    # moving: the latched cloud is as accurate as the noise, on the walls too (a
+    # step between them -- sampled plant output ports -- put whole profiles ~1 mm off).
+    lat = res["latched"]["rendered"]
+    assert lat["rms"] <= 2 * sigma and lat["max"] < 0.3e-3, lat
+    assert all(p["rms"] <= 2 * sigma for p in res["passes"][:3]), res["passes"]
+
+
+def test_block_scan_stays_within_the_joint_limits_and_clear_of_the_part(block_scan):
+    """The executed trajectory (every logged sample) against the joint limits and the
+    cell's geometry.  The wall bands round the block's corners a few degrees a
+    location: one step from wall to wall had swung the arm past joint 4's limit (by
+    39 deg) and the probe body into the block (0.7 mm)."""
+    *_, chk = block_scan
+    assert chk.ok, (chk.clearance_text(), np.rad2deg(chk.joint_margin))
+    assert chk.probe_clearance > 0.01 and chk.arm_clearance > 0.01, chk.clearance_text()
 
 
 def test_latched_beats_unlatched_on_the_block(block_scan):
-    """The block is not round: an angle error turns its faces, so the distance to the
+    """The block is not round: an angle error turns its walls, so the distance to the
     surface shows it (on a cylinder it slides points along the surface).  The
-    un-latched angle is read one acquisition period (40 ms) later; with the table at
-    ~13 deg/s that is ~0.5 deg, ~0.3 mm RMS across a 120 mm face: measured 7x the
-    latched RMS (the probe noise).  Asserted >= 5x (the 10x the issue asks for needs
-    a faster table or a longer read delay; see docs/scanning.md)."""
-    _, res = block_scan
+    un-latched angle is read one acquisition period (40 ms) later, with the table at
+    up to ~13 deg/s as planned (faster round the corners): a wall point moves along
+    its normal by that angle times its distance along the wall (up to 60 mm).
+    Measured 12.7x the latched RMS (the probe's noise); the alignment error ~1500x."""
+    _, res, _ = block_scan
     lat, unl = res["latched"]["rendered"]["rms"], res["unlatched"]["rendered"]["rms"]
-    assert unl >= 5 * lat, (lat, unl)
+    assert unl >= 10 * lat, (lat, unl, unl / lat)
     assert res["unlatched"]["alignment"]["rms"] >= 100 * res["latched"]["alignment"]["rms"]
+
+
+def test_sphere_on_its_stem_is_one_closed_surface_and_the_stem_is_not_counted():
+    """The sphere's mesh: the sphere down to the ring where the stem meets it, the
+    stem, its foot; closed and turned outward (volume = sphere + stem less the cap
+    inside the stem, within the facets' 0.3 %); the stem and the foot are left out of
+    the surface samples that coverage counts; ideal distances see both."""
+    from scancell.models import cell as C
+    from scancell.scanning.point_cloud import ideal_distances
+
+    wp = C.workpiece("sphere")
+    r, r_stem, stem = wp.size
+    mesh = SurfaceMesh.of_workpiece("sphere")
+    edges = np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]])
+    directed = {tuple(e) for e in edges}
+    assert len(directed) == len(edges) and all((b, a) in directed for a, b in directed)  # closed, consistent
+    T = mesh.triangles
+    volume = np.einsum("ij,ij->i", T.mean(axis=1), np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])).sum() / 6
+    assert volume == pytest.approx(4 / 3 * np.pi * r**3 + np.pi * r_stem**2 * stem, rel=3e-3)
+    pts, _, labels = mesh.sample(0.002)
+    assert set(labels) == {"side"} and pts[:, 2].min() >= stem - 1e-9
+    # The lowest sampled point is at the stem's ring: the junction, 80 deg below the equator.
+    assert np.rad2deg(np.arcsin((pts[:, 2].min() - wp.sphere_centre_z) / r)) == pytest.approx(-79.7, abs=0.2)
+    on_stem = np.c_[r_stem * np.cos([0.3, 2.0]), r_stem * np.sin([0.3, 2.0]), [0.02, 0.1]]
+    np.testing.assert_allclose(ideal_distances(on_stem, "sphere"), 0.0, atol=1e-12)
+    # Samples on the facets: a quad's middle lies up to ~33 um inside the ideal sphere.
+    np.testing.assert_allclose(ideal_distances(pts, "sphere"), 0.0, atol=35e-6)
+
+
+def test_sphere_bands_reach_under_the_equator_down_to_the_stem():
+    """Every location of the sphere's passes -- the bands under the equator, the probe
+    below the sphere looking up, included -- is reachable and collision-free at some
+    table angle (the configuration map: nothing left out), and a kinematic scan of
+    them covers >= 99 % of the sphere (its stem is the holder, not counted)."""
+    from scancell.diagrams import scanning as S
+    from scancell.diagrams.probe import LaserProbeConfig
+    from scancell.scanning import evaluation as E
+
+    plan = propose_passes("sphere", step=0.003)
+    assert plan.names[-1] == "band at -72 deg"
+    planned = S.plan_scan(plan, n_angles=72)
+    assert planned.dropped == {} and planned.plan.names == plan.names
+    config = LaserProbeConfig()
+    res = E.evaluate(S.kinematic_plan_scan(planned, config), config.line, model=ProbeModel())
+    assert res["coverage_part"] >= 0.99, res["coverage_part"]
+    assert all(p["n_points"] > 5000 for p in res["passes"]), [p["n_points"] for p in res["passes"]]
+    assert res["latched"]["rendered"]["rms"] <= 2 * res["noise_at_median"]["sigma"]
+
+
+def test_stepped_part_is_its_true_boundary_and_its_passes_reach_everywhere():
+    """The two-step block: faces turned outward, its volume and area those of the two
+    steps (no face inside the solid), the bottom alone on the table; its passes (both
+    tops, the two wall bands) all reachable on a configuration map."""
+    from scancell.diagrams import scanning as S
+    from scancell.models import cell as C
+
+    x, y, zl, zh = C.workpiece("stepped").size
+    mesh = SurfaceMesh.of_workpiece("stepped")
+    T, n = mesh.triangles, mesh.face_normals()
+    c = T.mean(axis=1)
+
+    def inside(p):
+        return ((np.abs(p[:, 0]) < x / 2) & (np.abs(p[:, 1]) < y / 2) & (p[:, 2] > 0)
+                & (p[:, 2] < np.where(p[:, 0] < 0, zl, zh)))
+
+    assert not inside(c + 1e-4 * n).any() and inside(c - 1e-4 * n).all()
+    volume = np.einsum("ij,ij->i", c, np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])).sum() / 6
+    assert volume == pytest.approx(x * y * zl + x / 2 * y * (zh - zl), rel=1e-12)
+    # tops + bottom, the two ends, the long walls, the riser
+    area = 2 * x * y + y * (zl + zh) + x * (zl + zh) + y * (zh - zl)
+    assert mesh.areas().sum() == pytest.approx(area, rel=1e-12)
+    assert set(mesh.labels[n[:, 2] < -0.5]) == {"bottom"}
+    planned = S.plan_scan(propose_passes("stepped", step=0.006), n_angles=36)
+    assert planned.dropped == {} and planned.plan.names == ["high top", "low top", "walls, high band",
+                                                           "walls, low band"]
 
 
 def test_plan_scan_command_plans_and_names_bad_input(tmp_path, capsys):
@@ -142,29 +243,6 @@ def test_plan_scan_command_plans_and_names_bad_input(tmp_path, capsys):
     assert main(["plan-scan", "--workpiece", "vase", "--plan-only", "--out", str(tmp_path / "bad")]) == 1
     assert "unknown workpiece 'vase'" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
-
-
-def test_simulated_block_walls_are_as_accurate_as_the_kinematic_scan():
-    """The whole-cell simulation of a stretch of the block's wall band (the table and
-    the arm both moving): the render and the latch see the same instant, so the
-    latched cloud is as accurate as the noise (a step between them -- sampled plant
-    output ports -- put whole profiles ~1 mm off)."""
-    from scancell.diagrams import scanning as S
-    from scancell.diagrams.scenario import load_scenario
-    from scancell.scanning import evaluation as E
-    from scancell.scanning.alignment import LaserLine
-    from scancell.scanning.passes import ScanPass, ScanPlan
-
-    walls = propose_passes("block", step=0.006).passes[1]
-    part = ScanPass(walls.name, walls.path.__class__(walls.path.X_TP[:40], dt=walls.path.dt, workpiece="block"))
-    planned = S.plan_scan(ScanPlan("block", [part]), n_angles=72)
-    scenario = load_scenario(scenario_name="Default", scenario_text="{workpiece: block}")
-    run, _, result = S.simulated_plan_scan(planned, scenario, progress=False)
-    assert result.completed and len(run.profiles) > 150
-    res = E.evaluate(run, LaserLine(), model=ProbeModel())
-    lat = res["latched"]["rendered"]
-    assert lat["rms"] <= 2 * res["noise_at_median"]["sigma"], lat
-    assert lat["max"] < 0.3e-3, lat
 
 
 def edge_pixels(pixels, depth, normals, model, into=None):
