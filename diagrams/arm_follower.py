@@ -21,9 +21,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 from scipy.spatial.transform import Rotation
 
+from scancell.diagrams.leaf_system import CellLeafSystem
 from scancell.diagrams.planner_system import DONE, PAUSE, RESUME, SCAN, PlannerProgress
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
@@ -55,7 +55,7 @@ def _pose_at(p, quat, s, X):
     X[3, 0], X[3, 1], X[3, 2], X[3, 3] = 0.0, 0.0, 0.0, 1.0
 
 
-class ArmFollower(LeafSystem):
+class ArmFollower(CellLeafSystem):
     """Desired arm state for the plant's joint servo (an explicit PD from Drake
     primitives in the builder, plus the gravity feedforward this system outputs).
 
@@ -215,7 +215,7 @@ class ArmFollower(LeafSystem):
 
     def _comes_in(self, prog) -> bool:
         """Whether this resume ends a pause whose way out or in leaves the envelope
-        (then the probe comes in along ``come_in_pose``; otherwise in joint space)."""
+        (then the probe comes in along its way out; otherwise in joint space)."""
         if self.envelope is None or not prog.turn_from <= prog.resume_from or prog.step < 1:
             return False
         return any(len(SP.retract_waypoints(self.X_TP[j], self.envelope, self.layout)) > 1
