@@ -14,8 +14,10 @@ surface (all but the face on the table):
 - stepped (a two-step block): rasters over both tops, a band round the footprint and
   one round the high half (its walls above the low half and the riser);
 - mold: the rim (raster over the top), the outer walls (two bands), the inner walls
-  (two bands from inside), the cavity floor (two rasters, the probe turned half a
-  turn between them); adaptive rounds fill what is left.
+  (two bands from inside, the inner corners turned in steps, joint 4 bounded so the
+  table turns the walls to the probe: ``ScanPass.q4_max_deg``), the cavity floor (two
+  rasters, the probe turned half a turn between them); adaptive rounds fill what is
+  left.
 
 ``join(plan)`` joins the passes into one path with transfer locations between them
 (``transfer``: back off along the view, move the flange in a straight line while
@@ -23,6 +25,11 @@ the orientation turns, come in again), so one configuration map checks every
 location of the scan, the transfers included (collisions, joint limits, reach at
 each table angle), and one Ray Shooting plan turns the table through the whole
 scan, transfers and all.  ``labels`` tell each location's pass (-1: transfer).
+
+A pause turns the table under a still arm: ``retract_pose`` is the probe's way out
+of the part's ``swept_envelope`` first (back along the view, then straight up), the
+arm follower's (diagrams/arm_follower.py) before the table turns and, reversed, its
+way in after.
 """
 
 from __future__ import annotations
