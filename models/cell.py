@@ -130,26 +130,48 @@ DEFAULT_LAYOUT = CellLayout()
 # -- Workpieces (placed on table_top, their frame origin at the table top centre) -----
 @dataclass(frozen=True)
 class Workpiece:
-    """A workpiece class and size.  ``kind`` in {cylinder, sphere, mold, box}."""
+    """A workpiece class and size.  ``kind`` in {cylinder, sphere, mold, box, stepped}."""
 
     name: str
     kind: str
-    size: tuple  # cylinder: (radius, height); sphere: (radius,); mold: (x, y, z, wall, floor); box: (x, y, z)
+    # cylinder: (radius, height); sphere: (radius, stem radius, stem length);
+    # mold: (x, y, z, wall, floor); box: (x, y, z); stepped: (x, y, z of the low
+    # half (x < 0), z of the high half (x > 0))
+    size: tuple
 
     @property
     def height(self) -> float:
         if self.kind == "sphere":
-            return 2.0 * self.size[0]
+            return self.sphere_centre_z + self.size[0]
+        if self.kind == "stepped":
+            return float(self.size[3])
         return float(self.size[1] if self.kind == "cylinder" else self.size[2])
+
+    @property
+    def sphere_centre_z(self) -> float:
+        """A sphere's centre height above the table top: the stem (from the table top,
+        ``stem length`` long) meets the sphere where its radius cuts it."""
+        if self.kind != "sphere":
+            raise ValueError(f"workpiece {self.name!r} is a {self.kind}, not a sphere")
+        r, r_stem, stem = self.size
+        return float(stem + np.sqrt(r * r - r_stem * r_stem))
 
 
 WORKPIECES = {
     "cylinder": Workpiece("cylinder", "cylinder", (0.06, 0.15)),
-    "sphere": Workpiece("sphere", "sphere", (0.07,)),
+    # A 140 mm sphere on a stem, as a reference sphere is mounted (docs/cell.md): a
+    # 25 mm stem, 130 mm long from the table top to the sphere, so the probe can look
+    # up at the sphere's underside down to the stem with its flange still ~40 mm
+    # above the table disc.  Its centre is 199 mm above the table top.
+    "sphere": Workpiece("sphere", "sphere", (0.07, 0.0125, 0.13)),
     # A block with an open rectangular cavity: outer 0.16 x 0.12 x 0.08, walls 0.015,
     # floor 0.02 thick (cavity 0.13 x 0.09, 0.06 deep).
     "mold": Workpiece("mold", "mold", (0.16, 0.12, 0.08, 0.015, 0.02)),
     "block": Workpiece("block", "box", (0.12, 0.12, 0.06)),
+    # A two-step block, 0.2 x 0.08 m: the half at x < 0 is 0.04 m tall, the half at
+    # x > 0 0.08 m (one riser across the middle): a part with no symmetry about the
+    # table axis and long walls (0.1 m either side of it).
+    "stepped": Workpiece("stepped", "stepped", (0.20, 0.08, 0.04, 0.08)),
 }
 
 

@@ -11,9 +11,13 @@ surface (all but the face on the table):
 - sphere: a spiral from near the pole to below the equator, and two bands lower
   down (the probe looking nearly level);
 - block: a raster over the top, two bands along the walls;
+- stepped (a two-step block): rasters over both tops, a band round the footprint and
+  one round the high half (its walls above the low half and the riser);
 - mold: the rim (raster over the top), the outer walls (two bands), the inner walls
-  (two bands from inside), the cavity floor (two rasters, the probe turned half a
-  turn between them); adaptive rounds fill what is left.
+  (two bands from inside, the inner corners turned in steps, joint 4 bounded so the
+  table turns the walls to the probe: ``ScanPass.q4_max_deg``), the cavity floor (two
+  rasters, the probe turned half a turn between them); adaptive rounds fill what is
+  left.
 
 ``join(plan)`` joins the passes into one path with transfer locations between them
 (``transfer``: back off along the view, move the flange in a straight line while
@@ -21,6 +25,11 @@ the orientation turns, come in again), so one configuration map checks every
 location of the scan, the transfers included (collisions, joint limits, reach at
 each table angle), and one Ray Shooting plan turns the table through the whole
 scan, transfers and all.  ``labels`` tell each location's pass (-1: transfer).
+
+A pause turns the table under a still arm: ``retract_pose`` is the probe's way out
+of the part's ``swept_envelope`` first (back along the view, then straight up), the
+arm follower's (diagrams/arm_follower.py) before the table turns and, reversed, its
+way in after.
 """
 
 from __future__ import annotations
@@ -50,10 +59,18 @@ TRANSFER_TURN_DEG = 6.0
 
 @dataclass
 class ScanPass:
-    """One pass: a name and its path (locations in T)."""
+    """One pass: a name and its path (locations in T).  ``q4_max_deg``: if set, the
+    table angles of its locations are limited to those where joint 4 is within
+    +-q4_max_deg (below its +-190 deg limit by more than a step's turn): a probe that
+    reaches a cavity's walls at any table angle would otherwise, the table still,
+    wind the wrist round the cavity past joint 4's limit, which the map (IK per
+    location, joint 4 modulo a turn) does not see but the arm, following the path
+    continuously, meets.  Within the bound at every location, the arm's continuous
+    joint 4 is the map's."""
 
     name: str
     path: ScanPath
+    q4_max_deg: float | None = None
 
 
 @dataclass
@@ -105,32 +122,80 @@ def _disc_raster(radius, top_z, standoff, step=STEP):
     return _frames_from_view(pts, np.tile([0.0, 0.0, -1.0], (n, 1)), np.tile([0.0, 1.0, 0.0], (n, 1)), standoff)
 
 
+# The sphere's bands under the equator: (latitude of the aim point, view tilt down
+# from the inward horizontal, deg; negative: looking up).  The incidence at the aim
+# point is the latitude's depth minus the upward tilt.
+SPHERE_BANDS = ((-20.0, -10.0), (-40.0, -20.0), (-58.0, -25.0), (-72.0, -25.0))
+# At most this table speed (deg/s) on a band around the axis: two thirds of the
+# planner's default 30 deg/s limit, room for the arm's side-to-side corrections.
+BAND_TABLE_SPEED_DEG = 20.0
+
 # Ends of a pass this far inside an edge: a laser line exactly on an edge straddles
 # it and gives no return (probe_model), so the last profile goes just inside.
 EDGE_MARGIN = 0.0015
+# A band along the outer walls rounds each corner in steps of this turn of the view
+# (the flange, ~0.15 m from the edge, moves ~11 mm a step: a transfer's step).
+CORNER_TURN_DEG = 4.5
 
 
-def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP):
+# The cavity's wall bands: joint 4 within this (deg) at their locations
+# (ScanPass.q4_max_deg).
+CAVITY_Q4_MAX_DEG = 150.0
+
+
+def _q4_within(X_WF, branch: int, q4_max_deg: float) -> np.ndarray:
+    """(...) bool: the branch's IK reaches the flange poses X_WF (..., 4, 4) with
+    |q4| <= q4_max_deg (q4 as the IK gives it, in (-180, 180])."""
+    q, valid = K.ik(X_WF)
+    return valid[..., branch] & (np.abs(q[..., branch, 3]) <= units.deg_to_rad(q4_max_deg))
+
+
+def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP,
+                centre_x=0.0):
     """Passes along the four vertical walls of a box (outer walls, or the inner walls
     of a cavity with ``inward``), one band per height, counter-clockwise; the view
-    into the wall tilted down by ``tilt_deg``, the laser line in the vertical plane."""
+    into the wall tilted down by ``tilt_deg``, the laser line in the vertical plane;
+    the box centred at (``centre_x``, 0)."""
     hx, hy = size_x / 2, size_y / 2
     walls = [((hx, 0.0), (0.0, 1.0), hy), ((0.0, hy), (-1.0, 0.0), hx),
              ((-hx, 0.0), (0.0, -1.0), hy), ((0.0, -hy), (1.0, 0.0), hx)]
     t = units.deg_to_rad(tilt_deg)
+    down = np.array([0.0, 0.0, -1.0])
+
+    def frames(pts, n_out):
+        view = -np.cos(t) * n_out + np.sin(t) * down
+        return _frames_from_view(pts, view, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), standoff)
+
     out = []
     for z in heights:
         poses = []
-        for (cx, cy), (dx, dy), half in walls:
+        for w, ((cx, cy), (dx, dy), half) in enumerate(walls):
             n_out = np.array([cx, cy, 0.0]) / np.hypot(cx, cy)  # the wall's outward normal
             if inward:
                 n_out = -n_out
             n = int(np.ceil((2 * (half - margin)) / step)) + 1  # ends exactly at the margins
             s = np.linspace(-half + margin, half - margin, n)
-            pts = np.column_stack([cx + s * dx, cy + s * dy, np.full(len(s), z)])
-            view = -np.cos(t) * n_out + np.sin(t) * np.array([0.0, 0.0, -1.0])
-            poses.append(_frames_from_view(pts, np.tile(view, (len(s), 1)), np.tile([0.0, 0.0, 1.0], (len(s), 1)),
-                                           standoff))
+            pts = np.column_stack([centre_x + cx + s * dx, cy + s * dy, np.full(len(s), z)])
+            if w:
+                # Turn round the corner before this wall, the view turning CORNER_TURN_DEG
+                # a location (one step from one wall's view to the next had swung the
+                # flange ~0.2 m in one location's time, unchecked by the map, past joint
+                # limits, and into a cavity's walls).  An outer corner: the probe swings
+                # about the corner's edge, aimed at it.  A cavity's (inner) corner: the
+                # aim point goes straight across from the last wall's end to this wall's
+                # start (aimed at the corner, the probe body would meet the next wall).
+                k = int(np.ceil(90.0 / CORNER_TURN_DEG))
+                a = units.deg_to_rad(90.0) * (np.arange(1, k) / k - 1.0)  # from the last wall's normal
+                n_arc = np.column_stack([np.cos(a) * n_out[0] - np.sin(a) * n_out[1],
+                                         np.sin(a) * n_out[0] + np.cos(a) * n_out[1], np.zeros(len(a))])
+                if inward:
+                    f = (np.arange(1, k) / k)[:, None]
+                    aim = (1 - f) * last_end + f * pts[0]
+                else:
+                    aim = np.tile([centre_x + cx - half * dx, cy - half * dy, z], (len(a), 1))
+                poses.append(frames(aim, n_arc))
+            last_end = pts[-1]
+            poses.append(frames(pts, np.tile(n_out, (len(s), 1))))
         out.append(np.concatenate(poses))
     return out
 
@@ -157,19 +222,26 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("side, helix", helix.X_TP),
                   make("top, raster", _disc_raster(r, h, standoff, step))]
     elif wp.kind == "sphere":
-        (r,) = wp.size
+        r, c = wp.size[0], wp.sphere_centre_z
         # From near the pole (the cap is seen from every azimuth) to below the
         # equator, 20 deg of latitude a turn (the line spans ~33 deg), step-spaced.
         spiral = sphere_pattern(r, standoff=standoff, turns=4.5, per_turn=int(round(2 * np.pi * r / step)),
-                                lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt)
+                                lat_top_deg=88.0, lat_bottom_deg=-5.0, dt=dt, centre_z=c)
         passes = [make("upper spiral", spiral.X_TP)]
-        # Bands below the equator, the probe looking nearly level (it may not dip
-        # under the table top): at -20 deg, and at -40 deg down to what the probe can
-        # see at all (~-50 deg, scanning.visibility).
-        for k, (lat_deg, tilt) in enumerate(((-20.0, 10.0), (-40.0, 12.0))):
+        # Bands under the equator, the probe below the sphere looking up at it (the
+        # stem lifts the sphere so the probe fits under it), down to the stem.  Each
+        # starts (and, a full turn later, ends) at the azimuth where the spiral ended,
+        # so a transfer is a short move down the same side, not half way around.
+        end = spiral.X_TP[-1, :3, 3]
+        phi_end = float(np.arctan2(end[1], end[0]))
+        for k, (lat_deg, tilt) in enumerate(SPHERE_BANDS):
             lat = units.deg_to_rad(lat_deg)
-            n_ring = int(round(2 * np.pi * r * np.cos(lat) / step))
-            band = _ring(r + r * np.sin(lat), r, tilt, n_ring, standoff, dt, target_radius=r * np.cos(lat))
+            # A band turns the table once around (the arm stays on its side of the
+            # part): a short ring gets more locations, so the table need not turn
+            # faster than BAND_TABLE_SPEED_DEG.
+            n_ring = max(int(round(2 * np.pi * r * np.cos(lat) / step)), int(np.ceil(360.0 / (BAND_TABLE_SPEED_DEG * dt))))
+            band = _ring(c + r * np.sin(lat), r, tilt, n_ring, standoff, dt, target_radius=r * np.cos(lat),
+                         phi0=phi_end + (2 * np.pi / n_ring if k % 2 == 0 else 0.0))
             passes.append(make(f"band at {lat_deg:g} deg", band[::-1] if k % 2 == 0 else band))
     elif wp.kind in ("box", "mold"):
         sx, sy, h = wp.size[0], wp.size[1], wp.height
@@ -180,14 +252,18 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
         if wp.kind == "mold":
             _, _, depth, wall, floor = wp.size
             cx, cy = sx - 2 * wall, sy - 2 * wall
-            # The inner walls from inside, 25 mm clear of the corners (nearer, the probe
-            # meets the next wall), two bands: the high one tilted 40 deg down into the
-            # wall, the low one 50 deg (flatter, the probe body would dip under the rim).
+            # The inner walls from inside, 30 mm clear of the corners (at 25 mm the
+            # probe body touches the next wall), two bands: the high one tilted 40 deg
+            # down into the wall, the low one 50 deg (flatter, the probe body would dip
+            # under the rim); the corners between, turned in steps (_wall_bands).
             (high,) = _wall_bands(cx, cy, (floor + 0.75 * (depth - floor),), 40.0, standoff, inward=True,
-                                  margin=0.025, step=step)
+                                  margin=0.030, step=step)
             (low,) = _wall_bands(cx, cy, (floor + 0.3 * (depth - floor),), 50.0, standoff, inward=True,
-                                 margin=0.025, step=step)
-            passes += [make("cavity walls, high band", high), make("cavity walls, low band", low)]
+                                 margin=0.030, step=step)
+            cavity = [make("cavity walls, high band", high), make("cavity walls, low band", low)]
+            for p in cavity:
+                p.q4_max_deg = CAVITY_Q4_MAX_DEG
+            passes += cavity
             # The floor: rasters with the camera on either side of the laser plane (one
             # side's wall hides the floor beside it from the camera).
             # From 180 mm (in the 100-200 mm range): the probe body stays above the rim.
@@ -196,6 +272,26 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
             flipped = fl[::-1].copy()
             flipped[:, :3, :2] *= -1.0  # the probe turned half a turn about its view
             passes += [make("cavity floor", fl), make("cavity floor, turned", flipped)]
+    elif wp.kind == "stepped":
+        sx, sy, zl, zh = wp.size
+
+        def raster(cx, top_z, turned=False):
+            X = planar_pattern(sx / 2, sy, top_z, standoff=standoff, line_spacing=RASTER_SPACING, step=step,
+                               margin=EDGE_MARGIN, dt=dt).X_TP.copy()
+            X[:, 0, 3] += cx
+            if turned:  # the probe half a turn about its view: the camera on the other side
+                X = X[::-1].copy()
+                X[:, :3, :2] *= -1.0
+            return X
+
+        # The low top with the camera on the far side from the riser (on the near side
+        # the riser hides the top's strip beside it from the camera); the walls: one
+        # band round the whole footprint (the low half's walls and the foot of the
+        # high half's), one round the high half (its upper walls and the riser).
+        (low,) = _wall_bands(sx, sy, (0.5 * zl,), 35.0, standoff, step=step)
+        (high,) = _wall_bands(sx / 2, sy, (0.5 * (zl + zh),), 35.0, standoff, step=step, centre_x=sx / 4)
+        passes = [make("high top", raster(sx / 4, zh)), make("low top", raster(-sx / 4, zl, turned=True)),
+                  make("walls, high band", high), make("walls, low band", low)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
     return ScanPlan(workpiece, passes)
@@ -297,3 +393,91 @@ def plan_lines(plan: ScanPlan, labels=None) -> list:
         n_t = int((np.asarray(labels) < 0).sum())
         out.append(f"  transfers: {n_t} locations; whole scan {len(labels)} locations")
     return out
+
+
+# -- pauses: the probe out of the part's reach while the table turns -----------------------
+# A pause turns the table with the arm still: first the probe backs off along its view
+# (TRANSFER_RETREAT, as a transfer does) and, unless that is enough, rises straight up
+# until its body is this far above the part's top (any turn of the body about the
+# flange included), clear of everything the turning part sweeps.
+PAUSE_CLEARANCE = 0.02
+
+
+def swept_envelope(workpiece: str, layout=DEFAULT_LAYOUT) -> tuple:
+    """(radius, top) of what the part sweeps as the table turns: the cylinder about
+    the table axis (in T) that holds the part's surface (m)."""
+    from scancell.scanning.point_cloud import SurfaceMesh
+
+    V = SurfaceMesh.of_workpiece(workpiece).vertices
+    V = V @ K.X_TO(layout)[:3, :3].T + K.X_TO(layout)[:3, 3]
+    return float(np.hypot(V[:, 0], V[:, 1]).max()), float(V[:, 2].max())
+
+
+def _body_corners(X_TP, layout=DEFAULT_LAYOUT) -> np.ndarray:
+    """(..., 8, 3) corners of the probe body (probe_box, its base on the flange) of
+    probe poses X_TP (..., 4, 4), in their frame."""
+    bx, by, bz = layout.probe_box
+    c = np.array([[sx * bx / 2, sy * by / 2, z] for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, bz)])
+    c[:, 2] -= layout.probe_standoff  # from P back to the flange
+    X_TP = np.asarray(X_TP, dtype=float)
+    return np.einsum("...ij,kj->...ki", X_TP[..., :3, :3], c) + X_TP[..., None, :3, 3]
+
+
+def envelope_gap(X_TP, envelope, layout=DEFAULT_LAYOUT) -> np.ndarray:
+    """How far (m) the probe body of poses X_TP (..., 4, 4) in T stays outside the
+    swept ``envelope`` (radius, top): over its corners, the least of (height above
+    the top, or distance outside the radius, whichever is larger); < 0: inside."""
+    p = _body_corners(X_TP, layout)
+    radius, top = envelope
+    return np.maximum(p[..., 2] - top, np.hypot(p[..., 0], p[..., 1]) - radius).min(axis=-1)
+
+
+def safe_height(envelope, layout=DEFAULT_LAYOUT, clearance: float = PAUSE_CLEARANCE) -> float:
+    """Flange height (in T) from which the probe body, turned any way about the flange,
+    stays ``clearance`` above the swept envelope's top."""
+    bx, by, bz = layout.probe_box
+    return envelope[1] + clearance + float(np.sqrt(bz**2 + (bx / 2) ** 2 + (by / 2) ** 2))
+
+
+def retract_waypoints(X_TP, envelope, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT,
+                      clearance: float = PAUSE_CLEARANCE) -> np.ndarray:
+    """(m, 3) flange positions (in T) of the way out of location X_TP before a pause
+    turns the table, the orientation kept: the location's flange; if its body is
+    within ``clearance`` of the swept ``envelope``, backed off ``retreat`` along the
+    view; if still within, straight up to ``safe_height``.  m = 1: already clear."""
+    X_TP = np.asarray(X_TP, dtype=float)
+    z = X_TP[:3, 2]
+    f = X_TP[:3, 3] - layout.probe_standoff * z
+    if envelope_gap(X_TP, envelope, layout) >= clearance:
+        return f[None]
+    X_back = X_TP.copy()
+    X_back[:3, 3] -= retreat * z
+    f1 = f - retreat * z
+    if envelope_gap(X_back, envelope, layout) >= clearance:
+        return np.array([f, f1])
+    h = max(safe_height(envelope, layout, clearance), f1[2])
+    return np.array([f, f1, [f1[0], f1[1], h]])
+
+
+def _polyline_at(P, w):
+    """The point at fraction w (0..1) of the arc length along the polyline P (m, 3),
+    and the index of its segment."""
+    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    if arc[-1] <= 0.0:
+        return P[-1].copy(), len(P) - 2
+    a = min(max(w, 0.0), 1.0) * arc[-1]
+    i = int(min(np.searchsorted(arc, a, side="right") - 1, len(seg) - 1))
+    u = (a - arc[i]) / seg[i] if seg[i] > 0 else 1.0
+    return P[i] + u * (P[i + 1] - P[i]), i
+
+
+def retract_pose(X_TP, envelope, w: float, layout=DEFAULT_LAYOUT) -> np.ndarray:
+    """The probe pose (4, 4, in T) at fraction w of the way out of location X_TP
+    (``retract_waypoints``, walked at even arc length)."""
+    P = retract_waypoints(X_TP, envelope, layout)
+    X = np.array(X_TP, dtype=float)
+    if len(P) > 1:
+        f, _ = _polyline_at(P, w)
+        X[:3, 3] = f + layout.probe_standoff * X[:3, 2]
+    return X

@@ -78,6 +78,34 @@ def test_table_firmware_ports_are_the_documented_names(short_run):
     assert {"probe.trigger", "arm.position_latched"} <= _port_names(cell.trigger)[1]
 
 
+def test_python_systems_report_no_witness_functions_and_are_cheap_to_ask(short_run):
+    """Every Python system of the scan diagram derives from CellLeafSystem (whose
+    witness query pybind11 answers from its cache: diagrams/leaf_system.py); asking
+    each and the whole diagram gives no witness functions (the C++ default runs: the
+    marker attribute is never called), and the diagram simulated (short_run)."""
+    from pydrake.systems.framework import LeafSystem
+
+    from scancell.diagrams.leaf_system import CellLeafSystem
+
+    from pydrake.systems.framework import Diagram
+
+    cell, result = short_run
+    ctx = result.context
+
+    def leaves(diagram):
+        for s in diagram.GetSystems():
+            yield from leaves(s) if isinstance(s, Diagram) else (s,)
+
+    python = [s for s in leaves(cell.diagram) if isinstance(s, LeafSystem) and type(s).__module__.startswith("scancell")]
+    assert {type(s).__name__ for s in python} >= {"TableFirmwareSystem", "RayShootingPlannerSystem", "ArmFollower",
+                                                  "ArmLatch"}
+    for s in python:
+        assert isinstance(s, CellLeafSystem), type(s).__name__
+        assert s.GetWitnessFunctions(s.GetMyContextFromRoot(ctx)) == []
+    assert cell.diagram.GetWitnessFunctions(ctx) == []
+    assert result.completed
+
+
 def test_latched_table_angle_is_the_angle_at_the_trigger(short_run):
     cell, result = short_run
     # Re-run briefly and compare the firmware's latch with the plant angle at the trigger instants.
@@ -253,3 +281,22 @@ def test_replaying_a_cloned_context_gives_identical_planner_decisions():
     assert first.steps == second.steps and first.pauses == second.pauses
     np.testing.assert_array_equal(
         first_arm, cell.arm.GetOutputPort("arm.desired_state").Eval(cell.arm.GetMyContextFromRoot(clone)))
+
+
+def test_trigger_count_in_cpp_equals_the_formula_at_every_tick():
+    """``probe.trigger`` (a SymbolicVectorSystem of time, evaluated in C++) gives
+    ``count_at`` (the same formula in Python) at every 1 ms tick of 200 s, trigger
+    instants included, for the default rate and an odd one."""
+    from scancell.diagrams.probe_trigger import ProbeTrigger
+
+    for rate in (25.0, 33.0):
+        trig = ProbeTrigger(rate, list(range(6)), 12, np.zeros(6))
+        ctx = trig.CreateDefaultContext()
+        port = trig.GetOutputPort("probe.trigger")
+        counts = []
+        for m in range(200_000):
+            ctx.SetTime(m * 1e-3)
+            counts.append(port.Eval(ctx)[0])
+        expected = [trig.count_at(m * 1e-3) for m in range(200_000)]
+        assert counts == expected
+        assert expected[-1] == math.floor(199.999 * rate + 1e-9) and len(set(expected)) > 4000
