@@ -90,3 +90,14 @@ def test_corridor_bound_rejects_a_bad_potential():
         corridor_lower_bound(cmap, theta0, 0.0, upper=10.0, potential=np.zeros(39))
     with pytest.raises(ValueError, match="speed_bins must be >= 1"):
         corridor_lower_bound(cmap, theta0, 0.0, upper=10.0, speed_bins=0)
+
+
+def test_compare_reports_the_corridor_bound_below_every_planner():
+    from scancell.planning.compare import compare
+
+    cmap, theta0 = random_map(3, n_angles=72, n_locations=50)
+    rows = compare([("small", cmap, theta0)], log=None, lower_bound=True)
+    lb = next(r for r in rows if r["planner"] == "lower_bound")
+    assert lb["levels"] and lb["levels"][-1].get("plain")
+    costs = [r["c_path"] for r in rows if r["planner"] != "lower_bound" and "c_path" in r]
+    assert len(costs) >= 6 and 0 < lb["c_path"] <= min(costs) + 1e-9
