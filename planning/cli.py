@@ -7,6 +7,7 @@ import argparse
 import numpy as np
 
 from scancell import units
+from scancell.limits import BOUND_SECONDS
 
 
 _LOCATION_FIELDS = ("X", "Y", "Z", "YAW", "PITCH", "ROLL")
@@ -162,6 +163,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--angles", type=int, default=120, help="table angles of the pattern maps (default 120)")
     p.add_argument("--plots", type=int, default=3, help="maps to draw (default 3)")
     p.add_argument("--no-lower-bound", action="store_true", help="skip the certified lower bound per map")
+    p.add_argument("--bound-seconds", type=float, default=BOUND_SECONDS, metavar="S",
+                   help=f"the lower bound's time budget per map location (default {BOUND_SECONDS:g} s: ~30 min for "
+                        "the 36-map suite on 2 cores; more time reaches finer corridor levels, a tighter bound)")
     p.add_argument("--no-robustness", action="store_true",
                    help="skip the closed-loop policy runs from a disturbed start with speed noise")
     p.add_argument("--figures", metavar="DIR", default=None,
@@ -178,7 +182,8 @@ def _compare(args) -> int:
 
     run_compare(args.out, suite=args.suite, n_maps=args.maps, seed=args.seed, patterns=not args.no_patterns,
                 n_angles=args.angles, n_plots=args.plots, per_size=args.per_size,
-                lower_bound=not args.no_lower_bound, robustness=not args.no_robustness)
+                lower_bound=not args.no_lower_bound, robustness=not args.no_robustness,
+                bound_seconds=args.bound_seconds)
     if args.figures:
         from scancell.planning.plots import paper_figures
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scancell.limits import BOUND_SECONDS
 from scancell.planning.baselines import plan_local_maxima, plan_still
 from scancell.planning.cost import path_cost
 from scancell.planning.lower_bound import continuous_lower_bound, plan_lower_bound
@@ -118,9 +119,10 @@ def score(traj, cmap, limits, weights) -> dict:
 
 
 def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, lower_bound: bool = True, log=print,
-            optima: dict | None = None):
+            optima: dict | None = None, bound_seconds: float = BOUND_SECONDS):
     """Every planner on every map of ``suite`` (rows for ``summarize``); ``optima``,
-    if given, is filled with the optimum plan of each map (by name)."""
+    if given, is filled with the optimum plan of each map (by name); ``bound_seconds``:
+    the lower bound's time budget per map location (deeper levels, tighter bound)."""
     limits, weights = limits or TableLimits(), weights or CostWeights()
     rows = []
     for i, (name, cmap, theta0) in enumerate(suite):
@@ -138,7 +140,8 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
             if opt_cost is None:  # no incumbent: the plain cell relaxation
                 lb, levels = continuous_lower_bound(cmap, theta0, 0.0, limits, weights), []
             else:  # branch-and-bound over corridors, the refined optimum as incumbent
-                res = plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights)
+                res = plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights,
+                                       time_budget=bound_seconds * cmap.n_locations)
                 lb, levels = res.value, res.levels
             rows.append(dict(map=name, planner="lower_bound", c_path=lb, time=time.perf_counter() - t0,
                              shape=list(cmap.values.shape), levels=levels))
@@ -318,12 +321,14 @@ def policy_robustness(suite, limits=None, weights=None, noise_deg_s: float = 0.5
 
 def run_compare(out, suite: str = "unseen", n_maps: int = 20, seed: int = 0, patterns: bool = True,
                 n_angles: int = 120, n_plots: int = 3, per_size: int = 12, lower_bound: bool = True,
-                robustness: bool = True, log=print) -> dict:
+                robustness: bool = True, log=print, bound_seconds: float = BOUND_SECONDS) -> dict:
     """The whole ``scancell compare``: build the suite, run every planner, write
     compare.txt, compare.json and the PNG figures into ``out`` (a fresh run folder,
     swapped in whole); returns the findings."""
     from scancell.atomic import run_folder
 
+    if not (np.isfinite(bound_seconds) and bound_seconds > 0):
+        raise ValueError(f"the lower bound's time per location must be a positive number of seconds, got {bound_seconds!r}")
     if n_maps < 0 or n_angles < 2 or per_size < 1:
         raise ValueError(f"the number of random maps must be >= 0 (got {n_maps}), of angles >= 2 (got {n_angles}) "
                          f"and of maps per size >= 1 (got {per_size})")
@@ -336,7 +341,7 @@ def run_compare(out, suite: str = "unseen", n_maps: int = 20, seed: int = 0, pat
         log(f"planning on {len(maps)} maps ...")
         optima = {}
         rows = compare(maps, plot_dir=run.staging, n_plots=n_pattern + n_plots, lower_bound=lower_bound, log=log,
-                       optima=optima)
+                       optima=optima, bound_seconds=bound_seconds)
         table, findings = summarize(rows)
         robust = []
         if robustness:

@@ -56,6 +56,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from scancell.limits import BOUND_SECONDS
 from scancell.planning.table_trajectory import CostWeights, TableLimits
 
 
@@ -662,7 +663,8 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     from scancell.planning.cost import path_cost
 
     weights = weights or CostWeights()
-    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2, time_budget=0.3 * cmap.n_locations)
+    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2,
+                time_budget=BOUND_SECONDS * cmap.n_locations)
     opts.update(kw)
     upper = path_cost(plan, cmap, weights).c_path
     res = corridor_lower_bound(cmap, theta0, omega0, upper, limits, weights,

@@ -97,3 +97,12 @@ def test_stepper_rejects_bad_measurements_and_pauses_from_black():
 def test_map_validation_rejects_nan_values():
     with pytest.raises(ValueError):
         ConfigurationMap.from_array(np.full((4, 4), np.nan), dt=0.1)
+
+
+@pytest.mark.parametrize("seconds", [0.0, -1.0, np.nan, np.inf])
+def test_compare_refuses_a_lower_bound_budget_that_is_not_a_positive_time(tmp_path, seconds):
+    from scancell.planning.compare import run_compare
+
+    with pytest.raises(ValueError, match="lower bound's time per location"):
+        run_compare(tmp_path / "cmp", bound_seconds=seconds, log=lambda *a: None)
+    assert not (tmp_path / "cmp").exists()  # refused before anything is written
