@@ -182,19 +182,7 @@ def _relaxed_dp(grey, D, lo_w, hi_w, allowed, step_cost, o_lo, o_hi, w_min, w_ma
                     v = D[b, i] + k_w * wmin2[b] + c_pause
                     if v < E[i]:
                         E[i] = v
-            if turn_bin <= 0.0:  # a free turn reaches every angle
-                e = E.min()
-                E[:] = e
-            else:
-                for lap in range(2):
-                    for i in range(N):
-                        p = i - 1 if i > 0 else N - 1
-                        if E[p] + turn_bin < E[i]:
-                            E[i] = E[p] + turn_bin
-                    for i in range(N - 1, -1, -1):
-                        p = i + 1 if i < N - 1 else 0
-                        if E[p] + turn_bin < E[i]:
-                            E[i] = E[p] + turn_bin
+            _turn_transform(E, turn_bin)  # a free turn (turn_bin 0) reaches every angle
             for b in range(S):
                 if lo_w[b] <= 0.0 <= hi_w[b]:
                     for i in range(N):
