@@ -314,6 +314,16 @@ def _slerp(R0, R1, s):
     return R0 @ (np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k))
 
 
+def _polyline_points(P, s) -> np.ndarray:
+    """(len(s), 3) points at fractions s (0..1) of the arc length along the polyline
+    P (m, 3): the transfers' way over the part and a pause's way out walk it."""
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    if arc[-1] <= 0.0:
+        return np.repeat(P[-1:], len(s), axis=0)
+    a = np.asarray(s, dtype=float) * arc[-1]
+    return np.column_stack([np.interp(a, arc, P[:, i]) for i in range(3)])
+
+
 def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT, via_z: float | None = None) -> np.ndarray:
     """Locations (k, 4, 4) strictly between the probe poses X_a and X_b (in T): back
     off ``retreat`` along -z_P, the flange in a straight line while the orientation
@@ -337,12 +347,10 @@ def transfer(X_a, X_b, layout=DEFAULT_LAYOUT, retreat: float = TRANSFER_RETREAT,
         flanges.append(ra + np.outer(s_mid, rb - ra))
     else:  # a polyline ra -> above ra -> above rb -> rb, walked at even arc length
         corners = np.array([ra, [ra[0], ra[1], via_z], [rb[0], rb[1], via_z], rb])
-        seg = np.linalg.norm(np.diff(corners, axis=0), axis=1)
-        arc = np.concatenate([[0.0], np.cumsum(seg)])
-        n_mid = max(n_mid, int(np.ceil(arc[-1] / TRANSFER_STEP)))
+        length = np.linalg.norm(np.diff(corners, axis=0), axis=1).sum()
+        n_mid = max(n_mid, int(np.ceil(length / TRANSFER_STEP)))
         s_mid = np.arange(1, n_mid) / n_mid
-        a = s_mid * arc[-1]
-        flanges.append(np.column_stack([np.interp(a, arc, corners[:, i]) for i in range(3)]))
+        flanges.append(_polyline_points(corners, s_mid))
     rots.append(_slerp(X_a[:3, :3], X_b[:3, :3], s_mid))
     s_in = np.arange(0, n_out) / n_out
     flanges.append(rb + np.outer(s_in, fb - rb))
@@ -459,25 +467,12 @@ def retract_waypoints(X_TP, envelope, layout=DEFAULT_LAYOUT, retreat: float = TR
     return np.array([f, f1, [f1[0], f1[1], h]])
 
 
-def _polyline_at(P, w):
-    """The point at fraction w (0..1) of the arc length along the polyline P (m, 3),
-    and the index of its segment."""
-    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    if arc[-1] <= 0.0:
-        return P[-1].copy(), len(P) - 2
-    a = min(max(w, 0.0), 1.0) * arc[-1]
-    i = int(min(np.searchsorted(arc, a, side="right") - 1, len(seg) - 1))
-    u = (a - arc[i]) / seg[i] if seg[i] > 0 else 1.0
-    return P[i] + u * (P[i + 1] - P[i]), i
-
-
 def retract_pose(X_TP, envelope, w: float, layout=DEFAULT_LAYOUT) -> np.ndarray:
     """The probe pose (4, 4, in T) at fraction w of the way out of location X_TP
     (``retract_waypoints``, walked at even arc length)."""
     P = retract_waypoints(X_TP, envelope, layout)
     X = np.array(X_TP, dtype=float)
     if len(P) > 1:
-        f, _ = _polyline_at(P, w)
+        f = _polyline_points(P, [min(max(w, 0.0), 1.0)])[0]
         X[:3, 3] = f + layout.probe_standoff * X[:3, 2]
     return X
