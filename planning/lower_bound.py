@@ -564,7 +564,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         Bs = np.empty(int(base[-1]), dtype=np.float32)  # backward values, rounded down
         # backward: B_t = min over steps of cost + grey_{t+1} + B_{t+1}
         nxt = np.repeat(end_add, n_arc[L - 1])
-        Bs[base[L - 1]:base[L]] = _below32(nxt)
+        Bs[base[L - 1]:base[L]] = _round_down32(nxt)
         E = np.empty(N)
         aT, loT, hiT = allowed.T.copy(), (-o_hi).T.copy(), (-o_lo).T.copy()
         for t in range(L - 2, -1, -1):
@@ -577,7 +577,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
                 _pause_in(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
                 _turn_transform(E, turn_bin)
                 _pause_out(cur, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
-            Bs[base[t]:base[t + 1]] = _below32(cur)
+            Bs[base[t]:base[t + 1]] = _round_down32(cur)
             nxt = cur
         # forward: F_{t+1} = min over steps of F_t + cost, + grey_{t+1}; survivors
         new_s = np.zeros((L, S), dtype=np.int64)
@@ -628,11 +628,6 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         if n_arc.sum() > max_cells:
             break
     return CorridorBound(value=float(min(upper, best)), upper=float(upper), levels=levels)
-
-
-def _below32(x):
-    """float64 -> float32 no larger (relative 1e-6 off first; inf stays inf)."""
-    return np.where(x > 0, x * (1.0 - 1e-6), x * (1.0 + 1e-6)).astype(np.float32)
 
 
 def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimits | None = None,
