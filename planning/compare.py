@@ -143,6 +143,15 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
                 res = plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights,
                                        time_budget=bound_seconds * cmap.n_locations)
                 lb, levels = res.value, res.levels
+                if res.plan is not None:  # the bound's envelope QP found a cheaper plan: it is the optimum now
+                    better = res.plan
+                    better.info = dict(better.info, time=opt.info["time"] + time.perf_counter() - t0,
+                                       lattice_trajectory=opt.info.get("lattice_trajectory"),
+                                       lattice_time=opt.info.get("lattice_time"), previous_cost=opt_cost)
+                    trajs["optimum_refined"] = opt = better
+                    opt_cost = path_cost(opt, cmap, weights).c_path
+                    if optima is not None:
+                        optima[name] = opt
             rows.append(dict(map=name, planner="lower_bound", c_path=lb, time=time.perf_counter() - t0,
                              shape=list(cmap.values.shape), levels=levels))
         for planner in PLANNER_NAMES:

@@ -478,12 +478,16 @@ class CorridorBound:
     value: float
     upper: float
     levels: list
+    # the last level's cells and values (``keep_last``): what ``envelope_bound`` reads
+    last: dict | None = None
+    # a plan cheaper than the incumbent found on the way (``plan_lower_bound``), else None
+    plan: object = None
 
 
 def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limits: TableLimits | None = None,
                          weights: CostWeights | None = None, speed_bins: int = 30, max_levels: int = 5,
                          max_cells: float = 6e7, time_budget: float = np.inf, potential=None, tol: float = 1e-9,
-                         potential_from: int = 0, log=None) -> CorridorBound:
+                         potential_from: int = 0, log=None, keep_last: bool = False) -> CorridorBound:
     """A certified lower bound by branch-and-bound over corridors (docs/planners.md).
 
     ``upper`` is the cost of any plan (or any number: the result is a bound whatever
@@ -503,7 +507,8 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     optimum) is below the continuous optimum.  Stops after ``max_levels`` levels,
     when a level would hold more than ``max_cells`` cells, when the next level's
     predicted time (this level's per cell, doubled) would overrun ``time_budget`` (s),
-    or when the bound reaches ``upper``."""
+    or when the bound reaches ``upper``.  ``keep_last``: the result's ``last`` holds
+    the last level's bins, live arcs, backward values and survivors."""
     import time as _time
 
     limits = limits or TableLimits()
@@ -528,8 +533,10 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     low_G = np.full((L, S), -np.inf)
     A, C = weights.k_a / dt ** 2, weights.k_w
     pauses = weights.c_pause < np.inf
+    last = None
     for level in range(max_levels):
         t_level = _time.perf_counter()
+        last = None  # freed before this level allocates its own
         h = math.tau / N
         edges = np.linspace(-limits.omega_max, limits.omega_max, S + 1)
         lo_w, hi_w = edges[:-1].copy(), edges[1:].copy()
@@ -610,6 +617,12 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         best = max(best, value)
         levels.append(dict(speed_bins=S, angle_bins=N, bound=value, cells=int(base[-1]),
                            time=_time.perf_counter() - t_level))
+        if keep_last:
+            last = dict(S=S, N=N, h=h, lo_w=lo_w, hi_w=hi_w, rest=rest, s_arc=s_arc, n_arc=n_arc, offs=offs,
+                        base=base, Bs=Bs, surv_s=new_s, surv_n=new_n, low_F=low_F, low_G=low_G, mu=mu, cst=cst,
+                        pause_add=pause_add, land_add=land_add, end_add=end_add, allowed=allowed, o_lo=o_lo,
+                        o_hi=o_hi, grey=grey, A=A, C=C, turn_bin=turn_bin, limit=limit, f0=f0, omega0=omega0,
+                        pauses=pauses, bound=value, row_F=row_F, row_G=row_G)
         if log:
             log(f"    level {level}: {S} speed x {N} angle bins, {base[-1] / 1e6:.1f} M live cells, "
                 f"bound {value:.4f} ({levels[-1]['time']:.1f} s)")
@@ -627,20 +640,26 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         S, N = 2 * S, 2 * N
         if n_arc.sum() > max_cells:
             break
-    return CorridorBound(value=float(min(upper, best)), upper=float(upper), levels=levels)
+    return CorridorBound(value=float(min(upper, best)), upper=float(upper), levels=levels, last=last)
 
 
 def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimits | None = None,
-                     weights: CostWeights | None = None, plain_speed_bins: int = 120, **kw) -> CorridorBound:
+                     weights: CostWeights | None = None, plain_speed_bins: int = 120, envelope: bool = True,
+                     envelope_share: float = 0.1, improve: bool = True, **kw) -> CorridorBound:
     """The certified lower bound the comparison reports: ``corridor_lower_bound`` with
     ``plan`` (a feasible plan, e.g. the refined optimum) as the incumbent (its cost
-    by ``path_cost`` prunes) and the source of the speed potential, and never below
-    the plain ``continuous_lower_bound`` (``plain_speed_bins``; both are bounds, so is
-    the larger).  The corridor's defaults (30 speed bins on level 0, four levels up to
-    240 speed bins, the potential from level 2 (120 bins) on, where it helps:
-    measured in docs/planners.md; a time budget of 0.3 s per location, which keeps
-    ``scancell compare`` within about twice its time without it) can be overridden
-    by keyword.  ``levels`` gets a last entry for the plain bound."""
+    by ``path_cost`` prunes) and the source of the speed potential, then (``envelope``)
+    the convex QP with the grey term's convex envelope over the corridor's last level
+    (``envelope_bound.envelope_bound``, its box splitting given ``envelope_share`` of
+    the time budget), and never below the plain ``continuous_lower_bound``
+    (``plain_speed_bins``); all are bounds, so is the largest.  The corridor's
+    defaults (30 speed bins on level 0, four levels up to 240 speed bins, the
+    potential from level 2 (120 bins) on, where it helps: measured in
+    docs/planners.md; a time budget of ``BOUND_SECONDS`` per location) can be
+    overridden by keyword.  ``levels`` gets an entry for the envelope and a last one
+    for the plain bound.  ``improve``: the envelope QP's solution, refined, replaces
+    the incumbent when cheaper; the result's ``plan`` is then that plan (else None)
+    and ``upper`` its cost."""
     import time as _time
 
     from scancell.planning.cost import path_cost
@@ -651,9 +670,23 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     opts.update(kw)
     upper = path_cost(plan, cmap, weights).c_path
     res = corridor_lower_bound(cmap, theta0, omega0, upper, limits, weights,
-                               potential=speed_potential(plan, weights), **opts)
+                               potential=speed_potential(plan, weights), keep_last=envelope, **opts)
+    res.plan = None
+    if envelope:
+        from scancell.planning.envelope_bound import envelope_bound
+
+        env = envelope_bound(cmap, theta0, omega0, res, plan, limits, weights,
+                             time_budget=envelope_share * opts["time_budget"], improve=improve,
+                             log=opts.get("log"))
+        res.last = None
+        res.levels.append(dict(envelope=True, bound=env["value"], qp_primal=env["qp_primal"],
+                               qp_certified=env["qp_dual"], deviation=env["deviation"], boxes_split=env["nodes"],
+                               time=env.get("time", 0.0)))
+        res.value = max(res.value, env["value"])
+        if env["plan"] is not None:
+            res.plan, res.upper = env["plan"], env["upper"]
     t0 = _time.perf_counter()
     plain = continuous_lower_bound(cmap, theta0, omega0, limits, weights, speed_bins=plain_speed_bins)
     res.levels.append(dict(plain=True, speed_bins=plain_speed_bins, bound=plain, time=_time.perf_counter() - t0))
-    res.value = float(min(upper, max(res.value, plain)))
+    res.value = float(min(res.upper, max(res.value, plain)))
     return res

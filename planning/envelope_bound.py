@@ -1,0 +1,434 @@
+"""A lower bound from the corridor and a convex relaxation together.
+
+The cell relaxation of ``lower_bound`` is exact to the bin on the grey term and on
+the topology (which way round an obstacle, where to pause) but loses on the
+acceleration (a step may change speed by up to two bins for free).  A convex QP in
+theta, omega and a is exact on the acceleration, the speed and Eq. 3-4, but cannot
+hold the grey term, which is not convex.  Here the two are combined:
+
+1. The corridor branch-and-bound (``corridor_lower_bound``) with the incumbent's cost
+   U: every continuous plan cheaper than U lies in the live cells of its last level
+   (the survivors: forward + backward relaxed value <= U).
+2. Fix the incumbent's pause steps P.  A plan whose pause steps are *not* P first
+   differs from P at some step k; the relaxed cost of such plans is bounded by one
+   extra forward pass that follows P (motion where P has none, a pause where it has
+   one) and, at each step, the deviating edge plus the level's backward value
+   (``deviation_bound``).
+3. Plans with exactly the pauses P in the corridor: per location the live cells give
+   an angle interval (unwrapped along the plan, one interval per location: the hull
+   of the live bins reachable from the previous interval) and a speed interval.  On
+   them a convex QP: Eq. 3-4 as equalities (none across a pause; a pause holds
+   a = 0 and lands at rest), the limits and the intervals as bounds, and the grey
+   term 1 - f(theta_j, j) replaced by its *convex envelope* over the interval (the
+   lower convex hull of the interpolant's breakpoints on the in-range part of the
+   interval, as an epigraph t_j >= each hull line).  Every such plan is feasible
+   there and the envelope is <= the grey term, so the QP's optimum is below its cost.
+   A turn cost (c_turn > 0) is left out of the QP (it is >= 0: still a bound).
+4. The QP solver's figure is no certificate.  The bound is the Lagrangian dual
+   function at the solver's multipliers y of the equalities, evaluated exactly:
+   with the equalities dualized the rest separates per variable (a 1-D quadratic on
+   an interval; the envelope plus a linear term, minimized at a hull vertex), and by
+   weak duality it is <= the QP's optimum for *any* y (``dual_value``).
+
+So min(U, the dual value, the deviation bound) is a lower bound on the continuous
+optimum; ``plan_lower_bound`` reports the largest of its bounds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from scancell.planning.lower_bound import (_add_grey, _pause_in, _pause_out, _relax_rows, _round_down32,
+                                           _turn_transform)
+from scancell.planning.table_trajectory import CostWeights, TableLimits
+
+_SAFETY = 1e-9  # relative allowance for floating-point rounding taken off every certified figure
+
+
+@numba.njit(cache=True)
+def _live_union(s, n, N, mask, row_lo, row_hi):
+    """Per location t: mask[t, i] = some speed row's survivor arc holds angle bin i;
+    row_lo/row_hi = the first/last speed row with a survivor (-1: none)."""
+    L, S = s.shape
+    for t in range(L):
+        row_lo[t] = -1
+        row_hi[t] = -1
+        for b in range(S):
+            if n[t, b] > 0:
+                if row_lo[t] < 0:
+                    row_lo[t] = b
+                row_hi[t] = b
+                for k in range(n[t, b]):
+                    i = s[t, b] + k
+                    if i >= N:
+                        i -= N
+                    mask[t, i] = True
+
+
+def live_intervals(last: dict, theta0: float, dt: float, pauses=()):
+    """Per location the unwrapped angle interval [th_lo, th_hi] and speed interval
+    [om_lo, om_hi] holding every plan with pause steps ``pauses`` in the last level's
+    survivors (None if there is none).  Location 0 is (theta0, omega0); after a motion
+    step the interval is the hull of the live bins (closed) that the previous interval
+    reaches with theta' - theta = (omega + omega')*dt/2 over the two speed intervals;
+    after a pause, the shortest arc holding the location's live bins (any copy of it:
+    the map wraps, so a plan turned by 2*pi costs the same)."""
+    S, N, h = last["S"], last["N"], last["h"]
+    s, n = last["surv_s"], last["surv_n"]
+    L = s.shape[0]
+    mask = np.zeros((L, N), dtype=bool)
+    row_lo = np.empty(L, dtype=np.int64)
+    row_hi = np.empty(L, dtype=np.int64)
+    _live_union(s, n, N, mask, row_lo, row_hi)
+    if (row_lo < 0).any():
+        return None
+    om_lo = last["lo_w"][row_lo].copy()
+    om_hi = last["hi_w"][row_hi].copy()
+    om_lo[0] = om_hi[0] = last["omega0"]
+    pause_set = set(int(k) for k in pauses)
+    for k in pause_set:
+        om_lo[k + 1] = max(om_lo[k + 1], 0.0)
+        om_hi[k + 1] = min(om_hi[k + 1], 0.0)
+        if om_lo[k + 1] > om_hi[k + 1]:
+            return None
+    th_lo = np.empty(L)
+    th_hi = np.empty(L)
+    th_lo[0] = th_hi[0] = theta0
+    for t in range(L - 1):
+        live = mask[t + 1]
+        if t in pause_set:
+            idx = np.flatnonzero(live)
+            gaps = np.diff(np.r_[idx, idx[0] + N])  # gap after each live bin, the wrap included
+            g = int(np.argmax(gaps))
+            first = idx[(g + 1) % idx.size]
+            width = N - int(gaps[g]) + 1  # bins from first to the last live bin, wrapping
+            lo = first * h
+            # the copy nearest the previous angle (any copy is as good)
+            lo += math.tau * round((th_lo[t] - lo) / math.tau)
+            th_lo[t + 1], th_hi[t + 1] = lo, lo + width * h
+            continue
+        w_lo = th_lo[t] + (om_lo[t] + om_lo[t + 1]) * dt / 2.0
+        w_hi = th_hi[t] + (om_hi[t] + om_hi[t + 1]) * dt / 2.0
+        i_lo, i_hi = int(math.floor(w_lo / h)), int(math.floor(w_hi / h))
+        ids = np.arange(i_lo, i_hi + 1)
+        ok = ids[live[ids % N]]
+        if ok.size == 0:
+            return None
+        th_lo[t + 1] = max(w_lo, ok[0] * h)
+        th_hi[t + 1] = min(w_hi, (ok[-1] + 1) * h)
+    return th_lo, th_hi, om_lo, om_hi
+
+
+def _lower_hull(x, y):
+    """Vertices of the lower convex hull of points sorted by x (monotone chain)."""
+    hx, hy = [], []
+    for px, py in zip(x, y):
+        while len(hx) >= 2 and (hx[-1] - hx[-2]) * (py - hy[-2]) - (hy[-1] - hy[-2]) * (px - hx[-2]) <= 0.0:
+            hx.pop()
+            hy.pop()
+        hx.append(px)
+        hy.append(py)
+    return np.array(hx), np.array(hy)
+
+
+def grey_envelope(cmap, j: int, lo: float, hi: float):
+    """The convex envelope of the grey term 1 - f(theta, j) over the in-range part of
+    [lo, hi] (unwrapped radians): the vertices (x, y) of the lower convex hull of the
+    interpolant's values at the interval's ends, the cells' angles and the half-cell
+    boundaries of the black rule, where those points are in range (or on the boundary
+    of an in-range half cell).  f is linear between consecutive such points on each
+    in-range piece, so the hull is <= the grey term wherever a plan can be.  None if
+    no point of [lo, hi] is in range."""
+    d, A = cmap.d_theta, cmap.n_angles
+    v = cmap.values[:, j]
+    c0, c1 = math.ceil(lo / d - 0.5), math.floor(hi / d + 0.5)
+    cells = np.arange(c0 - 1, c1 + 2)
+    xs = np.concatenate([[lo, hi], cells * d, (cells + 0.5) * d])
+    xs = np.unique(xs[(xs >= lo) & (xs <= hi)])
+    u = xs / d
+    near_lo = np.floor(u + 0.5)  # nearest cell; a half-cell boundary touches both neighbours
+    on_half = np.abs(u - np.floor(u) - 0.5) < 1e-12
+    ok = v[near_lo.astype(np.int64) % A] > 0.0
+    ok |= on_half & (v[(near_lo.astype(np.int64) - 1) % A] > 0.0)
+    if not ok.any():
+        return None
+    xs = xs[ok]
+    u = xs / d
+    i0 = np.floor(u).astype(np.int64)
+    w = u - i0
+    f = (1.0 - w) * v[i0 % A] + w * v[(i0 + 1) % A]
+    return _lower_hull(xs, 1.0 - f)
+
+
+def deviation_bound(cmap, last: dict, pauses=()) -> float:
+    """A lower bound on every continuous plan cheaper than the corridor's incumbent
+    whose pause steps are not exactly ``pauses`` (module docstring, step 2): a
+    forward pass of the last level's relaxation that follows ``pauses``, and at each
+    step the edge that leaves it (a pause where it has none, a motion where it has
+    one) into the level's backward values.  inf when every such path is pruned."""
+    L, N, S = cmap.n_locations, last["N"], last["S"]
+    s_arc, n_arc, offs, base, Bs = last["s_arc"], last["n_arc"], last["offs"], last["base"], last["Bs"]
+    lo_w, hi_w, rest, grey, mu, cst = last["lo_w"], last["hi_w"], last["rest"], last["grey"], last["mu"], last["cst"]
+    allowed, o_lo, o_hi, A, C = last["allowed"], last["o_lo"], last["o_hi"], last["A"], last["C"]
+    low_F, low_G, limit = last["low_F"], last["low_G"], last["limit"]
+    pause_add, land_add, turn_bin = last["pause_add"], last["land_add"], last["turn_bin"]
+    pause_set = set(int(k) for k in pauses)
+    if not last["pauses"] and not pause_set:
+        return np.inf  # no pause edges at all: every plan follows the (empty) pattern
+    all_rows = np.ones(S, dtype=bool)
+    E = np.empty(N)
+    F = np.repeat(1.0 - last["f0"] + mu[0] * last["omega0"] + cst[0], n_arc[0])
+    best = np.inf
+    for t in range(L - 1):
+        G = Bs[base[t + 1]:base[t + 2]].astype(np.float64)
+        _add_grey(G, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
+        moved = np.empty(int(n_arc[t + 1].sum()))
+        _relax_rows(F, offs[t], s_arc[t], n_arc[t], moved, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N,
+                    allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t],
+                    low_G[t + 1], limit, False)
+        paused = np.full(moved.size, np.inf)
+        if last["pauses"]:
+            _pause_in(F, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
+            _turn_transform(E, turn_bin)
+            _pause_out(paused, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
+        follow, leave = (paused, moved) if t in pause_set else (moved, paused)
+        if leave.size:
+            best = min(best, float((leave + G).min()))
+        _add_grey(follow, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
+        F = follow
+        if not np.isfinite(F).any():
+            break
+    return best
+
+
+def _build_qp(cmap, iv, pauses, limits, weights):
+    """The envelope QP's data: equality rows (sparse), bounds, hull vertices."""
+    th_lo, th_hi, om_lo, om_hi = iv
+    n, dt = cmap.n_locations, float(cmap.dt)
+    pause_set = set(int(k) for k in pauses)
+    hulls = []
+    lo, hi = th_lo.copy(), th_hi.copy()
+    for j in range(n):
+        if j == 0:
+            hulls.append((np.array([th_lo[0]]), np.array([1.0 - float(cmap.lookup(th_lo[0], 0))])))
+            continue
+        hull = grey_envelope(cmap, j, th_lo[j], th_hi[j])
+        if hull is None:
+            return None
+        hulls.append(hull)
+        lo[j], hi[j] = hull[0][0], hull[0][-1]
+    om_lo = np.maximum(om_lo, -limits.omega_max)
+    om_hi = np.minimum(om_hi, limits.omega_max)
+    a_lo = np.full(n - 1, -limits.accel_max)
+    a_hi = np.full(n - 1, limits.accel_max)
+    steps = [k for k in range(n - 1) if k not in pause_set]
+    for k in pause_set:
+        a_lo[k] = a_hi[k] = 0.0
+    if (om_lo > om_hi).any():
+        return None
+    return dict(hulls=hulls, th_lo=lo, th_hi=hi, om_lo=om_lo, om_hi=om_hi, a_lo=a_lo, a_hi=a_hi,
+                steps=np.array(steps, dtype=np.int64), n=n, dt=dt)
+
+
+def _eq_matrix(qp):
+    """Rows per motion step k: omega_{k+1} - omega_k - dt*a_k = 0 and theta_{k+1} -
+    theta_k - dt*omega_k - dt^2/2*a_k = 0, over x = (theta, omega, a) (sparse)."""
+    import scipy.sparse as sp
+
+    n, dt, ks = qp["n"], qp["dt"], qp["steps"]
+    m = ks.size
+    r = np.arange(m)
+    rows = np.r_[r, r, r, m + r, m + r, m + r, m + r]
+    cols = np.r_[n + ks + 1, n + ks, 2 * n + ks, ks + 1, ks, n + ks, 2 * n + ks]
+    vals = np.r_[np.ones(m), -np.ones(m), -dt * np.ones(m), np.ones(m), -np.ones(m), -dt * np.ones(m),
+                 -0.5 * dt * dt * np.ones(m)]
+    return sp.csr_matrix((vals, (rows, cols)), shape=(2 * m, 3 * n - 1))
+
+
+def _quad_box_min(q, r, lo, hi):
+    """min over x in [lo, hi] of q*x^2 + r*x (q >= 0), elementwise."""
+    ends = np.minimum(q * lo ** 2 + r * lo, q * hi ** 2 + r * hi)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.clip(np.where(q > 0, -r / (2.0 * np.where(q > 0, q, 1.0)), lo), lo, hi)
+    return np.minimum(ends, q * x ** 2 + r * x)
+
+
+def dual_value(qp, y, weights: CostWeights) -> float:
+    """The Lagrangian dual function of the envelope QP at multipliers ``y`` of its
+    equality rows, exactly (module docstring, step 4): min over the boxes and the
+    epigraphs of cost(x) - y^T (E x).  <= the QP's optimum for any y (weak duality);
+    a small allowance for rounding is taken off."""
+    n = qp["n"]
+    E = _eq_matrix(qp)
+    r = -(E.T @ y)  # the linear coefficient each variable gets
+    r_th, r_om, r_a = r[:n], r[n:2 * n], r[2 * n:]
+    q_om = np.r_[np.full(n - 1, weights.k_w), 0.0]
+    terms = [_quad_box_min(q_om, r_om, qp["om_lo"], qp["om_hi"]),
+             _quad_box_min(np.full(n - 1, weights.k_a), r_a, qp["a_lo"], qp["a_hi"])]
+    th = np.array([float(np.min(hy + r_th[j] * hx)) for j, (hx, hy) in enumerate(qp["hulls"])])
+    terms.append(th)
+    total = float(sum(t.sum() for t in terms))
+    scale = float(sum(np.abs(t).sum() for t in terms)) + float(np.abs(y).sum()) * 1e-3
+    return total - _SAFETY * (1.0 + scale)
+
+
+def solve_envelope_qp(qp, weights: CostWeights):
+    """The envelope QP by Drake's MathematicalProgram + Clarabel: (primal objective,
+    multipliers of the equality rows, theta, success)."""
+    from pydrake.solvers import ClarabelSolver, MathematicalProgram
+    import scipy.sparse as sp
+
+    n = qp["n"]
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(3 * n - 1, "x")
+    t = prog.NewContinuousVariables(n, "t")
+    E = _eq_matrix(qp)
+    eq = prog.AddLinearEqualityConstraint(E.tocsc(), np.zeros(E.shape[0]), x)
+    prog.AddBoundingBoxConstraint(np.r_[qp["th_lo"], qp["om_lo"], qp["a_lo"]],
+                                  np.r_[qp["th_hi"], qp["om_hi"], qp["a_hi"]], x)
+    q_diag = np.r_[np.zeros(n), np.full(n - 1, 2 * weights.k_w), 0.0, np.full(n - 1, 2 * weights.k_a)]
+    prog.AddQuadraticCost(np.diag(q_diag), np.zeros(3 * n - 1), x, is_convex=True)
+    # epigraph: t_j >= each hull line through consecutive vertices (t_j - slope*theta_j >= intercept)
+    rows, cols, vals, rhs = [], [], [], []
+    m = 0
+    for j, (hx, hy) in enumerate(qp["hulls"]):
+        if hx.size == 1:
+            rows += [m]; cols += [3 * n - 1 + j]; vals += [1.0]; rhs.append(hy[0]); m += 1
+            continue
+        slope = np.diff(hy) / np.diff(hx)
+        icpt = hy[:-1] - slope * hx[:-1]
+        for sl, ic in zip(slope, icpt):
+            rows += [m, m]; cols += [3 * n - 1 + j, j]; vals += [1.0, -sl]; rhs.append(ic); m += 1
+    G = sp.csc_matrix((vals, (rows, cols)), shape=(m, 4 * n - 1))
+    prog.AddLinearConstraint(G, np.array(rhs), np.full(m, np.inf), np.r_[x, t])
+    prog.AddLinearCost(np.ones(n), 0.0, t)
+    result = ClarabelSolver().Solve(prog)
+    if not result.is_success():
+        return np.nan, np.zeros(E.shape[0]), None, False
+    return float(result.get_optimal_cost()), np.asarray(result.GetDualSolution(eq)), result.GetSolution(x), True
+
+
+def pause_row_bound(last: dict) -> float:
+    """A cheaper, looser form of ``deviation_bound`` for an incumbent without pauses:
+    every plan that pauses somewhere, after location t say, costs at least the least
+    cost-to-come at t plus the pause (per speed row, the level's row minima) plus the
+    least grey + cost-to-go of a rest cell at t + 1 (the turn cost, >= 0, left out)."""
+    if not last["pauses"]:
+        return np.inf
+    out = last["row_F"][:-1] + last["pause_add"][:-1]
+    come = out.min(axis=1)
+    land = np.where(last["rest"][None, :], last["row_G"][1:] + last["land_add"][1:], np.inf).min(axis=1)
+    return float((come + land).min())
+
+
+def _certified(qp, y, weights, const):
+    return max(dual_value(qp, y, weights), dual_value(qp, -y, weights)) + const
+
+
+def _plan_from(x, qp, theta0, omega0, dt, pauses, planner):
+    from scancell.planning.table_trajectory import TableTrajectory
+
+    n = qp["n"]
+    a = np.array(x[2 * n:], dtype=float)
+    return TableTrajectory.integrate(theta0, omega0, a, dt, {k: float(x[k + 1]) for k in pauses}, planner=planner)
+
+
+def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: TableLimits | None = None,
+                   weights: CostWeights | None = None, time_budget: float = 0.0, improve: bool = True,
+                   log=None) -> dict:
+    """The combined bound (module docstring) from a ``corridor_lower_bound`` result run
+    with ``keep_last=True`` and its incumbent ``plan`` (whose pause steps are the
+    pattern).  Then, for up to ``time_budget`` seconds, a spatial branch-and-bound on
+    the envelope QP: the open box with the lowest certified value is split at the
+    location where its solution's grey term is furthest above the envelope, at the
+    solution's angle (the two halves cover the box; each child's envelope is taken
+    over its own half, so it is at least as high).  ``improve``: the root QP's
+    solution is a feasible motion (Eq. 3-4, the limits) and often a good one; refined
+    by ``refine_plan`` it becomes ``plan`` in the result when cheaper than the
+    incumbent, and its cost the new U.  Returns value = min(U, certified QP value,
+    deviation bound) and its parts (``qp_primal``: the solver's figure, no certificate)."""
+    import heapq
+    import time as _time
+
+    from scancell.planning.cost import path_cost
+
+    limits = limits or TableLimits()
+    weights = weights or CostWeights()
+    t_start = _time.perf_counter()
+    last = corridor.last
+    U = corridor.upper
+    out = dict(value=-np.inf, upper=U, qp_primal=np.nan, qp_dual=np.nan, deviation=np.nan, plan=None, nodes=0)
+    if last is None:
+        return out
+    pauses = tuple(int(k) for k in plan.pauses)
+    dt = float(cmap.dt)
+    iv = live_intervals(last, theta0, dt, pauses)
+    qp = None if iv is None else _build_qp(cmap, iv, pauses, limits, weights)
+    const = weights.c_pause * len(pauses)
+    if qp is None:
+        qp_val = np.inf  # no plan with these pauses is cheaper than U
+    else:
+        primal, y, x, ok = solve_envelope_qp(qp, weights)
+        out["qp_primal"] = primal + const
+        out["widths_deg"] = np.rad2deg(qp["th_hi"] - qp["th_lo"])
+        qp_val = _certified(qp, y, weights, const) if ok else -np.inf
+        out["qp_dual"] = qp_val
+        if ok and improve:
+            from scancell.planning.refine import refine_plan
+
+            cand = _plan_from(x, qp, theta0, omega0, dt, pauses, plan.planner)
+            c = path_cost(cand, cmap, weights)
+            om_x, a_x = cand.limit_excess(limits)
+            if c.n_black == 0 and om_x <= 1 + 1e-9 and a_x <= 1 + 1e-9:
+                cand = refine_plan(cand, cmap, limits, weights)
+                cost = path_cost(cand, cmap, weights).c_path
+                out["qp_plan_cost"] = cost
+                if cost < U:
+                    cand.info["refined_from"] = "envelope_qp"
+                    out["plan"], U = cand, cost
+                    out["upper"] = U
+        # spatial branch-and-bound over the boxes
+        heap = [(qp_val, 0, qp, x)] if ok else []
+        count = 1
+        while heap and heap[0][0] < U and _time.perf_counter() - t_start < time_budget:
+            val, _, node, xs = heapq.heappop(heap)
+            n = node["n"]
+            th = xs[:n]
+            g = 1.0 - cmap.lookup(th, np.arange(n))
+            env = np.array([np.interp(th[j], hx, hy) for j, (hx, hy) in enumerate(node["hulls"])])
+            j = int(np.argmax(g - env))
+            for side in (0, 1):
+                child = dict(node, th_lo=node["th_lo"].copy(), th_hi=node["th_hi"].copy(), hulls=list(node["hulls"]))
+                if side == 0:
+                    child["th_hi"][j] = th[j]
+                else:
+                    child["th_lo"][j] = th[j]
+                hull = grey_envelope(cmap, j, child["th_lo"][j], child["th_hi"][j])
+                if hull is None:
+                    continue  # no angle of this half is in range: no plan in it
+                child["hulls"][j] = hull
+                child["th_lo"][j], child["th_hi"][j] = hull[0][0], hull[0][-1]
+                p2, y2, x2, ok2 = solve_envelope_qp(child, weights)
+                # a failed solve certifies nothing: the child keeps its parent's value (its box is inside)
+                v2 = max(val, _certified(child, y2, weights, const)) if ok2 else val
+                heapq.heappush(heap, (v2, count, child, x2 if ok2 else xs))
+                count += 1
+            out["nodes"] += 1
+        if heap:
+            qp_val = max(qp_val, min(U, heap[0][0]))
+        elif ok:
+            qp_val = max(qp_val, U)  # every box certified above the incumbent
+        out["qp_bound"] = qp_val
+    dev = pause_row_bound(last) if not pauses else -np.inf
+    if dev < min(U, qp_val):
+        dev = deviation_bound(cmap, last, pauses)
+    out["deviation"] = dev
+    out["value"] = float(min(U, qp_val, dev))
+    out["time"] = _time.perf_counter() - t_start
+    if log:
+        log(f"    envelope: QP {out['qp_primal']:.4f} (certified {out['qp_dual']:.4f}), {out['nodes']} boxes split, "
+            f"deviation {dev:.4f}, bound {out['value']:.4f} ({out['time']:.1f} s)")
+    return out
