@@ -336,6 +336,39 @@ def _plan_from(x, qp, theta0, omega0, dt, pauses, planner):
     return TableTrajectory.integrate(theta0, omega0, a, dt, {k: float(x[k + 1]) for k in pauses}, planner=planner)
 
 
+def envelope_qp(cmap, theta0: float, omega0: float, last: dict, plan, limits: TableLimits, weights: CostWeights,
+                improve: bool = True) -> dict:
+    """The root envelope QP on a corridor level's survivors with ``plan``'s pause
+    steps: qp (None when the corridor holds no plan with those pauses), primal (the
+    solver's figure), certified (the dual function's, a bound), x, ok; with
+    ``improve``, its solution refined (``refine_plan``) as plan / plan_cost (inf when
+    it is not a valid plan)."""
+    from scancell.planning.cost import path_cost
+
+    pauses = tuple(int(k) for k in plan.pauses)
+    dt = float(cmap.dt)
+    out = dict(qp=None, primal=np.nan, certified=np.inf, x=None, ok=False, y=None, plan=None, plan_cost=np.inf)
+    iv = live_intervals(last, theta0, dt, pauses)
+    qp = None if iv is None else _build_qp(cmap, iv, pauses, limits, weights)
+    if qp is None:
+        return out
+    const = weights.c_pause * len(pauses)
+    primal, y, x, ok = solve_envelope_qp(qp, weights)
+    out.update(qp=qp, primal=primal + const, x=x, y=y, ok=ok,
+               certified=_certified(qp, y, weights, const) if ok else -np.inf)
+    if ok and improve:
+        from scancell.planning.refine import refine_plan
+
+        cand = _plan_from(x, qp, theta0, omega0, dt, pauses, plan.planner)
+        c = path_cost(cand, cmap, weights)
+        om_x, a_x = cand.limit_excess(limits)
+        if c.n_black == 0 and om_x <= 1 + 1e-9 and a_x <= 1 + 1e-9:
+            cand = refine_plan(cand, cmap, limits, weights)
+            cand.info["refined_from"] = "envelope_qp"
+            out["plan"], out["plan_cost"] = cand, path_cost(cand, cmap, weights).c_path
+    return out
+
+
 def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: TableLimits | None = None,
                    weights: CostWeights | None = None, time_budget: float = 0.0, improve: bool = True,
                    log=None) -> dict:
@@ -364,32 +397,19 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
     if last is None:
         return out
     pauses = tuple(int(k) for k in plan.pauses)
-    dt = float(cmap.dt)
-    iv = live_intervals(last, theta0, dt, pauses)
-    qp = None if iv is None else _build_qp(cmap, iv, pauses, limits, weights)
     const = weights.c_pause * len(pauses)
+    root = envelope_qp(cmap, theta0, omega0, last, plan, limits, weights, improve=improve)
+    qp, x, ok = root["qp"], root["x"], root["ok"]
     if qp is None:
         qp_val = np.inf  # no plan with these pauses is cheaper than U
     else:
-        primal, y, x, ok = solve_envelope_qp(qp, weights)
-        out["qp_primal"] = primal + const
+        out["qp_primal"] = root["primal"]
         out["widths_deg"] = np.rad2deg(qp["th_hi"] - qp["th_lo"])
-        qp_val = _certified(qp, y, weights, const) if ok else -np.inf
+        qp_val = root["certified"]
         out["qp_dual"] = qp_val
-        if ok and improve:
-            from scancell.planning.refine import refine_plan
-
-            cand = _plan_from(x, qp, theta0, omega0, dt, pauses, plan.planner)
-            c = path_cost(cand, cmap, weights)
-            om_x, a_x = cand.limit_excess(limits)
-            if c.n_black == 0 and om_x <= 1 + 1e-9 and a_x <= 1 + 1e-9:
-                cand = refine_plan(cand, cmap, limits, weights)
-                cost = path_cost(cand, cmap, weights).c_path
-                out["qp_plan_cost"] = cost
-                if cost < U:
-                    cand.info["refined_from"] = "envelope_qp"
-                    out["plan"], U = cand, cost
-                    out["upper"] = U
+        if root["plan_cost"] < U:
+            out["plan"], U = root["plan"], root["plan_cost"]
+            out["upper"] = U
         # spatial branch-and-bound over the boxes
         heap = [(qp_val, 0, qp, x)] if ok else []
         count = 1

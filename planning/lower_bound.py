@@ -487,7 +487,8 @@ class CorridorBound:
 def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limits: TableLimits | None = None,
                          weights: CostWeights | None = None, speed_bins: int = 30, max_levels: int = 5,
                          max_cells: float = 6e7, time_budget: float = np.inf, potential=None, tol: float = 1e-9,
-                         potential_from: int = 0, log=None, keep_last: bool = False) -> CorridorBound:
+                         potential_from: int = 0, log=None, keep_last: bool = False,
+                         on_level=None) -> CorridorBound:
     """A certified lower bound by branch-and-bound over corridors (docs/planners.md).
 
     ``upper`` is the cost of any plan (or any number: the result is a bound whatever
@@ -508,7 +509,10 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     when a level would hold more than ``max_cells`` cells, when the next level's
     predicted time (this level's per cell, doubled) would overrun ``time_budget`` (s),
     or when the bound reaches ``upper``.  ``keep_last``: the result's ``last`` holds
-    the last level's bins, live arcs, backward values and survivors."""
+    the last level's bins, live arcs, backward values and survivors.  ``on_level``:
+    called after each level but the last with that level's record (as ``last``); it may
+    return the cost of a cheaper plan found meanwhile, which becomes the incumbent
+    (later levels prune with it; the potential stays)."""
     import time as _time
 
     limits = limits or TableLimits()
@@ -618,7 +622,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         levels.append(dict(speed_bins=S, angle_bins=N, bound=value, cells=int(base[-1]),
                            time=_time.perf_counter() - t_level))
         if keep_last:
-            last = dict(S=S, N=N, h=h, lo_w=lo_w, hi_w=hi_w, rest=rest, s_arc=s_arc, n_arc=n_arc, offs=offs,
+            last = dict(upper=upper, S=S, N=N, h=h, lo_w=lo_w, hi_w=hi_w, rest=rest, s_arc=s_arc, n_arc=n_arc, offs=offs,
                         base=base, Bs=Bs, surv_s=new_s, surv_n=new_n, low_F=low_F, low_G=low_G, mu=mu, cst=cst,
                         pause_add=pause_add, land_add=land_add, end_add=end_add, allowed=allowed, o_lo=o_lo,
                         o_hi=o_hi, grey=grey, A=A, C=C, turn_bin=turn_bin, limit=limit, f0=f0, omega0=omega0,
@@ -628,6 +632,16 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
                 f"bound {value:.4f} ({levels[-1]['time']:.1f} s)")
         if best >= upper or level + 1 >= max_levels or _time.perf_counter() - t_start > time_budget:
             break
+        if on_level is not None:
+            rec = last if keep_last else dict(S=S, N=N, h=h, lo_w=lo_w, hi_w=hi_w, surv_s=new_s, surv_n=new_n,
+                                               omega0=omega0, upper=upper)
+            rec["upper"] = upper
+            cheaper = on_level(rec)
+            if cheaper is not None and cheaper < upper:
+                upper = float(cheaper)
+                limit = upper + tol * max(1.0, abs(upper))
+                if best >= upper:
+                    break
         # the next level: each live arc's cells split in two, in angle and in speed
         s_arc = np.repeat(2 * new_s, 2, axis=1)
         n_arc = np.repeat(2 * new_n, 2, axis=1)
@@ -669,9 +683,24 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
                 time_budget=BOUND_SECONDS * cmap.n_locations)
     opts.update(kw)
     upper = path_cost(plan, cmap, weights).c_path
+    found = dict(plan=None)
+
+    def on_level(rec):  # the envelope QP's solution on this level's corridor, refined: a cheaper incumbent?
+        from scancell.planning.envelope_bound import envelope_qp
+
+        inc = found["plan"] or plan
+        got = envelope_qp(cmap, theta0, omega0, rec, inc, limits or TableLimits(), weights)
+        if got["plan_cost"] < rec["upper"]:
+            found["plan"] = got["plan"]
+            return got["plan_cost"]
+        return None
+
     res = corridor_lower_bound(cmap, theta0, omega0, upper, limits, weights,
-                               potential=speed_potential(plan, weights), keep_last=envelope, **opts)
-    res.plan = None
+                               potential=speed_potential(plan, weights), keep_last=envelope,
+                               on_level=on_level if envelope and improve else None, **opts)
+    res.plan = found["plan"]
+    if res.plan is not None:
+        plan = res.plan
     if envelope:
         from scancell.planning.envelope_bound import envelope_bound
 

@@ -1,0 +1,121 @@
+"""The envelope bound (``envelope_bound``): the corridor's last level and a convex QP
+with the grey term's convex envelope, certified by the Lagrangian dual; a real bound
+whatever the incumbent, with and without pauses, and at least the corridor's."""
+
+import numpy as np
+import pytest
+
+from scancell.planning.cost import path_cost
+from scancell.planning.envelope_bound import (_build_qp, deviation_bound, dual_value, envelope_bound, grey_envelope,
+                                              live_intervals, solve_envelope_qp)
+from scancell.planning.lower_bound import corridor_lower_bound, plan_lower_bound, speed_potential
+from scancell.planning.optimal import plan_optimal
+from scancell.planning.random_maps import random_map
+from scancell.planning.ray_shooting import plan_ray_shooting
+from scancell.planning.table_trajectory import CostWeights, TableLimits
+from tests.test_lower_bound_corridor import _perturbed_plans
+from tests.test_planners_core import _walls
+
+SMALL = dict(speed_bins=16, max_levels=3)
+
+
+def _corridor(cmap, theta0, plan, weights, upper=None, **kw):
+    upper = path_cost(plan, cmap, weights).c_path if upper is None else upper
+    return corridor_lower_bound(cmap, theta0, 0.0, upper, weights=weights, potential=speed_potential(plan, weights),
+                                keep_last=True, **dict(SMALL, **kw))
+
+
+@pytest.mark.parametrize("seed", [100])
+def test_envelope_bound_is_below_every_plan_and_at_least_the_corridor(seed):
+    cmap, theta0 = random_map(seed, n_angles=36, n_locations=40, dt=0.2)
+    limits, weights = TableLimits(), CostWeights(c_pause=5.0)
+    opt = plan_optimal(cmap, theta0, 0.0, limits, weights, policy_start=False)
+    rs = plan_ray_shooting(cmap, theta0, 0.0, limits=limits, weights=weights)
+    plans = [opt, opt.info["lattice_trajectory"], rs] + _perturbed_plans(opt, cmap, limits, np.random.default_rng(seed))
+    assert len(plans) > 13
+    best = min(path_cost(p, cmap, weights).c_path for p in plans)
+    old = plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights, plain_speed_bins=32, envelope=False, **SMALL)
+    new = plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights, plain_speed_bins=32, **SMALL)
+    env = next(lv for lv in new.levels if lv.get("envelope"))
+    assert old.value - 1e-9 <= new.value <= best + 1e-9
+    assert env["qp_certified"] <= env["qp_primal"] + 1e-9  # the dual's figure never above the solver's
+    if new.plan is not None:  # a cheaper plan found on the way is a real one
+        c = path_cost(new.plan, cmap, weights)
+        om_x, a_x = new.plan.limit_excess(limits)
+        assert c.n_black == 0 and om_x <= 1 + 1e-9 and a_x <= 1 + 1e-9 and max(new.plan.motion_errors()) < 1e-9
+        assert abs(c.c_path - new.upper) < 1e-9 and new.upper < path_cost(opt, cmap, weights).c_path
+    # a deliberately loose incumbent (Ray Shooting's plan, and a cost 1.5x the best)
+    for inc, upper in ((rs, None), (opt, 1.5 * best)):
+        res = _corridor(cmap, theta0, inc, weights, upper=upper)
+        e = envelope_bound(cmap, theta0, 0.0, res, inc, limits, weights, time_budget=1.0, improve=False)
+        assert e["value"] <= best + 1e-9, (e, best)
+
+
+@pytest.mark.parametrize("walls", [((180,), (10,)), ((180, 0, 180), (10, 25, 40))], ids=["1 pause", "3 pauses"])
+def test_envelope_bound_on_maps_that_need_pauses(walls):
+    cmap = _walls(*walls)
+    weights = CostWeights()
+    opt = plan_optimal(cmap, 0.0, 0.0)
+    assert len(opt.pauses) == len(walls[0])
+    cost = path_cost(opt, cmap, weights).c_path
+    res = _corridor(cmap, 0.0, opt, weights, speed_bins=10)
+    e = envelope_bound(cmap, 0.0, 0.0, res, opt, time_budget=1.0)
+    assert len(walls[0]) * weights.c_pause <= e["value"] <= cost + 1e-9
+    # with the pause-free pattern the QP has no plan (every path pauses); the
+    # deviation bound (plans that do pause) must still be below the optimum
+    free = _walls(*walls)
+    res0 = _corridor(free, 0.0, opt, weights, speed_bins=10)
+    dev = deviation_bound(free, res0.last, pauses=())
+    assert len(walls[0]) * weights.c_pause <= dev <= cost + 1e-9
+    # and a wrong pause pattern (the first pause one step early) bounds the rest
+    wrong = tuple(k - 1 for k in opt.pauses[:1]) + tuple(opt.pauses[1:])
+    assert deviation_bound(free, res0.last, pauses=wrong) <= cost + 1e-9
+
+
+def test_the_envelope_is_below_the_grey_term_and_touches_it():
+    rng = np.random.default_rng(5)
+    cmap, _ = random_map(11, n_angles=36, n_locations=30, dt=0.2)
+    checked = 0
+    for j in range(1, 30):
+        lo = rng.uniform(-7.0, 7.0)
+        hi = lo + rng.uniform(0.0, 2.5)
+        hull = grey_envelope(cmap, j, lo, hi)
+        theta = np.linspace(lo, hi, 4001)
+        inr = cmap.inrange(theta, j)
+        if hull is None:
+            assert not inr.any()
+            continue
+        hx, hy = hull
+        assert np.all(np.diff(hx) > 0) and np.all(np.diff(np.diff(hy) / np.diff(hx)) >= -1e-9)  # convex
+        grey = 1.0 - cmap.lookup(theta[inr], j)
+        env = np.interp(theta[inr], hx, hy)
+        assert np.all(env <= grey + 1e-12)
+        # tight: its vertices in range are points of the grey term, and its least value is the grey term's
+        on = cmap.inrange(hx, j)
+        assert np.allclose(hy[on], 1.0 - cmap.lookup(hx[on], j), atol=1e-12)
+        assert hy.min() <= grey.min() + 1e-12
+        checked += inr.sum()
+    assert checked > 10000
+
+
+def test_the_dual_figure_is_a_bound_for_any_multipliers():
+    """Weak duality: the Lagrangian dual function at any y is <= the QP's optimum; at
+    the solver's multipliers it is within rounding of it."""
+    cmap, theta0 = random_map(100, n_angles=36, n_locations=40, dt=0.2)
+    weights = CostWeights(c_pause=5.0)
+    opt = plan_optimal(cmap, theta0, 0.0, weights=weights, policy_start=False)
+    res = _corridor(cmap, theta0, opt, weights)
+    iv = live_intervals(res.last, theta0, cmap.dt, opt.pauses)
+    qp = _build_qp(cmap, iv, opt.pauses, TableLimits(), weights)
+    primal, y, x, ok = solve_envelope_qp(qp, weights)
+    assert ok
+    at_y = max(dual_value(qp, y, weights), dual_value(qp, -y, weights))
+    assert primal - 1e-5 * abs(primal) <= at_y <= primal + 1e-9
+    rng = np.random.default_rng(0)
+    for scale in (1e-3, 1e-1, 10.0):
+        assert dual_value(qp, y + scale * rng.standard_normal(y.size), weights) <= primal + 1e-9
+    # the QP's solution is a motion obeying Eq. 3-4: its own cost (real grey term) is >= the QP's
+    n = qp["n"]
+    motion = np.ones(n - 1, dtype=bool)
+    motion[list(opt.pauses)] = False
+    assert np.allclose(np.diff(x[n:2 * n])[motion], cmap.dt * x[2 * n:][motion], atol=1e-7)
