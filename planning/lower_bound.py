@@ -287,8 +287,39 @@ def _relax_rows(src, src_off, src_s, src_n, dst, dst_off, dst_s, dst_n, N, allow
     row of the step's start (x) and end (y) layer).  A pair of rows is skipped when
     low_x (a lower bound of the cost-to-come on the start row) + the step's cost +
     low_y (of grey + cost-to-go on the end row) > limit: no path through it can be
-    cheaper than the incumbent, so the values it would lower are pruned anyway."""
+    cheaper than the incumbent, so the values it would lower are pruned anyway.
+
+    The windows: each source row is copied once into a buffer padded with inf (with
+    its own cells where the arc is the full circle) and its pairwise minima taken,
+    so a window of width <= 4 is one or two reads and the target positions whose
+    window misses the source arc are not visited (the sliding-minimum form of the
+    plain loop, which handles the rest: a window wider than 4, or an arc whose gap
+    is narrower than a window)."""
     S = src_s.shape[0]
+    pad = 3
+    xo = np.empty(S + 1, dtype=np.int64)
+    xo[0] = 0
+    for b in range(S):
+        xo[b + 1] = xo[b] + (src_n[b] + 2 * pad if src_n[b] > 0 else 0)
+    X = np.empty(xo[S], dtype=src.dtype)
+    M2 = np.empty(xo[S], dtype=src.dtype)
+    for b in numba.prange(S):
+        n = src_n[b]
+        if n == 0:
+            continue
+        o1, x0 = src_off[b], xo[b]
+        for q in range(-pad, n + pad):
+            if 0 <= q < n:
+                v = src[o1 + q]
+            elif n == N:
+                v = src[o1 + (q % N)]
+            else:
+                v = np.inf
+            X[x0 + pad + q] = v
+        for i in range(x0, xo[b + 1] - 1):
+            a, c = X[i], X[i + 1]
+            M2[i] = a if a < c else c
+        M2[xo[b + 1] - 1] = X[xo[b + 1] - 1]
     for b2 in numba.prange(S):
         n2 = dst_n[b2]
         if n2 == 0:
@@ -313,6 +344,38 @@ def _relax_rows(src, src_off, src_s, src_n, dst, dst_off, dst_s, dst_n, N, allow
             c -= 1e-12 * (1.0 + abs(c))  # float rounding: stay below the exact minimum
             w = hi[b, b2] - lo[b, b2] + 1
             k = (s2 - hi[b, b2] - src_s[b]) % N  # arc position of the window's first source angle
+            if w <= pad + 1 and (n == N or N - n >= w):
+                x0 = xo[b] + pad
+                if n == N:  # every window meets the arc: positions k .. N-1, then 0 ..
+                    d0, ln, shift = k, N, 0
+                else:  # windows meeting the arc start at positions -(w-1) .. n-1
+                    d0, ln, shift = (k + w - 1) % N, n + w - 1, w - 1
+                for part in range(2):
+                    if part == 0:
+                        a0, a1 = (0, min(n2, ln - d0)) if d0 < ln else (0, 0)
+                        base = x0 + d0 - shift
+                    else:
+                        a0 = N - d0 if d0 > 0 else n2
+                        a1 = min(n2, N - d0 + ln)
+                        base = x0 + d0 - N - shift
+                    if w == 1:
+                        for k2 in range(a0, a1):
+                            v = X[base + k2] + c
+                            if v < dst[o2 + k2]:
+                                dst[o2 + k2] = v
+                    elif w == 2:
+                        for k2 in range(a0, a1):
+                            v = M2[base + k2] + c
+                            if v < dst[o2 + k2]:
+                                dst[o2 + k2] = v
+                    else:
+                        sh = w - 2  # width 3: M2[i], M2[i+1]; width 4: M2[i], M2[i+2]
+                        for k2 in range(a0, a1):
+                            m1, m2 = M2[base + k2], M2[base + k2 + sh]
+                            v = (m1 if m1 < m2 else m2) + c
+                            if v < dst[o2 + k2]:
+                                dst[o2 + k2] = v
+                continue
             for k2 in range(n2):
                 m = np.inf
                 kk = k
