@@ -119,3 +119,54 @@ def test_the_dual_figure_is_a_bound_for_any_multipliers():
     motion = np.ones(n - 1, dtype=bool)
     motion[list(opt.pauses)] = False
     assert np.allclose(np.diff(x[n:2 * n])[motion], cmap.dt * x[2 * n:][motion], atol=1e-7)
+
+
+def test_corridor_kernel_windows_match_a_plain_evaluation():
+    """The corridor kernel's padded-row window minima (and its plain fallback) against
+    a direct evaluation, on random arcs: wrapping, full circles, gaps narrower than a
+    window, widths 1-6."""
+    from scancell.planning.lower_bound import _box_qp_min, _relax_rows
+
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        S, N = int(rng.integers(2, 6)), int(rng.integers(8, 30))
+        src_n = rng.integers(0, N + 1, S)
+        src_n[rng.random(S) < 0.3] = N
+        narrow = rng.random(S) < 0.3  # a gap of 1-3 bins: narrower than some windows
+        src_n[narrow] = N - rng.integers(1, 4, int(narrow.sum()))
+        dst_n = rng.integers(0, N + 1, S)
+        src_s, dst_s = rng.integers(0, N, S), rng.integers(0, N, S)
+        src_off = np.r_[0, np.cumsum(src_n)[:-1]].astype(np.int64)
+        dst_off = np.r_[0, np.cumsum(dst_n)[:-1]].astype(np.int64)
+        src = rng.uniform(0, 10, int(src_n.sum()))
+        src[rng.random(src.size) < 0.2] = np.inf
+        lo = rng.integers(-4, 4, (S, S))
+        hi = lo + rng.integers(0, 6, (S, S))
+        allowed = rng.random((S, S)) < 0.8
+        edges = np.linspace(-1.0, 1.0, S + 1)
+        lo_w, hi_w = edges[:-1].copy(), edges[1:].copy()
+        mu_x, mu_y = rng.normal(size=S), rng.normal(size=S)
+        z, inf = np.zeros(S), np.full(S, -np.inf)
+        for backward in (False, True):
+            dst = np.empty(int(dst_n.sum()))
+            _relax_rows(src, src_off, src_s.astype(np.int64), src_n.astype(np.int64), dst, dst_off,
+                        dst_s.astype(np.int64), dst_n.astype(np.int64), N, allowed, lo, hi, lo_w, hi_w, 2.0, 0.5,
+                        mu_x, mu_y, z, z, inf, inf, np.inf, backward)
+            for b2 in range(S):
+                for k2 in range(dst_n[b2]):
+                    i2 = (dst_s[b2] + k2) % N
+                    want = np.inf
+                    for b in range(S):
+                        if not allowed[b, b2] or src_n[b] == 0:
+                            continue
+                        if backward:
+                            c = _box_qp_min(lo_w[b2], hi_w[b2], lo_w[b], hi_w[b], 2.0, 0.5, mu_y[b], -mu_x[b2])
+                        else:
+                            c = _box_qp_min(lo_w[b], hi_w[b], lo_w[b2], hi_w[b2], 2.0, 0.5, mu_y[b2], -mu_x[b])
+                        c -= 1e-12 * (1.0 + abs(c))
+                        for q in range(hi[b, b2] - lo[b, b2] + 1):
+                            i = (i2 - hi[b, b2] + q) % N
+                            pos = (i - src_s[b]) % N
+                            if pos < src_n[b]:
+                                want = min(want, src[src_off[b] + pos] + c)
+                    assert dst[dst_off[b2] + k2] == want, (trial, backward, b2, k2)
