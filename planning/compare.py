@@ -2,7 +2,9 @@
 scored by the one ``path_cost`` against the optimum, with a certified lower bound of
 the continuous problem per map, a table per planner (median / p90 / worst ratio to
 the optimum, pauses, peak |a|, time per step), the paper's findings checked, and
-PNG figures.
+PNG figures.  The optimum scored is ``plan_optimal``'s refined plan, or, when the
+lower bound's envelope QP finds a cheaper one on the way (``plan_lower_bound``), that
+plan (``info['refined_from'] == 'envelope_qp'``; its time includes the bound's).
 
 Suites: ``unseen`` (``suite_maps.unseen_suite``: three sizes, 10-40 % forbidden,
 maps that need pauses, reversal corridors; a generator the planners were not tuned

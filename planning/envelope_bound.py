@@ -112,7 +112,7 @@ def live_intervals(last: dict, theta0: float, dt: float, pauses=()):
             continue
         w_lo = th_lo[t] + (om_lo[t] + om_lo[t + 1]) * dt / 2.0
         w_hi = th_hi[t] + (om_hi[t] + om_hi[t + 1]) * dt / 2.0
-        i_lo, i_hi = int(math.floor(w_lo / h)), int(math.floor(w_hi / h))
+        i_lo, i_hi = int(math.floor(w_lo / h)) - 1, int(math.floor(w_hi / h))  # closed bins: one touching w_lo too
         ids = np.arange(i_lo, i_hi + 1)
         ok = ids[live[ids % N]]
         if ok.size == 0:

@@ -39,6 +39,10 @@ comparison reports) tightens it where it matters: a branch-and-bound over corrid
 dropped, the bins halved inside the rest, level by level) with the speed cost
 minimized jointly over each pair of bins and a telescoping speed potential from the
 incumbent, which removes the relaxation's first-order loss near it (docs/planners.md).
+``plan_lower_bound`` then runs ``envelope_bound`` on the last level: a convex QP with
+the grey term's convex envelope over the corridor's live angle intervals, exact on
+the acceleration, certified by its Lagrangian dual (and its solution, refined, is
+often a cheaper incumbent).
 
 Solver: numba, the target speed rows of a layer in parallel; the angle windows are
 sliding minima of each source row, shared by its targets.  float32 by default: the
