@@ -307,7 +307,7 @@ def _relax_rows(src, src_off, src_s, src_n, dst, dst_off, dst_s, dst_n, N, allow
         xo[b + 1] = xo[b] + (src_n[b] + 2 * pad if src_n[b] > 0 else 0)
     X = np.empty(xo[S], dtype=src.dtype)
     M2 = np.empty(xo[S], dtype=src.dtype)
-    for b in numba.prange(S):
+    for b in range(S):  # serial: one parallel region per call (each costs a wake-up on busy cores)
         n = src_n[b]
         if n == 0:
             continue
@@ -555,7 +555,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
                          weights: CostWeights | None = None, speed_bins: int = 30, max_levels: int = 5,
                          max_cells: float = 6e7, time_budget: float = np.inf, potential=None, tol: float = 1e-9,
                          potential_from: int = 0, log=None, keep_last: bool = False,
-                         on_level=None) -> CorridorBound:
+                         on_level=None, floor: float = -np.inf) -> CorridorBound:
     """A certified lower bound by branch-and-bound over corridors (docs/planners.md).
 
     ``upper`` is the cost of any plan (or any number: the result is a bound whatever
@@ -579,7 +579,10 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     the last level's bins, live arcs, backward values and survivors.  ``on_level``:
     called after each level but the last with that level's record (as ``last``); it may
     return the cost of a cheaper plan found meanwhile, which becomes the incumbent
-    (later levels prune with it; the potential stays)."""
+    (later levels prune with it; the potential stays).  A level with the potential
+    whose bound is below the levels before it or below ``floor`` (what the same level
+    reaches without the potential, e.g. the plain relaxation at its bins) is run again
+    without it, and the potential is dropped from then on."""
     import time as _time
 
     limits = limits or TableLimits()
@@ -605,9 +608,13 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     A, C = weights.k_a / dt ** 2, weights.k_w
     pauses = weights.c_pause < np.inf
     last = None
-    for level in range(max_levels):
+    use_pot, prev_pot, redo, level = True, False, False, 0
+    while level < max_levels:
         t_level = _time.perf_counter()
         last = None  # freed before this level allocates its own
+        if not redo:
+            saved = (s_arc.copy(), n_arc.copy(), low_F, low_G, best)
+        pot_on = use_pot and level >= potential_from
         h = math.tau / N
         edges = np.linspace(-limits.omega_max, limits.omega_max, S + 1)
         lo_w, hi_w = edges[:-1].copy(), edges[1:].copy()
@@ -616,8 +623,8 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         rest = (lo_w <= 0.0) & (0.0 <= hi_w)
         # Phi_t(omega) = mu[t, bin]*omega + cst[t, bin] (the kernels take per-bin slopes and offsets;
         # here one slope per location, the same on every level, so the levels nest)
-        mu = np.repeat((mu_j if level >= potential_from else 0.0 * mu_j)[:, None], S, axis=1)
-        if level == potential_from and level > 0:  # other costs than the last level's: its minima do not bound these
+        mu = np.repeat((mu_j if pot_on else 0.0 * mu_j)[:, None], S, axis=1)
+        if pot_on != prev_pot and level > 0:  # other costs than the last level's: its minima do not bound these
             low_F = np.full((L, S), -np.inf)
             low_G = np.full((L, S), -np.inf)
         cst = np.zeros_like(mu)
@@ -697,6 +704,17 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         if log:
             log(f"    level {level}: {S} speed x {N} angle bins, {base[-1] / 1e6:.1f} M live cells, "
                 f"bound {value:.4f} ({levels[-1]['time']:.1f} s)")
+        if (pot_on and value < max(saved[4], floor) and not best >= upper
+                and _time.perf_counter() - t_start + levels[-1]["time"] <= time_budget):
+            # the potential lowered this level below what it reaches without it (the levels before, or
+            # ``floor``): the same cells again without it, and no potential from here on
+            levels[-1]["potential_dropped"] = True
+            use_pot, redo = False, True
+            s_arc, n_arc, low_F, low_G = saved[0], saved[1], saved[2], saved[3]
+            if log:
+                log(f"    level {level}: the potential lowered the bound; again without it")
+            continue
+        redo, prev_pot = False, pot_on
         if best >= upper or level + 1 >= max_levels or _time.perf_counter() - t_start > time_budget:
             break
         if on_level is not None:
@@ -719,6 +737,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         low_F = np.repeat(row_F, 2, axis=1)
         low_G = np.repeat(row_G, 2, axis=1)
         S, N = 2 * S, 2 * N
+        level += 1
         if n_arc.sum() > max_cells:
             break
     return CorridorBound(value=float(min(upper, best)), upper=float(upper), levels=levels, last=last)
@@ -762,9 +781,13 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
             return got["plan_cost"]
         return None
 
+    t0 = _time.perf_counter()
+    plain = continuous_lower_bound(cmap, theta0, omega0, limits, weights, speed_bins=plain_speed_bins)
+    t_plain = _time.perf_counter() - t0
     res = corridor_lower_bound(cmap, theta0, omega0, upper, limits, weights,
                                potential=speed_potential(plan, weights), keep_last=envelope,
-                               on_level=on_level if envelope and improve else None, **opts)
+                               on_level=on_level if envelope and improve else None,
+                               floor=plain if plain_speed_bins == 4 * opts["speed_bins"] else -np.inf, **opts)
     res.plan = found["plan"]
     if res.plan is not None:
         plan = res.plan
@@ -781,8 +804,6 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
         res.value = max(res.value, env["value"])
         if env["plan"] is not None:
             res.plan, res.upper = env["plan"], env["upper"]
-    t0 = _time.perf_counter()
-    plain = continuous_lower_bound(cmap, theta0, omega0, limits, weights, speed_bins=plain_speed_bins)
-    res.levels.append(dict(plain=True, speed_bins=plain_speed_bins, bound=plain, time=_time.perf_counter() - t0))
+    res.levels.append(dict(plain=True, speed_bins=plain_speed_bins, bound=plain, time=t_plain))
     res.value = float(min(res.upper, max(res.value, plain)))
     return res
