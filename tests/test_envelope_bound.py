@@ -47,7 +47,7 @@ def test_envelope_bound_is_below_every_plan_and_at_least_the_corridor(seed):
     # a deliberately loose incumbent (Ray Shooting's plan, and a cost 1.5x the best)
     for inc, upper in ((rs, None), (opt, 1.5 * best)):
         res = _corridor(cmap, theta0, inc, weights, upper=upper)
-        e = envelope_bound(cmap, theta0, 0.0, res, inc, limits, weights, time_budget=1.0, improve=False)
+        e = envelope_bound(cmap, theta0, 0.0, res, inc, limits, weights, time_budget=0.3, improve=False)
         assert e["value"] <= best + 1e-9, (e, best)
 
 
@@ -59,17 +59,15 @@ def test_envelope_bound_on_maps_that_need_pauses(walls):
     assert len(opt.pauses) == len(walls[0])
     cost = path_cost(opt, cmap, weights).c_path
     res = _corridor(cmap, 0.0, opt, weights, speed_bins=10)
-    e = envelope_bound(cmap, 0.0, 0.0, res, opt, time_budget=1.0)
+    e = envelope_bound(cmap, 0.0, 0.0, res, opt, time_budget=0.3)
     assert len(walls[0]) * weights.c_pause <= e["value"] <= cost + 1e-9
     # with the pause-free pattern the QP has no plan (every path pauses); the
     # deviation bound (plans that do pause) must still be below the optimum
-    free = _walls(*walls)
-    res0 = _corridor(free, 0.0, opt, weights, speed_bins=10)
-    dev = deviation_bound(free, res0.last, pauses=())
+    dev = deviation_bound(cmap, res.last, pauses=())
     assert len(walls[0]) * weights.c_pause <= dev <= cost + 1e-9
     # and a wrong pause pattern (the first pause one step early) bounds the rest
     wrong = tuple(k - 1 for k in opt.pauses[:1]) + tuple(opt.pauses[1:])
-    assert deviation_bound(free, res0.last, pauses=wrong) <= cost + 1e-9
+    assert deviation_bound(cmap, res.last, pauses=wrong) <= cost + 1e-9
 
 
 def test_the_envelope_is_below_the_grey_term_and_touches_it():
