@@ -77,6 +77,7 @@ def check_size(what: str, n: float, name: str, unit: str = "") -> None:
         raise ValueError(f"{what}: {n:,.0f}{u} is more than the limit of {cap:,.0f}{u} ({how_to_raise(name)})")
 
 # The certified lower bound's time budget per map location (s) in ``scancell compare``
-# (its branch-and-bound stops before a level that would overrun it): ~30 min for the
-# 36-map suite on 2 cores.  More time reaches finer levels, a tighter bound.
+# (its branch-and-bound stops before a level that would overrun it; the envelope QP's box
+# splitting gets another 10 %): about an hour for the 36-map suite on 2 busy cores.  More
+# time reaches finer levels, a tighter bound.
 BOUND_SECONDS = 0.3
