@@ -167,7 +167,7 @@ class ArmFollower(CellLeafSystem):
                 q = q_prev
         elif phase == PAUSE and self.envelope is not None:
             if t < prog.turn_from:  # the probe going out, following the part as it brakes
-                w = float(smoothstep(min(max((t - prog.time) / self.retract_time, 0.0), 1.0)))
+                w = SP.way_out_fraction(t - prog.time, self.retract_time)
                 q, ok = self.solve(SP.retract_pose(self.X_TP[max(k - 1, 0)], self.envelope, w, self.layout), theta,
                                    q_prev)
                 if not ok:
@@ -180,12 +180,11 @@ class ArmFollower(CellLeafSystem):
             # First half: in joint space (out of the envelope, above the part) onto the
             # next location's way out; second half: in along it.
             u = min(max((t - prog.resume_from) / self.resume_time, 0.0), 1.0)
-            if u < 0.5:
+            half, w = SP.way_back(u)
+            if half == "across":
                 q_out, ok = self.solve(SP.retract_pose(self.X_TP[k], self.envelope, 1.0, self.layout), theta, q_hold)
-                w = float(smoothstep(2 * u))
                 q = (1 - w) * q_hold + w * q_out
             else:
-                w = 1.0 - float(smoothstep(2 * u - 1))
                 q, ok = self.solve(SP.retract_pose(self.X_TP[k], self.envelope, w, self.layout), theta, q_prev)
             if not ok:
                 fails += 1
@@ -218,8 +217,7 @@ class ArmFollower(CellLeafSystem):
         (then the probe comes in along its way out; otherwise in joint space)."""
         if self.envelope is None or not prog.turn_from <= prog.resume_from or prog.step < 1:
             return False
-        return any(len(SP.retract_waypoints(self.X_TP[j], self.envelope, self.layout)) > 1
-                   for j in (prog.step - 1, prog.step))
+        return SP.leaves_envelope(self.X_TP[prog.step - 1], self.X_TP[prog.step], self.envelope, self.layout)
 
     def _desired_of(self, x) -> np.ndarray:
         """``arm.desired_state`` of a state vector: the held q at mid-interval, v, theta."""

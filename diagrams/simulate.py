@@ -146,33 +146,70 @@ class TrajectoryCheck:
 CHECK_DISTANCE = 0.10
 
 
-def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1,
-                     progress: bool = False) -> TrajectoryCheck:
-    """Joint limits and clearance of every logged sample, by the plant's own
-    SceneGraph signed-distance queries (batched over worker processes; a progress
-    bar with ``progress``)."""
+def check_samples(t, q, theta, workpiece: str, layout, progress: bool = False) -> TrajectoryCheck:
+    """Joint limits and clearance of trajectory samples (times ``t`` (T,), arm joints
+    ``q`` (T, 6), table angles ``theta`` (T,)), by the plant's own SceneGraph
+    signed-distance queries (batched over worker processes; a progress bar with
+    ``progress``): the one check of a simulated run and of an exported program."""
     from scancell.models import cell as C
     from scancell.planning.value import CollisionChecker, min_distances
 
-    q = result.q[::every]
-    theta = result.theta[::every]
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float).reshape(-1, 6)
+    theta = np.asarray(theta, dtype=float)
     # Pairs with the probe body first, then the arm's links (a probe-arm pair is the probe's).
     groups = ({"probe_body"}, {"base_link", *(f"link{i}" for i in range(1, 7))})
-    d = min_distances(q, theta, max_distance=CHECK_DISTANCE, workpiece=cell.scenario.workpiece,
-                      layout=cell.scenario.cell_layout, groups=groups, progress=progress)
+    d = min_distances(q, theta, max_distance=CHECK_DISTANCE, workpiece=workpiece, layout=layout, groups=groups,
+                      progress=progress)
     margin = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q).min(axis=0)
     dm = d.min(axis=1)
     # Name the closest pair of each group at its worst sample (one query each).
-    checker = CollisionChecker(cell.scenario.workpiece, cell.scenario.cell_layout)
+    checker = CollisionChecker(workpiece, layout)
     names = []
     for g, group in enumerate(groups):
         k = int(np.argmin(d[:, g]))
         pair = checker.closest_pair(q[k], theta[k], CHECK_DISTANCE, group) if d[k, g] < CHECK_DISTANCE else None
         names.append(f"{pair[1]} - {pair[2]}" if pair else "")
     i = int(np.argmin(dm))
-    return TrajectoryCheck(min_clearance=float(dm[i]), worst_sample_time=float(result.t[::every][i]),
+    return TrajectoryCheck(min_clearance=float(dm[i]), worst_sample_time=float(t[i]),
                            joint_margin=margin, n_samples=len(q), arm_clearance=float(d[:, 1].min()),
                            probe_clearance=float(d[:, 0].min()), probe_pair=names[0], arm_pair=names[1])
+
+
+def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1,
+                     progress: bool = False) -> TrajectoryCheck:
+    """``check_samples`` of every ``every``-th logged sample of a run."""
+    return check_samples(result.t[::every], result.q[::every], result.theta[::every], cell.scenario.workpiece,
+                         cell.scenario.cell_layout, progress=progress)
+
+
+# An exported joint trajectory is checked at its samples and this many points on
+# each segment between them (a joint trajectory controller interpolates in joint space).
+PROGRAM_CHECK_SUBSTEPS = 4
+
+
+def check_program(program, workpiece: str, layout, substeps: int = PROGRAM_CHECK_SUBSTEPS,
+                  progress: bool = False) -> TrajectoryCheck:
+    """``check_samples`` of an exported program (``scancell.export.ScanProgram``): every
+    sample of its 7-axis joint trajectory and ``substeps`` - 1 points between each two
+    (linear in joint space, as a trajectory controller moves).  The V+ program's
+    locations and its pauses' ``way[]`` locations are the probe poses of such samples,
+    so they are checked with them."""
+    j = program.joints
+    s = np.arange(substeps) / substeps
+    P = j.positions
+    dense = (P[:-1, None, :] + s[None, :, None] * (P[1:] - P[:-1])[:, None, :]).reshape(-1, P.shape[1])
+    t = (j.t[:-1, None] + s[None, :] * np.diff(j.t)[:, None]).reshape(-1)
+    dense, t = np.vstack([dense, P[-1:]]), np.append(t, j.t[-1])
+    return check_samples(t, dense[:, :6], dense[:, 6], workpiece, layout, progress=progress)
+
+
+def check_line(chk: TrajectoryCheck) -> str:
+    """The check in one line (``plan-scan``, ``export``, the adaptive rounds)."""
+    from scancell import units
+
+    return (f"{chk.clearance_text()}, smallest joint-limit margin {units.rad_to_deg(chk.joint_margin.min()):.1f} deg "
+            f"(joint {int(np.argmin(chk.joint_margin)) + 1}): {'OK' if chk.ok else 'VIOLATED'}")
 
 
 def write_outputs(cell: CellDiagram, result: SimulationResult, out, check: TrajectoryCheck | None = None) -> list:

@@ -14,11 +14,14 @@ def scenario_program(scenario, simulate: bool = False, progress: bool = False):
     configuration map, the planner settings of the scenario), or simulated in the
     whole-system diagram."""
     from scancell import export
-    from scancell.diagrams.builder import RESUME_TIME, build_diagram, prepare_scan
+    from scancell.diagrams.builder import RESUME_TIME, RETRACT_TIME, build_diagram, prepare_scan
     from scancell.diagrams.scenario import RayShooting
     from scancell.planning.ray_shooting import plan_ray_shooting
+    from scancell.scanning.passes import swept_envelope
 
     limits = scenario.table_limits
+    # A pause takes the probe out of what the turning part sweeps, as the simulation does.
+    envelope = swept_envelope(scenario.workpiece, scenario.cell_layout)
     if simulate:
         from scancell.diagrams.simulate import run_simulation
 
@@ -28,7 +31,8 @@ def scenario_program(scenario, simulate: bool = False, progress: bool = False):
             raise ValueError("the simulated scan did not complete: nothing to export")
         return export.program_from_simulation(result.t, result.q, result.theta, result.plan_t, result.plan,
                                               cell.prepared.path.dt, scenario.flags, limits, cell.prepared.theta0,
-                                              layout=scenario.cell_layout)
+                                              layout=scenario.cell_layout, X_TP=cell.prepared.path.X_TP,
+                                              envelope=envelope, retract_time=RETRACT_TIME, resume_time=RESUME_TIME)
     prepared = prepare_scan(scenario, progress=progress)
     # Offline, the paper's planner with the scenario's settings (its defaults when the
     # scenario's online planner is another one).
@@ -36,7 +40,8 @@ def scenario_program(scenario, simulate: bool = False, progress: bool = False):
     params = planner.params()
     traj = plan_ray_shooting(prepared.cmap, prepared.theta0, 0.0, limits=limits, params=params)
     return export.program_from_plan(prepared.path, traj, scenario.flags, limits, layout=scenario.cell_layout,
-                                    resume_time=RESUME_TIME, q4_prev=float(prepared.q0[3]))
+                                    resume_time=RESUME_TIME, q4_prev=float(prepared.q0[3]), envelope=envelope,
+                                    retract_time=RETRACT_TIME)
 
 
 def program_from_run(scenario, file):
@@ -47,9 +52,13 @@ def program_from_run(scenario, file):
 
     from scancell import export
 
+    from scancell.diagrams.builder import RESUME_TIME, RETRACT_TIME
+    from scancell.scanning.passes import swept_envelope
+
     try:
         with np.load(file) as z:
             run = {k: z[k] for k in ("t", "q", "theta", "plan_t", "plan", "dt")}
+            X_TP = z["X_TP"] if "X_TP" in z.files else None
     except (OSError, ValueError, KeyError) as err:
         raise ValueError(f"{file}: not a trajectories.npz of 'scancell simulate' ({err})") from None
     if len(run["plan_t"]) == 0:
@@ -57,7 +66,9 @@ def program_from_run(scenario, file):
     limits = scenario.table_limits
     program = export.program_from_simulation(run["t"], run["q"], run["theta"], run["plan_t"], run["plan"],
                                              float(run["dt"]), scenario.flags, limits, float(run["plan"][0, 1]),
-                                             layout=scenario.cell_layout)
+                                             layout=scenario.cell_layout, X_TP=X_TP,
+                                             envelope=swept_envelope(scenario.workpiece, scenario.cell_layout),
+                                             retract_time=RETRACT_TIME, resume_time=RESUME_TIME)
     return export.ScanProgram(**{**program.__dict__, "source": f"executed ({file})"})
 
 
@@ -74,6 +85,16 @@ def _run(args) -> int:
         program = program_from_run(scenario, args.trajectories)
     else:
         program = scenario_program(scenario, simulate=args.simulate, progress=not args.quiet)
+    if not args.no_check:
+        from scancell.diagrams.simulate import check_line, check_program
+
+        # Before anything is written: a program that would leave the joint limits or
+        # touch the part is refused (the operator runs it on the real cell).
+        chk = check_program(program, scenario.workpiece, scenario.cell_layout, progress=not args.quiet)
+        print(f"check of the program ({chk.n_samples} samples): {check_line(chk)}")
+        if not chk.ok:
+            raise ValueError(f"the program fails the trajectory check (worst at t = {chk.worst_sample_time:.2f} s): "
+                             f"nothing written to {args.out}; --no-check writes it anyway")
     print(export.write(program, args.format, args.out))
     return 0
 
@@ -143,6 +164,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trajectories", metavar="NPZ",
                    help="export a finished run instead: the trajectories.npz that 'scancell simulate' wrote "
                         "(a simulation or a run with a real table); give its scenario too")
+    p.add_argument("--no-check", action="store_true",
+                   help="skip the check of the program (every joint sample and the joint-space segments between "
+                        "them within the joint limits and clear of the cell by SceneGraph distance); by default a "
+                        "program that fails it is not written")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_scenario_arguments(p, overrides=("max_locations",))
     p.set_defaults(func=_run)

@@ -25,18 +25,20 @@ import csv
 import io
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import yaml
 
 from scancell import atomic, units
 from scancell.hardware import protocol as pr
-from scancell.hardware.firmware import plan_trapezoid
+from scancell.hardware.firmware import eval_profile, plan_trapezoid
 # The one rule for a planned step's table commands (the online planner's too).
 from scancell.hardware.motion_commands import TableStep, end_commands, step_commands, turn_commands  # noqa: F401
 from scancell.models import cell as C
 from scancell.planning import kinematics as K
+from scancell.planning.value import smoothstep
+from scancell.scanning import passes as SP
 
 JOINT_NAMES = (*C.JOINT_NAMES, "table_joint")
 FORMATS = ("csv", "ros", "vplus")
@@ -45,6 +47,9 @@ FORMATS = ("csv", "ros", "vplus")
 VPLUS_DECIMALS = 4
 # The table is "there" within this of a pause target (the V+ program's wait loop).
 ARRIVE_DEG = 0.3
+# A pause's turn is sampled at least this often (deg of table turn) in the joint
+# trajectory, so the samples follow the table's trapezoid (the arm holds meanwhile).
+TURN_SAMPLE_DEG = 3.0
 
 
 @dataclass(frozen=True)
@@ -67,13 +72,34 @@ class JointTrajectory:
 
 
 @dataclass(frozen=True)
+class PauseWay:
+    """A pause's way out of the part's swept envelope and back in, as the simulation's
+    arm follower takes it (scanning/passes.py: ``retract_pose``, ``way_out_fraction``,
+    ``way_back``), for the V+ program: ``brake``, the table commands on leaving the
+    location (to rest at its limits); ``out`` (m, 4, 4), the probe poses in the arm
+    base frame the arm moves through while the table brakes, ``out_time`` (s) per
+    motion (the last pose is held while the table turns); ``into`` (m2, 4, 4), after
+    the turn: onto ``into[0]`` by a joint move in ``across_time`` (outside the envelope),
+    then straight lines through the others and onto the location, ``into_time`` each."""
+
+    brake: TableStep
+    out: np.ndarray
+    out_time: float
+    into: np.ndarray
+    across_time: float
+    into_time: float
+
+
+@dataclass(frozen=True)
 class ScanProgram:
     """What the exporters write.  ``X_WP`` (n, 4, 4): the probe's pose in the arm base
     frame at each location (at that location's table angle); ``speed`` (n,): the probe's
     speed (m/s) on the straight line into each location ([0] = 0); ``steps``: the table
     commands at the start (``steps[0]``, before the first location), on leaving each
     location k for k + 1 (``steps[k + 1]``) and after the last one (``steps[n]``: brake
-    to rest), len n + 1; ``joints``: the 7-axis trajectory."""
+    to rest), len n + 1; ``joints``: the 7-axis trajectory; ``ways``: {k: PauseWay} for
+    each pause that ends on location k and takes the probe out of the part's swept
+    envelope (steps[k] is then its turn)."""
 
     joints: JointTrajectory
     X_WP: np.ndarray
@@ -83,6 +109,7 @@ class ScanProgram:
     X_FP: np.ndarray
     dt: float
     source: str = ""
+    ways: dict = field(default_factory=dict)
 
 
 def _probe_speeds(X_WP, times) -> np.ndarray:
@@ -91,13 +118,100 @@ def _probe_speeds(X_WP, times) -> np.ndarray:
 
 
 # -- builders ----------------------------------------------------------------------------
+def _ik_near(X_WF, q_prev, branch: int):
+    q = np.empty(6)
+    ok = bool(K.ik_near_kernel(np.ascontiguousarray(X_WF), np.asarray(q_prev, dtype=float), branch, q))
+    return q, ok
+
+
+def _pause_way(X_a, X_b, q_a, q_b, theta_a, omega_a, theta_b, limits, envelope, retract_time: float,
+               resume_time: float, dt: float, branch: int, layout, where: str):
+    """The samples of a pause from location X_a (in T; the arm at q_a, the table at
+    theta_a turning at omega_a) to X_b (q_b at theta_b), as the simulation takes it:
+    the table brakes to rest (``end_commands``) while the probe goes out of the swept
+    ``envelope`` along X_a's way out (``passes.retract_pose`` at ``way_out_fraction``
+    of ``retract_time``, or as long as the braking takes), following the braking
+    table; the table turns (trapezoid at its limits) under the held arm; in
+    ``resume_time`` the arm comes back (``passes.way_back``: across in joint space
+    onto X_b's way out and in along it, or, if neither location's way leaves the
+    envelope, onto q_b in joint space).  Returns (t (m,) from the pause's start, P (m,
+    7) joints + table, duration, PauseWay or None); the last sample is the location,
+    at ``duration``.  ValueError naming ``where`` if a pose of the way has no IK."""
+    brake = end_commands(theta_a, omega_a, limits)
+    braking = plan_trapezoid(theta_a, omega_a, brake.target, limits.omega_max, limits.accel_max)
+    t_out = max(retract_time, braking[-1][0])
+    way_out = SP.retract_waypoints(X_a, envelope, layout)
+    length = float(np.linalg.norm(np.diff(way_out, axis=0), axis=1).sum())
+    m_out = max(int(math.ceil(t_out / dt - 1e-9)), int(math.ceil(length / SP.TRANSFER_STEP)), 1)
+    tau = t_out * np.arange(1, m_out + 1) / m_out
+    rows_t, rows = [], []
+    q = np.asarray(q_a, dtype=float)
+
+    def solve(X_TP, theta, q_prev, what):
+        q_new, ok = _ik_near(K.flange_target(X_TP, theta, layout), q_prev, branch)
+        if not ok:
+            raise ValueError(f"{where}: no IK solution for the pause's {what} at table angle "
+                             f"{units.rad_to_deg(theta):.3f} deg")
+        return q_new
+
+    for ti, w in zip(tau, SP.way_out_fraction(tau, retract_time)):
+        th = eval_profile(braking, ti)[0]
+        q = solve(SP.retract_pose(X_a, envelope, w, layout), th, q, "way out")
+        rows_t.append(ti)
+        rows.append(np.append(q, th))
+    q_hold, theta_rest = q, brake.target
+    out_poses = K.probe_pose(np.array([r[:6] for r in rows]), layout)
+    turn = plan_trapezoid(theta_rest, 0.0, theta_b, limits.omega_max, limits.accel_max)
+    t_turn = turn[-1][0]
+    m_turn = max(1, int(math.ceil(units.rad_to_deg(abs(theta_b - theta_rest)) / TURN_SAMPLE_DEG)))
+    for i in range(1, m_turn + 1 if t_turn > 0 else 1):
+        ti = t_turn * i / m_turn
+        rows_t.append(t_out + ti)
+        rows.append(np.append(q_hold, eval_profile(turn, ti)[0] if i < m_turn else theta_b))
+    t0 = t_out + t_turn
+    leaves = SP.leaves_envelope(X_a, X_b, envelope, layout)
+    way_in = SP.retract_waypoints(X_b, envelope, layout)
+    length = float(np.linalg.norm(np.diff(way_in, axis=0), axis=1).sum())
+    m_half = max(int(math.ceil(0.5 * resume_time / dt - 1e-9)), int(math.ceil(length / SP.TRANSFER_STEP)), 1)
+    u = np.arange(1, 2 * m_half) / (2 * m_half)  # the location itself (u = 1) is the caller's
+    into = []
+    q = q_hold
+    if leaves:
+        q_across = solve(SP.retract_pose(X_b, envelope, 1.0, layout), theta_b, q_hold, "way in")
+    for ui in u:
+        if leaves:
+            half, w = SP.way_back(ui)
+            if half == "across":
+                q = (1 - w) * q_hold + w * q_across
+            else:
+                q = solve(SP.retract_pose(X_b, envelope, w, layout), theta_b, q, "way in")
+        else:  # onto q_b in joint space, smooth start and stop (as the follower)
+            w = float(smoothstep(ui))
+            q = (1 - w) * q_hold + w * np.asarray(q_b, dtype=float)
+        rows_t.append(t0 + ui * resume_time)
+        rows.append(np.append(q, theta_b))
+        if leaves and ui > 0.5:
+            into.append(q)
+    duration = t0 + resume_time
+    way = None
+    if leaves:
+        # V+: across onto X_b's way out (u = 0.5, a joint move), then straight lines in
+        # through the samples after it and onto the location: m_half motions.
+        way = PauseWay(brake, out_poses, t_out / m_out, K.probe_pose(np.vstack([q_across, *into]), layout),
+                       0.5 * resume_time, 0.5 * resume_time / m_half)
+    return np.array(rows_t), np.array(rows), duration, way
+
+
 def program_from_plan(path, traj, flags: str, limits, layout=C.DEFAULT_LAYOUT, resume_time: float = 1.0,
-                      q4_prev: float = 0.0) -> ScanProgram:
+                      q4_prev: float = 0.0, envelope=None, retract_time: float = 0.0) -> ScanProgram:
     """A scan planned offline: location k at the planned table angle theta[k], the arm at
-    the IK of that location with ``flags``.  A pause (Algorithm 1) holds the arm while
-    the table turns at its limits (trapezoid time), then the arm moves onto the next
-    location in ``resume_time`` s.  ValueError naming the location if one has no IK
-    solution with the flags."""
+    the IK of that location with ``flags``.  A pause (Algorithm 1) with the part's swept
+    ``envelope`` (``passes.swept_envelope``) and a ``retract_time``: the simulation's
+    way (``_pause_way``: brake while the probe goes out of the envelope, turn, back in
+    along the same way in ``resume_time``); without them the arm holds while the table
+    turns at its limits (trapezoid time), then moves onto the next location in
+    ``resume_time`` s.  ValueError naming the location if one has no IK solution with
+    the flags."""
     n = len(path)
     if traj.n != n:
         raise ValueError(f"table trajectory has {traj.n} locations, the scan path {n}")
@@ -112,12 +226,24 @@ def program_from_plan(path, traj, flags: str, limits, layout=C.DEFAULT_LAYOUT, r
         q[k] = qs[fl.branch]
         q4_prev = q[k, 3]
     pauses = set(traj.pauses)
+    retract = envelope is not None and retract_time > 0
     t_loc = np.empty(n)
     t_loc[0] = 0.0
     rows_t, rows_q = [0.0], [np.append(q[0], traj.theta[0])]
     steps = [turn_commands(traj.theta[0], limits)]
+    ways = {}
     for k in range(n - 1):
-        if k in pauses:
+        if k in pauses and retract:
+            tw, Pw, duration, way = _pause_way(path.X_TP[k], path.X_TP[k + 1], q[k], q[k + 1], traj.theta[k],
+                                               traj.omega[k], traj.theta[k + 1], limits, envelope, retract_time,
+                                               resume_time, traj.dt, fl.branch, layout, f"pause after location {k}")
+            rows_t.extend(t_loc[k] + tw)
+            rows_q.extend(Pw)
+            t_loc[k + 1] = t_loc[k] + duration
+            steps.append(turn_commands(traj.theta[k + 1], limits))
+            if way is not None:
+                ways[k + 1] = way
+        elif k in pauses:
             turn = plan_trapezoid(traj.theta[k], 0.0, traj.theta[k + 1], limits.omega_max, limits.accel_max)[-1][0]
             rows_t.append(t_loc[k] + turn)
             rows_q.append(np.append(q[k], traj.theta[k + 1]))
@@ -133,17 +259,22 @@ def program_from_plan(path, traj, flags: str, limits, layout=C.DEFAULT_LAYOUT, r
     V = np.gradient(P, t, axis=0) if len(t) > 1 else np.zeros_like(P)
     X_WP = K.probe_pose(q, layout)
     return ScanProgram(JointTrajectory(t, P, V), X_WP, _probe_speeds(X_WP, t_loc), tuple(steps),
-                       str(fl), K.X_FP(layout), traj.dt, source=f"planned ({traj.planner or 'table planner'})")
+                       str(fl), K.X_FP(layout), traj.dt, source=f"planned ({traj.planner or 'table planner'})",
+                       ways=ways)
 
 
 def program_from_simulation(t, q, theta, plan_t, plan, dt: float, flags: str, limits, theta0: float,
-                            layout=C.DEFAULT_LAYOUT) -> ScanProgram:
+                            layout=C.DEFAULT_LAYOUT, X_TP=None, envelope=None, retract_time: float = 0.0,
+                            resume_time: float = 1.0) -> ScanProgram:
     """A simulated scan, from its logs (``scancell simulate``'s trajectories.npz): the
     joint trajectory is every logged sample of the arm joints ``q`` (T, 6) and the table
     angle ``theta`` (T,); velocities by central differences.  The locations are where
     the arm was at each planner step (``plan_t``, ``plan`` rows (k, theta, omega, accel,
     theta_next, omega_next, paused): one per location left, the last location one dt
-    after the last row), with the commands that step sent."""
+    after the last row), with the commands that step sent.  With the scan's locations
+    ``X_TP`` (in T), the part's swept ``envelope`` and the ``retract_time``, each pause
+    gets its way out and in for the V+ program (``_pause_way`` from the measured state
+    at the pause; the joint trajectory is the logged one, which went that way)."""
     t = np.asarray(t, dtype=float)
     P = np.column_stack([np.asarray(q, dtype=float), np.asarray(theta, dtype=float)])
     keep = np.concatenate([[True], np.diff(t) > 0])  # a logger may repeat its last instant
@@ -164,8 +295,18 @@ def program_from_simulation(t, q, theta, plan_t, plan, dt: float, flags: str, li
     steps.append(end_commands(plan[-1, 4], plan[-1, 5], limits))
     X_WP = K.probe_pose(q_loc, layout)
     fl = K.ConfigFlags.parse(flags)
+    ways = {}
+    if X_TP is not None and envelope is not None and retract_time > 0:
+        for i, row in enumerate(plan):
+            k = int(row[0])
+            if row[6] and k + 1 < len(X_TP) and i + 1 < len(q_loc):
+                way = _pause_way(X_TP[k], X_TP[k + 1], q_loc[i], q_loc[i + 1], row[1], row[2], row[4], limits,
+                                 envelope, retract_time, resume_time, dt, fl.branch, layout,
+                                 f"pause after location {k}")[3]
+                if way is not None:
+                    ways[i + 1] = way
     return ScanProgram(JointTrajectory(t, P, V), X_WP, _probe_speeds(X_WP, t_loc), tuple(steps),
-                       str(fl), K.X_FP(layout), dt, source="simulated")
+                       str(fl), K.X_FP(layout), dt, source="simulated", ways=ways)
 
 
 # -- CSV -----------------------------------------------------------------------------------
@@ -281,16 +422,52 @@ def vplus_text(program: ScanProgram, name: str = "scan", serial: str = "SERIAL:1
     for w in words:
         L.append(f"    {w}")
     L.append(f"    DURATION {_num(program.dt, 3)} ALWAYS")
+    way_index = _way_indices(program)
+
+    def straight(X_from, X_to, seconds, target):
+        v = units.m_to_mm(np.linalg.norm(X_to[:3, 3] - X_from[:3, 3])) / seconds
+        L.append(f"    SPEED {_num(max(v, 0.001), 3)} MMPS")
+        L.append(f"    MOVES {target}")
+
     for k in range(n):
         step = program.steps[k]
+        way = program.ways.get(k)
         L.append(f"; location {k + 1}")
+        if way is not None:
+            # The pause's way out, as the simulation takes it: the table brakes to rest
+            # while the probe goes out of the part's swept envelope (docs/export.md).
+            L.append("; pause: brake, the probe out of the part's swept envelope")
+            for cmd in way.brake.commands:
+                line, ack = table_line(cmd, tag)
+                tag = (tag + 1) % 256
+                L.append(f"    CALL {name}.tbl(lun, \"{line}\", \"{ack}\")")
+            L.append(f"    DURATION {_num(way.out_time, 3)} ALWAYS")
+            prev = program.X_WP[k - 1]
+            for j, X in enumerate(way.out):
+                straight(prev, X, way.out_time, f"way[{way_index[k][0] + j}]")
+                prev = X
+            L.append("    BREAK")
+            L.append("; pause: the table turns under the held arm")
         for cmd in step.commands:
             line, ack = table_line(cmd, tag)
             tag = (tag + 1) % 256
             L.append(f"    CALL {name}.tbl(lun, \"{line}\", \"{ack}\")")
         if step.wait:
             L.append(f"    CALL {name}.wait(lun, {_num(units.rad_to_deg(step.target), 3)})")
-        if k == 0 or step.wait:
+        if way is not None:
+            L.append("; pause: across onto the location's way out, then in along it")
+            first = way_index[k][0] + len(way.out)
+            L.append(f"    DURATION {_num(way.across_time, 3)} ALWAYS")
+            L.append(f"    MOVE way[{first}]")
+            L.append(f"    DURATION {_num(way.into_time, 3)} ALWAYS")
+            prev = way.into[0]
+            for j, X in enumerate(way.into[1:], start=1):
+                straight(prev, X, way.into_time, f"way[{first + j}]")
+                prev = X
+            straight(prev, program.X_WP[k], way.into_time, f"loc[{k + 1}]")
+            L.append("    BREAK")
+            L.append(f"    DURATION {_num(program.dt, 3)} ALWAYS")
+        elif k == 0 or step.wait:
             # Onto the first location / back onto the scan after a pause: joint motion.
             L.append(f"    MOVE loc[{k + 1}]")
             L.append("    BREAK")
@@ -310,6 +487,12 @@ def vplus_text(program: ScanProgram, name: str = "scan", serial: str = "SERIAL:1
     L.append("; The scan's locations (probe poses in the arm base frame).")
     for k in range(n):
         L.append(f"    SET loc[{k + 1}] = {_trans(program.X_WP[k])}")
+    if program.ways:
+        L.append("; The pauses' ways out of the part's swept envelope and back in.")
+        for k in sorted(program.ways):
+            way = program.ways[k]
+            for j, X in enumerate([*way.out, *way.into]):
+                L.append(f"    SET way[{way_index[k][0] + j}] = {_trans(X)}")
     L.append(".END")
     L.append("")
     L.append(f".PROGRAM {name}.tbl(lun, $cmd, $ack)")
@@ -336,36 +519,49 @@ def vplus_text(program: ScanProgram, name: str = "scan", serial: str = "SERIAL:1
     return "\n".join(L) + "\n"
 
 
-_SET = re.compile(r"^\s*SET loc\[(\d+)\] = TRANS\(([^)]*)\)\s*$")
+def _way_indices(program: ScanProgram) -> dict:
+    """{k: (first, count)}: the V+ ``way[]`` locations of the pause ending on location k."""
+    out, j = {}, 1
+    for k in sorted(program.ways):
+        m = len(program.ways[k].out) + len(program.ways[k].into)
+        out[k] = (j, m)
+        j += m
+    return out
+
+
+_SET = re.compile(r"^\s*SET (loc|way)\[(\d+)\] = TRANS\(([^)]*)\)\s*$")
 _TOOL = re.compile(r"^\s*TOOL TRANS\(([^)]*)\)\s*$")
 _TBL = re.compile(r'^\s*CALL [a-z0-9_.]+\.tbl\(lun, "([^"]*)", "([^"]*)"\)\s*$')
 _SPEED = re.compile(r"^\s*SPEED ([-0-9.]+) MMPS\s*$")
-_MOVE = re.compile(r"^\s*(MOVES?) loc\[(\d+)\]\s*$")
+_MOVE = re.compile(r"^\s*(MOVES?) (loc|way)\[(\d+)\]\s*$")
 _FLAG_WORDS = {"RIGHTY", "LEFTY", "ABOVE", "BELOW", "FLIP", "NOFLIP"}
 
 
 def parse_vplus(text: str) -> dict:
     """The structure of a program written by :func:`vplus_text`: ``locations`` (n, 6)
-    (mm, deg), ``tool`` (6,), ``flags`` (str), ``moves`` [(instruction, location)],
-    ``speeds_mm_s`` per MOVES, ``table`` [(line, ack)] in order, ``table_at`` the
-    location each table command is issued at.  ValueError naming the line if a
-    statement is malformed."""
-    locs, tool, flags, moves, speeds, table, table_at = {}, None, [], [], [], [], []
-    current = 0
+    (mm, deg), ``ways`` (m, 6) the pauses' way locations, ``tool`` (6,), ``flags``
+    (str), ``moves`` [(instruction, location)] onto the scan's locations,
+    ``speeds_mm_s`` per MOVES onto one, ``motions`` every motion in order
+    [(instruction, "loc" or "way", index)], ``way_speeds_mm_s`` per MOVES onto a way
+    location, ``table`` [(line, ack)] in order, ``table_at`` the location each table
+    command is issued at.  ValueError naming the line if a statement is malformed."""
+    locs, ways, tool, flags, moves, speeds, table, table_at = {}, {}, None, [], [], [], [], []
+    motions, way_speeds = [], []
+    current, speed = 0, None
     for i, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
         if s.startswith("; location "):
             current = int(s.split()[-1])
         elif s.startswith("; after the last location"):
             current = -1  # the end: after the last motion
-        elif s.startswith("SET loc["):
+        elif s.startswith(("SET loc[", "SET way[")):
             m = _SET.match(line)
             if not m:
                 raise ValueError(f"line {i}: malformed location: {s}")
-            vals = [float(v) for v in m.group(2).split(",")]
+            vals = [float(v) for v in m.group(3).split(",")]
             if len(vals) != 6:
                 raise ValueError(f"line {i}: TRANS needs 6 numbers, got {len(vals)}")
-            locs[int(m.group(1))] = vals
+            (locs if m.group(1) == "loc" else ways)[int(m.group(2))] = vals
         elif s.startswith("TOOL"):
             m = _TOOL.match(line)
             if not m:
@@ -383,17 +579,27 @@ def parse_vplus(text: str) -> dict:
             m = _SPEED.match(line)
             if not m:
                 raise ValueError(f"line {i}: malformed SPEED: {s}")
-            speeds.append(float(m.group(1)))
+            speed = float(m.group(1))
         elif s.startswith("MOVE"):
             m = _MOVE.match(line)
             if not m:
                 raise ValueError(f"line {i}: malformed motion: {s}")
-            moves.append((m.group(1), int(m.group(2))))
-    if sorted(locs) != list(range(1, len(locs) + 1)):
-        raise ValueError("locations are not numbered 1..n")
+            kind, target, k = m.group(1), m.group(2), int(m.group(3))
+            motions.append((kind, target, k))
+            if kind == "MOVES":
+                if speed is None:
+                    raise ValueError(f"line {i}: MOVES without a SPEED before it")
+                (speeds if target == "loc" else way_speeds).append(speed)
+            if target == "loc":
+                moves.append((kind, k))
+    for what, d in (("locations", locs), ("way locations", ways)):
+        if sorted(d) != list(range(1, len(d) + 1)):
+            raise ValueError(f"{what} are not numbered 1..n")
     return {"locations": np.array([locs[k] for k in sorted(locs)], dtype=float).reshape(-1, 6),
+            "ways": np.array([ways[k] for k in sorted(ways)], dtype=float).reshape(-1, 6),
             "tool": None if tool is None else np.array(tool), "flags": " ".join(flags), "moves": moves,
-            "speeds_mm_s": np.array(speeds), "table": table, "table_at": table_at}
+            "speeds_mm_s": np.array(speeds), "motions": motions, "way_speeds_mm_s": np.array(way_speeds),
+            "table": table, "table_at": table_at}
 
 
 # -- files ---------------------------------------------------------------------------------

@@ -467,6 +467,35 @@ def retract_waypoints(X_TP, envelope, layout=DEFAULT_LAYOUT, retreat: float = TR
     return np.array([f, f1, [f1[0], f1[1], h]])
 
 
+def leaves_envelope(X_a, X_b, envelope, layout=DEFAULT_LAYOUT) -> bool:
+    """Whether a pause between locations X_a and X_b (in T) takes the probe out of the
+    swept ``envelope`` (either's way out has more than its own flange): then the probe
+    comes back in along X_b's way out; otherwise it goes onto X_b in joint space."""
+    return any(len(retract_waypoints(X, envelope, layout)) > 1 for X in (X_a, X_b))
+
+
+def way_out_fraction(t, retract_time: float):
+    """The fraction of the way out (``retract_pose``'s w) at ``t`` s after a pause
+    began, given ``retract_time`` for it: smooth start and stop (scalar or array)."""
+    from scancell.planning.value import smoothstep
+
+    w = smoothstep(np.minimum(np.maximum(np.asarray(t, dtype=float) / retract_time, 0.0), 1.0))
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def way_back(u: float) -> tuple:
+    """Where the resume of a pause that ``leaves_envelope`` stands at fraction ``u``
+    of the resume time: (``"across"``, w) in the first half, the arm w of the way in
+    joint space from its held q onto the next location's way out (outside the
+    envelope); (``"in"``, w) in the second half, the probe at fraction w of that way
+    out (1 -> 0: in along it onto the location)."""
+    from scancell.planning.value import smoothstep
+
+    if u < 0.5:
+        return "across", float(smoothstep(2 * u))
+    return "in", 1.0 - float(smoothstep(2 * u - 1))
+
+
 def retract_pose(X_TP, envelope, w: float, layout=DEFAULT_LAYOUT) -> np.ndarray:
     """The probe pose (4, 4, in T) at fraction w of the way out of location X_TP
     (``retract_waypoints``, walked at even arc length)."""

@@ -122,3 +122,98 @@ def test_ways_out_leave_the_envelope_and_cavity_corners_turn_in_small_steps():
             assert turn.max() <= SP.CORNER_TURN_DEG + 1e-6, p.name
     # the top raster's probe is above the part already: no way out
     assert len(SP.retract_waypoints(plan.passes[0].path.X_TP[0], env)) == 1
+
+
+# -- the exported cell program takes the same way out and in -------------------------------
+def _exported(scenario, prepared, retract: bool):
+    from scancell import export
+    from scancell.planning.ray_shooting import plan_ray_shooting
+
+    traj = plan_ray_shooting(prepared.cmap, prepared.theta0, 0.0, limits=scenario.table_limits)
+    assert len(traj.pauses) == 1
+    env = SP.swept_envelope("mold", scenario.cell_layout)
+    program = export.program_from_plan(prepared.path, traj, scenario.flags, scenario.table_limits,
+                                       layout=scenario.cell_layout, resume_time=B.RESUME_TIME,
+                                       q4_prev=float(prepared.q0[3]), envelope=env if retract else None,
+                                       retract_time=B.RETRACT_TIME if retract else 0.0)
+    return traj, env, program
+
+
+def test_the_exported_program_takes_the_probe_out_of_the_cavity_before_the_table_turns(cavity_pause):
+    from scancell import export
+    from scancell.diagrams.simulate import check_program
+
+    scenario, prepared = cavity_pause
+    layout = scenario.cell_layout
+    traj, env, program = _exported(scenario, prepared, retract=True)
+    k = traj.pauses[0]
+    X_TP = prepared.path.X_TP
+    assert SP.envelope_gap(X_TP[k], env, layout) < 0  # the pause starts down in the cavity
+    # Every sample of the joint trajectory, and the joint-space segments between them,
+    # within the joint limits and clear of the part (SceneGraph distances).
+    chk = check_program(program, "mold", layout)
+    assert chk.ok, (chk.clearance_text(), np.rad2deg(chk.joint_margin))
+    # Through the pause (location k to k + 1) the probe body keeps the pause clearance.
+    pause = check_program(_pause_part(program, k, len(X_TP)), "mold", layout)
+    assert pause.probe_clearance >= 0.5 * SP.PAUSE_CLEARANCE, pause.clearance_text()
+    # The way is the simulation's: out along location k's way out (at the braking
+    # table's angle), held out of the envelope while the table turns, in along k+1's.
+    way = program.ways[k + 1]
+    theta_rest = way.brake.target
+    out_T = K.invert_transform(K.X_WT(theta_rest, layout)) @ way.out[-1]
+    np.testing.assert_allclose(out_T, SP.retract_pose(X_TP[k], env, 1.0, layout), atol=1e-9)
+    assert SP.envelope_gap(out_T, env, layout) >= SP.PAUSE_CLEARANCE - 1e-9
+    in_T = K.invert_transform(K.X_WT(traj.theta[k + 1], layout)) @ way.into[0]
+    np.testing.assert_allclose(in_T, SP.retract_pose(X_TP[k + 1], env, 1.0, layout), atol=1e-9)
+    # The table turns only once the probe is out: while it is more than the braking
+    # distance from where the pause began, the arm's joints hold still.
+    j = _pause_part(program, k, len(X_TP)).joints
+    turning = np.abs(j.positions[:, 6] - traj.theta[k]) > abs(theta_rest - traj.theta[k]) + 1e-6
+    turning &= np.abs(j.positions[:, 6] - traj.theta[k + 1]) > 1e-9
+    assert turning.sum() >= 10
+    assert np.ptp(j.positions[turning, :6], axis=0).max() < 1e-12
+    # The V+ program: the brake, the way out by straight lines, the turn, waited for, a
+    # joint move across, straight lines in and onto the location; its way locations
+    # round-trip to 0.001 mm.
+    parsed = export.parse_vplus(export.vplus_text(program))
+    ways = K.location_to_transform(parsed["ways"])
+    assert len(ways) == len(way.out) + len(way.into)
+    assert units_mm(np.abs(ways[:, :3, 3] - np.concatenate([way.out, way.into])[:, :3, 3]).max()) <= 0.001
+    motions = parsed["motions"]
+    i = motions.index(("MOVES", "way", 1))
+    n_out, n_in = len(way.out), len(way.into)
+    assert motions[i - 1] == ("MOVES", "loc", k + 1)
+    assert motions[i:i + n_out] == [("MOVES", "way", 1 + m) for m in range(n_out)]
+    assert motions[i + n_out] == ("MOVE", "way", 1 + n_out)
+    assert motions[i + n_out + 1:i + n_out + n_in] == [("MOVES", "way", 1 + n_out + m) for m in range(1, n_in)]
+    assert motions[i + n_out + n_in] == ("MOVES", "loc", k + 2)
+    at = [line for line, where in zip(parsed["table"], parsed["table_at"]) if where == k + 2]
+    assert [line[0][0] for line in at] == ["S", "A", "P", "S", "A", "P"]  # brake, then the turn
+
+
+def units_mm(v):
+    return 1e3 * v
+
+
+def _pause_part(program, k: int, n: int):
+    """The joint trajectory of a program with one pause, from location k to k + 1
+    (one sample per location before and after it)."""
+    from types import SimpleNamespace
+
+    from scancell.export import JointTrajectory
+
+    j = program.joints
+    i1 = k + (len(j.t) - n) + 1
+    return SimpleNamespace(joints=JointTrajectory(j.t[k:i1 + 1], j.positions[k:i1 + 1], j.velocities[k:i1 + 1]))
+
+
+def test_without_the_retract_the_exported_program_turns_the_cavity_wall_into_the_probe(cavity_pause):
+    from scancell.diagrams.simulate import check_program
+
+    scenario, prepared = cavity_pause
+    traj, _, program = _exported(scenario, prepared, retract=False)
+    assert not program.ways
+    chk = check_program(program, "mold", scenario.cell_layout)
+    assert not chk.ok and chk.probe_clearance < -0.005, chk.clearance_text()
+    pause = check_program(_pause_part(program, traj.pauses[0], len(prepared.path)), "mold", scenario.cell_layout)
+    assert pause.probe_clearance == chk.probe_clearance  # the pause's turn is where it touches
