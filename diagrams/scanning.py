@@ -135,12 +135,15 @@ class MappedPlan:
 
 def _q4_bounded(cmap, plan, path, labels, layout, flags):
     """The map with the angles where joint 4 passes a pass's ``q4_max_deg`` made
-    black at its locations (scanning/passes.py: ``ScanPass``)."""
+    black at its locations (scanning/passes.py: ``ScanPass``), and, with the plan's
+    ``joint_margin_deg``, those where a joint comes closer to its limit
+    (``ScanPlan``)."""
     from scancell.planning.configuration_map import ConfigurationMap
-    from scancell.scanning.passes import _q4_within
+    from scancell.scanning.passes import _q4_within, joints_within
 
     bounded = [k for k, p in enumerate(plan.passes) if p.q4_max_deg is not None]
-    if not bounded:
+    margin = getattr(plan, "joint_margin_deg", None)
+    if not bounded and margin is None:
         return cmap
     branch = K.ConfigFlags.parse(cmap.meta.get("flags", flags)).branch
     v = cmap.values.copy()
@@ -148,6 +151,9 @@ def _q4_bounded(cmap, plan, path, labels, layout, flags):
         j = np.flatnonzero(labels == k)
         X_WF = K.flange_target(path.X_TP[j][None], cmap.angles[:, None], layout)
         v[:, j] *= _q4_within(X_WF, branch, plan.passes[k].q4_max_deg)
+    if margin is not None:  # every location, transfers too (ScanPlan.joint_margin_deg)
+        X_WF = K.flange_target(path.X_TP[None], cmap.angles[:, None], layout)
+        v *= joints_within(X_WF, branch, margin)
     return ConfigurationMap(values=v, dt=cmap.dt, meta=cmap.meta, path=cmap.path)
 
 
@@ -185,7 +191,7 @@ def map_plan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: 
                 dropped[p.name] = dropped.get(p.name, 0) + int(bad.sum())
             if (~bad).any():
                 passes.append(replace(p, path=replace(p.path, X_TP=p.path.X_TP[~bad])))
-        plan = ScanPlan(plan.workpiece, passes)
+        plan = replace(plan, passes=passes)
     return MappedPlan(plan, path, labels, cmap, dropped)
 
 
@@ -250,7 +256,7 @@ def plan_reachable(plan, n_angles: int, flags: str, progress: bool = False, layo
         if not passes:
             return None, dropped
         try:
-            return plan_scan(ScanPlan(plan.workpiece, passes), n_angles, flags, progress, layout), dropped
+            return plan_scan(replace(plan, passes=passes), n_angles, flags, progress, layout), dropped
         except ValueError as err:
             text = str(err)
             if "out of reach" not in text:
@@ -263,7 +269,7 @@ def plan_reachable(plan, n_angles: int, flags: str, progress: bool = False, layo
             if k < 0:  # a transfer: drop the pass it leads to
                 from scancell.scanning.passes import join
 
-                _, labels = join(ScanPlan(plan.workpiece, passes), layout)
+                _, labels = join(replace(plan, passes=passes), layout)
                 after = labels[j:][labels[j:] >= 0]
                 k = int(after[0]) if len(after) else len(passes) - 1
             dropped.append(passes.pop(k).name)

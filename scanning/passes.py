@@ -75,10 +75,17 @@ class ScanPass:
 
 @dataclass
 class ScanPlan:
-    """The passes of a whole-part scan, in order."""
+    """The passes of a whole-part scan, in order.  ``joint_margin_deg``: if set, the
+    map keeps only the table angles where, at every location of the joined scan
+    (transfers included), each arm joint whose range is under a turn (joints 1, 2, 3,
+    5) stays this far inside its limits (``joints_within``).  The map's joint-range
+    factor only falls to zero at a limit, and Ray Shooting keeps the table as long as
+    the cells are bright, so without the floor a scan whose free band is edged by a
+    joint limit rides that edge (the sphere's bands: joint 5 at 0.0 deg)."""
 
     workpiece: str
     passes: list = field(default_factory=list)
+    joint_margin_deg: float | None = None
 
     def __post_init__(self):
         if not self.passes:
@@ -126,6 +133,10 @@ def _disc_raster(radius, top_z, standoff, step=STEP):
 # from the inward horizontal, deg; negative: looking up).  The incidence at the aim
 # point is the latitude's depth minus the upward tilt.
 SPHERE_BANDS = ((-20.0, -10.0), (-40.0, -20.0), (-58.0, -25.0), (-72.0, -25.0))
+# The sphere's scan keeps its joints this far (deg) inside their limits
+# (ScanPlan.joint_margin_deg): its bands' free table angles are edged by joint 5's
+# limit on both sides, ~5 deg from the best angle.
+SPHERE_JOINT_MARGIN_DEG = 3.0
 # At most this table speed (deg/s) on a band around the axis: two thirds of the
 # planner's default 30 deg/s limit, room for the arm's side-to-side corrections.
 BAND_TABLE_SPEED_DEG = 20.0
@@ -148,6 +159,17 @@ def _q4_within(X_WF, branch: int, q4_max_deg: float) -> np.ndarray:
     |q4| <= q4_max_deg (q4 as the IK gives it, in (-180, 180])."""
     q, valid = K.ik(X_WF)
     return valid[..., branch] & (np.abs(q[..., branch, 3]) <= units.deg_to_rad(q4_max_deg))
+
+
+def joints_within(X_WF, branch: int, margin_deg: float) -> np.ndarray:
+    """(...) bool: the branch's IK reaches the flange poses X_WF (..., 4, 4) with each
+    joint whose range is under a turn (its angle has one value: joints 1, 2, 3, 5)
+    at least ``margin_deg`` inside its limits (ScanPlan.joint_margin_deg)."""
+    q, valid = K.ik(X_WF)
+    qb = q[..., branch, :]
+    single = (C.JOINT_UPPER - C.JOINT_LOWER) < 2 * np.pi
+    margin = np.minimum(qb - C.JOINT_LOWER, C.JOINT_UPPER - qb)[..., single].min(axis=-1)
+    return valid[..., branch] & (margin >= units.deg_to_rad(margin_deg))
 
 
 def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP,
@@ -294,7 +316,7 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("walls, high band", high), make("walls, low band", low)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
-    return ScanPlan(workpiece, passes)
+    return ScanPlan(workpiece, passes, joint_margin_deg=SPHERE_JOINT_MARGIN_DEG if wp.kind == "sphere" else None)
 
 
 # -- transfers ----------------------------------------------------------------------------

@@ -201,6 +201,21 @@ def test_sphere_bands_reach_under_the_equator_down_to_the_stem():
     assert res["coverage_part"] >= 0.99, res["coverage_part"]
     assert all(p["n_points"] > 5000 for p in res["passes"]), [p["n_points"] for p in res["passes"]]
     assert res["latched"]["rendered"]["rms"] <= 2 * res["noise_at_median"]["sigma"]
+    # Its joints keep off their limits at the planned table angles (the plan's joint
+    # margin floor on the map); without the floor the plan rides joint 5's limit.
+    from scancell.models import cell as C
+    from scancell.planning import kinematics as K
+
+    def worst_margin_deg(p):
+        q, ok = K.pick_branch(*K.ik(K.flange_target(p.path.X_TP, p.traj.theta)), K.DEFAULT_FLAGS)
+        assert ok.all()
+        m = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q)[:, [0, 1, 2, 4]]
+        return np.rad2deg(m.min())
+
+    assert plan.joint_margin_deg == 3.0
+    assert worst_margin_deg(planned) >= 2.5
+    plan.joint_margin_deg = None
+    assert worst_margin_deg(S.plan_scan(plan, n_angles=72)) < 1.0
 
 
 def test_stepped_part_is_its_true_boundary_and_its_passes_reach_everywhere():
