@@ -212,3 +212,31 @@ def test_export_of_a_finished_run_reads_simulates_npz(tmp_path, capsys):
     np.savez(bad, x=np.zeros(3))
     assert cli.main(["export", "--trajectories", str(bad), "--format", "csv", "--out", str(tmp_path / "b.csv")]) == 1
     assert "not a trajectories.npz" in capsys.readouterr().err
+
+
+def test_exported_transfers_are_the_simulations_and_the_program_passes_the_check():
+    """A whole-part scan's program goes between its passes by the transfers the
+    simulation takes (both use prepare_scan's path: the passes joined by
+    scanning.passes.join, placed on the table), each location at its planned table
+    angle, and the program passes the trajectory check, transfers included."""
+    import dataclasses
+
+    from scancell.diagrams.builder import prepare_scan, scan_plan_of
+    from scancell.diagrams.simulate import check_program
+    from scancell.scanning.passes import join
+
+    scenario = load_scenario(scenario_name="Default")
+    assert scenario.whole_part
+    layout = scenario.cell_layout
+    joined, labels = join(scan_plan_of(scenario), layout)
+    end = int(np.flatnonzero(labels < 0)[-1]) + 4  # the first pass, its transfer, the next pass's start
+    assert (labels[:end] < 0).sum() >= 3
+    scenario = dataclasses.replace(scenario, max_locations=end, map_angles=72)
+    prepared = prepare_scan(scenario)
+    np.testing.assert_array_equal(prepared.path.X_TP, joined.placed(layout).X_TP[:end])
+    program = scenario_program(scenario)
+    theta = program.joints.positions[:, 6]
+    assert len(theta) == end  # no pause: one sample per location
+    np.testing.assert_allclose(program.X_WP, K.X_WT(theta, layout) @ prepared.path.X_TP, atol=1e-9)
+    chk = check_program(program, scenario.workpiece, layout)
+    assert chk.ok and chk.n_samples == 4 * (end - 1) + 1, (chk.clearance_text(), chk.joint_margin)
