@@ -147,12 +147,39 @@ def run_adaptive(scenario, out: Path, quiet: bool = False, max_rounds: int = ADA
         lines.append(f"  round {r['round']}: coverage {r['coverage']:.2%} of the exposed surface, "
                      f"{r['coverage_of_visible']:.2%} of what the probe can see, {r['profiles']} profiles"
                      + (f", {r['passes']} passes / {r['locations']} locations" if r["round"] else " (predefined)"))
+    checks = [(f"adaptive round {r['round']}", r["check"]) for r in ad["rounds"] if "check" in r]
+    lines += check_lines(checks)
     lines += E.summary_lines(res)
     print("\n".join(lines))
     with run_folder(out, replace_note=None if quiet else print) as folder:
         files = E.write_outputs(res, folder.staging, stem="cloud_adaptive", extra_lines=lines, progress=not quiet)
     print("wrote:\n" + "\n".join(f"  {out / Path(f).name}" for f in files))
-    return 0
+    return check_status(checks)
+
+
+# `plan-scan` and `scan --adaptive` exit with this status (after writing everything)
+# when a simulated trajectory fails its check: the passes would touch the part or
+# leave a joint's range on the real cell.
+EXIT_CHECK_FAILED = 3
+
+
+def check_lines(checks) -> list:
+    """Per (label, TrajectoryCheck): a line with the clearances, the closest pairs and
+    the smallest joint margin; then, if any failed, a WARNING naming them."""
+    from scancell.diagrams.simulate import check_line
+
+    lines = [f"  trajectory check, {label} ({chk.n_samples} samples): {check_line(chk)}" for label, chk in checks]
+    bad = [label for label, chk in checks if not chk.ok]
+    if bad:
+        lines.append(f"WARNING: the executed trajectory of {', '.join(bad)} fails the check (a joint past its limit "
+                     "or a body touching): do not run those passes on the cell; exit status "
+                     f"{EXIT_CHECK_FAILED}")
+    return lines
+
+
+def check_status(checks) -> int:
+    """0, or EXIT_CHECK_FAILED if any check failed."""
+    return EXIT_CHECK_FAILED if any(not chk.ok for _, chk in checks) else 0
 
 
 def plan_scan_command(args) -> int:
@@ -209,24 +236,24 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
             say("wrote:\n" + "\n".join(f"  {out.final(Path(f).name)}" for f in files))
             return 0
         model = ProbeModel()
+        checks = []
         if kinematic:
             config = LaserProbeConfig(acquisition_period=1.0 / scenario.trigger_hz)
             run = S.kinematic_plan_scan(planned, config, layout=scenario.cell_layout, flags=scenario.flags)
             mode = "kinematic scan (the arm at the IK of each location, the planned table angles)"
             line = config.line
         else:
-            from scancell.diagrams.simulate import check_trajectory
+            from scancell.diagrams.simulate import check_line, check_trajectory
 
             run, cell, result = S.simulated_plan_scan(planned, scenario, progress=not quiet)
             line = cell.probe.config.line
             # The executed trajectory against the joint limits and the cell's geometry
             # (the plant's signed distances), as the demo checks it.
             chk = check_trajectory(cell, result, progress=not quiet)
+            checks.append(("predefined passes", chk))
             mode = (f"simulation ({result.sim_time:.1f} s simulated in {result.wall_time:.1f} s, "
                     f"{result.sim_time / max(result.wall_time, 1e-9):.1f}x real time, "
-                    f"{'completed' if result.completed else 'NOT completed'}); logged trajectory: "
-                    f"{chk.clearance_text()}, smallest joint-limit margin "
-                    f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
+                    f"{'completed' if result.completed else 'NOT completed'}); logged trajectory: {check_line(chk)}")
         if not run.profiles:
             raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
         rounds = []
@@ -234,19 +261,24 @@ def whole_part_scan(scenario, out_dir: Path, step_mm: float | None = None, kinem
             ad = S.adaptive_rounds(workpiece, [run], scenario, max_rounds=adaptive_rounds, model=model,
                                    progress=not quiet)
             rounds = ad["rounds"]
+            checks += [(f"adaptive round {r['round']}", r["check"]) for r in rounds if "check" in r]
             run = E.ScanRun(ad["profiles"], workpiece, None, None)
         res = E.evaluate(run, line, model=model, progress=not quiet, ceiling=True)
         out_lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s in all"] + E.summary_lines(res)
+        tail = []
         for r in rounds:
-            out_lines.append(f"  adaptive round {r['round']}: coverage {r['coverage']:.2%} of the exposed surface, "
-                             f"{r['coverage_of_visible']:.2%} of what the probe can see"
-                             + (f" ({r['passes']} passes, {r['locations']} locations, {r['profiles']} profiles)"
-                                if r["round"] else " (the predefined passes)"))
+            tail.append(f"  adaptive round {r['round']}: coverage {r['coverage']:.2%} of the exposed surface, "
+                        f"{r['coverage_of_visible']:.2%} of what the probe can see"
+                        + (f" ({r['passes']} passes, {r['locations']} locations, {r['profiles']} profiles"
+                           + ("" if r["completed"] else ", NOT completed") + ")"
+                           if r["round"] else " (the predefined passes)"))
+        tail += check_lines(checks)
+        out_lines += tail
         print("\n".join(out_lines))
-        files += E.write_outputs(res, out.staging, stem="cloud", progress=not quiet, extra_lines=lines + out_lines[:1] + out_lines[-len(rounds):]
-                                 if rounds else lines + out_lines[:1])
+        files += E.write_outputs(res, out.staging, stem="cloud", progress=not quiet,
+                                 extra_lines=lines + out_lines[:1] + tail)
     say("wrote:\n" + "\n".join(f"  {out_dir / Path(f).name}" for f in files))
-    return 0
+    return check_status(checks)
 
 
 # Location spacing along a pass: a kinematic scan takes one profile per location
@@ -282,7 +314,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "the cavity.  Writes the joined path (NPZ + pass labels CSV), the merged cloud (PLY, NPZ), "
                        "pictures (cloud, coverage) and a summary (TXT, JSON): per pass and in total points, "
                        "RMS/p99/max distance to the rendered surface, coverage of the exposed surface and of "
-                       "what the probe can see at all.",
+                       "what the probe can see at all.  The executed trajectory of the predefined passes and of "
+                       "every adaptive round goes through the same check (joint limits, SceneGraph clearance of "
+                       "every logged sample), printed per round; if any fails, everything is still written, a "
+                       f"WARNING names the rounds and the exit status is {EXIT_CHECK_FAILED}.",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_scenario_arguments(q, overrides=())
     q.add_argument("--workpiece", metavar="W", help="cylinder, sphere, block, stepped or mold (default: the scenario's)")
@@ -295,6 +330,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--kinematic", action="store_true", help="no dynamics: the arm at the IK of each location")
     q.add_argument("--adaptive-rounds", type=int, default=0, metavar="N",
                    help="after the passes, up to N adaptive rounds in the simulation, until coverage stops improving "
-                        "(default 0: none)")
+                        "(default 0: none); each round's trajectory is checked")
     q.add_argument("--quiet", action="store_true", help="no progress bars")
     q.set_defaults(func=plan_scan_command)

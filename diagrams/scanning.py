@@ -284,9 +284,12 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
     rounds of (find the surface the probe could see but nobody measured; aim sweeps at
     it; keep the sweeps whose locations a configuration map can reach; join them into
     one plan with transfers; plan the table; simulate it in the whole-cell diagram with
-    the probe and the latch; merge) until coverage gains less than ``min_gain`` or
-    ``max_rounds``.  Returns {'rounds': [per round: regions, passes, locations,
-    profiles, coverage, coverage_of_visible], 'runs': every ScanRun, 'visible': mask}."""
+    the probe and the latch; check its executed trajectory (``check_trajectory``);
+    merge) until coverage gains less than ``min_gain`` or ``max_rounds``.  Returns
+    {'rounds': [per round: regions, passes, locations, profiles, coverage,
+    coverage_of_visible, and from round 1 on completed and check (a
+    TrajectoryCheck)], 'runs': every ScanRun, 'visible': mask}."""
+    from scancell.diagrams.simulate import check_trajectory
     from scancell.planning.configuration_map import build_configuration_map
     from scancell.planning.value import ValueParams
     from scancell.scanning import adaptive as A
@@ -358,12 +361,16 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
         planned, dropped = plan_reachable(ScanPlan(workpiece, passes), n_angles, scenario.flags, progress, layout)
         if planned is None:
             break
-        run, _, result = simulated_plan_scan(planned, scenario, progress=progress)
+        run, cell, result = simulated_plan_scan(planned, scenario, progress=progress)
         runs.append(run)
+        # The round's executed trajectory through the check of the predefined scan's
+        # (joint limits, SceneGraph clearance of every logged sample).
+        check = check_trajectory(cell, result, progress=progress)
         c_new, covered, cv = cover()
         rounds.append({"round": k, "regions": len(regions), "passes": len(planned.plan.passes), "dropped": dropped,
                        "locations": len(planned.path), "profiles": len(on_passes(run)), "coverage": c_new,
-                       "coverage_of_visible": cv, "sim_time_s": result.sim_time, "wall_s": result.wall_time})
+                       "coverage_of_visible": cv, "sim_time_s": result.sim_time, "wall_s": result.wall_time,
+                       "completed": result.completed, "check": check})
         gain = c_new - c
         c = c_new
         if gain < min_gain:

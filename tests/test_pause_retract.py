@@ -88,7 +88,15 @@ def test_with_the_arm_held_through_the_pause_the_cavity_wall_turns_into_the_prob
     scenario, prepared = cavity_pause
     monkeypatch.setattr(B, "RETRACT_TIME", 0.0)  # the arm holds still while the table turns
     cell, result = _run(scenario, prepared)
-    assert check_trajectory(cell, result, every=2).probe_clearance < -0.005
+    chk = check_trajectory(cell, result, every=2)
+    assert chk.probe_clearance < -0.005
+    # plan-scan's summary of such a run (an adaptive round's, the predefined passes'):
+    # a WARNING naming it and a non-zero exit status.
+    from scancell.diagrams.scan_cli import EXIT_CHECK_FAILED, check_lines, check_status
+
+    lines = check_lines([("adaptive round 2", chk)])
+    assert "VIOLATED" in lines[0] and lines[1].startswith("WARNING") and "adaptive round 2" in lines[1]
+    assert check_status([("adaptive round 2", chk)]) == EXIT_CHECK_FAILED != 0
 
 
 def test_cavity_locations_keep_joint_4_off_its_wrap(cavity_pause):
