@@ -82,6 +82,25 @@ def test_a_pause_in_the_cavity_takes_the_probe_out_before_the_table_turns(cavity
                       layout=scenario.cell_layout, groups=({"probe_body"},))
     assert d.min() >= 0.5 * SP.PAUSE_CLEARANCE
     assert (result.phase == RESUME).any()
+    # Exported from the run (scancell export --simulate): the logged joints, and for the
+    # V+ program the same way out and in, from the state measured at the pause.
+    from scancell import export
+
+    program = export.program_from_simulation(result.t, result.q, result.theta, result.plan_t, result.plan,
+                                             prepared.path.dt, scenario.flags, scenario.table_limits,
+                                             prepared.theta0, layout=scenario.cell_layout, X_TP=prepared.path.X_TP,
+                                             envelope=env, retract_time=B.RETRACT_TIME, resume_time=B.RESUME_TIME)
+    (k_way, way), = program.ways.items()
+    assert k_way == k + 1
+    theta_rest = way.brake.target
+    out_T = K.invert_transform(K.X_WT(theta_rest, scenario.cell_layout)) @ way.out[-1]
+    np.testing.assert_allclose(out_T, SP.retract_pose(prepared.path.X_TP[k], env, 1.0), atol=1e-6)
+    # ... where the simulated arm took the probe: the logged pose at the turn's start.
+    turn_start = pause[result.t[pause] >= t0 + B.RETRACT_TIME][0]
+    X_log = K.probe_pose(result.q[turn_start], scenario.cell_layout)
+    assert np.linalg.norm(X_log[:3, 3] - way.out[-1][:3, 3]) < 0.002
+    parsed = export.parse_vplus(export.vplus_text(program))
+    assert len(parsed["ways"]) == len(way.out) + len(way.into)
 
 
 def test_with_the_arm_held_through_the_pause_the_cavity_wall_turns_into_the_probe(cavity_pause, monkeypatch):
