@@ -136,24 +136,28 @@ class MappedPlan:
 def _q4_bounded(cmap, plan, path, labels, layout, flags):
     """The map with the angles where joint 4 passes a pass's ``q4_max_deg`` made
     black at its locations (scanning/passes.py: ``ScanPass``), and, with the plan's
-    ``joint_margin_deg``, those where a joint comes closer to its limit
-    (``ScanPlan``)."""
+    ``joint_margin_deg``, those where a joint comes closer to its limit, and with
+    its ``q6_max_deg`` those where joint 6 passes it (``ScanPlan``)."""
     from scancell.planning.configuration_map import ConfigurationMap
-    from scancell.scanning.passes import _q4_within, joints_within
+    from scancell.scanning.passes import joint_value_within, joints_within
 
     bounded = [k for k, p in enumerate(plan.passes) if p.q4_max_deg is not None]
     margin = getattr(plan, "joint_margin_deg", None)
-    if not bounded and margin is None:
+    q6_max = getattr(plan, "q6_max_deg", None)
+    if not bounded and margin is None and q6_max is None:
         return cmap
     branch = K.ConfigFlags.parse(cmap.meta.get("flags", flags)).branch
     v = cmap.values.copy()
     for k in bounded:
         j = np.flatnonzero(labels == k)
         X_WF = K.flange_target(path.X_TP[j][None], cmap.angles[:, None], layout)
-        v[:, j] *= _q4_within(X_WF, branch, plan.passes[k].q4_max_deg)
-    if margin is not None:  # every location, transfers too (ScanPlan.joint_margin_deg)
+        v[:, j] *= joint_value_within(X_WF, branch, 3, plan.passes[k].q4_max_deg)
+    if margin is not None or q6_max is not None:  # every location, transfers too (ScanPlan)
         X_WF = K.flange_target(path.X_TP[None], cmap.angles[:, None], layout)
-        v *= joints_within(X_WF, branch, margin)
+        if margin is not None:
+            v *= joints_within(X_WF, branch, margin)
+        if q6_max is not None:
+            v *= joint_value_within(X_WF, branch, 5, q6_max)
     return ConfigurationMap(values=v, dt=cmap.dt, meta=cmap.meta, path=cmap.path)
 
 

@@ -86,6 +86,12 @@ class ScanPlan:
     workpiece: str
     passes: list = field(default_factory=list)
     joint_margin_deg: float | None = None
+    # Joint 6 (the probe's roll, limits +-360 deg) as the IK gives it within +-q6_max_deg
+    # at every location (``joint_value_within``): with the table still, the arm can
+    # circle a small top (the sphere's cap), rolling joint 6 a turn per circle, until
+    # it meets +-360 deg and the follower's next IK (the angle nearest the last within
+    # the limits) is a turn away: the servo spun the probe a full turn in 0.2 s.
+    q6_max_deg: float | None = None
 
     def __post_init__(self):
         if not self.passes:
@@ -136,7 +142,10 @@ SPHERE_BANDS = ((-20.0, -10.0), (-40.0, -20.0), (-58.0, -25.0), (-72.0, -25.0))
 # The sphere's scan keeps its joints this far (deg) inside their limits
 # (ScanPlan.joint_margin_deg): its bands' free table angles are edged by joint 5's
 # limit on both sides, ~5 deg from the best angle.
-SPHERE_JOINT_MARGIN_DEG = 3.0
+SPHERE_JOINT_MARGIN_DEG = 4.0
+# ... and its joint 6 within this (deg) of zero as the IK gives it (ScanPlan.q6_max_deg;
+# the margin to +-180 deg is wider than joint 6 turns between two locations).
+SPHERE_Q6_MAX_DEG = 150.0
 # At most this table speed (deg/s) on a band around the axis: two thirds of the
 # planner's default 30 deg/s limit, room for the arm's side-to-side corrections.
 BAND_TABLE_SPEED_DEG = 20.0
@@ -154,11 +163,13 @@ CORNER_TURN_DEG = 4.5
 CAVITY_Q4_MAX_DEG = 150.0
 
 
-def _q4_within(X_WF, branch: int, q4_max_deg: float) -> np.ndarray:
+def joint_value_within(X_WF, branch: int, joint: int, max_deg: float) -> np.ndarray:
     """(...) bool: the branch's IK reaches the flange poses X_WF (..., 4, 4) with
-    |q4| <= q4_max_deg (q4 as the IK gives it, in (-180, 180])."""
+    |q[joint]| <= max_deg (the angle as the IK gives it, in (-180, 180]; joint 0-based).
+    For a joint whose range is more than a turn (4, 6) the follower's continuous angle
+    then stays the IK's, never winding a turn."""
     q, valid = K.ik(X_WF)
-    return valid[..., branch] & (np.abs(q[..., branch, 3]) <= units.deg_to_rad(q4_max_deg))
+    return valid[..., branch] & (np.abs(q[..., branch, joint]) <= units.deg_to_rad(max_deg))
 
 
 def joints_within(X_WF, branch: int, margin_deg: float) -> np.ndarray:
@@ -316,7 +327,9 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("walls, high band", high), make("walls, low band", low)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
-    return ScanPlan(workpiece, passes, joint_margin_deg=SPHERE_JOINT_MARGIN_DEG if wp.kind == "sphere" else None)
+    sphere = wp.kind == "sphere"
+    return ScanPlan(workpiece, passes, joint_margin_deg=SPHERE_JOINT_MARGIN_DEG if sphere else None,
+                    q6_max_deg=SPHERE_Q6_MAX_DEG if sphere else None)
 
 
 # -- transfers ----------------------------------------------------------------------------

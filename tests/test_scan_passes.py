@@ -212,10 +212,28 @@ def test_sphere_bands_reach_under_the_equator_down_to_the_stem():
         m = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q)[:, [0, 1, 2, 4]]
         return np.rad2deg(m.min())
 
-    assert plan.joint_margin_deg == 3.0
-    assert worst_margin_deg(planned) >= 2.5
-    plan.joint_margin_deg = None
-    assert worst_margin_deg(S.plan_scan(plan, n_angles=72)) < 1.0
+    def largest_q6_step_deg(p):
+        """Joint 6 followed along the plan's locations as the arm follower does (the IK
+        nearest the last q within the limits, ik_near_kernel): its largest step."""
+        X_WF = K.flange_target(p.path.X_TP, p.traj.theta)
+        branch = K.ConfigFlags.parse(K.DEFAULT_FLAGS).branch
+        q_prev, q, steps = K.pick_branch(*K.ik(X_WF[0]), K.DEFAULT_FLAGS)[0], np.empty(6), []
+        for X in X_WF[1:]:
+            assert K.ik_near_kernel(X, q_prev, branch, q)
+            steps.append(abs(q[5] - q_prev[5]))
+            q_prev = q.copy()
+        return np.rad2deg(max(steps))
+
+    assert plan.joint_margin_deg == 4.0 and plan.q6_max_deg == 150.0
+    assert worst_margin_deg(planned) >= 3.0
+    assert largest_q6_step_deg(planned) < 30.0
+    # Without the floor the plan rides joint 5's limit; without the joint 6 bound, the
+    # arm circles the cap with the table still and joint 6 winds to +-360 deg, where
+    # the follower's next IK is a turn away.
+    plan.joint_margin_deg = plan.q6_max_deg = None
+    free = S.plan_scan(plan, n_angles=72)
+    assert worst_margin_deg(free) < 1.0
+    assert largest_q6_step_deg(free) > 180.0
 
 
 def test_stepped_part_is_its_true_boundary_and_its_passes_reach_everywhere():
