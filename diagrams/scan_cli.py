@@ -24,8 +24,8 @@ import numpy as np
 
 
 def simulate_scan(scenario, progress: bool = True, meshcat=None, html=None, live: bool = False):
-    """Runs the scenario's diagram with the probe; a ScanRun with the profiles and
-    the true table angle at each acquisition (from the state log).  With a ``meshcat``
+    """Runs the scenario's diagram with the probe: (ScanRun with the profiles and the
+    true table angle at each acquisition (from the state log), cell, SimulationResult).  With a ``meshcat``
     the scan is drawn (path, laser, growing cloud): ``live``, someone watches it
     served; ``html``: also recorded into that file."""
     from scancell.diagrams.builder import build_diagram
@@ -49,7 +49,7 @@ def simulate_scan(scenario, progress: bool = True, meshcat=None, html=None, live
     run = ScanRun(profiles, scenario.workpiece, prep.path, None,
                   {"sim_wall_s": result.wall_time, "sim_time_s": result.sim_time}, theta_true=theta_true,
                   labels=prep.labels, pass_names=prep.pass_names)
-    return run, cell
+    return run, cell, result
 
 
 def kinematic_run(scenario, progress: bool = False):
@@ -91,7 +91,7 @@ def run(args) -> int:
             meshcat = make_meshcat(serve=args.meshcat)
             if args.meshcat:
                 print(f"meshcat: {meshcat.web_url()}")
-        scan, cell = simulate_scan(scenario, progress=not args.quiet, meshcat=meshcat, html=args.html,
+        scan, cell, _ = simulate_scan(scenario, progress=not args.quiet, meshcat=meshcat, html=args.html,
                                    live=args.meshcat)
         config = cell.probe.config
         mode = f"simulation ({scan.timing['sim_time_s']:.1f} s simulated in {scan.timing['sim_wall_s']:.1f} s)"
@@ -136,7 +136,10 @@ def run_adaptive(scenario, out: Path, quiet: bool = False, max_rounds: int = ADA
     from scancell.scanning.probe_model import ProbeModel
 
     t0 = time.perf_counter()
-    first, cell = simulate_scan(scenario, progress=not quiet)
+    from scancell.diagrams.simulate import check_trajectory
+
+    first, cell, result = simulate_scan(scenario, progress=not quiet)
+    first_check = check_trajectory(cell, result, progress=not quiet)
     ad = S.adaptive_rounds(scenario.workpiece, [first], scenario, max_rounds=max_rounds, model=ProbeModel(),
                            progress=not quiet)
     run = E.ScanRun(ad["profiles"], scenario.workpiece, None, None)
@@ -147,7 +150,8 @@ def run_adaptive(scenario, out: Path, quiet: bool = False, max_rounds: int = ADA
         lines.append(f"  round {r['round']}: coverage {r['coverage']:.2%} of the exposed surface, "
                      f"{r['coverage_of_visible']:.2%} of what the probe can see, {r['profiles']} profiles"
                      + (f", {r['passes']} passes / {r['locations']} locations" if r["round"] else " (predefined)"))
-    checks = [(f"adaptive round {r['round']}", r["check"]) for r in ad["rounds"] if "check" in r]
+    checks = [("predefined scan", first_check)]
+    checks += [(f"adaptive round {r['round']}", r["check"]) for r in ad["rounds"] if "check" in r]
     lines += check_lines(checks)
     lines += E.summary_lines(res)
     print("\n".join(lines))

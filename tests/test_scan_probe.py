@@ -65,7 +65,7 @@ def test_simulated_scan_pairs_profiles_with_their_latched_pose():
     from scancell.diagrams.scenario import load_scenario
 
     scenario = load_scenario(scenario_name="Default", scenario_text="{max_locations: 8, map_angles: 90}")
-    run, cell = simulate_scan(scenario, progress=False)
+    run, cell, _ = simulate_scan(scenario, progress=False)
     assert len(run.profiles) >= 30
     err = alignment_errors(run.profiles, run.theta_true)
     assert err.max() < 5e-6, err.max()
