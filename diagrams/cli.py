@@ -91,7 +91,7 @@ def firmware_error_lines(cell, result) -> list:
 def simulate_command(args) -> int:
     from scancell.atomic import run_folder
     from scancell.diagrams.builder import build_diagram
-    from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
+    from scancell.diagrams.simulate import check_line, check_trajectory, run_simulation, write_outputs
 
     scenario = scenario_from_args(args)
     out = Path(args.out)
@@ -132,8 +132,7 @@ def simulate_command(args) -> int:
               f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
     if not args.no_check:
         chk = check_trajectory(cell, result)
-        print(f"logged trajectory ({chk.n_samples} samples): {chk.clearance_text()}, smallest joint-limit margin "
-              f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
+        print(f"logged trajectory ({chk.n_samples} samples): {check_line(chk)}")
     for f in files:
         print(f"wrote {f}")
     if meshcat is not None and args.meshcat and not args.no_wait:

@@ -130,6 +130,8 @@ class TrajectoryCheck:
     probe_clearance: float = float("inf")
     arm_pair: str = ""  # the bodies of the closest pair, e.g. "link2 - link4"
     probe_pair: str = ""
+    # (6,) the fastest each joint moved between two samples (rad/s; None: not known).
+    joint_speed: np.ndarray | None = None
 
     def clearance_text(self) -> str:
         def one(d, pair):
@@ -138,8 +140,16 @@ class TrajectoryCheck:
         return f"clearance: arm {one(self.arm_clearance, self.arm_pair)}, probe body {one(self.probe_clearance, self.probe_pair)}"
 
     @property
+    def speed_ratio(self) -> np.ndarray | None:
+        """(6,) ``joint_speed`` over the joints' speed limits (> 1: too fast)."""
+        from scancell.models import cell as C
+
+        return None if self.joint_speed is None else self.joint_speed / C.JOINT_MAX_SPEED
+
+    @property
     def ok(self) -> bool:
-        return self.min_clearance > 0.0 and bool(np.all(self.joint_margin >= 0.0))
+        fast = self.speed_ratio is not None and bool(np.any(self.speed_ratio > 1.0))
+        return self.min_clearance > 0.0 and bool(np.all(self.joint_margin >= 0.0)) and not fast
 
 
 # Distances are computed up to this (m): beyond it a clearance reads "capped".
@@ -147,7 +157,7 @@ CHECK_DISTANCE = 0.10
 
 
 def check_samples(t, q, theta, workpiece: str, layout, progress: bool = False) -> TrajectoryCheck:
-    """Joint limits and clearance of trajectory samples (times ``t`` (T,), arm joints
+    """Joint limits, joint speeds (between samples) and clearance of trajectory samples (times ``t`` (T,), arm joints
     ``q`` (T, 6), table angles ``theta`` (T,)), by the plant's own SceneGraph
     signed-distance queries (batched over worker processes; a progress bar with
     ``progress``): the one check of a simulated run and of an exported program."""
@@ -162,6 +172,9 @@ def check_samples(t, q, theta, workpiece: str, layout, progress: bool = False) -
     d = min_distances(q, theta, max_distance=CHECK_DISTANCE, workpiece=workpiece, layout=layout, groups=groups,
                       progress=progress)
     margin = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q).min(axis=0)
+    step = np.diff(t)
+    moving = step > 0  # a logger may repeat its last instant
+    speed = (np.abs(np.diff(q, axis=0))[moving] / step[moving, None]).max(axis=0) if moving.any() else np.zeros(6)
     dm = d.min(axis=1)
     # Name the closest pair of each group at its worst sample (one query each).
     checker = CollisionChecker(workpiece, layout)
@@ -173,7 +186,8 @@ def check_samples(t, q, theta, workpiece: str, layout, progress: bool = False) -
     i = int(np.argmin(dm))
     return TrajectoryCheck(min_clearance=float(dm[i]), worst_sample_time=float(t[i]),
                            joint_margin=margin, n_samples=len(q), arm_clearance=float(d[:, 1].min()),
-                           probe_clearance=float(d[:, 0].min()), probe_pair=names[0], arm_pair=names[1])
+                           probe_clearance=float(d[:, 0].min()), probe_pair=names[0], arm_pair=names[1],
+                           joint_speed=speed)
 
 
 def check_trajectory(cell: CellDiagram, result: SimulationResult, every: int = 1,
@@ -208,8 +222,13 @@ def check_line(chk: TrajectoryCheck) -> str:
     """The check in one line (``plan-scan``, ``export``, the adaptive rounds)."""
     from scancell import units
 
+    speed = ""
+    if chk.speed_ratio is not None:
+        j = int(np.argmax(chk.speed_ratio))
+        speed = (f", fastest joint {units.rad_to_deg(chk.joint_speed[j]):.0f} deg/s (joint {j + 1}, "
+                 f"{chk.speed_ratio[j]:.0%} of its limit)")
     return (f"{chk.clearance_text()}, smallest joint-limit margin {units.rad_to_deg(chk.joint_margin.min()):.1f} deg "
-            f"(joint {int(np.argmin(chk.joint_margin)) + 1}): {'OK' if chk.ok else 'VIOLATED'}")
+            f"(joint {int(np.argmin(chk.joint_margin)) + 1}){speed}: {'OK' if chk.ok else 'VIOLATED'}")
 
 
 def write_outputs(cell: CellDiagram, result: SimulationResult, out, check: TrajectoryCheck | None = None) -> list:

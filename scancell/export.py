@@ -218,13 +218,21 @@ def program_from_plan(path, traj, flags: str, limits, layout=C.DEFAULT_LAYOUT, r
     fl = K.ConfigFlags.parse(flags)
     X_WF = K.flange_target(path.X_TP, traj.theta, layout)
     q = np.empty((n, 6))
-    for k in range(n):  # sequential: q4 is held through a singular wrist
-        qs, valid = K.ik(X_WF[k], q4_prev=q4_prev)
-        if not valid[fl.branch]:
+    for k in range(n):
+        # Sequential, as the arm follower: the first location's IK, then each the IK
+        # nearest the last (joints 4 and 6 range over more than a turn: the IK's own
+        # angle, in (-180, 180], would jump a turn where it wraps, and a joint
+        # trajectory controller would spin the wrist round; q4 is held through a
+        # singular wrist).
+        if k == 0:
+            qs, valid = K.ik(X_WF[k], q4_prev=q4_prev)
+            ok = bool(valid[fl.branch])
+            q[k] = qs[fl.branch]
+        else:
+            q[k], ok = _ik_near(X_WF[k], q[k - 1], fl.branch)
+        if not ok:
             raise ValueError(f"location {k}: no IK solution with {fl} at the planned table angle "
                              f"{units.rad_to_deg(traj.theta[k]):.3f} deg")
-        q[k] = qs[fl.branch]
-        q4_prev = q[k, 3]
     pauses = set(traj.pauses)
     retract = envelope is not None and retract_time > 0
     t_loc = np.empty(n)

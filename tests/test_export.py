@@ -240,3 +240,36 @@ def test_exported_transfers_are_the_simulations_and_the_program_passes_the_check
     np.testing.assert_allclose(program.X_WP, K.X_WT(theta, layout) @ prepared.path.X_TP, atol=1e-9)
     chk = check_program(program, scenario.workpiece, layout)
     assert chk.ok and chk.n_samples == 4 * (end - 1) + 1, (chk.clearance_text(), chk.joint_margin)
+
+
+def test_a_rolling_probe_keeps_joint_6_continuous_and_a_turn_in_one_step_fails_the_check():
+    """The probe rolled 300 deg about its view at one location, 4 deg a step: the
+    exported joint 6 follows continuously (each location's IK nearest the last, as the
+    arm follower), where the IK's own angle (in (-180, 180]) jumps a turn as it wraps;
+    the check catches such a jump by the joint's speed limit."""
+    from scancell.diagrams.builder import prepare_scan
+    from scancell.diagrams.simulate import check_program, check_samples
+    from scancell.planning.scan_paths import ScanPath
+    from scancell.planning.table_trajectory import TableLimits, TableTrajectory
+
+    scenario = load_scenario(scenario_text="{max_locations: 2}")
+    prepared = prepare_scan(scenario)
+    X0, theta0 = prepared.path.X_TP[0], prepared.theta0
+    a = np.deg2rad(np.arange(0.0, 300.0 + 1e-9, 4.0))
+    Rz = np.zeros((len(a), 4, 4))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
+    Rz[:, 2, 2] = Rz[:, 3, 3] = 1.0
+    path = ScanPath(X0 @ Rz, dt=0.2)
+    n = len(path)
+    traj = TableTrajectory(theta=np.full(n, theta0), omega=np.zeros(n), accel=np.zeros(n - 1), dt=0.2)
+    program = export.program_from_plan(path, traj, scenario.flags, TableLimits())
+    q6 = program.joints.positions[:, 5]
+    assert np.abs(np.diff(q6)).max() <= np.deg2rad(4.0 + 1e-6)
+    assert np.ptp(q6) == pytest.approx(np.deg2rad(300.0), abs=1e-6)
+    chk = check_program(program, scenario.workpiece, scenario.cell_layout)
+    assert chk.ok and chk.speed_ratio[5] < 0.1, (chk.clearance_text(), chk.joint_speed)
+    # The IK's own angles: a turn in one step, too fast for joint 6 by far.
+    q_rep = K.pick_branch(*K.ik(K.flange_target(path.X_TP, theta0)), scenario.flags)[0]
+    assert np.abs(np.diff(q_rep[:, 5])).max() > np.deg2rad(300)
+    bad = check_samples(program.joints.t, q_rep, np.full(n, theta0), scenario.workpiece, scenario.cell_layout)
+    assert not bad.ok and bad.speed_ratio[5] > 1.0 and bad.min_clearance > 0 and np.all(bad.joint_margin >= 0)
