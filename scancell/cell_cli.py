@@ -90,7 +90,10 @@ def _run(args) -> int:
 
         # Before anything is written: a program that would leave the joint limits or
         # touch the part is refused (the operator runs it on the real cell).
-        chk = check_program(program, scenario.workpiece, scenario.cell_layout, progress=not args.quiet)
+        # A run's log is 10 ms apart already: its samples only; a plan's also between them.
+        dense = 1 if (args.simulate or args.trajectories) else None
+        chk = check_program(program, scenario.workpiece, scenario.cell_layout, progress=not args.quiet,
+                            **({"substeps": dense} if dense else {}))
         print(f"check of the program ({chk.n_samples} samples): {check_line(chk)}")
         if not chk.ok:
             raise ValueError(f"the program fails the trajectory check (worst at t = {chk.worst_sample_time:.2f} s): "
