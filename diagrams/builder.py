@@ -188,7 +188,7 @@ def prepare_scan(scenario: Scenario, progress: bool = False) -> PreparedScan:
         if len(path) < 2:
             raise ValueError("a scan needs at least 2 locations")
         cmap = build_configuration_map(path, workpiece=scenario.workpiece, layout=layout,
-                                       params=ValueParams(flags=scenario.flags), n_angles=scenario.map_angles,
+                                       params=ValueParams.required(scenario.flags), n_angles=scenario.map_angles,
                                        progress=progress)
     theta0 = cmap.brightest_angle(0) if scenario.start_angle is None else float(scenario.start_angle)
     if not cmap.inrange(theta0, 0):

@@ -91,7 +91,7 @@ def firmware_error_lines(cell, result) -> list:
 def simulate_command(args) -> int:
     from scancell.atomic import run_folder
     from scancell.diagrams.builder import build_diagram
-    from scancell.diagrams.simulate import check_line, check_trajectory, run_simulation, write_outputs
+    from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
 
     scenario = scenario_from_args(args)
     out = Path(args.out)
@@ -130,9 +130,12 @@ def simulate_command(args) -> int:
     if len(err):
         print(f"table tracking (executed vs planned at each step): max {units.rad_to_deg(np.abs(err).max()):.3f} deg, "
               f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
+    checks = []
     if not args.no_check:
-        chk = check_trajectory(cell, result)
-        print(f"logged trajectory ({chk.n_samples} samples): {check_line(chk)}")
+        from scancell.diagrams.scan_cli import check_lines
+
+        checks.append(("simulated run", check_trajectory(cell, result)))
+        print("\n".join(check_lines(checks)))
     for f in files:
         print(f"wrote {f}")
     if meshcat is not None and args.meshcat and not args.no_wait:
@@ -140,7 +143,11 @@ def simulate_command(args) -> int:
             input(f"meshcat is serving the scene at {meshcat.web_url()}; press Enter to quit ")
         except EOFError:  # no terminal (a script, CI): nothing to wait for
             pass
-    return 0 if result.completed else 1
+    if not result.completed:
+        return 1
+    from scancell.diagrams.scan_cli import check_status
+
+    return check_status(checks)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -158,7 +165,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="output folder, replaced whole by this run (default out/simulate)")
     p.add_argument("--meshcat", action="store_true", help="serve the scene live in Meshcat on localhost")
     p.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat recording (HTML)")
-    p.add_argument("--no-check", action="store_true", help="skip the clearance check of the logged trajectory")
+    p.add_argument("--no-check", action="store_true", help="skip the check of the logged trajectory (joint limits and speeds, required clearances; "
+                        "a failed check exits with status 3)")
     p.add_argument("--no-wait", action="store_true", help="with --meshcat: do not wait for Enter at the end")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=simulate_command)

@@ -80,6 +80,7 @@ def run(args) -> int:
     rounds = scenario.scan_plan.adaptive_rounds if scenario.whole_part else 0
     if (args.adaptive or rounds) and not args.kinematic:
         return run_adaptive(scenario, out, quiet=args.quiet, max_rounds=rounds or ADAPTIVE_ROUNDS)
+    checks = []  # (label, TrajectoryCheck) of the simulated run
     if args.kinematic:
         scan, config = kinematic_run(scenario)
         mode = "kinematic scan (arm at the IK of each location, Ray Shooting table angles)"
@@ -91,22 +92,26 @@ def run(args) -> int:
             meshcat = make_meshcat(serve=args.meshcat)
             if args.meshcat:
                 print(f"meshcat: {meshcat.web_url()}")
-        scan, cell, _ = simulate_scan(scenario, progress=not args.quiet, meshcat=meshcat, html=args.html,
-                                   live=args.meshcat)
+        scan, cell, result = simulate_scan(scenario, progress=not args.quiet, meshcat=meshcat, html=args.html,
+                                        live=args.meshcat)
         config = cell.probe.config
         mode = f"simulation ({scan.timing['sim_time_s']:.1f} s simulated in {scan.timing['sim_wall_s']:.1f} s)"
+        from scancell.diagrams.simulate import check_trajectory
+
+        checks.append(("simulated scan", check_trajectory(cell, result, progress=not args.quiet)))
     if not scan.profiles:
         raise ValueError("the scan produced no profiles (nothing was in the probe's range)")
     if (args.meshcat or args.html) and args.kinematic:
         print("note: --meshcat/--html draw the simulated scan; --kinematic has no diagram to draw")
     res = evaluate(scan, config.line, model=config.model, progress=not args.quiet)
-    lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s"] + summary_lines(res)
+    lines = [f"scan: {mode}, {time.perf_counter() - t0:.1f} s"] + summary_lines(res) + check_lines(checks)
     print("\n".join(lines))
     from scancell.atomic import run_folder
 
     with run_folder(out) as run:  # a fresh folder, swapped in whole at the end
         files = [out / Path(f).relative_to(run.staging)
-                 for f in write_outputs(res, run.staging, stem="cloud", extra_lines=lines[:1], progress=not args.quiet)]
+                 for f in write_outputs(res, run.staging, stem="cloud", extra_lines=lines[:1] + check_lines(checks),
+                                        progress=not args.quiet)]
     if args.html and not args.kinematic:
         files.append(args.html)
     print("wrote:")
@@ -117,7 +122,7 @@ def run(args) -> int:
             input(f"meshcat is serving the scan at {meshcat.web_url()}; press Enter to quit ")
         except EOFError:  # no terminal (a script, CI): nothing to wait for
             pass
-    return 0
+    return check_status(checks)
 
 
 # Adaptive rounds at most, for --adaptive (a scan_plan: !WholePart says its own).
@@ -161,22 +166,25 @@ def run_adaptive(scenario, out: Path, quiet: bool = False, max_rounds: int = ADA
     return check_status(checks)
 
 
-# `plan-scan` and `scan --adaptive` exit with this status (after writing everything)
-# when a simulated trajectory fails its check: the passes would touch the part or
+# Every command that simulates a scan (`simulate`, `scan`, `plan-scan`, `demo`) exits
+# with this status (after writing everything) when a simulated trajectory fails its
+# check: the passes would come closer to the part than the required clearance or
 # leave a joint's range on the real cell.
 EXIT_CHECK_FAILED = 3
 
 
 def check_lines(checks) -> list:
-    """Per (label, TrajectoryCheck): a line with the clearances, the closest pairs and
-    the smallest joint margin; then, if any failed, a WARNING naming them."""
+    """THE printed trajectory check of every command that simulates a scan: per
+    (label, TrajectoryCheck) a line with the clearances against the required ones, the
+    closest pairs and the smallest joint margin (``simulate.check_line``); then, if any
+    failed, a WARNING naming them."""
     from scancell.diagrams.simulate import check_line
 
     lines = [f"  trajectory check, {label} ({chk.n_samples} samples): {check_line(chk)}" for label, chk in checks]
     bad = [label for label, chk in checks if not chk.ok]
     if bad:
         lines.append(f"WARNING: the executed trajectory of {', '.join(bad)} fails the check (a joint past its limit "
-                     "or a body touching): do not run those passes on the cell; exit status "
+                     "or a body closer than its required clearance): do not run those passes on the cell; exit status "
                      f"{EXIT_CHECK_FAILED}")
     return lines
 

@@ -177,7 +177,7 @@ def map_plan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: 
         path = path.placed(layout)
         if max_locations:
             path, labels = replace(path, X_TP=path.X_TP[:max_locations]), labels[:max_locations]
-        cmap = build_configuration_map(path, workpiece=plan.workpiece, params=ValueParams(flags=flags),
+        cmap = build_configuration_map(path, workpiece=plan.workpiece, params=ValueParams.required(flags),
                                        n_angles=n_angles, progress=progress, layout=layout)
         cmap = _q4_bounded(cmap, plan, path, labels, layout, flags)
         never = cmap.values.max(axis=0) <= 0
@@ -347,7 +347,7 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
         X_all = np.concatenate([s[2] for s in sweeps])
         owner = np.repeat(np.arange(len(sweeps)), [len(s[2]) for s in sweeps])
         cand = ScanPath(X_all, dt=scenario.dt_s, standoff=scenario.standoff_mm / 1e3, workpiece=workpiece)
-        cmap = build_configuration_map(cand, workpiece=workpiece, params=ValueParams(flags=scenario.flags),
+        cmap = build_configuration_map(cand, workpiece=workpiece, params=ValueParams.required(scenario.flags),
                                        n_angles=n_angles, progress=progress, layout=layout)
         free = cmap.values.max(axis=0) > 0
         # Per region the tilt with the most reachable locations, its reachable run.

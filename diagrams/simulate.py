@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scancell import limits
 from scancell.atomic import atomic_path
 from pydrake.systems.analysis import Simulator
 
@@ -132,12 +133,25 @@ class TrajectoryCheck:
     probe_pair: str = ""
     # (6,) the fastest each joint moved between two samples (rad/s; None: not known).
     joint_speed: np.ndarray | None = None
+    # The clearances required of the arm's links and of the probe body (m; the cell's,
+    # scancell.limits, which the scan plans' maps keep too).
+    arm_required: float = limits.ARM_CLEARANCE
+    probe_required: float = limits.PROBE_CLEARANCE
 
     def clearance_text(self) -> str:
-        def one(d, pair):
-            return f"{d * 1e3:.1f} mm ({pair})" if pair else f">= {CHECK_DISTANCE * 1e3:.0f} mm"
+        def one(d, pair, need):
+            text = f"{d * 1e3:.1f} mm ({pair})" if pair else f">= {CHECK_DISTANCE * 1e3:.0f} mm"
+            return text + (f" < the {need * 1e3:g} mm required" if d < need else "")
 
-        return f"clearance: arm {one(self.arm_clearance, self.arm_pair)}, probe body {one(self.probe_clearance, self.probe_pair)}"
+        return (f"clearance: arm {one(self.arm_clearance, self.arm_pair, self.arm_required)}, "
+                f"probe body {one(self.probe_clearance, self.probe_pair, self.probe_required)}")
+
+    @property
+    def clear(self) -> bool:
+        """The arm's links and the probe body keep their required clearances (and
+        nothing else touches)."""
+        return (self.arm_clearance >= self.arm_required and self.probe_clearance >= self.probe_required
+                and self.min_clearance > 0.0)
 
     @property
     def speed_ratio(self) -> np.ndarray | None:
@@ -149,7 +163,7 @@ class TrajectoryCheck:
     @property
     def ok(self) -> bool:
         fast = self.speed_ratio is not None and bool(np.any(self.speed_ratio > 1.0))
-        return self.min_clearance > 0.0 and bool(np.all(self.joint_margin >= 0.0)) and not fast
+        return self.clear and bool(np.all(self.joint_margin >= 0.0)) and not fast
 
 
 # Distances are computed up to this (m): beyond it a clearance reads "capped".
@@ -162,13 +176,13 @@ def check_samples(t, q, theta, workpiece: str, layout, progress: bool = False) -
     signed-distance queries (batched over worker processes; a progress bar with
     ``progress``): the one check of a simulated run and of an exported program."""
     from scancell.models import cell as C
-    from scancell.planning.value import CollisionChecker, min_distances
+    from scancell.planning.value import BODY_GROUPS, CollisionChecker, min_distances
 
     t = np.asarray(t, dtype=float)
     q = np.asarray(q, dtype=float).reshape(-1, 6)
     theta = np.asarray(theta, dtype=float)
     # Pairs with the probe body first, then the arm's links (a probe-arm pair is the probe's).
-    groups = ({"probe_body"}, {"base_link", *(f"link{i}" for i in range(1, 7))})
+    groups = BODY_GROUPS
     d = min_distances(q, theta, max_distance=CHECK_DISTANCE, workpiece=workpiece, layout=layout, groups=groups,
                       progress=progress)
     margin = np.minimum(q - C.JOINT_LOWER, C.JOINT_UPPER - q).min(axis=0)

@@ -217,11 +217,15 @@ def build_configuration_map(path, workpiece: str | None = None, layout=None, par
         ii, jj = np.nonzero(f_kin > 0)
         n_queries = len(ii)
         if n_queries:
+            # With required clearances, per body group (probe body, arm links), each
+            # against its floor; without, the smallest distance over every pair.
+            floors = params.floors if any(params.floors) else 0.0
             d = V.min_distances(q[ii, jj], theta[ii], params.clearance_margin, workpiece=workpiece,
                                 layout=layout, workers=1 if checker is not None else workers,
-                                progress=progress, checker=checker)
+                                progress=progress, checker=checker,
+                                groups=V.BODY_GROUPS if any(params.floors) else None)
             values = f_kin.copy()
-            values[ii, jj] *= V.clearance_factor(d, params.clearance_margin)
+            values[ii, jj] *= V.clearance_factor(d, params.clearance_margin, floors)
         t_col = time.perf_counter() - t1
     meta = {
         "workpiece": workpiece,

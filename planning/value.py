@@ -13,7 +13,11 @@ f_R is a product of factors, each in [0, 1] (defaults in ``ValueParams``):
 - **collision / proximity**: from the model's collision geometry through Drake's
   SceneGraph, d = the smallest signed distance over every unfiltered pair (arm links,
   probe, table, workpiece, arm base): 0 at contact (d <= 0), smoothstep to 1 at
-  d >= the clearance margin (default 20 mm).
+  d >= the clearance margin (default 20 mm).  A scan's map (``ValueParams.required``)
+  also has required clearances (``scancell.limits.PROBE_CLEARANCE``, ``ARM_CLEARANCE``):
+  the factor is then 0 where the probe body or an arm link is closer than its floor to
+  anything, smoothstep from the floor to 1 at the margin (the smaller of the two
+  groups' factors).
 
 Pure numpy except ``CollisionChecker``, which owns a Drake plant.
 """
@@ -43,6 +47,10 @@ class ValueParams:
     clearance_margin: float = 0.020
     collision: bool = True
     flags: str = DEFAULT_FLAGS
+    # Required clearances (m): black where the probe body / an arm link comes closer
+    # (0: only contact is black).  ``required`` sets them to the cell's.
+    probe_clearance: float = 0.0
+    arm_clearance: float = 0.0
 
     def __post_init__(self):
         if not (np.isfinite(self.joint_exponent) and self.joint_exponent > 0):
@@ -51,6 +59,25 @@ class ValueParams:
             raise ValueError("wrist thresholds need 0 <= wrist_zero_deg < wrist_full_deg <= 90")
         if not (np.isfinite(self.clearance_margin) and self.clearance_margin > 0):
             raise ValueError(f"clearance_margin must be > 0 m, got {self.clearance_margin!r}")
+        for name in ("probe_clearance", "arm_clearance"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0 <= v < self.clearance_margin):
+                raise ValueError(f"{name} must be >= 0 m and below clearance_margin "
+                                 f"({self.clearance_margin!r} m), got {v!r}")
+
+    @classmethod
+    def required(cls, flags: str = DEFAULT_FLAGS, **kw) -> "ValueParams":
+        """The parameters of a scan's map: the cell's required clearances
+        (``scancell.limits.PROBE_CLEARANCE``, ``ARM_CLEARANCE``), which the trajectory
+        check of the run holds too."""
+        from scancell import limits
+
+        return cls(flags=flags, probe_clearance=limits.PROBE_CLEARANCE, arm_clearance=limits.ARM_CLEARANCE, **kw)
+
+    @property
+    def floors(self) -> tuple:
+        """(probe body, arm links) required clearances, in ``BODY_GROUPS``' order."""
+        return (self.probe_clearance, self.arm_clearance)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -78,9 +105,21 @@ def wrist_factor(q, zero_deg: float, full_deg: float) -> np.ndarray:
     return smoothstep((b - z) / (f - z))
 
 
-def clearance_factor(distance, margin: float) -> np.ndarray:
-    """0 in contact (d <= 0), 1 at d >= margin."""
-    return smoothstep(np.asarray(distance, dtype=float) / margin)
+def clearance_factor(distance, margin: float, floor=0.0) -> np.ndarray:
+    """0 in contact or closer than ``floor`` (d <= floor), 1 at d >= margin.  With
+    ``distance`` (N, G) per body group and ``floor`` (G,): the smallest of the groups'."""
+    d = np.asarray(distance, dtype=float)
+    if np.ndim(floor) == 0 and floor == 0.0:
+        return smoothstep(d / margin)
+    floor = np.asarray(floor, dtype=float)
+    return smoothstep(((d - floor) / (margin - floor)).min(axis=-1) if d.ndim > 1 else (d - floor) / (margin - floor))
+
+
+# The body groups of the clearances: the probe body's pairs (with anything, the arm
+# included), then the arm's links' (with anything else).
+PROBE_BODIES = frozenset({"probe_body"})
+ARM_BODIES = frozenset({"base_link", *(f"link{i}" for i in range(1, 7))})
+BODY_GROUPS = (PROBE_BODIES, ARM_BODIES)
 
 
 def kinematic_value(q, valid, params: ValueParams) -> np.ndarray:

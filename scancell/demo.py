@@ -93,18 +93,19 @@ class _Elapsed:
         return False
 
 
-def run_demo(out: Path, n_angles: int = 360, quiet: bool = False, scenario=None) -> list:
+def run_demo(out: Path, n_angles: int = 360, quiet: bool = False, scenario=None, checks=None) -> list:
     """The demo of ``scenario`` (default: the named scenario Default): its scan (the
     whole part, or its one path), its layout, table driver and planner in the
-    simulation.  ``quiet``: no progress bars and no step lines, the summary only."""
+    simulation.  ``quiet``: no progress bars and no step lines, the summary only.
+    The simulated run's trajectory check is appended to ``checks`` (a list) if given."""
     pictures = _Pictures()
     try:
-        return _run_demo(out, n_angles, quiet, scenario, pictures)
+        return _run_demo(out, n_angles, quiet, scenario, pictures, checks)
     finally:
         pictures.close()
 
 
-def _run_demo(out: Path, n_angles: int, quiet: bool, scenario, pictures: _Pictures) -> list:
+def _run_demo(out: Path, n_angles: int, quiet: bool, scenario, pictures: _Pictures, checks=None) -> list:
     from scancell.diagrams.builder import scan_path_of, scan_plan_of
     from scancell.diagrams.scanning import map_plan
     from scancell.diagrams.scenario import load_scenario
@@ -167,7 +168,7 @@ def _run_demo(out: Path, n_angles: int, quiet: bool, scenario, pictures: _Pictur
             say(f"      left out of {name}: {count} locations no table angle reaches")
     else:
         cmap = build_configuration_map(path, workpiece=workpiece, layout=layout, n_angles=n_angles,
-                                       params=ValueParams(flags=scenario.flags), progress=not quiet)
+                                       params=ValueParams.required(scenario.flags), progress=not quiet)
     n_free = int((~cmap.black).all(axis=1).sum())
     say(f"      {cmap.meta['time_kinematic_s'] + cmap.meta['time_collision_s']:.1f} s, free {cmap.free_fraction():.1%}, "
         f"table angles free for the whole scan: {n_free}" + (" (the table must turn)" if n_free == 0 else ""))
@@ -194,7 +195,7 @@ def _run_demo(out: Path, n_angles: int, quiet: bool, scenario, pictures: _Pictur
     files.append(_write_trajectory_csv(plans["optimum"], out / "table_trajectory_optimum.csv"))
 
     files += _simulate(out, scenario, path, cmap, step, say, quiet, pictures, labels,
-                       plan.names if plan is not None else None)
+                       plan.names if plan is not None else None, checks)
     files = pictures.resolve(files, progress=not quiet)
     say(f"done in {time.perf_counter() - t_start:.1f} s")
     return files
@@ -213,20 +214,26 @@ def demo_command(args) -> int:
         import logging
 
         logging.getLogger("drake").setLevel(logging.ERROR)
+    from scancell.diagrams.scan_cli import check_status
+
+    checks = []
     with run_folder(target, replace_note=None if args.quiet else print) as run:
-        files = run_demo(run.staging, args.angles, args.quiet, scenario)
+        files = run_demo(run.staging, args.angles, args.quiet, scenario, checks)
     print("wrote:")
     for f in files:
         print(f"  {target / Path(f).relative_to(run.staging)}")
-    return 0
+    return check_status(checks)  # as every command that simulates a scan
 
 
 def _simulate(out: Path, scenario, path, cmap, step, say, quiet: bool, pictures, labels=None,
-              pass_names=None) -> list:
+              pass_names=None, checks=None) -> list:
+    """Step 5; the run's trajectory check is appended to ``checks`` (label, TrajectoryCheck)."""
     import math
 
+    checks = [] if checks is None else checks
     from scancell.diagrams.builder import PreparedScan, build_diagram
     from scancell.diagrams.scan_visualizer import make_meshcat, start_recording, write_recording
+    from scancell.diagrams.scan_cli import check_lines
     from scancell.diagrams.simulate import check_trajectory, run_simulation, write_outputs
     from scancell.planning import kinematics as K
 
@@ -251,9 +258,9 @@ def _simulate(out: Path, scenario, path, cmap, step, say, quiet: bool, pictures,
         f"({result.sim_time / result.wall_time:.1f}x real time), pauses {len(result.pauses)}")
     say(f"      table executed vs planned: max {units.rad_to_deg(np.abs(err).max()):.3f} deg, "
         f"RMS {units.rad_to_deg(math.sqrt(np.mean(err ** 2))):.3f} deg over {len(err)} steps")
-    chk = check_trajectory(cell, result, progress=not quiet)
-    say(f"      logged trajectory: {chk.clearance_text()}, smallest joint-limit margin "
-        f"{units.rad_to_deg(chk.joint_margin.min()):.1f} deg: {'OK' if chk.ok else 'VIOLATED'}")
+    checks.append(("simulated scan", check_trajectory(cell, result, progress=not quiet)))
+    for line in check_lines(checks):  # printed even --quiet: the scan's verdict
+        print(f"    {line}")
     files += _point_cloud(cell, result, out / "scan", quiet, pictures, labels, pass_names)
     return files
 

@@ -80,3 +80,20 @@ def check_size(what: str, n: float, name: str, unit: str = "") -> None:
 # (its branch-and-bound stops before a level that would overrun it): ~30 min for the
 # 36-map suite on 2 cores.  More time reaches finer levels, a tighter bound.
 BOUND_SECONDS = 0.3
+
+# -- required clearances (m, fixed) -------------------------------------------------------------
+# What the scan plans keep and the trajectory check of every simulated run (and of an
+# exported program) holds: a configuration map for a scan makes a cell black where the
+# probe body or an arm link comes closer than this to anything (``ValueParams.required``),
+# and a run that comes closer fails its check.
+# The probe body: a real cell's part placement on the table, table-axis and hand-eye
+# calibration and the arm's absolute accuracy each err by up to a millimetre or so, and
+# they add; 5 mm is about twice their sum, what a cell operator accepts beside a
+# fixtured part.  It costs the scan nothing along its view: the probe's range window
+# starts 100 mm from the flange and its body is 90 mm long, so any point it measures is
+# at least 10 mm beyond its tip (the stand-off, 150 mm, leaves 60 mm).
+PROBE_CLEARANCE = 0.005
+# The arm's links: their collision shapes are the bare links' hulls, without the
+# cables and hoses of the dress pack that run along them (~10 mm proud), and a long
+# link carries the largest of the arm's position errors: 15 mm.
+ARM_CLEARANCE = 0.015

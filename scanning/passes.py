@@ -139,10 +139,13 @@ def _disc_raster(radius, top_z, standoff, step=STEP):
 # from the inward horizontal, deg; negative: looking up).  The incidence at the aim
 # point is the latitude's depth minus the upward tilt.
 SPHERE_BANDS = ((-20.0, -10.0), (-40.0, -20.0), (-58.0, -25.0), (-72.0, -25.0))
-# The sphere's scan keeps its joints this far (deg) inside their limits
-# (ScanPlan.joint_margin_deg): its bands' free table angles are edged by joint 5's
-# limit on both sides, ~5 deg from the best angle.
-SPHERE_JOINT_MARGIN_DEG = 4.0
+# Every part's scan keeps its joints this far (deg) inside their limits
+# (ScanPlan.joint_margin_deg): the sphere's bands' free table angles are edged by
+# joint 5's limit on both sides, ~5 deg from the best angle, and the cylinder's plan
+# had ridden joint 5 to 0.8 deg and its export joint 3 to 0.4 deg.
+JOINT_MARGIN_DEG = 4.0
+# Parts whose plan keeps no joint-margin floor (it would cost them coverage).
+NO_JOINT_MARGIN = frozenset()
 # ... and its joint 6 within this (deg) of zero as the IK gives it (ScanPlan.q6_max_deg;
 # the margin to +-180 deg is wider than joint 6 turns between two locations).
 SPHERE_Q6_MAX_DEG = 150.0
@@ -247,10 +250,12 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
     if wp.kind == "cylinder":
         r, h = wp.size
         n_ring = int(round(2 * np.pi * r / step))
-        # From 35 mm up to 10 mm above the top edge, 25 mm a turn: with the 40 mm line,
-        # every azimuth is seen from the low band's reach to the top edge.
+        # From 40 mm up to 10 mm above the top edge, 25 mm a turn: with the 40 mm line,
+        # every azimuth is seen from the low band's reach to the top edge.  (From 35 mm,
+        # the probe body's lower edge passed 4.5 mm over the table disc: within the
+        # required clearance, scancell.limits.PROBE_CLEARANCE.)
         helix = cylinder_pattern(r, h, standoff=standoff, turns=5.0, per_turn=n_ring, margin=-0.010,
-                                 bottom_margin=0.035, dt=dt)
+                                 bottom_margin=0.040, dt=dt)
         passes = [make("side, low band", _ring(0.020, r, 35.0, n_ring, standoff, dt, phi0=2 * np.pi / n_ring)[::-1]),
                   make("side, helix", helix.X_TP),
                   make("top, raster", _disc_raster(r, h, standoff, step))]
@@ -328,7 +333,7 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
     sphere = wp.kind == "sphere"
-    return ScanPlan(workpiece, passes, joint_margin_deg=SPHERE_JOINT_MARGIN_DEG if sphere else None,
+    return ScanPlan(workpiece, passes, joint_margin_deg=None if workpiece in NO_JOINT_MARGIN else JOINT_MARGIN_DEG,
                     q6_max_deg=SPHERE_Q6_MAX_DEG if sphere else None)
 
 
