@@ -161,6 +161,13 @@ def _q4_bounded(cmap, plan, path, labels, layout, flags):
     return ConfigurationMap(values=v, dt=cmap.dt, meta=cmap.meta, path=cmap.path)
 
 
+def _runs(mask) -> list:
+    """(start, stop) of each run of True in a 1-D bool array, in order."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    edges = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
 def map_plan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: bool = False,
              layout=DEFAULT_LAYOUT, tries: int = 4, max_locations: int = 0) -> MappedPlan:
     """One configuration map over every location of the plan (passes and transfers).
@@ -191,10 +198,21 @@ def map_plan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: 
         passes = []
         for k, p in enumerate(plan.passes):
             bad = in_pass[labels == k]
-            if bad.any():
-                dropped[p.name] = dropped.get(p.name, 0) + int(bad.sum())
-            if (~bad).any():
-                passes.append(replace(p, path=replace(p.path, X_TP=p.path.X_TP[~bad])))
+            # A pass loses its locations out of reach and is cut where they were: its
+            # pieces are joined by transfers, which the map checks.  (Closed up, the
+            # arm would go straight across the gap, through what made those
+            # locations black: the mold's cavity band, its corners left out for the
+            # probe body's clearance, ran the body 2.3 mm from the wall.)
+            pieces = _runs(~bad)
+            kept = [(a, b) for a, b in pieces if b - a >= 2]  # a piece of one location is no pass
+            lost = int(bad.sum()) + sum(b - a for a, b in pieces if b - a < 2)
+            if lost:
+                dropped[p.name] = dropped.get(p.name, 0) + lost
+            for m, (a, b) in enumerate(kept):
+                name = p.name if len(kept) == 1 else f"{p.name}, part {m + 1}"
+                passes.append(replace(p, name=name, path=replace(p.path, X_TP=p.path.X_TP[a:b])))
+        if not passes:
+            raise ValueError(f"{plan.workpiece} scan plan: no pass location is within reach at any table angle")
         plan = replace(plan, passes=passes)
     return MappedPlan(plan, path, labels, cmap, dropped)
 
@@ -353,10 +371,13 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
         # Per region the tilt with the most reachable locations, its reachable run.
         best = {}
         for i, (j, tilt, X) in enumerate(sweeps):
-            reach = free[owner == i]
+            # The sweep's longest run of reachable locations (closed up over a location
+            # out of reach, the arm would go straight through what made it black: the
+            # probe body within its required clearance, a joint past its limit).
+            a, b = max(_runs(free[owner == i]), key=lambda r: r[1] - r[0], default=(0, 0))
             # (a pass of one location is one profile, and a plan needs two)
-            if reach.sum() >= 2 and (j not in best or reach.sum() > best[j][0]):
-                best[j] = (int(reach.sum()), X[reach], tilt)
+            if b - a >= 2 and (j not in best or b - a > best[j][0]):
+                best[j] = (b - a, X[a:b], tilt)
         passes = [ScanPass(f"round {k}: region {j + 1} ({tilt:g} deg)",
                            ScanPath(X, dt=scenario.dt_s, standoff=scenario.standoff_mm / 1e3, workpiece=workpiece))
                   for j, (_, X, tilt) in enumerate(best.values())]

@@ -66,10 +66,15 @@ def test_a_scan_map_blacks_out_locations_within_the_floor_and_the_plan_leaves_th
     assert list(reach_floor) == [True, True, False, False, True, True], floored.values.max(axis=0)
     # Elsewhere the floor only lowers a cell toward it, never raises one.
     assert np.all(floored.values <= plain.values + 1e-12)
-    # A scan plan's map is the floored one: the two pass locations are left out.
+    # A scan plan's map is the floored one: the two pass locations are left out, and
+    # the pass is cut there (a transfer between its pieces, not a straight line
+    # through where the probe was too close).
     plan = ScanPlan("block", [ScanPass("top, lowered", replace(top.path, X_TP=X))])
     mapped = map_plan(plan, n_angles=24)
-    assert mapped.dropped == {"top, lowered": 2} and len(mapped.path) == 4
+    assert mapped.dropped == {"top, lowered": 2}
+    assert mapped.plan.names == ["top, lowered, part 1", "top, lowered, part 2"]
+    assert list(mapped.labels[:2]) == [0, 0] and list(mapped.labels[-2:]) == [1, 1]
+    assert (mapped.labels == -1).sum() >= 1 and (mapped.labels >= 0).sum() == 4
 
 
 def test_plain_scan_prints_the_trajectory_check_and_exits_by_it(tmp_path, capsys):
