@@ -303,6 +303,7 @@ S_SIM_STEP = 0.006
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scan", help="scan the workpiece with the simulated laser probe: point cloud, accuracy, coverage",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from scancell import limits
     from scancell.diagrams.cli import add_scenario_arguments
 
     add_scenario_arguments(p, overrides=("max_locations", "table_url"))
@@ -327,8 +328,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "pictures (cloud, coverage) and a summary (TXT, JSON): per pass and in total points, "
                        "RMS/p99/max distance to the rendered surface, coverage of the exposed surface and of "
                        "what the probe can see at all.  The executed trajectory of the predefined passes and of "
-                       "every adaptive round goes through the same check (joint limits, SceneGraph clearance of "
-                       "every logged sample), printed per round; if any fails, everything is still written, a "
+                       "every adaptive round goes through the same check (joint limits and speeds, SceneGraph clearance "
+                       "of every logged sample against the required clearances: probe body "
+                       f"{limits.PROBE_CLEARANCE * 1e3:g} mm, arm links {limits.ARM_CLEARANCE * 1e3:g} mm, "
+                       "which the plans' maps keep too), printed per round; if any fails, everything is still written, a "
                        f"WARNING names the rounds and the exit status is {EXIT_CHECK_FAILED}.",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_scenario_arguments(q, overrides=())

@@ -69,10 +69,13 @@ class ValueParams:
     def required(cls, flags: str = DEFAULT_FLAGS, **kw) -> "ValueParams":
         """The parameters of a scan's map: the cell's required clearances
         (``scancell.limits.PROBE_CLEARANCE``, ``ARM_CLEARANCE``), which the trajectory
-        check of the run holds too."""
+        check of the run holds, each with ``PLAN_CLEARANCE_ALLOWANCE`` for the motion
+        between the map's locations."""
         from scancell import limits
 
-        return cls(flags=flags, probe_clearance=limits.PROBE_CLEARANCE, arm_clearance=limits.ARM_CLEARANCE, **kw)
+        extra = limits.PLAN_CLEARANCE_ALLOWANCE
+        return cls(flags=flags, probe_clearance=limits.PROBE_CLEARANCE + extra,
+                   arm_clearance=limits.ARM_CLEARANCE + extra, **kw)
 
     @property
     def floors(self) -> tuple:

@@ -97,3 +97,8 @@ PROBE_CLEARANCE = 0.005
 # cables and hoses of the dress pack that run along them (~10 mm proud), and a long
 # link carries the largest of the arm's position errors: 15 mm.
 ARM_CLEARANCE = 0.015
+# A scan's map keeps each of them plus this (m): the map checks the locations, and the
+# arm moves between them (the follower's interpolation, its servo's tracking): the
+# executed trajectory came up to 0.5 mm closer than the locations (the cylinder's helix
+# over the table disc; the mold's cavity band 0.1 mm).
+PLAN_CLEARANCE_ALLOWANCE = 0.001

@@ -147,8 +147,14 @@ JOINT_MARGIN_DEG = 4.0
 # Parts whose plan keeps no joint-margin floor (it would cost them coverage).
 NO_JOINT_MARGIN = frozenset()
 # ... and its joint 6 within this (deg) of zero as the IK gives it (ScanPlan.q6_max_deg;
-# the margin to +-180 deg is wider than joint 6 turns between two locations).
-SPHERE_Q6_MAX_DEG = 150.0
+# the margin to +-180 deg is wider than joint 6 turns between two locations): the
+# sphere's arm had circled its cap, winding joint 6 to its +-360 deg limit, and the
+# stepped part's had come within 3.0 deg of it.
+Q6_MAX_DEG = 150.0
+# Parts whose plan has no joint-6 bound: the mold's (its turned floor raster holds the
+# probe half a turn round; with the bound its coverage fell below 97 % of what the
+# probe can see; its joint 6 stays far from +-360 deg without it).
+NO_Q6_BOUND = frozenset({"mold"})
 # At most this table speed (deg/s) on a band around the axis: two thirds of the
 # planner's default 30 deg/s limit, room for the arm's side-to-side corrections.
 BAND_TABLE_SPEED_DEG = 20.0
@@ -332,9 +338,8 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("walls, high band", high), make("walls, low band", low)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
-    sphere = wp.kind == "sphere"
     return ScanPlan(workpiece, passes, joint_margin_deg=None if workpiece in NO_JOINT_MARGIN else JOINT_MARGIN_DEG,
-                    q6_max_deg=SPHERE_Q6_MAX_DEG if sphere else None)
+                    q6_max_deg=None if workpiece in NO_Q6_BOUND else Q6_MAX_DEG)
 
 
 # -- transfers ----------------------------------------------------------------------------

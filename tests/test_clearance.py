@@ -56,7 +56,9 @@ def test_a_scan_map_blacks_out_locations_within_the_floor_and_the_plan_leaves_th
     from scancell.planning.value import ValueParams
     from scancell.scanning.passes import ScanPass, ScanPlan
 
-    gaps = [40.0, 40.0, 3.0, 2.0, 40.0, 40.0]  # mm: two locations within the 5 mm floor, not touching
+    # mm: one location within the 5 mm floor, not touching; one outside it but within the
+    # plan's allowance for the motion between locations (scancell.limits)
+    gaps = [40.0, 40.0, 3.0, 5.5, 40.0, 40.0]
     top, X = _top_locations(gaps)
     path = replace(top.path, X_TP=X).placed(DEFAULT_LAYOUT)
     plain = build_configuration_map(path, "block", params=ValueParams(), n_angles=24, progress=False)

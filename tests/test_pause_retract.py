@@ -41,7 +41,7 @@ def cavity_pause():
     scenario = dataclasses.replace(load_scenario(scenario_name="Default"), workpiece="mold")
     q_all, _ = K.ik(K.flange_target(planned.path.X_TP[0], planned.theta0, scenario.cell_layout))
     q0 = q_all[K.ConfigFlags.parse(scenario.flags).branch]
-    prepared = B.PreparedScan(path=planned.path, cmap=cmap, theta0=planned.theta0, q0=q0)
+    prepared = B.PreparedScan(path=planned.path, cmap=cmap, theta0=planned.theta0, q0=q0, labels=planned.labels)
     return scenario, prepared
 
 
@@ -120,9 +120,13 @@ def test_with_the_arm_held_through_the_pause_the_cavity_wall_turns_into_the_prob
 
 def test_cavity_locations_keep_joint_4_off_its_wrap(cavity_pause):
     """Where the map lets the table stand for a cavity location, joint 4 is within
-    CAVITY_Q4_MAX_DEG, so the arm's continuous joint 4 never has to wrap a turn."""
+    CAVITY_Q4_MAX_DEG, so the arm's continuous joint 4 never has to wrap a turn.  (The
+    band's corner locations within the probe's required clearance are left out, the
+    band cut there: the transfers between its pieces have no such bound.)"""
     scenario, prepared = cavity_pause
     a, j = np.nonzero(prepared.cmap.values > 0)
+    on_band = prepared.labels[j] >= 0
+    a, j = a[on_band], j[on_band]
     q, valid = K.ik(K.flange_target(prepared.path.X_TP[j], prepared.cmap.angles[a], scenario.cell_layout))
     branch = K.ConfigFlags.parse(scenario.flags).branch
     assert valid[:, branch].all()
