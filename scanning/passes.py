@@ -144,17 +144,14 @@ SPHERE_BANDS = ((-20.0, -10.0), (-40.0, -20.0), (-58.0, -25.0), (-72.0, -25.0))
 # joint 5's limit on both sides, ~5 deg from the best angle, and the cylinder's plan
 # had ridden joint 5 to 0.8 deg and its export joint 3 to 0.4 deg.
 JOINT_MARGIN_DEG = 4.0
-# Parts whose plan keeps no joint-margin floor (it would cost them coverage).
+# Parts whose plan keeps no joint-margin floor and no joint-6 bound (they would cost
+# them coverage).
 NO_JOINT_MARGIN = frozenset()
 # ... and its joint 6 within this (deg) of zero as the IK gives it (ScanPlan.q6_max_deg;
 # the margin to +-180 deg is wider than joint 6 turns between two locations): the
 # sphere's arm had circled its cap, winding joint 6 to its +-360 deg limit, and the
 # stepped part's had come within 3.0 deg of it.
 Q6_MAX_DEG = 150.0
-# Parts whose plan has no joint-6 bound: the mold's (its turned floor raster holds the
-# probe half a turn round; with the bound its coverage fell below 97 % of what the
-# probe can see; its joint 6 stays far from +-360 deg without it).
-NO_Q6_BOUND = frozenset({"mold"})
 # At most this table speed (deg/s) on a band around the axis: two thirds of the
 # planner's default 30 deg/s limit, room for the arm's side-to-side corrections.
 BAND_TABLE_SPEED_DEG = 20.0
@@ -170,6 +167,9 @@ CORNER_TURN_DEG = 4.5
 # The cavity's wall bands: joint 4 within this (deg) at their locations
 # (ScanPass.q4_max_deg).
 CAVITY_Q4_MAX_DEG = 150.0
+# ... and their stand-offs (m; propose_passes says why).
+CAVITY_HIGH_STANDOFF = 0.160
+CAVITY_LOW_STANDOFF = 0.180
 
 
 def joint_value_within(X_WF, branch: int, joint: int, max_deg: float) -> np.ndarray:
@@ -250,8 +250,8 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
     can space them wider."""
     wp = C.workpiece(workpiece)
 
-    def make(name, X):
-        return ScanPass(name, ScanPath(X, dt=dt, standoff=standoff, name=name, workpiece=workpiece))
+    def make(name, X, at=None):
+        return ScanPass(name, ScanPath(X, dt=dt, standoff=at or standoff, name=name, workpiece=workpiece))
 
     if wp.kind == "cylinder":
         r, h = wp.size
@@ -300,11 +300,17 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
             # probe body touches the next wall), two bands: the high one tilted 40 deg
             # down into the wall, the low one 50 deg (flatter, the probe body would dip
             # under the rim); the corners between, turned in steps (_wall_bands).
-            (high,) = _wall_bands(cx, cy, (floor + 0.75 * (depth - floor),), 40.0, standoff, inward=True,
-                                  margin=0.030, step=step)
-            (low,) = _wall_bands(cx, cy, (floor + 0.3 * (depth - floor),), 50.0, standoff, inward=True,
-                                 margin=0.030, step=step)
-            cavity = [make("cavity walls, high band", high), make("cavity walls, low band", low)]
+            # Both backed off from the 150 mm stand-off (within the 100-200 mm range) to
+            # keep the probe body's required clearance (scancell.limits) near the
+            # corners: at 150 mm it came within 6 mm of the walls at 8 of the high
+            # band's locations (5.0 mm at the closest) and 35 of the low band's
+            # (2.4 mm), which the map would leave out; at 160 / 180 mm none (8.2 / 7.7 mm).
+            (high,) = _wall_bands(cx, cy, (floor + 0.75 * (depth - floor),), 40.0, CAVITY_HIGH_STANDOFF,
+                                  inward=True, margin=0.030, step=step)
+            (low,) = _wall_bands(cx, cy, (floor + 0.3 * (depth - floor),), 50.0, CAVITY_LOW_STANDOFF,
+                                 inward=True, margin=0.030, step=step)
+            cavity = [make("cavity walls, high band", high, CAVITY_HIGH_STANDOFF),
+                      make("cavity walls, low band", low, CAVITY_LOW_STANDOFF)]
             for p in cavity:
                 p.q4_max_deg = CAVITY_Q4_MAX_DEG
             passes += cavity
@@ -338,8 +344,9 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("walls, high band", high), make("walls, low band", low)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
-    return ScanPlan(workpiece, passes, joint_margin_deg=None if workpiece in NO_JOINT_MARGIN else JOINT_MARGIN_DEG,
-                    q6_max_deg=None if workpiece in NO_Q6_BOUND else Q6_MAX_DEG)
+    floor = workpiece not in NO_JOINT_MARGIN
+    return ScanPlan(workpiece, passes, joint_margin_deg=JOINT_MARGIN_DEG if floor else None,
+                    q6_max_deg=Q6_MAX_DEG if floor else None)
 
 
 # -- transfers ----------------------------------------------------------------------------

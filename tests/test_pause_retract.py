@@ -27,8 +27,12 @@ def cavity_pause():
     """The first N locations of the mold's low cavity band, mapped (120 angles), with
     a wall at WALL: only angles >= 150 deg from the start stay free there (a subset of
     the real free set, too far to turn to in time), so Ray Shooting pauses with the
-    probe down in the cavity."""
-    plan = SP.propose_passes("mold", step=0.006)
+    probe down in the cavity.  The band at the 150 mm stand-off it had before it was
+    backed off for the probe's required clearance (at 180 mm the probe stays above
+    what the turning part sweeps): a pause still has to take it out from there."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(SP, "CAVITY_LOW_STANDOFF", 0.150)
+        plan = SP.propose_passes("mold", step=0.006)
     band = plan.passes[4]
     assert band.name == "cavity walls, low band"
     sub = SP.ScanPlan("mold", [dataclasses.replace(band, path=dataclasses.replace(band.path, X_TP=band.path.X_TP[:N]))])
