@@ -4,22 +4,28 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= out/demo
+# pytest-xdist workers for `make test` (auto: one per core).
+TEST_WORKERS ?= auto
 
 .PHONY: demo test bench clean avr
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	@bash .ci/install-venv $(PY)
 	@touch $@
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/scancell demo --out $(OUT)
 
+# numba's cache is filled (.ci/numba_warm.py: a no-op when warm) while the system packages
+# and the AVR firmware are checked; then the tests, one file per worker at a time
+# (tests/conftest.py groups them).
 test: $(VENV)/.installed
-	@bash .ci/system-deps
-	@$(MAKE) --no-print-directory avr
-	$(PY) -m pytest -q
+	@$(PY) .ci/numba_warm.py & warm=$$!; \
+	  bash .ci/system-deps && $(MAKE) --no-print-directory avr; status=$$?; \
+	  wait $$warm; exit $$status
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 # The table's AVR firmware and its simavr harness (hardware/avr/).  Without the
 # toolchain this warns and goes on (the AVR tests then skip), except under CI=true.

@@ -12,6 +12,14 @@ otherwise) for the few checks that read firmware state.  ``avr``: the C firmware
 
 ``SCANCELL_TABLE_BACKENDS=python,avr`` picks the backends to run (default: all
 registered).
+
+Parallel runs (``make test``: pytest-xdist, ``-n auto --dist loadfile``): each test
+file is one work unit (its module-scoped fixtures are computed once, on one worker),
+except the files in ``WALLCLOCK_FILES``, which share one unit so that no two of them
+run at the same time: they pace real processes to the wall clock (LCM bridges, the
+flaky-line proxy with its 60 ms client timeout) and each starts helper processes of its
+own.  Units are handed out longest first (``HEAVY_FILES``, measured), so that no long
+file starts last and runs alone.
 """
 
 from __future__ import annotations
@@ -70,3 +78,62 @@ def table_device(request):
     """A fresh table device (power-up state) on a real port, per backend."""
     with TABLE_BACKENDS[request.param]() as device:
         yield device
+
+
+# -- CI: every test runs ----------------------------------------------------------------------
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Under ``CI=true`` a skip is a failure: a missing tool or package on the CI machine
+    must not pass as a green run with tests left out."""
+    outcome = yield
+    rep = outcome.get_result()
+    if rep.skipped and not hasattr(rep, "wasxfail") and os.environ.get("CI") == "true":
+        reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else rep.longrepr
+        rep.outcome = "failed"
+        rep.longrepr = f"skipped under CI=true, where every test must run: {reason}"
+
+
+# -- pytest-xdist work units (see the module docstring) ------------------------------------------
+WALLCLOCK_FILES = ("test_table_drivers.py", "test_lcm_bridge_security.py", "test_table_faults.py")
+# The longest units first (seconds of one warm serial run, --durations); the rest follow in
+# collection order.  Only the order of hand-out: a file missing here still runs.
+HEAVY_FILES = ("test_layout.py", "test_scan_passes.py", "test_planners_policy.py", "test_planners_core.py",
+               "test_install.py", "test_meshcat_recording.py", "test_outputs.py", "test_lower_bound_corridor.py",
+               "test_scan_visualizer.py", "test_table_conformance.py", "test_planners_properties.py")
+
+
+def _work_unit(path: str) -> str:
+    """The work unit of a test file (a nodeid's file part)."""
+    return "wallclock" if path.rsplit("/", 1)[-1] in WALLCLOCK_FILES else path
+
+
+@pytest.hookimpl(optionalhook=True)  # a pytest-xdist hook: no error where xdist is absent
+def pytest_xdist_make_scheduler(config, log):
+    """``--dist loadfile``, with the wall-clock-paced files in one unit.  (A scheduler of
+    our own rather than xdist_group marks and ``--dist loadgroup``: pytest-xdist 3.8 marks
+    a group in the node id, which pytest 9.2 no longer lets it change, so the marks are
+    silently ignored there.)"""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class FileUnits(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return _work_unit(super()._split_scope(nodeid))
+
+    return FileUnits(config, log)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    # On the xdist workers (the order they collect is the order units are handed out;
+    # `make test` passes --no-loadscope-reorder so that xdist keeps it).
+    if not hasattr(config, "workerinput"):
+        return
+    rank = {name: i for i, name in enumerate(("wallclock",) + HEAVY_FILES)}
+
+    def key(item):
+        unit = _work_unit(item.nodeid.split("::", 1)[0])
+        return rank.get(unit.rsplit("/", 1)[-1], len(rank))
+
+    items[:] = sorted(items, key=key)  # stable: inside a unit, collection order

@@ -21,6 +21,7 @@ from scancell.units import deg_to_rad
 # A udpm port private to this test file (other test runs share the machine).
 LCM_URL = f"udpm://239.255.76.67:{7950 + os.getpid() % 40}?ttl=0"
 PREFIX = f"SCANCELL_SECURITY_{os.getpid()}"
+REPLAYS = 40
 
 FORGER = r"""
 import os, sys, time
@@ -36,8 +37,8 @@ for i, key in enumerate([None, b"\0" * 32, os.urandom(32)]):  # unsigned, guesse
         lcm.Publish(sys.argv[2], batch_to_message(batch, session=99 + i, trigger_count=0, key=key).encode(), time.time())
         sent += 1
         time.sleep(0.01)
-if len(sys.argv) > 3:  # a genuine message recorded earlier, replayed
-    for _ in range(5):
+if len(sys.argv) > 3:  # a genuine message recorded earlier, replayed argv[4] times
+    for _ in range(int(sys.argv[4])):
         lcm.Publish(sys.argv[2], bytes.fromhex(sys.argv[3]), time.time())
         sent += 1
         time.sleep(0.01)
@@ -110,14 +111,16 @@ def test_forged_command_from_another_process_does_not_move_the_table():
                 lcm.Publish(command_channel, second.encode(), time.time())
                 time.sleep(0.01)
             assert _wait_target(emu, 0) == 0
-            # Another process replays the first (genuine, signed) message: refused.
-            assert _forge(command_channel, first.encode().hex()) == "sent 20"
+            # Another process replays the first (genuine, signed) message: refused.  The
+            # bridge logs its 1st, 2nd, 4th, ... refusal: 40 replays after <= 30 forged
+            # messages make the 32nd one a replay even if UDP drops some under load.
+            assert _forge(command_channel, first.encode().hex(), str(REPLAYS)) == f"sent {15 + REPLAYS}"
             time.sleep(0.5)
             assert _wait_target(emu, 0, timeout=0.1) == 0
         finally:
             out = _stop(bridge)
     assert "not signed with this run's key" in out and "(a replay)" in out, out
-    # 35 sent by the forger (15, then 15 + 5 replays); UDP may drop a few under load.
+    # 70 sent by the forger (15, then 15 + 40 replays); UDP may drop a few under load.
     refused = int(re.search(r"(\d+) command messages refused", out).group(1))
-    assert 20 <= refused <= 35, out
+    assert 32 <= refused <= 30 + REPLAYS, out
     assert not key_path.exists()  # the bridge removed its key on exit
