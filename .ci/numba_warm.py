@@ -4,9 +4,9 @@ The kernels are ``@numba.njit(cache=True)``: each compiles on first use and is t
 loaded from ``__pycache__``.  A fresh clone has no cache, so without this step every
 pytest-xdist worker (and some CLI subprocesses) compiles the same kernels again on
 first call (~1-2 min of CPU on two cores; the planners' ``_forward`` alone ~10 s a
-signature).  Here each kernel is compiled once, the kernels spread over the cores
-(all signatures of one kernel in one process: its cache index is one file), and the
-tests then only load.
+signature).  Here each signature is compiled once, the signatures spread over the
+cores (a lock keeps two saves into one kernel's cache index apart), and the tests
+then only load.
 
     python .ci/numba_warm.py            # compile the recorded signatures (make test does)
     python .ci/numba_warm.py --record   # after a test run: rewrite the signature list
@@ -21,11 +21,15 @@ decides what a test sees.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
+import hashlib
 import importlib
 import multiprocessing as mp
 import os
 import pkgutil
 import sys
+import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -83,23 +87,43 @@ def record() -> int:
     return 0
 
 
+@contextlib.contextmanager
+def _index_lock(disp):
+    """Hold an flock for the kernel's cache index while one signature is saved: numba
+    reads the index, adds its entry and writes it back, so two processes saving two
+    signatures of one kernel at once could lose one (or pair an entry with the other's
+    code).  Under the lock each save sees the other's entry."""
+    index = getattr(getattr(disp._cache, "_cache_file", None), "_index_path", None)  # numba internals
+    if index is None:
+        yield
+        return
+    lock = Path(tempfile.gettempdir()) / f"numba-warm-{hashlib.sha1(str(index).encode()).hexdigest()[:16]}.lock"
+    with open(lock, "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        yield
+
+
 def _compile(task):
-    module, name, sigs = task
-    ns = _type_namespace()
+    module, name, text = task
     t0 = time.perf_counter()
-    notes = []
     try:
         disp = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as err:
         return module, name, 0, time.perf_counter() - t0, [f"gone ({err})"]
-    done = 0
-    for text in sigs:
-        try:
-            disp.compile(eval(text, ns))
-            done += 1
-        except Exception as err:  # a stale signature: the tests compile what they need
-            notes.append(f"stale signature {text[:60]}...: {type(err).__name__}")
-    return module, name, done, time.perf_counter() - t0, notes
+    save = disp._cache.save_overload
+
+    def locked_save(sig, data):
+        with _index_lock(disp):
+            save(sig, data)
+
+    disp._cache.save_overload = locked_save
+    try:
+        disp.compile(eval(text, _type_namespace()))
+    except Exception as err:  # a stale signature: the tests compile what they need
+        return module, name, 0, time.perf_counter() - t0, [f"stale signature {text[:60]}...: {type(err).__name__}"]
+    finally:
+        disp._cache.save_overload = save
+    return module, name, 1, time.perf_counter() - t0, []
 
 
 def warm(processes: int) -> int:
@@ -120,16 +144,18 @@ def warm(processes: int) -> int:
         except ImportError as err:  # e.g. pydrake not installed yet: the next pass
             later.append(f"{module} ({err.name})")
             sigs = {k: v for k, v in sigs.items() if k[0] != module}
-    # Longest first (more signatures first, then the planners' big DP kernels).
-    tasks = sorted(((m, n, s) for (m, n), s in sigs.items()), key=lambda t: (-len(t[2]), "optimal" not in t[0]))
+    # One task a signature, the longest first (the DP kernels of the planners and the bound).
+    slow = ("_forward", "_relaxed_dp", "_backward", "_node_cost_kernel", "_decide", "_judge", "_pause_sources")
+    tasks = sorted(((m, n, t) for (m, n), texts in sigs.items() for t in texts),
+                   key=lambda t: slow.index(t[1]) if t[1] in slow else len(slow))
     t0 = time.perf_counter()
     with mp.get_context("fork").Pool(processes) as pool:
         results = list(pool.imap_unordered(_compile, tasks))
     wall = time.perf_counter() - t0
     n = sum(r[2] for r in results)
-    slow = sorted(results, key=lambda r: -r[3])[:3]
-    print(f"numba warm-up: {n} signatures of {len(results)} kernels ready in {wall:.1f} s on {processes} "
-          f"processes (slowest: {', '.join(f'{r[1]} {r[3]:.1f} s' for r in slow)})")
+    longest = sorted(results, key=lambda r: -r[3])[:3]
+    print(f"numba warm-up: {n} signatures of {len({r[:2] for r in results})} kernels ready in {wall:.1f} s on "
+          f"{processes} processes (longest: {', '.join(f'{r[1]} {r[3]:.1f} s' for r in longest)})")
     for module, name, _, _, notes in results:
         for note in notes:
             print(f"numba warm-up: {module}.{name}: {note} (re-record the list)")
