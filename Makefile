@@ -4,8 +4,10 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= out/demo
-# pytest-xdist workers for `make test` (auto: one per core).
+# pytest-xdist workers for `make test` (auto: one per core); PYTEST_ARGS: more pytest
+# arguments (e.g. PYTEST_ARGS=tests/test_kinematics.py).
 TEST_WORKERS ?= auto
+PYTEST_ARGS ?=
 
 .PHONY: demo test bench clean avr
 
@@ -25,7 +27,7 @@ test: $(VENV)/.installed
 	@$(PY) .ci/numba_warm.py & warm=$$!; \
 	  bash .ci/system-deps && $(MAKE) --no-print-directory avr; status=$$?; \
 	  wait $$warm; exit $$status
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 # The table's AVR firmware and its simavr harness (hardware/avr/).  Without the
 # toolchain this warns and goes on (the AVR tests then skip), except under CI=true.
