@@ -135,19 +135,29 @@ class MappedPlan:
 
 def _q4_bounded(cmap, plan, path, labels, layout, flags):
     """The map with the angles where joint 4 passes a pass's ``q4_max_deg`` made
-    black at its locations (scanning/passes.py: ``ScanPass``)."""
+    black at its locations (scanning/passes.py: ``ScanPass``), and, with the plan's
+    ``joint_margin_deg``, those where a joint comes closer to its limit, and with
+    its ``q6_max_deg`` those where joint 6 passes it (``ScanPlan``)."""
     from scancell.planning.configuration_map import ConfigurationMap
-    from scancell.scanning.passes import _q4_within
+    from scancell.scanning.passes import joint_value_within, joints_within
 
     bounded = [k for k, p in enumerate(plan.passes) if p.q4_max_deg is not None]
-    if not bounded:
+    margin = getattr(plan, "joint_margin_deg", None)
+    q6_max = getattr(plan, "q6_max_deg", None)
+    if not bounded and margin is None and q6_max is None:
         return cmap
     branch = K.ConfigFlags.parse(cmap.meta.get("flags", flags)).branch
     v = cmap.values.copy()
     for k in bounded:
         j = np.flatnonzero(labels == k)
         X_WF = K.flange_target(path.X_TP[j][None], cmap.angles[:, None], layout)
-        v[:, j] *= _q4_within(X_WF, branch, plan.passes[k].q4_max_deg)
+        v[:, j] *= joint_value_within(X_WF, branch, 3, plan.passes[k].q4_max_deg)
+    if margin is not None or q6_max is not None:  # every location, transfers too (ScanPlan)
+        X_WF = K.flange_target(path.X_TP[None], cmap.angles[:, None], layout)
+        if margin is not None:
+            v *= joints_within(X_WF, branch, margin)
+        if q6_max is not None:
+            v *= joint_value_within(X_WF, branch, 5, q6_max)
     return ConfigurationMap(values=v, dt=cmap.dt, meta=cmap.meta, path=cmap.path)
 
 
@@ -185,7 +195,7 @@ def map_plan(plan, n_angles: int = 360, flags: str = K.DEFAULT_FLAGS, progress: 
                 dropped[p.name] = dropped.get(p.name, 0) + int(bad.sum())
             if (~bad).any():
                 passes.append(replace(p, path=replace(p.path, X_TP=p.path.X_TP[~bad])))
-        plan = ScanPlan(plan.workpiece, passes)
+        plan = replace(plan, passes=passes)
     return MappedPlan(plan, path, labels, cmap, dropped)
 
 
@@ -250,7 +260,7 @@ def plan_reachable(plan, n_angles: int, flags: str, progress: bool = False, layo
         if not passes:
             return None, dropped
         try:
-            return plan_scan(ScanPlan(plan.workpiece, passes), n_angles, flags, progress, layout), dropped
+            return plan_scan(replace(plan, passes=passes), n_angles, flags, progress, layout), dropped
         except ValueError as err:
             text = str(err)
             if "out of reach" not in text:
@@ -263,7 +273,7 @@ def plan_reachable(plan, n_angles: int, flags: str, progress: bool = False, layo
             if k < 0:  # a transfer: drop the pass it leads to
                 from scancell.scanning.passes import join
 
-                _, labels = join(ScanPlan(plan.workpiece, passes), layout)
+                _, labels = join(replace(plan, passes=passes), layout)
                 after = labels[j:][labels[j:] >= 0]
                 k = int(after[0]) if len(after) else len(passes) - 1
             dropped.append(passes.pop(k).name)
@@ -278,9 +288,12 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
     rounds of (find the surface the probe could see but nobody measured; aim sweeps at
     it; keep the sweeps whose locations a configuration map can reach; join them into
     one plan with transfers; plan the table; simulate it in the whole-cell diagram with
-    the probe and the latch; merge) until coverage gains less than ``min_gain`` or
-    ``max_rounds``.  Returns {'rounds': [per round: regions, passes, locations,
-    profiles, coverage, coverage_of_visible], 'runs': every ScanRun, 'visible': mask}."""
+    the probe and the latch; check its executed trajectory (``check_trajectory``);
+    merge) until coverage gains less than ``min_gain`` or ``max_rounds``.  Returns
+    {'rounds': [per round: regions, passes, locations, profiles, coverage,
+    coverage_of_visible, and from round 1 on completed and check (a
+    TrajectoryCheck)], 'runs': every ScanRun, 'visible': mask}."""
+    from scancell.diagrams.simulate import check_trajectory
     from scancell.planning.configuration_map import build_configuration_map
     from scancell.planning.value import ValueParams
     from scancell.scanning import adaptive as A
@@ -352,12 +365,16 @@ def adaptive_rounds(workpiece: str, runs: list, scenario, max_rounds: int = 3, m
         planned, dropped = plan_reachable(ScanPlan(workpiece, passes), n_angles, scenario.flags, progress, layout)
         if planned is None:
             break
-        run, _, result = simulated_plan_scan(planned, scenario, progress=progress)
+        run, cell, result = simulated_plan_scan(planned, scenario, progress=progress)
         runs.append(run)
+        # The round's executed trajectory through the check of the predefined scan's
+        # (joint limits, SceneGraph clearance of every logged sample).
+        check = check_trajectory(cell, result, progress=progress)
         c_new, covered, cv = cover()
         rounds.append({"round": k, "regions": len(regions), "passes": len(planned.plan.passes), "dropped": dropped,
                        "locations": len(planned.path), "profiles": len(on_passes(run)), "coverage": c_new,
-                       "coverage_of_visible": cv, "sim_time_s": result.sim_time, "wall_s": result.wall_time})
+                       "coverage_of_visible": cv, "sim_time_s": result.sim_time, "wall_s": result.wall_time,
+                       "completed": result.completed, "check": check})
         gain = c_new - c
         c = c_new
         if gain < min_gain:

@@ -75,10 +75,23 @@ class ScanPass:
 
 @dataclass
 class ScanPlan:
-    """The passes of a whole-part scan, in order."""
+    """The passes of a whole-part scan, in order.  ``joint_margin_deg``: if set, the
+    map keeps only the table angles where, at every location of the joined scan
+    (transfers included), each arm joint whose range is under a turn (joints 1, 2, 3,
+    5) stays this far inside its limits (``joints_within``).  The map's joint-range
+    factor only falls to zero at a limit, and Ray Shooting keeps the table as long as
+    the cells are bright, so without the floor a scan whose free band is edged by a
+    joint limit rides that edge (the sphere's bands: joint 5 at 0.0 deg)."""
 
     workpiece: str
     passes: list = field(default_factory=list)
+    joint_margin_deg: float | None = None
+    # Joint 6 (the probe's roll, limits +-360 deg) as the IK gives it within +-q6_max_deg
+    # at every location (``joint_value_within``): with the table still, the arm can
+    # circle a small top (the sphere's cap), rolling joint 6 a turn per circle, until
+    # it meets +-360 deg and the follower's next IK (the angle nearest the last within
+    # the limits) is a turn away: the servo spun the probe a full turn in 0.2 s.
+    q6_max_deg: float | None = None
 
     def __post_init__(self):
         if not self.passes:
@@ -126,6 +139,13 @@ def _disc_raster(radius, top_z, standoff, step=STEP):
 # from the inward horizontal, deg; negative: looking up).  The incidence at the aim
 # point is the latitude's depth minus the upward tilt.
 SPHERE_BANDS = ((-20.0, -10.0), (-40.0, -20.0), (-58.0, -25.0), (-72.0, -25.0))
+# The sphere's scan keeps its joints this far (deg) inside their limits
+# (ScanPlan.joint_margin_deg): its bands' free table angles are edged by joint 5's
+# limit on both sides, ~5 deg from the best angle.
+SPHERE_JOINT_MARGIN_DEG = 4.0
+# ... and its joint 6 within this (deg) of zero as the IK gives it (ScanPlan.q6_max_deg;
+# the margin to +-180 deg is wider than joint 6 turns between two locations).
+SPHERE_Q6_MAX_DEG = 150.0
 # At most this table speed (deg/s) on a band around the axis: two thirds of the
 # planner's default 30 deg/s limit, room for the arm's side-to-side corrections.
 BAND_TABLE_SPEED_DEG = 20.0
@@ -143,11 +163,24 @@ CORNER_TURN_DEG = 4.5
 CAVITY_Q4_MAX_DEG = 150.0
 
 
-def _q4_within(X_WF, branch: int, q4_max_deg: float) -> np.ndarray:
+def joint_value_within(X_WF, branch: int, joint: int, max_deg: float) -> np.ndarray:
     """(...) bool: the branch's IK reaches the flange poses X_WF (..., 4, 4) with
-    |q4| <= q4_max_deg (q4 as the IK gives it, in (-180, 180])."""
+    |q[joint]| <= max_deg (the angle as the IK gives it, in (-180, 180]; joint 0-based).
+    For a joint whose range is more than a turn (4, 6) the follower's continuous angle
+    then stays the IK's, never winding a turn."""
     q, valid = K.ik(X_WF)
-    return valid[..., branch] & (np.abs(q[..., branch, 3]) <= units.deg_to_rad(q4_max_deg))
+    return valid[..., branch] & (np.abs(q[..., branch, joint]) <= units.deg_to_rad(max_deg))
+
+
+def joints_within(X_WF, branch: int, margin_deg: float) -> np.ndarray:
+    """(...) bool: the branch's IK reaches the flange poses X_WF (..., 4, 4) with each
+    joint whose range is under a turn (its angle has one value: joints 1, 2, 3, 5)
+    at least ``margin_deg`` inside its limits (ScanPlan.joint_margin_deg)."""
+    q, valid = K.ik(X_WF)
+    qb = q[..., branch, :]
+    single = (C.JOINT_UPPER - C.JOINT_LOWER) < 2 * np.pi
+    margin = np.minimum(qb - C.JOINT_LOWER, C.JOINT_UPPER - qb)[..., single].min(axis=-1)
+    return valid[..., branch] & (margin >= units.deg_to_rad(margin_deg))
 
 
 def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP,
@@ -294,7 +327,9 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("walls, high band", high), make("walls, low band", low)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
-    return ScanPlan(workpiece, passes)
+    sphere = wp.kind == "sphere"
+    return ScanPlan(workpiece, passes, joint_margin_deg=SPHERE_JOINT_MARGIN_DEG if sphere else None,
+                    q6_max_deg=SPHERE_Q6_MAX_DEG if sphere else None)
 
 
 # -- transfers ----------------------------------------------------------------------------
@@ -465,6 +500,35 @@ def retract_waypoints(X_TP, envelope, layout=DEFAULT_LAYOUT, retreat: float = TR
         return np.array([f, f1])
     h = max(safe_height(envelope, layout, clearance), f1[2])
     return np.array([f, f1, [f1[0], f1[1], h]])
+
+
+def leaves_envelope(X_a, X_b, envelope, layout=DEFAULT_LAYOUT) -> bool:
+    """Whether a pause between locations X_a and X_b (in T) takes the probe out of the
+    swept ``envelope`` (either's way out has more than its own flange): then the probe
+    comes back in along X_b's way out; otherwise it goes onto X_b in joint space."""
+    return any(len(retract_waypoints(X, envelope, layout)) > 1 for X in (X_a, X_b))
+
+
+def way_out_fraction(t, retract_time: float):
+    """The fraction of the way out (``retract_pose``'s w) at ``t`` s after a pause
+    began, given ``retract_time`` for it: smooth start and stop (scalar or array)."""
+    from scancell.planning.value import smoothstep
+
+    w = smoothstep(np.minimum(np.maximum(np.asarray(t, dtype=float) / retract_time, 0.0), 1.0))
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def way_back(u: float) -> tuple:
+    """Where the resume of a pause that ``leaves_envelope`` stands at fraction ``u``
+    of the resume time: (``"across"``, w) in the first half, the arm w of the way in
+    joint space from its held q onto the next location's way out (outside the
+    envelope); (``"in"``, w) in the second half, the probe at fraction w of that way
+    out (1 -> 0: in along it onto the location)."""
+    from scancell.planning.value import smoothstep
+
+    if u < 0.5:
+        return "across", float(smoothstep(2 * u))
+    return "in", 1.0 - float(smoothstep(2 * u - 1))
 
 
 def retract_pose(X_TP, envelope, w: float, layout=DEFAULT_LAYOUT) -> np.ndarray:
