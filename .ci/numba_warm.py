@@ -23,13 +23,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import fcntl
-import hashlib
 import importlib
 import multiprocessing as mp
 import os
 import pkgutil
 import sys
-import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -94,13 +92,15 @@ def _index_lock(disp):
     signatures of one kernel at once could lose one (or pair an entry with the other's
     code).  Under the lock each save sees the other's entry."""
     index = getattr(getattr(disp._cache, "_cache_file", None), "_index_path", None)  # numba internals
-    if index is None:
+    if index is None or not Path(index).parent.is_dir():
         yield
         return
-    lock = Path(tempfile.gettempdir()) / f"numba-warm-{hashlib.sha1(str(index).encode()).hexdigest()[:16]}.lock"
-    with open(lock, "w") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
+    fd = os.open(Path(index).parent, os.O_RDONLY)  # the cache folder itself: no lock file left
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
         yield
+    finally:
+        os.close(fd)
 
 
 def _compile(task):
