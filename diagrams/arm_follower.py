@@ -55,6 +55,53 @@ def _pose_at(p, quat, s, X):
     X[3, 0], X[3, 1], X[3, 2], X[3, 3] = 0.0, 0.0, 0.0, 1.0
 
 
+# Offsets in the state vector (ArmFollower's slices).
+_Q0, _V0, _QH0, _T, _THETA, _FAILS, _G0 = 0, 6, 12, 18, 19, 20, 21
+
+
+@numba.njit(cache=True)
+def _scan_q(x, t, p, quat, s, c, sn, table_xy, table_top_z, X_PF, branch, q_out):
+    """The scanning phase's target q into ``q_out``: the IK (scan flags ``branch``)
+    of the pose at fractional location s, at the table angle of cosine c and sine
+    sn, nearest where the held output ``x`` is at t; the held output itself where
+    there is no IK (returns False then).  ``ArmFollower.solve(pose_at(s), theta,
+    q_prev)`` in one compiled call."""
+    q_prev = x[_Q0:_Q0 + 6] + x[_V0:_V0 + 6] * (t - x[_T])
+    X_TP = np.empty((4, 4))
+    _pose_at(p, quat, s, X_TP)
+    X_WF = np.empty((4, 4))
+    K.flange_target_kernel(X_TP, c, sn, table_xy, table_top_z, X_PF, X_WF)
+    ok = K.ik_near_kernel(X_WF, q_prev, branch, q_out)
+    if not ok:
+        q_out[:] = q_prev
+    return ok
+
+
+@numba.njit(cache=True)
+def _held(x, t, theta, q, q_hold, fails, h, arm_q, arm_v, table_q, new, desired):
+    """The next state vector ``new`` from the current ``x`` (module layout: q, v,
+    q_hold, t, theta, fails, gravity) for the target q reached in h, and the desired
+    plant state ``desired`` of it (the held q at mid-interval, v, theta); the gravity
+    entries are left to the caller."""
+    for i in range(6):
+        q_prev = x[_Q0 + i] + x[_V0 + i] * (t - x[_T])
+        v = (q[i] - q_prev) / h
+        new[_Q0 + i], new[_V0 + i], new[_QH0 + i] = q_prev, v, q_hold[i]
+    new[_T], new[_THETA], new[_FAILS] = t, theta, fails
+    _desired(new, h, arm_q, arm_v, table_q, desired)
+
+
+@numba.njit(cache=True)
+def _desired(x, h, arm_q, arm_v, table_q, desired):
+    """``arm.desired_state`` of a state vector: the held q at mid-interval, v, theta."""
+    desired[:] = 0.0
+    half = 0.5 * h
+    for i in range(6):
+        desired[arm_q[i]] = x[_Q0 + i] + x[_V0 + i] * half
+        desired[arm_v[i]] = x[_V0 + i]
+    desired[table_q] = x[_THETA]
+
+
 class ArmFollower(CellLeafSystem):
     """Desired arm state for the plant's joint servo (an explicit PD from Drake
     primitives in the builder, plus the gravity feedforward this system outputs).
@@ -114,6 +161,8 @@ class ArmFollower(CellLeafSystem):
             if np.dot(quat[i], quat[i - 1]) < 0:
                 quat[i] = -quat[i]
         self._quat = np.ascontiguousarray(quat)
+        self._table_xy = np.array(cell_layout.table_xy, dtype=float)
+        self._arm_q, self._arm_v = np.asarray(indices.arm_q, dtype=np.int64), np.asarray(indices.arm_v, dtype=np.int64)
         self.q0 = np.asarray(q0, dtype=float)
         g0 = self.gravity(self.q0) if self.gravity else np.zeros(6)
         x0 = np.zeros(self._SIZE)
@@ -136,6 +185,8 @@ class ArmFollower(CellLeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self.h, 0.0, self._update)
         # Compile (or load from numba's cache) now, not inside the first update.
         self.solve(self.pose_at(0.0), 0.0, self.q0)
+        _scan_q(x0, 0.0, self._p, self._quat, 0.0, 1.0, 0.0, self._table_xy, float(cell_layout.table_top_z),
+                self._X_PF, self.flags.branch, np.empty(6))
 
     def pose_at(self, s: float) -> np.ndarray:
         """X_TP at fractional location index s (clamped to the path)."""
@@ -145,7 +196,9 @@ class ArmFollower(CellLeafSystem):
 
     def solve(self, X_TP, theta, q_prev):
         """IK with the scan's flags nearest to q_prev; (q, ok)."""
-        X_WF = K.X_WT(theta, self.layout) @ X_TP @ self._X_PF
+        X_WF = np.empty((4, 4))
+        K.flange_target_kernel(np.ascontiguousarray(X_TP, dtype=float), np.cos(theta), np.sin(theta), self._table_xy,
+                               float(self.layout.table_top_z), self._X_PF, X_WF)
         q = np.empty(6)
         ok = bool(K.ik_near_kernel(X_WF, np.asarray(q_prev, dtype=float), self.flags.branch, q))
         return q, ok
@@ -158,14 +211,16 @@ class ArmFollower(CellLeafSystem):
         theta = self._table_port.EvalBasicVector(context).GetAtIndex(0)
         prog = self._progress_port.EvalAbstract(context).get_value()
         phase, k = int(prog.phase), int(prog.step)
-        q_prev = q_held + v_held * (t - t_last)  # where the held output is now
-        if phase == SCAN:
+        if phase == SCAN:  # the hot path (every update of a scan): one compiled call
             s = k + min(max((t - prog.time) / self.dt, 0.0), 1.0)
-            q, ok = self.solve(self.pose_at(s), theta, q_prev)
-            if not ok:
+            q = np.empty(6)
+            if not _scan_q(x, t, self._p, self._quat, s, np.cos(theta), np.sin(theta), self._table_xy,
+                           float(self.layout.table_top_z), self._X_PF, self.flags.branch, q):
                 fails += 1
-                q = q_prev
-        elif phase == PAUSE and self.envelope is not None:
+            self._write(discrete_state, x, t, theta, q, q, fails)
+            return
+        q_prev = q_held + v_held * (t - t_last)  # where the held output is now
+        if phase == PAUSE and self.envelope is not None:
             if t < prog.turn_from:  # the probe going out, following the part as it brakes
                 w = float(smoothstep(min(max((t - prog.time) / self.retract_time, 0.0), 1.0)))
                 q, ok = self.solve(SP.retract_pose(self.X_TP[max(k - 1, 0)], self.envelope, w, self.layout), theta,
@@ -200,18 +255,22 @@ class ArmFollower(CellLeafSystem):
             q = (1 - w) * q_hold + w * q_goal
         else:  # START, PAUSE, DONE: hold
             q = q_prev if phase == DONE else q_hold
-        if phase in (SCAN, DONE):
+        if phase == DONE:
             q_hold = q  # the pose a pause would hold
+        self._write(discrete_state, x, t, theta, q, q_hold, fails)
+
+    def _write(self, discrete_state, x, t, theta, q, q_hold, fails):
+        """The new state (the held output moving from where it is now onto q over
+        the next update interval; q_hold, fails, the gravity torques at q) and the two
+        outputs of it, written to ``discrete_state``."""
         new = np.empty(self._SIZE)
-        new[self._Q] = q_prev
-        new[self._V] = (q - q_prev) / self.h
-        new[self._Q_HOLD] = q_hold
-        new[self._T], new[self._THETA], new[self._FAILS] = t, theta, fails
+        desired = np.empty(self.idx.n_state)
+        _held(x, t, theta, np.asarray(q, dtype=float), np.asarray(q_hold, dtype=float), float(fails), self.h,
+              self._arm_q, self._arm_v, self.idx.table_q, new, desired)
         new[self._GRAVITY] = self.gravity(q) if self.gravity else x[self._GRAVITY]
-        get = discrete_state.get_mutable_vector
-        get(self._x).set_value(new)
-        get(self._desired).set_value(self._desired_of(new))
-        get(self._feedforward).set_value(self._feedforward_of(new))
+        discrete_state.set_value(self._x, new)
+        discrete_state.set_value(self._desired, desired)
+        discrete_state.set_value(self._feedforward, self._feedforward_of(new))
 
     def _comes_in(self, prog) -> bool:
         """Whether this resume ends a pause whose way out or in leaves the envelope
@@ -223,11 +282,8 @@ class ArmFollower(CellLeafSystem):
 
     def _desired_of(self, x) -> np.ndarray:
         """``arm.desired_state`` of a state vector: the held q at mid-interval, v, theta."""
-        q, v = x[self._Q], x[self._V]
-        xd = np.zeros(self.idx.n_state)
-        xd[self.idx.arm_q] = q + v * (0.5 * self.h)  # mid-interval of the hold
-        xd[self.idx.arm_v] = v
-        xd[self.idx.table_q] = x[self._THETA]
+        xd = np.empty(self.idx.n_state)
+        _desired(np.asarray(x, dtype=float), self.h, self._arm_q, self._arm_v, self.idx.table_q, xd)
         return xd
 
     def _feedforward_of(self, x) -> np.ndarray:

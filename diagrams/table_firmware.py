@@ -159,15 +159,16 @@ class TableFirmwareSystem(CellLeafSystem):
         # ``state`` starts as a copy of the context's: change it in place.  The order
         # of a tick: the commands that arrived (with the counter now), the latch, the
         # control step, the outputs (``_joint_tick`` from the latch on).
+        # (Few pybind11 calls: one per group read or written; the tick runs at 1 kHz.)
         dv = state.get_mutable_discrete_state()
-        m = dv.get_mutable_vector(self._mem).get_mutable_value()
+        m = dv.get_mutable_value(self._mem)
         joint = self._joint_port.Eval(context)
         batch = self._command_port.EvalAbstract(context).get_value()
         if batch.seq != m[_SEQ]:
             self._commands(context, m, batch, self.controller.counts_from_angle(float(joint[self._qi])))
         tau, pos = _joint_tick(m, joint, self._qi, self._vi, self._trigger_port.Eval(context)[0], self._k, self._jk)
-        dv.get_mutable_vector(self._tau).SetAtIndex(0, tau)
-        dv.get_mutable_vector(self._pos).SetAtIndex(0, pos)
+        dv.get_mutable_value(self._tau)[0] = tau
+        dv.get_mutable_value(self._pos)[0] = pos
 
     def _commands(self, context, m, batch, counts):
         """A new batch of commands, executed in order (replies counted, refused ones

@@ -514,6 +514,34 @@ def flange_target(X_TP, theta, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarra
     return X_WT(theta, layout) @ X_TP @ invert_transform(X_FP(layout))
 
 
+@numba.njit(cache=True, fastmath={"contract"})
+def _matmul4(A, B, C):
+    """C = A B for (4, 4) transforms, each entry summed in k order with fused
+    multiply-adds where the CPU has them -- as numpy's ``@`` (OpenBLAS's small-matrix
+    kernel) computes it (tests/test_kinematics.py holds the two together)."""
+    for i in range(4):
+        for j in range(4):
+            acc = 0.0
+            for k in range(4):
+                acc += A[i, k] * B[k, j]
+            C[i, j] = acc
+
+
+@numba.njit(cache=True)
+def flange_target_kernel(X_TP, c, s, table_xy, table_top_z, X_PF, X_WF):
+    """``flange_target`` of one location X_TP (4, 4) at one table angle given by its
+    cosine ``c`` and sine ``s`` (as ``X_WT`` takes them, ``np.cos`` / ``np.sin``),
+    into ``X_WF`` (4, 4); ``X_PF`` is ``invert_transform(X_FP(layout))``.  The
+    online follower's compiled path: the same entries as ``X_WT(theta) @ X_TP @ X_PF``."""
+    X = np.zeros((4, 4))
+    X[0, 0], X[0, 1], X[0, 3] = c, -s, table_xy[0]
+    X[1, 0], X[1, 1], X[1, 3] = s, c, table_xy[1]
+    X[2, 2], X[2, 3], X[3, 3] = 1.0, table_top_z, 1.0
+    tmp = np.empty((4, 4))
+    _matmul4(X, X_TP, tmp)
+    _matmul4(tmp, X_PF, X_WF)
+
+
 def probe_pose(q, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:
     """X_WP: the probe measuring point in W for joint angles q (..., 6)."""
     return fk(q) @ X_FP(layout)

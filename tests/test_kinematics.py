@@ -186,3 +186,21 @@ def test_ik_near_kernel_equals_batched_ik_with_the_nearest_2pi_shift():
                 near = q_prev[i] + ((q - q_prev[i] + np.pi) % (2 * np.pi) - np.pi)
                 inside = (near >= C.JOINT_LOWER) & (near <= C.JOINT_UPPER)
                 np.testing.assert_array_equal(out, np.where(inside, near, q))
+
+
+def test_flange_target_kernel_equals_flange_target():
+    """The arm follower's compiled X_WF = X_WT(theta) X_TP X_PF against the numpy
+    composition (``flange_target``), on random locations and table angles."""
+    rng = np.random.default_rng(5)
+    layout = C.DEFAULT_LAYOUT
+    X_PF = K.invert_transform(K.X_FP(layout))
+    X_TP = K.make_transform(K.zyz_to_rotation(*rng.uniform(-np.pi, np.pi, (3, 200))), rng.normal(0, 0.2, (200, 3)))
+    out = np.empty((4, 4))
+    worst = 0.0
+    for X, theta in zip(X_TP, rng.uniform(-np.pi, np.pi, 200)):
+        K.flange_target_kernel(X, np.cos(theta), np.sin(theta), np.array(layout.table_xy), layout.table_top_z, X_PF,
+                               out)
+        worst = max(worst, np.abs(out - K.flange_target(X, theta, layout)).max())
+    # Equal here, entry for entry (both sum in k order with fused multiply-adds); a
+    # BLAS built another way may round the last bit differently.
+    assert worst <= 1e-15
