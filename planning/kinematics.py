@@ -45,6 +45,7 @@ DEFAULT_FLAGS = "RIGHTY ABOVE NOFLIP"
 _A1, _A2, _A3 = (float(v) for v in C.DH_A[:3])
 _D1, _D4 = float(C.DH_D[0]), float(C.DH_D[3])
 _D6 = float(C.D6_FLANGE)
+_DH_A, _DH_D = C.DH_A.astype(float), C.DH_D.astype(float)
 _PHI3 = float(np.arctan2(_A3, _D4))
 _COS_PHI3, _SIN_PHI3 = float(np.cos(_PHI3)), float(np.sin(_PHI3))
 _R3 = float(np.hypot(_A3, _D4))
@@ -514,11 +515,23 @@ def flange_target(X_TP, theta, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarra
     return X_WT(theta, layout) @ X_TP @ invert_transform(X_FP(layout))
 
 
+# The compiled paths of the online systems compute products as numpy's ``@`` does
+# (OpenBLAS here): each entry summed in k order, with fused multiply-adds where the
+# CPU has them -- so their poses are numpy's, bit for bit (tests/test_kinematics.py
+# and tests/test_scan_probe.py hold them together).
+@numba.njit(cache=True, fastmath={"contract"})
+def dot3_as_blas(a0, a1, a2, b0, b1, b2):
+    """a0 b0 + a1 b1 + a2 b2 as a matrix product's entry (comment above)."""
+    acc = 0.0
+    acc += a0 * b0
+    acc += a1 * b1
+    acc += a2 * b2
+    return acc
+
+
 @numba.njit(cache=True, fastmath={"contract"})
 def _matmul4(A, B, C):
-    """C = A B for (4, 4) transforms, each entry summed in k order with fused
-    multiply-adds where the CPU has them -- as numpy's ``@`` (OpenBLAS's small-matrix
-    kernel) computes it (tests/test_kinematics.py holds the two together)."""
+    """C = A B for (4, 4) transforms, as numpy's ``@`` (comment above)."""
     for i in range(4):
         for j in range(4):
             acc = 0.0
@@ -540,6 +553,42 @@ def flange_target_kernel(X_TP, c, s, table_xy, table_top_z, X_PF, X_WF):
     tmp = np.empty((4, 4))
     _matmul4(X, X_TP, tmp)
     _matmul4(tmp, X_PF, X_WF)
+
+
+@numba.njit(cache=True)
+def probe_in_table_kernel(ct, st, ca, sa, c, s, table_xy, table_top_z, standoff, X_TP):
+    """X_TP = inv(X_WT(theta)) X_WF(q) X_FP for one pose, into ``X_TP`` (4, 4), from
+    the cosines and sines of the DH angles (``ct``, ``st``: of q + DH_THETA_OFFSET;
+    ``ca``, ``sa``: of DH_ALPHA) and of the table angle (c, s), as numpy gives them:
+    the entries of ``dh_transforms`` / ``fk`` / ``X_WT`` composed in the same order
+    (``scanning.alignment.probe_in_table``'s one-pose path; a test holds them equal)."""
+    X = np.empty((4, 4))
+    A = np.zeros((4, 4))
+    tmp = np.empty((4, 4))
+    for i in range(6):
+        A[0, 0], A[0, 1], A[0, 2], A[0, 3] = ct[i], -st[i] * ca[i], st[i] * sa[i], _DH_A[i] * ct[i]
+        A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st[i], ct[i] * ca[i], -ct[i] * sa[i], _DH_A[i] * st[i]
+        A[2, 1], A[2, 2], A[2, 3] = sa[i], ca[i], _DH_D[i]
+        A[3, 3] = 1.0
+        if i == 0:
+            X[:, :] = A
+        else:
+            _matmul4(X, A, tmp)
+            X[:, :] = tmp
+    for k in range(3):
+        X[k, 3] += _D6 * X[k, 2]
+    # X_WP = X_WF X_FP (a translation by the stand-off along z_F).
+    F = np.zeros((4, 4))
+    F[0, 0], F[1, 1], F[2, 2], F[3, 3], F[2, 3] = 1.0, 1.0, 1.0, 1.0, standoff
+    X_WP = np.empty((4, 4))
+    _matmul4(X, F, X_WP)
+    # inv(X_WT): R^T, -R^T p (a 3-term sum per entry, in order, as einsum does here).
+    inv = np.zeros((4, 4))
+    inv[0, 0], inv[0, 1], inv[1, 0], inv[1, 1], inv[2, 2], inv[3, 3] = c, s, -s, c, 1.0, 1.0
+    px, py, pz = table_xy[0], table_xy[1], table_top_z
+    for k in range(3):
+        inv[k, 3] = -(inv[k, 0] * px + inv[k, 1] * py + inv[k, 2] * pz)
+    _matmul4(inv, X_WP, X_TP)
 
 
 def probe_pose(q, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Alignment: laser profiles -> points in the probe frame P -> one cloud in the
 workpiece frame T, with the arm pose and table angle latched on the probe trigger.
 
-Pure numpy (no Drake).  Every profile maps into T through (docs/system.md, alignment)
+Pure numpy + numba (no Drake).  Every profile maps into T through (docs/system.md, alignment)
 
     X_TP = inv(X_WT(theta_latched)) · X_WP(q_latched)
 
@@ -24,8 +24,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from scancell.models import cell as C
 from scancell.models.cell import DEFAULT_LAYOUT, CellLayout
 from scancell.planning import kinematics as K
 from scancell.scanning.point_cloud import PointCloud
@@ -82,7 +84,7 @@ class LaserLine:
 
     def pixel_x(self, u, depth):
         """x in the flange frame (m) of pixel ``u``'s ray at ``depth`` along z."""
-        return (np.asarray(u, dtype=float) + 0.5 - self.center_x) / self.focal_px * depth
+        return pixel_x(np.asarray(u, dtype=float), depth, self.center_x, self.focal_px)
 
 
 @dataclass
@@ -125,12 +127,34 @@ def depth_line_to_probe_points(depth_row, line: LaserLine):
     if d.shape != (line.width_px,):
         raise ValueError(f"laser depth row must have {line.width_px} values, got {d.shape}")
     lo, hi = line.depth_range
-    u = np.nonzero(np.isfinite(d) & (d >= lo) & (d <= hi))[0]
-    z = d[u]
-    x = line.pixel_x(u, z)
-    p_F = np.column_stack([x, np.zeros_like(z), z])
-    p_P = p_F - K.X_FP(line.layout)[:3, 3]  # X_FP is a pure translation along z
-    return p_P, u
+    p_P, u = np.empty((len(d), 3)), np.empty(len(d), dtype=np.int64)
+    # In P: X_FP is a pure translation along z by the stand-off.
+    m = _line_points(d, float(lo), float(hi), line.center_x, line.focal_px, float(line.layout.probe_standoff), p_P, u)
+    return p_P[:m], u[:m]
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def pixel_x(u, depth, center_x, focal_px):
+    """x in the flange frame (m) of pixel ``u``'s ray at ``depth`` along z
+    (``LaserLine.pixel_x``; one formula for it and ``_line_points``)."""
+    return (u + 0.5 - center_x) / focal_px * depth
+
+
+@numba.njit(cache=True)
+def _line_points(d, lo, hi, center_x, focal_px, standoff, p_P, u):
+    """``depth_line_to_probe_points`` in one compiled pass: the pixels with a depth
+    in [lo, hi], their points in P (x, 0, z - stand-off) into ``p_P`` and indices
+    into ``u``; returns how many."""
+    m = 0
+    for i in range(d.shape[0]):
+        z = d[i]
+        if np.isfinite(z) and z >= lo and z <= hi:
+            p_P[m, 0] = pixel_x(float(i), z, center_x, focal_px)
+            p_P[m, 1] = 0.0
+            p_P[m, 2] = z - standoff
+            u[m] = i
+            m += 1
+    return m
 
 
 def add_beam_noise(points_P, line: LaserLine, profile_index: int):
@@ -194,8 +218,19 @@ def profiles_normals_P(points_P, pixels, counts) -> np.ndarray:
 
 
 def probe_in_table(q, theta, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:
-    """X_TP = inv(X_WT(theta)) · X_WP(q), batched: q (..., 6), theta (...)."""
+    """X_TP = inv(X_WT(theta)) · X_WP(q), batched: q (..., 6), theta (...).  One pose
+    (the probe's every profile) takes a compiled path with the same entries."""
+    if np.ndim(theta) == 0 and np.shape(q) == (6,):
+        th = K._check_q(q) + C.DH_THETA_OFFSET
+        X = np.empty((4, 4))
+        K.probe_in_table_kernel(np.cos(th), np.sin(th), _COS_ALPHA, _SIN_ALPHA, np.cos(theta), np.sin(theta),
+                                np.asarray(layout.table_xy, dtype=float), float(layout.table_top_z),
+                                float(layout.probe_standoff), X)
+        return X
     return K.invert_transform(K.X_WT(theta, layout)) @ K.probe_pose(q, layout)
+
+
+_COS_ALPHA, _SIN_ALPHA = np.cos(C.DH_ALPHA), np.sin(C.DH_ALPHA)  # as dh_transforms computes them
 
 
 # Points this close to the table top (z_T = 0, the plane the workpiece stands on) or

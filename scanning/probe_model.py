@@ -33,6 +33,7 @@ import numba
 import numpy as np
 
 from scancell import units
+from scancell.planning import kinematics as K
 
 
 @dataclass(frozen=True)
@@ -182,6 +183,23 @@ def _judge(p, pix, R, tri, t_hit, dist, ray, normals, standoff, los_tol, edge_ju
             noisy[i, k] = p[i, k] + (z_noise[i] * sigma) * beam[i, k]
 
 
+@numba.njit(cache=True)
+def _camera_rays(p, R, t, camera_P, camera_T, ray, dist):
+    """The camera in T (``camera_T`` = R camera_P + t) and, for each point p (n, 3)
+    in P, the unit ray from the camera to the point in T and its length: the
+    entries numpy's ``p @ R.T + t``, ``R @ camera_P + t`` and ``np.linalg.norm``
+    give, one compiled pass (products as ``kinematics.dot3_as_blas``)."""
+    for j in range(3):
+        camera_T[j] = K.dot3_as_blas(R[j, 0], R[j, 1], R[j, 2], camera_P[0], camera_P[1], camera_P[2]) + t[j]
+    for i in range(p.shape[0]):
+        r0 = K.dot3_as_blas(p[i, 0], p[i, 1], p[i, 2], R[0, 0], R[0, 1], R[0, 2]) + t[0] - camera_T[0]
+        r1 = K.dot3_as_blas(p[i, 0], p[i, 1], p[i, 2], R[1, 0], R[1, 1], R[1, 2]) + t[1] - camera_T[1]
+        r2 = K.dot3_as_blas(p[i, 0], p[i, 1], p[i, 2], R[2, 0], R[2, 1], R[2, 2]) + t[2] - camera_T[2]
+        d = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        dist[i] = d
+        ray[i, 0], ray[i, 1], ray[i, 2] = r0 / d, r1 / d, r2 / d
+
+
 def measure(points_P, pixels, X_TP, mesh, model: ProbeModel, standoff: float, seed: int, index: int) -> Measurement:
     """The returns of one profile (module docstring).  ``points_P`` (n, 3): the lit
     surface points in P, exact (from the render), ordered by ``pixels``; ``X_TP``:
@@ -199,14 +217,11 @@ def measure(points_P, pixels, X_TP, mesh, model: ProbeModel, standoff: float, se
     if not len(p):
         lost = {"camera": 0, "incidence": 0, "edge": 0, "dropout": 0}
         return Measurement(np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), lost)
-    R, t = np.ascontiguousarray(X_TP[:3, :3], dtype=float), X_TP[:3, 3]
-    p_T = p @ R.T + t
-    camera_T = R @ model.camera_in_P(standoff) + t
-    ray = p_T - camera_T
-    dist = np.linalg.norm(ray, axis=1)
-    ray /= dist[:, None]
-    tri, t_hit = mesh.first_hits(np.broadcast_to(camera_T, p_T.shape), ray)
+    R, t = np.ascontiguousarray(X_TP[:3, :3], dtype=float), np.ascontiguousarray(X_TP[:3, 3], dtype=float)
     n = len(p)
+    camera_T, ray, dist = np.empty(3), np.empty((n, 3)), np.empty(n)
+    _camera_rays(p, R, t, model.camera_in_P(standoff), camera_T, ray, dist)
+    tri, t_hit = mesh.first_hits(np.broadcast_to(camera_T, (n, 3)), ray)
     u_drop = rng.random(n)
     z_noise = rng.normal(0.0, 1.0, n)
     noisy, depth, inc = np.empty((n, 3)), np.empty(n), np.empty(n)

@@ -250,3 +250,43 @@ def test_noise_free_profiles_lie_on_the_surface_whatever_the_view():
     assert len(run.profiles) == 10
     d = SurfaceMesh.of_workpiece("block").distances(align_profiles(run.profiles).points)
     assert len(d) > 3000 and d.max() < 2e-6, d.max()
+
+
+def test_compiled_profile_steps_equal_their_numpy_formulas():
+    """The probe's per-profile compiled steps against the numpy they replaced: the
+    depth row's points in P (elementwise: bitwise), the probe pose in T of one
+    latched pose (``probe_in_table``'s one-pose path against its batched path) and
+    the camera rays of the probe model."""
+    from scancell.models import cell as C
+    from scancell.planning import kinematics as K
+    from scancell.scanning.alignment import probe_in_table
+    from scancell.scanning.probe_model import ProbeModel, _camera_rays
+
+    line = LaserLine()
+    rng = np.random.default_rng(9)
+    lo, hi = line.depth_range
+    for _ in range(20):
+        d = rng.uniform(lo - 0.02, hi + 0.02, line.width_px).astype(np.float32)
+        d[rng.random(line.width_px) < 0.1] = np.inf
+        d[rng.random(line.width_px) < 0.05] = np.nan
+        p, u = depth_line_to_probe_points(d, line)
+        z = d.astype(float)
+        keep = np.nonzero(np.isfinite(z) & (z >= lo) & (z <= hi))[0]
+        x = (keep.astype(float) + 0.5 - line.center_x) / line.focal_px * z[keep]
+        np.testing.assert_array_equal(u, keep)
+        np.testing.assert_array_equal(p, np.column_stack([x, np.zeros(len(x)), z[keep]]) - K.X_FP()[:3, 3])
+    layout = C.DEFAULT_LAYOUT
+    camera_P = ProbeModel().camera_in_P(layout.probe_standoff)
+    for _ in range(50):
+        q, theta = rng.uniform(C.JOINT_LOWER, C.JOINT_UPPER), rng.uniform(-np.pi, np.pi)
+        X = probe_in_table(q, theta, layout)
+        ref = K.invert_transform(K.X_WT(theta, layout)) @ K.probe_pose(q, layout)
+        assert np.abs(X - ref).max() <= 1e-15  # equal here, bit for bit (kinematics.dot3_as_blas)
+        pts = rng.normal(0, 0.03, (int(rng.integers(1, 400)), 3))
+        R, t = X[:3, :3].copy(), X[:3, 3].copy()
+        cam, ray, dist = np.empty(3), np.empty(pts.shape), np.empty(len(pts))
+        _camera_rays(pts, R, t, camera_P, cam, ray, dist)
+        ray_ref = pts @ R.T + t - (R @ camera_P + t)
+        dist_ref = np.linalg.norm(ray_ref, axis=1)
+        np.testing.assert_allclose(dist, dist_ref, rtol=1e-15, atol=0)
+        np.testing.assert_allclose(ray, ray_ref / dist_ref[:, None], rtol=0, atol=1e-15)
