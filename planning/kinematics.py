@@ -277,6 +277,11 @@ def _ik_one(X, q4_prev, lo, hi, q_out, valid_out):
                     vj, okj = _shift_into_limits(qq[j], lo[j], hi[j])
                     q_out[b, j] = vj
                     ok = ok and okj
+                # FLIP means q5 < 0: at q5 = 0 exactly no FLIP configuration reaches
+                # the pose (its -q5 is -0.0, whose flags read NOFLIP), so the branch
+                # has no solution rather than a copy of NOFLIP's under the wrong flags.
+                if wr == 1 and not q_out[b, 4] < 0.0:
+                    ok = False
                 valid_out[b] = ok
 
 

@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from scancell.models import cell as C
@@ -46,6 +46,9 @@ def test_flags_of_named_poses():
 
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6))
+# Found by hypothesis: q5 = 0 exactly, where a FLIP copy of the NOFLIP answer (q5 = -0.0)
+# read as NOFLIP; kept so every run checks it.
+@example([0.9663339753991957, 0.0, 0.32097278486293807, 0.0, 0.5, 0.0])
 def test_ik_round_trip_property(u):
     q = C.JOINT_LOWER + np.asarray(u) * (C.JOINT_UPPER - C.JOINT_LOWER)
     X = K.fk(q)
