@@ -26,11 +26,13 @@ from scancell import units
 SCENARIO = "max_locations: 15\n"
 
 
-def lcm_table_text(lcm_url: str, prefix: str, status_hz: float | None = None) -> str:
+def lcm_table_text(lcm_url: str, prefix: str, status_hz: float | None = None,
+                   stale_after_s: float | None = None) -> str:
     """Scenario lines for a !LcmTable on its own bus at ``lcm_url``."""
     hz = f", status_hz: {status_hz}" if status_hz is not None else ""
+    stale = f", stale_after_s: {stale_after_s}" if stale_after_s is not None else ""
     return (f'lcm_buses: {{table: {{lcm_url: "{lcm_url}"}}}}\n'
-            f"table: !LcmTable {{lcm_bus: table, channel_prefix: {prefix}{hz}}}\n")
+            f"table: !LcmTable {{lcm_bus: table, channel_prefix: {prefix}{hz}{stale}}}\n")
 
 
 def emulator_at(theta: float, trigger_hz: float | None = 25.0):
@@ -105,8 +107,13 @@ class SwapRun:
     notes: str = ""
 
 
-def run_swap(text: str = SCENARIO, status_hz: float = 50.0, poll_hz: float = 50.0) -> dict:
-    """The three runs of one scenario: {'sim', 'serial', 'lcm'} -> SwapRun."""
+def run_swap(text: str = SCENARIO, status_hz: float = 50.0, poll_hz: float = 50.0,
+             io_timeout_s: float | None = None) -> dict:
+    """The three runs of one scenario: {'sim', 'serial', 'lcm'} -> SwapRun.
+
+    ``io_timeout_s``: the serial reply timeout of the !SerialTable and of the bridge,
+    and twice it the !LcmTable's ``stale_after_s`` (None: the defaults).  Tests on a
+    busy host raise it: a late reply there is the host, not what they check."""
     from scancell.diagrams.builder import build_diagram, prepare_scan
     from scancell.diagrams.scenario import load_scenario
     from scancell.diagrams.simulate import run_simulation
@@ -119,7 +126,8 @@ def run_swap(text: str = SCENARIO, status_hz: float = 50.0, poll_hz: float = 50.
 
     emu = emulator_at(prepared.theta0)
     try:
-        serial = load_scenario(data=text + f"table: !SerialTable {{url: {emu.url}, poll_hz: {poll_hz}}}\n")
+        timeout = f", timeout_s: {io_timeout_s}" if io_timeout_s is not None else ""
+        serial = load_scenario(data=text + f"table: !SerialTable {{url: {emu.url}, poll_hz: {poll_hz}{timeout}}}\n")
         cell = build_diagram(serial, prepared)
         runs["serial"] = SwapRun("serial", cell, run_simulation(cell, progress=False))
         cell.table.close()
@@ -128,9 +136,11 @@ def run_swap(text: str = SCENARIO, status_hz: float = 50.0, poll_hz: float = 50.
 
     emu = emulator_at(prepared.theta0)
     lcm_url, prefix = lcm_test_url()
-    bridge = start_bridge(emu.url, lcm_url, prefix, status_hz)
+    extra = ("--timeout", str(io_timeout_s)) if io_timeout_s is not None else ()
+    bridge = start_bridge(emu.url, lcm_url, prefix, status_hz, extra)
     try:
-        lcm = load_scenario(data=text + lcm_table_text(lcm_url, prefix, status_hz))
+        stale = 2.0 * io_timeout_s if io_timeout_s is not None else None
+        lcm = load_scenario(data=text + lcm_table_text(lcm_url, prefix, status_hz, stale))
         cell = build_diagram(lcm, prepared)
         runs["lcm"] = SwapRun("lcm", cell, run_simulation(cell, progress=False))
     finally:

@@ -28,7 +28,7 @@ raises ValueError naming the channel and URL if none comes (no bridge running) â
 at build time, before any motion.  During the run the translator raises
 ``TableDriverError`` when the bridge reports an error for this session (a rejected
 command, a silent or vanished device) or when no new status has arrived for
-``STATUS_STALE_S`` (the bridge died).
+the scenario's ``stale_after_s`` (the bridge died).
 """
 
 from __future__ import annotations
@@ -59,8 +59,6 @@ from scancell.hardware import protocol as pr
 
 # How long add_lcm_table waits for the bridge's first status (s).
 BRIDGE_WAIT_S = 3.0
-# No new status for this long (simulated = wall time) stops the run (s).
-STATUS_STALE_S = 1.0
 # How often the translator checks the status for errors and staleness (s).
 CHECK_PERIOD_S = 0.05
 
@@ -222,8 +220,10 @@ class LcmTableTranslator(CellLeafSystem):
     initialization (each simulation), so the bridge tells runs apart.
     """
 
-    def __init__(self, status_channel: str = "", lcm_url: str = "", key: bytes | None = None):
+    def __init__(self, status_channel: str = "", lcm_url: str = "", key: bytes | None = None,
+                 stale_after_s: float = LcmTable.stale_after_s):
         super().__init__()
+        self._stale_after_s = float(stale_after_s)  # no new status for this long stops the run
         self._where = f"table-bridge on {status_channel!r} ({lcm_url})"
         self._key = key  # the bridge's per-run key: every command is signed with it
         self._mem = self.DeclareAbstractState(AbstractValue.Make(_LcmMemory()))
@@ -259,7 +259,7 @@ class LcmTableTranslator(CellLeafSystem):
             raise TableDriverError(f"{self._where} reports: {msg.error} (t = {t:.3f} s); the scan stops")
         if msg.timestamp != mem.last_stamp:
             state.get_mutable_abstract_state(self._mem).set_value(dc.replace(mem, last_stamp=msg.timestamp, seen_at=t))
-        elif t - mem.seen_at > STATUS_STALE_S:
+        elif t - mem.seen_at > self._stale_after_s:
             raise TableDriverError(f"no status from {self._where} for {t - mem.seen_at:.2f} s (t = {t:.3f} s): "
                                    "did the bridge stop? the scan stops")
 
@@ -297,7 +297,7 @@ def add_lcm_table(builder: DiagramBuilder, config: LcmTable, lcm, where: str = "
     wait_for_status(lcm, subscriber, BRIDGE_WAIT_S, f"table-bridge on {status_channel!r} ({where})")
     # The bridge wrote its key when it started: commands not signed with it are refused.
     key = read_key(config.channel_prefix)
-    translator = sub.AddNamedSystem("translator", LcmTableTranslator(status_channel, where, key))
+    translator = sub.AddNamedSystem("translator", LcmTableTranslator(status_channel, where, key, config.stale_after_s))
     sub.Connect(subscriber.get_output_port(), translator.GetInputPort("lcm.status"))
     sub.Connect(translator.GetOutputPort("lcm.command"), publisher.get_input_port())
     for port in (COMMAND, TRIGGER):

@@ -84,6 +84,10 @@ class LcmTable:
     channel_prefix: str = "SCANCELL_TABLE"
     # How often the bridge publishes the table status (Hz); informational here.
     status_hz: float = 50.0
+    # No new status for this long (s, simulated = wall time) stops the run: the bridge
+    # died or starves.  Raise it on a heavily loaded host; a live bridge sends one every
+    # 1/status_hz.
+    stale_after_s: float = 1.0
 
 
 TableDriver = typing.Union[SimTable, SerialTable, LcmTable]
@@ -305,6 +309,10 @@ class Scenario:
             if t.lcm_bus not in self.lcm_buses:
                 bad("table.lcm_bus", f"no bus {t.lcm_bus!r} in lcm_buses (have {sorted(self.lcm_buses)})")
             finite_in("table.status_hz", t.status_hz, 1.0, 1000.0)
+            finite_in("table.stale_after_s", t.stale_after_s, 0.0, 60.0, lo_open=True)
+            if t.stale_after_s * t.status_hz < 2.0:
+                bad("table.stale_after_s", f"must cover at least two status periods (2 / status_hz = "
+                                           f"{2.0 / t.status_hz:g} s), got {t.stale_after_s!r}")
         if self.start_angle_deg is not None:
             finite_in("start_angle_deg", self.start_angle_deg, -1e5, 1e5)
         from scancell.planning.kinematics import ConfigFlags

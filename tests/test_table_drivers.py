@@ -46,6 +46,10 @@ IN_PORTS = (TF.COMMAND, TF.TRIGGER)
 OUT_PORTS = (TF.POSITION_MEASURED, TF.VELOCITY_MEASURED, TF.POSITION_LATCHED, TF.MOVING)
 MAX_DIFF_DEG, RMS_DIFF_DEG = 3.0, 2.0
 MAX_TRACKING_DEG = 0.6
+# Serial reply timeout for the runs that must complete (the bridge's too; the LCM
+# staleness twice it): a late reply on a busy test host is the host, not what these
+# tests check.  The timeout tests below set their own, short ones.
+IO_TIMEOUT_S = 2.0
 
 
 def _ports(system):
@@ -56,7 +60,7 @@ def _ports(system):
 
 @pytest.fixture(scope="module")
 def swap():
-    return swap_harness.run_swap(swap_harness.SCENARIO)
+    return swap_harness.run_swap(swap_harness.SCENARIO, io_timeout_s=IO_TIMEOUT_S)
 
 
 @pytest.fixture(scope="module")
@@ -123,6 +127,33 @@ def test_lcm_table_without_a_bridge_fails_at_build_time(prepared, monkeypatch):
     scenario = load_scenario(data=swap_harness.SCENARIO + swap_harness.lcm_table_text(lcm_url, f"NOBODY_{prefix}"))
     with pytest.raises(ValueError, match="no status from table-bridge.*NOBODY_"):
         build_diagram(scenario, prepared)
+
+
+def test_a_bridge_that_dies_mid_run_stops_the_scan_after_stale_after_s(prepared):
+    """No new status for the scenario's stale_after_s: the run raises naming the
+    bridge, about that long after the bridge's last status (the check runs every
+    50 ms), not at the default."""
+    emu = swap_harness.emulator_at(prepared.theta0)
+    lcm_url, prefix = swap_harness.lcm_test_url()
+    bridge = swap_harness.start_bridge(emu.url, lcm_url, prefix)
+    try:
+        scenario = load_scenario(data=swap_harness.SCENARIO
+                                 + swap_harness.lcm_table_text(lcm_url, prefix, stale_after_s=0.4))
+        assert scenario.table.stale_after_s == 0.4
+        cell = build_diagram(scenario, prepared)
+        threading.Timer(1.0, bridge.kill).start()
+        with pytest.raises(TableDriverError, match=r"no status from table-bridge .* for 0\.[45]\d s .*bridge stop"):
+            run_simulation(cell, duration=10.0, progress=False)
+    finally:
+        swap_harness.stop_process(bridge)
+        emu.stop()
+
+
+@pytest.mark.parametrize("value, message", [(float("nan"), "finite number"), (0.0, "finite number"),
+                                            (0.01, "two status periods")])
+def test_stale_after_s_is_checked_naming_the_field(value, message):
+    with pytest.raises(ValueError, match=f"table.stale_after_s.*{message}"):
+        load_scenario(data=swap_harness.lcm_table_text("memq://", "P", stale_after_s=value))
 
 
 def test_bridge_with_a_missing_device_exits_naming_it():
@@ -240,14 +271,16 @@ def test_example_hardware_scenarios_build_and_run_a_short_scan():
         prep = prepare_scan(probe)
         emu = swap_harness.emulator_at(prep.theta0)
         serial = load_scenario(scenario_name="SerialTable",
-                               scenario_text=f"{{max_locations: 5, table: !SerialTable {{url: {emu.url}}}}}")
+                               scenario_text=f"{{max_locations: 5, table: !SerialTable {{url: {emu.url}, "
+                                             f"timeout_s: {IO_TIMEOUT_S}}}}}")
         cell = build_diagram(serial, prep)
         assert run_simulation(cell, progress=False).completed
         cell.table.close()
         lcm = load_scenario(scenario_name="LcmTable", scenario_text=(
             f'{{max_locations: 5, lcm_buses: {{table: {{lcm_url: "{lcm_url}"}}}}, '
-            f"table: !LcmTable {{channel_prefix: {prefix}}}}}"))
-        bridge = swap_harness.start_bridge(emu.url, lcm_url, prefix, lcm.table.status_hz)
+            f"table: !LcmTable {{channel_prefix: {prefix}, stale_after_s: {2 * IO_TIMEOUT_S}}}}}"))
+        bridge = swap_harness.start_bridge(emu.url, lcm_url, prefix, lcm.table.status_hz,
+                                           ("--timeout", str(IO_TIMEOUT_S)))
         assert run_simulation(build_diagram(lcm, prep), progress=False).completed
     finally:
         if bridge is not None:
