@@ -18,14 +18,19 @@ file is one work unit (its module-scoped fixtures are computed once, on one work
 except the files in ``WALLCLOCK_FILES``, which share one unit so that no two of them
 run at the same time: they pace real processes to the wall clock (LCM bridges, the
 flaky-line proxy with its 60 ms client timeout) and each starts helper processes of its
-own.  Units are handed out longest first (``HEAVY_FILES``, measured), so that no long
-file starts last and runs alone.
+own.  Each of their tests also runs *alone on the machine*: it takes an exclusive file
+lock that every other test takes shared (``_machine_lock``), so the other worker waits
+between two of its tests instead of starving the paced processes of a core.  Units are
+handed out longest first (``HEAVY_FILES``, measured), so that no long file starts last
+and runs alone.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
+import tempfile
 from dataclasses import dataclass
 
 import pytest
@@ -137,3 +142,37 @@ def pytest_collection_modifyitems(config, items):
         return rank.get(unit.rsplit("/", 1)[-1], len(rank))
 
     items[:] = sorted(items, key=key)  # stable: inside a unit, collection order
+
+
+@contextlib.contextmanager
+def _machine_lock(config, exclusive: bool):
+    """Shared (any test) or exclusive (a wall-clock-paced test) hold on the machine
+    across the xdist workers of one run; a no-op without xdist.  A gate taken first
+    gives the exclusive side precedence: once it waits, no new shared holder starts."""
+    uid = getattr(config, "workerinput", {}).get("testrunuid")
+    if uid is None:
+        yield
+        return
+    base = os.path.join(tempfile.gettempdir(), f"scancell-pytest-{uid}")
+    with open(base + ".gate", "a+") as gate, open(base + ".lock", "a+") as lock:
+        if exclusive:
+            fcntl.flock(gate, fcntl.LOCK_EX)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        else:
+            fcntl.flock(gate, fcntl.LOCK_SH)
+            fcntl.flock(lock, fcntl.LOCK_SH)
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+            fcntl.flock(gate, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Setup, call and teardown of a wall-clock-paced test (its module fixtures included)
+    under the exclusive lock; every other test under the shared one."""
+    exclusive = _work_unit(item.nodeid.split("::", 1)[0]) == "wallclock"
+    with _machine_lock(item.config, exclusive):
+        yield
