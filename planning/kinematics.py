@@ -45,6 +45,7 @@ DEFAULT_FLAGS = "RIGHTY ABOVE NOFLIP"
 _A1, _A2, _A3 = (float(v) for v in C.DH_A[:3])
 _D1, _D4 = float(C.DH_D[0]), float(C.DH_D[3])
 _D6 = float(C.D6_FLANGE)
+_DH_A, _DH_D = C.DH_A.astype(float), C.DH_D.astype(float)
 _PHI3 = float(np.arctan2(_A3, _D4))
 _COS_PHI3, _SIN_PHI3 = float(np.cos(_PHI3)), float(np.sin(_PHI3))
 _R3 = float(np.hypot(_A3, _D4))
@@ -276,6 +277,11 @@ def _ik_one(X, q4_prev, lo, hi, q_out, valid_out):
                     vj, okj = _shift_into_limits(qq[j], lo[j], hi[j])
                     q_out[b, j] = vj
                     ok = ok and okj
+                # FLIP means q5 < 0: at q5 = 0 exactly no FLIP configuration reaches
+                # the pose (its -q5 is -0.0, whose flags read NOFLIP), so the branch
+                # has no solution rather than a copy of NOFLIP's under the wrong flags.
+                if wr == 1 and not q_out[b, 4] < 0.0:
+                    ok = False
                 valid_out[b] = ok
 
 
@@ -512,6 +518,82 @@ def flange_target(X_TP, theta, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarra
     theta (...) broadcast: X_WF = X_WT(theta) X_TP X_PF."""
     X_TP = np.asarray(X_TP, dtype=float)
     return X_WT(theta, layout) @ X_TP @ invert_transform(X_FP(layout))
+
+
+# The compiled paths of the online systems compute products as numpy's ``@`` does
+# (OpenBLAS here): each entry summed in k order, with fused multiply-adds where the
+# CPU has them -- so their poses are numpy's, bit for bit (tests/test_kinematics.py
+# and tests/test_scan_probe.py hold them together).
+@numba.njit(cache=True, fastmath={"contract"})
+def dot3_as_blas(a0, a1, a2, b0, b1, b2):
+    """a0 b0 + a1 b1 + a2 b2 as a matrix product's entry (comment above)."""
+    acc = 0.0
+    acc += a0 * b0
+    acc += a1 * b1
+    acc += a2 * b2
+    return acc
+
+
+@numba.njit(cache=True, fastmath={"contract"})
+def _matmul4(A, B, C):
+    """C = A B for (4, 4) transforms, as numpy's ``@`` (comment above)."""
+    for i in range(4):
+        for j in range(4):
+            acc = 0.0
+            for k in range(4):
+                acc += A[i, k] * B[k, j]
+            C[i, j] = acc
+
+
+@numba.njit(cache=True)
+def flange_target_kernel(X_TP, c, s, table_xy, table_top_z, X_PF, X_WF):
+    """``flange_target`` of one location X_TP (4, 4) at one table angle given by its
+    cosine ``c`` and sine ``s`` (as ``X_WT`` takes them, ``np.cos`` / ``np.sin``),
+    into ``X_WF`` (4, 4); ``X_PF`` is ``invert_transform(X_FP(layout))``.  The
+    online follower's compiled path: the same entries as ``X_WT(theta) @ X_TP @ X_PF``."""
+    X = np.zeros((4, 4))
+    X[0, 0], X[0, 1], X[0, 3] = c, -s, table_xy[0]
+    X[1, 0], X[1, 1], X[1, 3] = s, c, table_xy[1]
+    X[2, 2], X[2, 3], X[3, 3] = 1.0, table_top_z, 1.0
+    tmp = np.empty((4, 4))
+    _matmul4(X, X_TP, tmp)
+    _matmul4(tmp, X_PF, X_WF)
+
+
+@numba.njit(cache=True)
+def probe_in_table_kernel(ct, st, ca, sa, c, s, table_xy, table_top_z, standoff, X_TP):
+    """X_TP = inv(X_WT(theta)) X_WF(q) X_FP for one pose, into ``X_TP`` (4, 4), from
+    the cosines and sines of the DH angles (``ct``, ``st``: of q + DH_THETA_OFFSET;
+    ``ca``, ``sa``: of DH_ALPHA) and of the table angle (c, s), as numpy gives them:
+    the entries of ``dh_transforms`` / ``fk`` / ``X_WT`` composed in the same order
+    (``scanning.alignment.probe_in_table``'s one-pose path; a test holds them equal)."""
+    X = np.empty((4, 4))
+    A = np.zeros((4, 4))
+    tmp = np.empty((4, 4))
+    for i in range(6):
+        A[0, 0], A[0, 1], A[0, 2], A[0, 3] = ct[i], -st[i] * ca[i], st[i] * sa[i], _DH_A[i] * ct[i]
+        A[1, 0], A[1, 1], A[1, 2], A[1, 3] = st[i], ct[i] * ca[i], -ct[i] * sa[i], _DH_A[i] * st[i]
+        A[2, 1], A[2, 2], A[2, 3] = sa[i], ca[i], _DH_D[i]
+        A[3, 3] = 1.0
+        if i == 0:
+            X[:, :] = A
+        else:
+            _matmul4(X, A, tmp)
+            X[:, :] = tmp
+    for k in range(3):
+        X[k, 3] += _D6 * X[k, 2]
+    # X_WP = X_WF X_FP (a translation by the stand-off along z_F).
+    F = np.zeros((4, 4))
+    F[0, 0], F[1, 1], F[2, 2], F[3, 3], F[2, 3] = 1.0, 1.0, 1.0, 1.0, standoff
+    X_WP = np.empty((4, 4))
+    _matmul4(X, F, X_WP)
+    # inv(X_WT): R^T, -R^T p (a 3-term sum per entry, in order, as einsum does here).
+    inv = np.zeros((4, 4))
+    inv[0, 0], inv[0, 1], inv[1, 0], inv[1, 1], inv[2, 2], inv[3, 3] = c, s, -s, c, 1.0, 1.0
+    px, py, pz = table_xy[0], table_xy[1], table_top_z
+    for k in range(3):
+        inv[k, 3] = -(inv[k, 0] * px + inv[k, 1] * py + inv[k, 2] * pz)
+    _matmul4(inv, X_WP, X_TP)
 
 
 def probe_pose(q, layout: CellLayout = DEFAULT_LAYOUT) -> np.ndarray:

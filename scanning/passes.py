@@ -75,10 +75,23 @@ class ScanPass:
 
 @dataclass
 class ScanPlan:
-    """The passes of a whole-part scan, in order."""
+    """The passes of a whole-part scan, in order.  ``joint_margin_deg``: if set, the
+    map keeps only the table angles where, at every location of the joined scan
+    (transfers included), each arm joint whose range is under a turn (joints 1, 2, 3,
+    5) stays this far inside its limits (``joints_within``).  The map's joint-range
+    factor only falls to zero at a limit, and Ray Shooting keeps the table as long as
+    the cells are bright, so without the floor a scan whose free band is edged by a
+    joint limit rides that edge (the sphere's bands: joint 5 at 0.0 deg)."""
 
     workpiece: str
     passes: list = field(default_factory=list)
+    joint_margin_deg: float | None = None
+    # Joint 6 (the probe's roll, limits +-360 deg) as the IK gives it within +-q6_max_deg
+    # at every location (``joint_value_within``): with the table still, the arm can
+    # circle a small top (the sphere's cap), rolling joint 6 a turn per circle, until
+    # it meets +-360 deg and the follower's next IK (the angle nearest the last within
+    # the limits) is a turn away: the servo spun the probe a full turn in 0.2 s.
+    q6_max_deg: float | None = None
 
     def __post_init__(self):
         if not self.passes:
@@ -126,6 +139,19 @@ def _disc_raster(radius, top_z, standoff, step=STEP):
 # from the inward horizontal, deg; negative: looking up).  The incidence at the aim
 # point is the latitude's depth minus the upward tilt.
 SPHERE_BANDS = ((-20.0, -10.0), (-40.0, -20.0), (-58.0, -25.0), (-72.0, -25.0))
+# Every part's scan keeps its joints this far (deg) inside their limits
+# (ScanPlan.joint_margin_deg): the sphere's bands' free table angles are edged by
+# joint 5's limit on both sides, ~5 deg from the best angle, and the cylinder's plan
+# had ridden joint 5 to 0.8 deg and its export joint 3 to 0.4 deg.
+JOINT_MARGIN_DEG = 4.0
+# Parts whose plan keeps no joint-margin floor and no joint-6 bound (they would cost
+# them coverage).
+NO_JOINT_MARGIN = frozenset()
+# ... and its joint 6 within this (deg) of zero as the IK gives it (ScanPlan.q6_max_deg;
+# the margin to +-180 deg is wider than joint 6 turns between two locations): the
+# sphere's arm had circled its cap, winding joint 6 to its +-360 deg limit, and the
+# stepped part's had come within 3.0 deg of it.
+Q6_MAX_DEG = 150.0
 # At most this table speed (deg/s) on a band around the axis: two thirds of the
 # planner's default 30 deg/s limit, room for the arm's side-to-side corrections.
 BAND_TABLE_SPEED_DEG = 20.0
@@ -141,13 +167,29 @@ CORNER_TURN_DEG = 4.5
 # The cavity's wall bands: joint 4 within this (deg) at their locations
 # (ScanPass.q4_max_deg).
 CAVITY_Q4_MAX_DEG = 150.0
+# ... and their stand-offs (m; propose_passes says why).
+CAVITY_HIGH_STANDOFF = 0.160
+CAVITY_LOW_STANDOFF = 0.180
 
 
-def _q4_within(X_WF, branch: int, q4_max_deg: float) -> np.ndarray:
+def joint_value_within(X_WF, branch: int, joint: int, max_deg: float) -> np.ndarray:
     """(...) bool: the branch's IK reaches the flange poses X_WF (..., 4, 4) with
-    |q4| <= q4_max_deg (q4 as the IK gives it, in (-180, 180])."""
+    |q[joint]| <= max_deg (the angle as the IK gives it, in (-180, 180]; joint 0-based).
+    For a joint whose range is more than a turn (4, 6) the follower's continuous angle
+    then stays the IK's, never winding a turn."""
     q, valid = K.ik(X_WF)
-    return valid[..., branch] & (np.abs(q[..., branch, 3]) <= units.deg_to_rad(q4_max_deg))
+    return valid[..., branch] & (np.abs(q[..., branch, joint]) <= units.deg_to_rad(max_deg))
+
+
+def joints_within(X_WF, branch: int, margin_deg: float) -> np.ndarray:
+    """(...) bool: the branch's IK reaches the flange poses X_WF (..., 4, 4) with each
+    joint whose range is under a turn (its angle has one value: joints 1, 2, 3, 5)
+    at least ``margin_deg`` inside its limits (ScanPlan.joint_margin_deg)."""
+    q, valid = K.ik(X_WF)
+    qb = q[..., branch, :]
+    single = (C.JOINT_UPPER - C.JOINT_LOWER) < 2 * np.pi
+    margin = np.minimum(qb - C.JOINT_LOWER, C.JOINT_UPPER - qb)[..., single].min(axis=-1)
+    return valid[..., branch] & (margin >= units.deg_to_rad(margin_deg))
 
 
 def _wall_bands(size_x, size_y, heights, tilt_deg, standoff, inward=False, margin=EDGE_MARGIN, step=STEP,
@@ -208,16 +250,18 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
     can space them wider."""
     wp = C.workpiece(workpiece)
 
-    def make(name, X):
-        return ScanPass(name, ScanPath(X, dt=dt, standoff=standoff, name=name, workpiece=workpiece))
+    def make(name, X, at=None):
+        return ScanPass(name, ScanPath(X, dt=dt, standoff=at or standoff, name=name, workpiece=workpiece))
 
     if wp.kind == "cylinder":
         r, h = wp.size
         n_ring = int(round(2 * np.pi * r / step))
-        # From 35 mm up to 10 mm above the top edge, 25 mm a turn: with the 40 mm line,
-        # every azimuth is seen from the low band's reach to the top edge.
+        # From 40 mm up to 10 mm above the top edge, 25 mm a turn: with the 40 mm line,
+        # every azimuth is seen from the low band's reach to the top edge.  (From 35 mm,
+        # the probe body's lower edge passed 4.5 mm over the table disc: within the
+        # required clearance, scancell.limits.PROBE_CLEARANCE.)
         helix = cylinder_pattern(r, h, standoff=standoff, turns=5.0, per_turn=n_ring, margin=-0.010,
-                                 bottom_margin=0.035, dt=dt)
+                                 bottom_margin=0.040, dt=dt)
         passes = [make("side, low band", _ring(0.020, r, 35.0, n_ring, standoff, dt, phi0=2 * np.pi / n_ring)[::-1]),
                   make("side, helix", helix.X_TP),
                   make("top, raster", _disc_raster(r, h, standoff, step))]
@@ -256,11 +300,17 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
             # probe body touches the next wall), two bands: the high one tilted 40 deg
             # down into the wall, the low one 50 deg (flatter, the probe body would dip
             # under the rim); the corners between, turned in steps (_wall_bands).
-            (high,) = _wall_bands(cx, cy, (floor + 0.75 * (depth - floor),), 40.0, standoff, inward=True,
-                                  margin=0.030, step=step)
-            (low,) = _wall_bands(cx, cy, (floor + 0.3 * (depth - floor),), 50.0, standoff, inward=True,
-                                 margin=0.030, step=step)
-            cavity = [make("cavity walls, high band", high), make("cavity walls, low band", low)]
+            # Both backed off from the 150 mm stand-off (within the 100-200 mm range) to
+            # keep the probe body's required clearance (scancell.limits) near the
+            # corners: at 150 mm it came within 6 mm of the walls at 8 of the high
+            # band's locations (5.0 mm at the closest) and 35 of the low band's
+            # (2.4 mm), which the map would leave out; at 160 / 180 mm none (8.2 / 7.7 mm).
+            (high,) = _wall_bands(cx, cy, (floor + 0.75 * (depth - floor),), 40.0, CAVITY_HIGH_STANDOFF,
+                                  inward=True, margin=0.030, step=step)
+            (low,) = _wall_bands(cx, cy, (floor + 0.3 * (depth - floor),), 50.0, CAVITY_LOW_STANDOFF,
+                                 inward=True, margin=0.030, step=step)
+            cavity = [make("cavity walls, high band", high, CAVITY_HIGH_STANDOFF),
+                      make("cavity walls, low band", low, CAVITY_LOW_STANDOFF)]
             for p in cavity:
                 p.q4_max_deg = CAVITY_Q4_MAX_DEG
             passes += cavity
@@ -294,7 +344,9 @@ def propose_passes(workpiece: str, standoff: float = 0.150, dt: float = 0.2, ste
                   make("walls, high band", high), make("walls, low band", low)]
     else:  # pragma: no cover - cell.WORKPIECES holds these kinds only
         raise ValueError(f"no scan passes for workpiece kind {wp.kind!r}")
-    return ScanPlan(workpiece, passes)
+    floor = workpiece not in NO_JOINT_MARGIN
+    return ScanPlan(workpiece, passes, joint_margin_deg=JOINT_MARGIN_DEG if floor else None,
+                    q6_max_deg=Q6_MAX_DEG if floor else None)
 
 
 # -- transfers ----------------------------------------------------------------------------
@@ -465,6 +517,35 @@ def retract_waypoints(X_TP, envelope, layout=DEFAULT_LAYOUT, retreat: float = TR
         return np.array([f, f1])
     h = max(safe_height(envelope, layout, clearance), f1[2])
     return np.array([f, f1, [f1[0], f1[1], h]])
+
+
+def leaves_envelope(X_a, X_b, envelope, layout=DEFAULT_LAYOUT) -> bool:
+    """Whether a pause between locations X_a and X_b (in T) takes the probe out of the
+    swept ``envelope`` (either's way out has more than its own flange): then the probe
+    comes back in along X_b's way out; otherwise it goes onto X_b in joint space."""
+    return any(len(retract_waypoints(X, envelope, layout)) > 1 for X in (X_a, X_b))
+
+
+def way_out_fraction(t, retract_time: float):
+    """The fraction of the way out (``retract_pose``'s w) at ``t`` s after a pause
+    began, given ``retract_time`` for it: smooth start and stop (scalar or array)."""
+    from scancell.planning.value import smoothstep
+
+    w = smoothstep(np.minimum(np.maximum(np.asarray(t, dtype=float) / retract_time, 0.0), 1.0))
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def way_back(u: float) -> tuple:
+    """Where the resume of a pause that ``leaves_envelope`` stands at fraction ``u``
+    of the resume time: (``"across"``, w) in the first half, the arm w of the way in
+    joint space from its held q onto the next location's way out (outside the
+    envelope); (``"in"``, w) in the second half, the probe at fraction w of that way
+    out (1 -> 0: in along it onto the location)."""
+    from scancell.planning.value import smoothstep
+
+    if u < 0.5:
+        return "across", float(smoothstep(2 * u))
+    return "in", 1.0 - float(smoothstep(2 * u - 1))
 
 
 def retract_pose(X_TP, envelope, w: float, layout=DEFAULT_LAYOUT) -> np.ndarray:
