@@ -238,19 +238,43 @@ _COS_ALPHA, _SIN_ALPHA = np.cos(C.DH_ALPHA), np.sin(C.DH_ALPHA)  # as dh_transfo
 TABLE_TOLERANCE = 0.5e-3
 
 
+# Profiles aligned per call of ``align_profiles``' progress callback (a whole-part
+# scan's ~2600 profiles take seconds; every point depends on its own profile only).
+ALIGN_CHUNK_PROFILES = 400
+
+
 def align_profiles(profiles, theta: str = "latched", layout: CellLayout = DEFAULT_LAYOUT,
-                   keep_table: bool = False, normals: bool = True) -> PointCloud:
+                   keep_table: bool = False, normals: bool = True, on_progress=None) -> PointCloud:
     """One cloud in T from profiles.  ``theta``: 'latched' (the table angle latched
     on the trigger) or 'read_later' (the angle read after it: the un-latched
     comparison).  Normals from ``profile_normals_P`` (none with ``normals=False``:
     a cloud only measured against the surface).  Points on or below the table
     top (within ``TABLE_TOLERANCE``) are dropped unless ``keep_table``: the probe sees
-    the disc beside the part; ``meta['table_points']`` counts them."""
+    the disc beside the part; ``meta['table_points']`` counts them.  ``on_progress``:
+    called as (profiles done, total) after each ``ALIGN_CHUNK_PROFILES`` profiles,
+    which are aligned a chunk at a time (the same cloud, bit for bit)."""
     profiles = list(profiles)
     if not profiles:
         raise ValueError("no profiles to align (the scan produced none)")
     if theta not in ("latched", "read_later"):
         raise ValueError(f"theta must be 'latched' or 'read_later', got {theta!r}")
+    if sum(len(p.points_P) for p in profiles) == 0:
+        raise ValueError(f"all {len(profiles)} profiles are empty: nothing was in the probe's range")
+    step = len(profiles) if on_progress is None else ALIGN_CHUNK_PROFILES
+    parts = []
+    for k in range(0, len(profiles), step):
+        parts.append(_align_chunk(profiles[k:k + step], theta, layout, keep_table, normals))
+        if on_progress is not None:
+            on_progress(min(k + step, len(profiles)), len(profiles))
+    pts, nrm, index, n_table = (parts[0] if len(parts) == 1 else
+                                (np.concatenate([c[0] for c in parts]),
+                                 None if not normals else np.concatenate([c[1] for c in parts]),
+                                 np.concatenate([c[2] for c in parts]), sum(c[3] for c in parts)))
+    return PointCloud(pts, nrm, index, meta={"theta": theta, "n_profiles": len(profiles), "table_points": n_table})
+
+
+def _align_chunk(profiles, theta, layout, keep_table, normals):
+    """(points, normals or None, profile index, table points dropped) of ``profiles``."""
     q = np.array([p.q_latched for p in profiles])
     th = np.array([p.theta_latched if theta == "latched" else p.theta_read_later for p in profiles], dtype=float)
     if not np.all(np.isfinite(th)):
@@ -258,8 +282,6 @@ def align_profiles(profiles, theta: str = "latched", layout: CellLayout = DEFAUL
         raise ValueError(f"table angle '{theta}' is missing (NaN) for profiles {bad}")
     X = probe_in_table(q, th, layout)  # (n, 4, 4)
     counts = np.array([len(p.points_P) for p in profiles])
-    if counts.sum() == 0:
-        raise ValueError(f"all {len(profiles)} profiles are empty: nothing was in the probe's range")
     pts_P = np.concatenate([p.points_P for p in profiles])
     owner = np.repeat(np.arange(len(profiles)), counts)
     R, t = X[owner, :3, :3], X[owner, :3, 3]
@@ -270,8 +292,7 @@ def align_profiles(profiles, theta: str = "latched", layout: CellLayout = DEFAUL
         nrm = np.einsum("nij,nj->ni", R, nrm_P)
     index = np.array([p.index for p in profiles])[owner]
     part = np.ones(len(pts), dtype=bool) if keep_table else pts[:, 2] > TABLE_TOLERANCE
-    return PointCloud(pts[part], None if nrm is None else nrm[part], index[part],
-                      meta={"theta": theta, "n_profiles": len(profiles), "table_points": int((~part).sum())})
+    return pts[part], None if nrm is None else nrm[part], index[part], int((~part).sum())
 
 
 def alignment_errors(profiles, theta_true, q_true=None, theta: str = "latched",

@@ -169,7 +169,8 @@ def evaluate(run: ScanRun, line, layout=DEFAULT_LAYOUT, radius: float = COVERAGE
                           theta_true=None if run.theta_true is None else np.asarray(run.theta_true)[on])
             loc = loc[on]
     mesh = SurfaceMesh.of_workpiece(run.workpiece)
-    cloud = align_profiles(run.profiles, "latched", layout)
+    cloud = align_profiles(run.profiles, "latched", layout,
+                           on_progress=lambda k, n: bar.set_postfix_str(f"aligning {k}/{n} profiles"))
     t_align = time.perf_counter() - t0
     bar.set_postfix_str("distances (latched)"), bar.update()
     res = {"workpiece": run.workpiece, "n_profiles": len(run.profiles), "n_points": len(cloud),

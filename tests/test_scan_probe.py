@@ -47,6 +47,20 @@ def test_unlatched_alignment_is_worse_when_the_table_moves(moving_scan):
     assert np.sqrt(np.mean(later**2)) > 100 * np.sqrt(np.mean(lat**2))
 
 
+def test_aligning_a_chunk_at_a_time_gives_the_same_cloud_and_reports_progress(moving_scan, monkeypatch):
+    from scancell.scanning import alignment as A
+
+    whole = align_profiles(moving_scan.profiles)
+    monkeypatch.setattr(A, "ALIGN_CHUNK_PROFILES", 7)  # chunks of 7 profiles, the last one short
+    seen = []
+    chunked = align_profiles(moving_scan.profiles, on_progress=lambda k, n: seen.append((k, n)))
+    n = len(moving_scan.profiles)
+    assert seen[-1] == (n, n) and len(seen) == -(-n // 7) and [k for k, _ in seen] == sorted(k for k, _ in seen)
+    for a, b in ((whole.points, chunked.points), (whole.normals, chunked.normals), (whole.profile, chunked.profile)):
+        np.testing.assert_array_equal(a, b)
+    assert whole.meta == chunked.meta
+
+
 def test_ply_opens_with_trimesh_and_holds_the_npz_points(moving_scan, tmp_path):
     trimesh = pytest.importorskip("trimesh")
     cloud = align_profiles(moving_scan.profiles)
