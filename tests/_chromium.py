@@ -2,7 +2,8 @@
 
 Headless Chromium now and then hangs on a ``--screenshot`` and never writes it (seen
 under load, with the same page rendering on the next try): a hung browser is killed
-after ``timeout`` and started again with a fresh profile, up to ``tries`` times.  What
+after ``timeout`` (40 s; a screenshot takes 3-10 s here, 19 s seen at load 8; a hang cost 90 s
+of a test run before) and started again with a fresh profile, up to ``tries`` times.  What
 the page shows is still judged by the test on the screenshot it gets."""
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def executable() -> str:
 
 
 def screenshot(page: Path, png: Path, virtual_ms: int, window=(900, 700), tries: int = 3,
-               timeout: float = 90.0) -> Path:
+               timeout: float = 40.0) -> Path:
     """A screenshot of ``page`` (``window`` pixels) after ``virtual_ms`` of virtual time."""
     exe = executable()
     for attempt in range(tries):
