@@ -36,9 +36,18 @@ def map_value(values, d_theta, theta, j):
     The numba planners call it per sample; ``ConfigurationMap.lookup`` and
     ``inrange`` are it over arrays."""
     n_ang = values.shape[0]
-    u = theta / d_theta
-    if values[int(np.rint(u)) % n_ang, j] <= 0.0:
+    if values[int(np.rint(theta / d_theta)) % n_ang, j] <= 0.0:
         return 0.0
+    return map_interpolant(values, d_theta, theta, j)
+
+
+@numba.njit(cache=True, inline="always")
+def map_interpolant(values, d_theta, theta, j):
+    """The linear interpolation of ``map_value`` alone, without its black-cell rule:
+    the value f takes on approaching theta from an in-range cell (a bound at the edge
+    of the range needs it there, where ``map_value`` is already 0)."""
+    n_ang = values.shape[0]
+    u = theta / d_theta
     fl = np.floor(u)
     w = u - fl
     i0 = int(fl) % n_ang
@@ -46,17 +55,21 @@ def map_value(values, d_theta, theta, j):
 
 
 @numba.njit(cache=True)
-def _map_values(values, d_theta, theta, j, out):
+def _map_values(values, d_theta, theta, j, out, black_rule):
     for k in range(theta.shape[0]):
-        out[k] = map_value(values, d_theta, theta[k], j[k])
+        if black_rule:
+            out[k] = map_value(values, d_theta, theta[k], j[k])
+        else:
+            out[k] = map_interpolant(values, d_theta, theta[k], j[k])
 
 
-def map_values(values, d_theta, theta, j) -> np.ndarray:
-    """``map_value`` over broadcast arrays theta and j (any shapes)."""
+def map_values(values, d_theta, theta, j, black_rule: bool = True) -> np.ndarray:
+    """``map_value`` over broadcast arrays theta and j (any shapes);
+    ``black_rule=False``: ``map_interpolant`` instead."""
     theta, j = np.broadcast_arrays(np.asarray(theta, dtype=float), np.asarray(j, dtype=np.int64))
     out = np.empty(theta.shape)
     _map_values(np.ascontiguousarray(values), float(d_theta), np.ascontiguousarray(theta).reshape(-1),
-                np.ascontiguousarray(j).reshape(-1), out.reshape(-1))
+                np.ascontiguousarray(j).reshape(-1), out.reshape(-1), bool(black_rule))
     return out
 
 

@@ -43,6 +43,7 @@ import numpy as np
 
 from scancell.planning.lower_bound import (_add_grey, _pause_in, _pause_out, _relax_rows, _round_down32,
                                            _turn_transform)
+from scancell.planning.configuration_map import map_values
 from scancell.planning.table_trajectory import CostWeights, TableLimits
 
 _SAFETY = 1e-9  # relative allowance for floating-point rounding taken off every certified figure
@@ -156,10 +157,7 @@ def grey_envelope(cmap, j: int, lo: float, hi: float):
     if not ok.any():
         return None
     xs = xs[ok]
-    u = xs / d
-    i0 = np.floor(u).astype(np.int64)
-    w = u - i0
-    f = (1.0 - w) * v[i0 % A] + w * v[(i0 + 1) % A]
+    f = map_values(cmap.values, d, xs, j, black_rule=False)  # the in-range side's limit at a range edge
     return _lower_hull(xs, 1.0 - f)
 
 
