@@ -130,10 +130,10 @@ class ArmFollower(CellLeafSystem):
     state output ports).
     """
 
-    # Slices of the state vector.
-    _Q, _V, _Q_HOLD, _T, _THETA, _FAILS, _GRAVITY = (slice(0, 6), slice(6, 12), slice(12, 18), 18, 19, 20,
-                                                     slice(21, 27))
-    _SIZE = 27
+    # Slices of the state vector (the module's offsets, which the kernels use).
+    _Q, _V, _Q_HOLD, _T, _THETA, _FAILS, _GRAVITY = (slice(_Q0, _Q0 + 6), slice(_V0, _V0 + 6), slice(_QH0, _QH0 + 6),
+                                                     _T, _THETA, _FAILS, slice(_G0, _G0 + 6))
+    _SIZE = _G0 + 6
 
     def __init__(self, path, flags, q0, dt: float, indices, rate_hz: float = 100.0,
                  cell_layout=C.DEFAULT_LAYOUT, resume_time: float = 1.0, gravity=None, envelope=None,
