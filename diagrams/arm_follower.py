@@ -199,9 +199,7 @@ class ArmFollower(CellLeafSystem):
         X_WF = np.empty((4, 4))
         K.flange_target_kernel(np.ascontiguousarray(X_TP, dtype=float), np.cos(theta), np.sin(theta), self._table_xy,
                                float(self.layout.table_top_z), self._X_PF, X_WF)
-        q = np.empty(6)
-        ok = bool(K.ik_near_kernel(X_WF, np.asarray(q_prev, dtype=float), self.flags.branch, q))
-        return q, ok
+        return K.ik_near(X_WF, q_prev, self.flags.branch)
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(self._x).value()

@@ -348,6 +348,13 @@ def _ik_batch_parallel(X, q4_prev, lo, hi, q_out, valid_out, check):
 _PARALLEL_MIN = 4096
 
 
+def ik_near(X_WF, q_prev, branch: int):
+    """``ik_near_kernel`` for Python callers: (q (6,), whether the branch is valid)."""
+    q = np.empty(6)
+    ok = bool(ik_near_kernel(np.ascontiguousarray(X_WF, dtype=float), np.asarray(q_prev, dtype=float), branch, q))
+    return q, ok
+
+
 @numba.njit(cache=True, error_model="numpy")
 def ik_near_kernel(X_WF, q_prev, branch, q_out):
     """IK of one flange pose X_WF (4, 4) on one branch, for an online follower: the

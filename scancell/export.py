@@ -118,12 +118,6 @@ def _probe_speeds(X_WP, times) -> np.ndarray:
 
 
 # -- builders ----------------------------------------------------------------------------
-def _ik_near(X_WF, q_prev, branch: int):
-    q = np.empty(6)
-    ok = bool(K.ik_near_kernel(np.ascontiguousarray(X_WF), np.asarray(q_prev, dtype=float), branch, q))
-    return q, ok
-
-
 def _pause_way(X_a, X_b, q_a, q_b, theta_a, omega_a, theta_b, limits, envelope, retract_time: float,
                resume_time: float, dt: float, branch: int, layout, where: str):
     """The samples of a pause from location X_a (in T; the arm at q_a, the table at
@@ -148,7 +142,7 @@ def _pause_way(X_a, X_b, q_a, q_b, theta_a, omega_a, theta_b, limits, envelope, 
     q = np.asarray(q_a, dtype=float)
 
     def solve(X_TP, theta, q_prev, what):
-        q_new, ok = _ik_near(K.flange_target(X_TP, theta, layout), q_prev, branch)
+        q_new, ok = K.ik_near(K.flange_target(X_TP, theta, layout), q_prev, branch)
         if not ok:
             raise ValueError(f"{where}: no IK solution for the pause's {what} at table angle "
                              f"{units.rad_to_deg(theta):.3f} deg")
@@ -229,7 +223,7 @@ def program_from_plan(path, traj, flags: str, limits, layout=C.DEFAULT_LAYOUT, r
             ok = bool(valid[fl.branch])
             q[k] = qs[fl.branch]
         else:
-            q[k], ok = _ik_near(X_WF[k], q[k - 1], fl.branch)
+            q[k], ok = K.ik_near(X_WF[k], q[k - 1], fl.branch)
         if not ok:
             raise ValueError(f"location {k}: no IK solution with {fl} at the planned table angle "
                              f"{units.rad_to_deg(traj.theta[k]):.3f} deg")
