@@ -27,13 +27,13 @@ from scancell.planning.lower_bound import continuous_lower_bound, plan_lower_bou
 from scancell.planning.optimal import plan_optimal
 from scancell.planning.optimal_policy import OptimalPolicyStepper, plan_policy
 from scancell.planning.random_maps import random_map
-from scancell.planning.ray_shooting import RayShootingParams, plan_ray_shooting
+from scancell.planning.ray_shooting import VALUE_PARAMS, RayShootingParams, plan_ray_shooting
 from scancell.planning.smoothing import smooth
 from scancell.planning.table_trajectory import CostWeights, TableLimits
 from scancell.units import deg_to_rad, rad_to_deg
 
-# The real-time option that lowers Ray Shooting's gap most (measured, docs/planners.md).
-RS_VALUE = RayShootingParams(terminal_value=True, lookahead=15)
+# The real-time option that lowers Ray Shooting's gap most (measured, docs/planners.md): one definition.
+RS_VALUE = VALUE_PARAMS
 # The paper's evalpath rule for a ray that hits black: a constant C_big.
 RS_PAPER_PENALTY = RayShootingParams(growing_penalty=False)
 PLANNER_NAMES = ("optimum_refined", "optimum_lattice", "policy", "ray_shooting", "ray_shooting+value",

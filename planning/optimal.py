@@ -104,13 +104,24 @@ def make_lattice(dt: float, limits: TableLimits, omega0: float = 0.0, speed_step
                  n_theta: int | None = None, m_max: int | None = None) -> Lattice:
     """The lattice with about ``speed_steps`` speed cells from 0 to omega_max (d_omega
     rounded down so n_theta is whole), or with ``n_theta`` angle nodes if given.
-    ``m_max`` defaults to the most acceleration steps within accel_max."""
+    ``m_max`` defaults to the most acceleration steps within accel_max.  A speed step
+    larger than accel_max*dt would leave the lattice no acceleration at all (a table
+    fast for its acceleration, or a short dt), so ``speed_steps`` is raised to the
+    smallest count whose speed step fits (an explicit ``n_theta`` is kept, and such a
+    lattice is refused)."""
+    eps = 1e-9
     if n_theta is None:
         if speed_steps < 1:
             raise ValueError(f"speed_steps must be >= 1, got {speed_steps}")
-        n_theta = math.ceil(2.0 * math.tau / (limits.omega_max / speed_steps * dt) - 1e-9)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"the map's time step must be a finite number > 0, got {dt!r}")
+        ss = max(int(speed_steps), math.floor(limits.omega_max / (limits.accel_max * dt)))
+        while True:
+            n_theta = math.ceil(2.0 * math.tau / (limits.omega_max / ss * dt) - 1e-9)
+            if math.floor(limits.accel_max * dt / (2.0 * (math.tau / n_theta) / dt) + eps) >= 1:
+                break
+            ss += 1
     d_omega = 2.0 * (math.tau / n_theta) / dt
-    eps = 1e-9
     q_min = math.ceil((-limits.omega_max - omega0) / d_omega - eps)
     q_max = math.floor((limits.omega_max - omega0) / d_omega + eps)
     m_fit = math.floor(limits.accel_max * dt / d_omega + eps)
@@ -160,6 +171,9 @@ NODE_EDGE = 1e-7  # rad: see _node_costs
 # (the decisions may then differ from float64's on near-ties, within ~1e-6 relative);
 # the path's cost is always re-scored in float64 by path_cost.
 SINGLE_ABOVE_NODES = 20_000_000
+# plan_optimal refines a Ray Shooting plan as a start when its cost is below this
+# multiple of the best refined start (a start far above it does not become the best)
+PLANNER_START_MARGIN = 1.05
 # The finer lattice of plan_optimal's fine_start is skipped above this many nodes
 # (360 x 1000 locations at dt 0.1 s and 2 x 15 speed steps: 440 M, ~2 s).
 FINE_START_NODES = 500_000_000
@@ -453,14 +467,16 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
                  weights: CostWeights | None = None, speed_steps: int = 15, n_theta: int | None = None,
                  m_max: int | None = None, pauses: bool = True, refine: bool = True,
                  policy_start: bool = True, lower_bound: bool = False, single: bool | None = None,
-                 fine_start: int = 2) -> TableTrajectory:
+                 fine_start: int = 2, planner_starts: bool = True) -> TableTrajectory:
     """The minimum-cost trajectory on the state lattice (exact DP, pause edges
     included unless ``pauses=False``), then, with ``refine``, its refinement in
     continuous accelerations (``planning.refine``; with ``policy_start`` the
     closed-loop policy's rollout is refined too, and with ``fine_start`` > 1 the
     lattice optimum on a lattice that many times finer (if it has at most
     FINE_START_NODES nodes), the cheapest result kept: the refinement is local to a
-    corridor, and a finer lattice's path is often a better start), and with ``lower_bound`` a certified lower
+    corridor, and a finer lattice's path is often a better start; with ``planner_starts``
+    Ray Shooting's plans, the paper's and with the cost-to-go option, are refined too,
+    so the optimum is never above them), and with ``lower_bound`` a certified lower
     bound of the continuous problem (``planning.lower_bound``).  So the result is
     the exact lattice optimum improved continuously, *not* a proven continuous
     optimum; ``lower_bound`` measures how far from one it can be at most.
@@ -527,9 +543,13 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
         if policy_start:
             # A second corridor: the closed-loop policy's rollout (cost-to-go on a
             # coarser lattice, continuous actions) sometimes finds a cheaper one.
+            # Only a start: when its tables do not fit, the optimum goes on without it.
             from scancell.planning.optimal_policy import plan_policy
 
-            starts["policy"] = plan_policy(cmap, theta0, omega0, limits, weights)
+            try:
+                starts["policy"] = plan_policy(cmap, theta0, omega0, limits, weights)
+            except ValueError as err:
+                info["policy_start_skipped"] = str(err)
         if fine_start > 1 and n_theta is None:
             fine = make_lattice(cmap.dt, limits, omega0, speed_steps * fine_start, None, m_max)
             if fine.n_nodes(n_layers) <= FINE_START_NODES:
@@ -537,6 +557,20 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
                                                       m_max=m_max, pauses=pauses, refine=False)
         refined = {name: refine_plan(tr, cmap, limits, weights) for name, tr in starts.items()}
         costs = {name: path_cost(tr, cmap, weights).c_path for name, tr in refined.items()}
+        if planner_starts:
+            # Ray Shooting's plans: refined only when they come near the best so far
+            # (the refinement never raises a cost, so the optimum stays below them)
+            from scancell.planning.ray_shooting import VALUE_PARAMS, plan_ray_shooting
+
+            for name, params in (("ray_shooting", None), ("ray_shooting+value", VALUE_PARAMS)):
+                try:
+                    rs = plan_ray_shooting(cmap, theta0, omega0, limits, weights, params)
+                except ValueError as err:
+                    info[f"{name}_start_skipped"] = str(err)
+                    continue
+                if path_cost(rs, cmap, weights).c_path < PLANNER_START_MARGIN * min(costs.values()):
+                    refined[name] = refine_plan(rs, cmap, limits, weights)
+                    costs[name] = path_cost(refined[name], cmap, weights).c_path
         best = min(costs, key=costs.get)
         traj = refined[best]
         traj.planner = "optimum_refined"

@@ -255,12 +255,15 @@ class OptimalPolicyStepper:
         require_passable(cmap)
         t0 = time.perf_counter()
         ss = self.params.speed_steps
-        need = np.inf
+        need, last_n = np.inf, None
         while ss >= 2:
             try:
                 lat = make_lattice(cmap.dt, self.limits, 0.0, ss)
-            except ValueError:  # too coarse for the acceleration limit
+            except ValueError:  # too coarse for the limits
                 break
+            if lat.n_theta == last_n:  # make_lattice's floor for the acceleration limit: no coarser lattice
+                break
+            last_n = lat.n_theta
             need = 4 * cmap.n_locations * lat.n_theta * (lat.n_speeds + 1) + 8 * cmap.n_locations * lat.n_theta
             if need <= self.params.max_table_bytes:
                 break

@@ -91,6 +91,12 @@ class RayShootingParams:
         return accel_max * np.sign(x) * np.abs(x) ** self.ray_power
 
 
+# The best real-time option measured (docs/planners.md): the cost-to-go at the rays'
+# ends, with a shorter lookahead.  `scancell compare` reports it; plan_optimal refines
+# its plan as one of the optimum's starts.
+VALUE_PARAMS = RayShootingParams(terminal_value=True, lookahead=15)
+
+
 @dataclass
 class RayStep:
     """One Ray Shooting decision: the state at location k+1 and how it is reached."""

@@ -259,3 +259,28 @@ def test_a_long_scan_fits_the_default_lattice_limit_and_beyond_is_a_clear_error(
     with pytest.raises(ValueError, match=r"lattice of 3600 angles x 31 speeds x 25000 locations: .* more than the "
                                          r"limit of .*SCANCELL_MAX_LATTICE_CELLS"):
         check_lattice_size(lat, 25000)
+
+
+def test_a_table_fast_for_its_acceleration_gets_a_lattice_that_can_accelerate():
+    # 90 deg/s but 30 deg/s^2 at dt 0.1 s: a_max*dt = 3 deg/s, below the 6 deg/s speed step of
+    # 15 speed steps, so that lattice would hold no acceleration; it is refined instead
+    limits = TableLimits(omega_max=np.deg2rad(90.0), accel_max=np.deg2rad(30.0))
+    lat = make_lattice(0.1, limits, 0.0, speed_steps=15)
+    assert lat.m_max >= 1 and lat.d_omega <= limits.accel_max * 0.1 * (1 + 1e-9)
+    assert lat.q_max * lat.d_omega <= limits.omega_max * (1 + 1e-9)
+    # an explicit angle count is kept, and its lattice refused
+    with pytest.raises(ValueError, match="too coarse"):
+        make_lattice(0.1, limits, 0.0, n_theta=120)
+    from scancell.planning.optimal_policy import plan_policy
+    from scancell.planning.ray_shooting import VALUE_PARAMS, plan_ray_shooting
+
+    cmap, theta0 = random_map(3, n_angles=36, n_locations=30, dt=0.1)
+    rs = plan_ray_shooting(cmap, theta0, 0.0, limits)
+    opt = plan_optimal(cmap, theta0, 0.0, limits)  # raised "lattice too coarse" before
+    rsv = plan_ray_shooting(cmap, theta0, 0.0, limits, params=VALUE_PARAMS)
+    pol = plan_policy(cmap, theta0, 0.0, limits)
+    c_opt = path_cost(opt, cmap).c_path
+    for other in (rs, rsv, pol):
+        assert path_cost(other, cmap).n_black == 0
+        assert c_opt <= path_cost(other, cmap).c_path * (1 + 1e-9)
+    assert np.abs(np.asarray(opt.accel)).max() <= limits.accel_max * (1 + 1e-9)
