@@ -284,3 +284,21 @@ def test_a_table_fast_for_its_acceleration_gets_a_lattice_that_can_accelerate():
         assert path_cost(other, cmap).n_black == 0
         assert c_opt <= path_cost(other, cmap).c_path * (1 + 1e-9)
     assert np.abs(np.asarray(opt.accel)).max() <= limits.accel_max * (1 + 1e-9)
+
+
+def test_the_optimum_is_never_above_ray_shooting_whose_plan_it_refines():
+    # a small cell where the lattice optimum's corridor, refined, stays above Ray Shooting's
+    # plan (found by a random sweep of maps, limits and weights)
+    from scancell.planning.ray_shooting import VALUE_PARAMS, plan_ray_shooting
+
+    limits = TableLimits(omega_max=np.deg2rad(38.0), accel_max=np.deg2rad(134.0))
+    weights = CostWeights(k_a=25.5, k_w=4.8, c_pause=28.7)
+    cmap, theta0 = random_map(25, n_angles=72, n_locations=26)
+    rs = min(path_cost(plan_ray_shooting(cmap, theta0, 0.0, limits, weights, p), cmap, weights).c_path
+             for p in (None, VALUE_PARAMS))
+    alone = plan_optimal(cmap, theta0, 0.0, limits, weights, planner_starts=False)
+    assert path_cost(alone, cmap, weights).c_path > rs * (1 + 1e-4)
+    opt = plan_optimal(cmap, theta0, 0.0, limits, weights)
+    assert path_cost(opt, cmap, weights).c_path <= rs * (1 + 1e-12)
+    assert opt.info["refined_from"].startswith("ray_shooting")
+    assert max(opt.motion_errors()) < 1e-9 and path_cost(opt, cmap, weights).n_black == 0
