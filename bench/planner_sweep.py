@@ -38,7 +38,7 @@ def main(argv=None) -> int:
         r = check_cell(cell)
         lim, w = cell.limits, cell.weights
         txt = " ".join(f"{n} {v:.3f}" for n, v in r["costs"].items())
-        print(f"{cell.name:28s} {rad_to_deg(lim.omega_max):5.1f} deg/s {rad_to_deg(lim.accel_max):6.1f} deg/s^2 "
+        print(f"{cell.name:28s} start {rad_to_deg(cell.omega0):6.1f} deg/s, {rad_to_deg(lim.omega_max):5.1f} deg/s {rad_to_deg(lim.accel_max):6.1f} deg/s^2 "
               f"k_a {w.k_a:5.2f} k_w {w.k_w:4.2f} c_pause {w.c_pause:6.1f} c_turn {w.c_turn:5.2f}: {txt} "
               f"({time.perf_counter() - t0:.1f} s)", flush=True)
         for n, e in r["errors"].items():

@@ -60,7 +60,7 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 from scancell import limits as lim  # noqa: E402
-from scancell.planning.configuration_map import map_value  # noqa: E402
+from scancell.planning.configuration_map import ConfigurationMap, map_value  # noqa: E402
 from scancell.planning.cost import path_cost, pause_cost, step_costs  # noqa: E402
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start  # noqa: E402
 
@@ -463,6 +463,124 @@ def _rest_index(lat: Lattice) -> int:
     return qi - lat.q_min if abs(q - qi) < 1e-9 and lat.q_min <= qi <= lat.q_max else -1
 
 
+def _lattice_optimum(cmap, theta0: float, omega0: float, limits: TableLimits, weights: CostWeights, lat: Lattice,
+                     pauses: bool, single: bool | None, rest_start=None):
+    """The lattice DP from (theta0, omega0) and its plan: (trajectory, info); pause
+    edges when ``pauses`` and the start's speed is on the speed grid.  ``rest_start``
+    (N costs; omega0 = 0): start at rest at any lattice angle theta0 + u*d_theta, at
+    that extra cost (a pause landing); ``info['start_node']`` is the angle node used."""
+    t_start = time.perf_counter()
+    n_layers = cmap.n_locations
+    N, S, M = lat.n_theta, lat.n_speeds, lat.m_max
+    check_lattice_size(lat, n_layers)  # before the cost table is allocated
+    if single is None:  # float32 layers above 20 M nodes: ~1.6x faster (bench/planners.py)
+        single = lat.n_nodes(n_layers) > SINGLE_ABOVE_NODES
+    dtype = np.float32 if single else np.float64
+    node_cost = _node_costs(cmap, theta0, lat, dtype)
+    speed_cost = step_costs(0.0, lat.speeds, weights)  # k_w*omega^2 of the source speed
+    accel_cost = step_costs(lat.accels, 0.0, weights)  # k_a*a^2, index m + M
+    rest = _rest_index(lat) if pauses else -1
+    speed_cost, accel_cost = (x.astype(dtype) for x in (speed_cost, accel_cost))
+    D = np.full((S, N), np.inf, dtype=dtype)
+    D[-lat.q_min, 0] = node_cost[0, 0]  # start: u = 0, q = 0 -> phi = 0
+    if rest_start is not None:
+        D[-lat.q_min, :] = node_cost[0, :] + np.asarray(rest_start, dtype=dtype)
+    arg = decision_store(n_layers, lat)
+    psrc = np.zeros((n_layers, N), dtype=np.int32) if rest >= 0 else np.zeros((1, 1), dtype=np.int32)
+    _forward(node_cost, speed_cost, accel_cost, lat.q_min, M, rest, dtype(weights.c_pause),
+             dtype(weights.c_turn * lat.d_theta), D, arg, psrc)
+    if not np.isfinite(D).any():
+        why = ("" if rest >= 0 else " without pauses (the start speed is not on the lattice's speed grid, "
+               "so no pause edge lands at rest)")
+        raise ValueError(f"no lattice path crosses the map{why}: the table cannot avoid black within its limits")
+    qi, ph = (int(v) for v in np.unravel_index(int(np.argmin(D)), D.shape))
+    dp_value = float(D[qi, ph])
+    ms = np.zeros(n_layers - 1)
+    landing = {}  # step k -> landing angle node u (natural coordinates)
+    for t in range(n_layers - 1, 0, -1):
+        m = _decision(arg, t, qi, ph, lat)
+        if m is None:
+            u = (ph + 2 * (lat.q_min + qi) * t) % N
+            landing[t - 1] = u
+            qi, ph = divmod(int(psrc[t, u]), N)
+        else:
+            ms[t - 1] = m
+            qi, ph = qi - m, (ph + m * (2 * t - 1)) % N
+    accel = ms * (lat.d_omega / lat.dt)
+    start_node = ph
+    if rest_start is not None:
+        theta0 = theta0 + ph * lat.d_theta
+        landing = {k: (u - ph) % N for k, u in landing.items()}  # landings relative to the start node
+    traj = _integrate_with_landings(theta0, omega0, accel, cmap.dt, lat, landing)
+    traj.planner = "optimum_lattice"
+    elapsed = time.perf_counter() - t_start
+    lattice_cost = path_cost(traj, cmap, weights).c_path if single else dp_value
+    info = dict(lattice=lat, lattice_cost=lattice_cost, dp_value=dp_value, lattice_time=elapsed,
+                nodes=lat.n_nodes(n_layers), lattice_trajectory=traj, pauses_possible=rest >= 0,
+                decision_bytes=arg.nbytes, layer_dtype=np.dtype(dtype).name, start_node=start_node)
+    return traj, info
+
+
+def _lead_in_optimum(cmap, theta0: float, omega0: float, limits: TableLimits, weights: CostWeights,
+                     speed_steps: int, m_max: int | None, single: bool | None):
+    """The optimum from a moving start whose speed is off the rest lattice's grid (so
+    a lattice around it has no rest node and no pause edge): the best of that
+    pause-free lattice optimum and, for every grid speed one step can reach, that
+    step (its acceleration continuous) followed by the lattice optimum with pauses
+    from the state it reaches, on the map from location 1."""
+    t_start = time.perf_counter()
+    dt = float(cmap.dt)
+    found = []  # (cost, trajectory, info)
+    try:
+        lat = make_lattice(dt, limits, omega0, speed_steps, None, m_max)
+        tr, inf = _lattice_optimum(cmap, theta0, omega0, limits, weights, lat, False, single)
+        found.append((path_cost(tr, cmap, weights).c_path, tr, inf))
+    except ValueError:  # no pause-free lattice path
+        pass
+    d_omega = make_lattice(dt, limits, 0.0, speed_steps, None, m_max).d_omega
+    sub = ConfigurationMap.from_array(cmap.values[:, 1:], dt, meta=dict(cmap.meta))
+    reach = limits.accel_max * dt
+    for q in range(math.ceil((omega0 - reach) / d_omega - 1e-9), math.floor((omega0 + reach) / d_omega + 1e-9) + 1):
+        omega1 = q * d_omega
+        if abs(omega1) > limits.omega_max * (1 + 1e-12):
+            continue
+        a0 = (omega1 - omega0) / dt
+        theta1 = float(theta0 + omega0 * dt + 0.5 * a0 * dt * dt)
+        try:
+            lat = make_lattice(dt, limits, omega1, speed_steps, None, m_max)
+            tr, inf = _lattice_optimum(sub, theta1, omega1, limits, weights, lat, True, single)
+        except ValueError:  # location 1 black there, or no lattice path from it
+            continue
+        accel = np.r_[a0, tr.accel]
+        full = TableTrajectory.integrate(theta0, omega0, accel, dt, {k + 1: float(tr.theta[k + 1]) for k in tr.pauses})
+        full.planner = "optimum_lattice"
+        inf = dict(inf, lattice_cost=path_cost(full, cmap, weights).c_path, lead_in=dict(accel=a0, omega1=omega1))
+        inf["lattice_trajectory"] = full
+        found.append((inf["lattice_cost"], full, inf))
+    # a pause right away: the table stops and turns to any angle of location 1, the scan resumes at rest
+    lat = make_lattice(dt, limits, 0.0, speed_steps, None, m_max)
+    turn = np.minimum(np.arange(lat.n_theta), lat.n_theta - np.arange(lat.n_theta)) * lat.d_theta
+    land = weights.k_w * omega0 ** 2 + pause_cost(turn, weights)
+    try:
+        tr, inf = _lattice_optimum(sub, theta0, 0.0, limits, weights, lat, True, single, rest_start=land)
+        land1 = theta0 + (tr.theta[0] - theta0 + math.pi) % math.tau - math.pi  # the short way round
+        shift = land1 - tr.theta[0]
+        full = TableTrajectory.integrate(theta0, omega0, np.r_[0.0, tr.accel], dt,
+                                         {0: float(land1)} | {k + 1: float(tr.theta[k + 1] + shift) for k in tr.pauses})
+        full.planner = "optimum_lattice"
+        inf = dict(inf, lattice_cost=path_cost(full, cmap, weights).c_path, lead_in=dict(pause=True))
+        inf["lattice_trajectory"] = full
+        found.append((inf["lattice_cost"], full, inf))
+    except ValueError:
+        pass
+    if not found:
+        raise ValueError("no lattice path crosses the map from this moving start, with or without pauses: "
+                         "the table cannot avoid black within its limits")
+    cost, traj, info = min(found, key=lambda f: f[0])
+    info = dict(info, lattice_time=time.perf_counter() - t_start, lead_in_candidates=len(found))
+    return traj, info
+
+
 def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLimits | None = None,
                  weights: CostWeights | None = None, speed_steps: int = 15, n_theta: int | None = None,
                  m_max: int | None = None, pauses: bool = True, refine: bool = True,
@@ -492,48 +610,10 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     check_start(cmap, theta0, omega0, limits)
     t_start = time.perf_counter()
     lat = make_lattice(cmap.dt, limits, omega0, speed_steps, n_theta, m_max)
-    n_layers = cmap.n_locations
-    N, S, M = lat.n_theta, lat.n_speeds, lat.m_max
-    check_lattice_size(lat, n_layers)  # before the cost table is allocated
-    if single is None:  # float32 layers above 20 M nodes: ~1.6x faster (bench/planners.py)
-        single = lat.n_nodes(n_layers) > SINGLE_ABOVE_NODES
-    dtype = np.float32 if single else np.float64
-    node_cost = _node_costs(cmap, theta0, lat, dtype)
-    speed_cost = step_costs(0.0, lat.speeds, weights)  # k_w*omega^2 of the source speed
-    accel_cost = step_costs(lat.accels, 0.0, weights)  # k_a*a^2, index m + M
-    rest = _rest_index(lat) if pauses else -1
-    speed_cost, accel_cost = (x.astype(dtype) for x in (speed_cost, accel_cost))
-    D = np.full((S, N), np.inf, dtype=dtype)
-    D[-lat.q_min, 0] = node_cost[0, 0]  # start: u = 0, q = 0 -> phi = 0
-    arg = decision_store(n_layers, lat)
-    psrc = np.zeros((n_layers, N), dtype=np.int32) if rest >= 0 else np.zeros((1, 1), dtype=np.int32)
-    _forward(node_cost, speed_cost, accel_cost, lat.q_min, M, rest, dtype(weights.c_pause),
-             dtype(weights.c_turn * lat.d_theta), D, arg, psrc)
-    if not np.isfinite(D).any():
-        why = ("" if rest >= 0 else " without pauses (the start speed is not on the lattice's speed grid, "
-               "so no pause edge lands at rest)")
-        raise ValueError(f"no lattice path crosses the map{why}: the table cannot avoid black within its limits")
-    qi, ph = (int(v) for v in np.unravel_index(int(np.argmin(D)), D.shape))
-    dp_value = float(D[qi, ph])
-    ms = np.zeros(n_layers - 1)
-    landing = {}  # step k -> landing angle node u (natural coordinates)
-    for t in range(n_layers - 1, 0, -1):
-        m = _decision(arg, t, qi, ph, lat)
-        if m is None:
-            u = (ph + 2 * (lat.q_min + qi) * t) % N
-            landing[t - 1] = u
-            qi, ph = divmod(int(psrc[t, u]), N)
-        else:
-            ms[t - 1] = m
-            qi, ph = qi - m, (ph + m * (2 * t - 1)) % N
-    accel = ms * (lat.d_omega / lat.dt)
-    traj = _integrate_with_landings(theta0, omega0, accel, cmap.dt, lat, landing)
-    traj.planner = "optimum_lattice"
-    elapsed = time.perf_counter() - t_start
-    lattice_cost = path_cost(traj, cmap, weights).c_path if single else dp_value
-    info = dict(lattice=lat, lattice_cost=lattice_cost, dp_value=dp_value, lattice_time=elapsed,
-                nodes=lat.n_nodes(n_layers), lattice_trajectory=traj, pauses_possible=rest >= 0,
-                decision_bytes=arg.nbytes, layer_dtype=np.dtype(dtype).name)
+    if pauses and _rest_index(lat) < 0 and n_theta is None and cmap.n_locations > 2:
+        traj, info = _lead_in_optimum(cmap, theta0, omega0, limits, weights, speed_steps, m_max, single)
+    else:
+        traj, info = _lattice_optimum(cmap, theta0, omega0, limits, weights, lat, pauses, single)
     refined_cost = path_cost(traj, cmap, weights).c_path
     if refine:
         from scancell.planning.refine import refine_plan
@@ -552,7 +632,7 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
                 info["policy_start_skipped"] = str(err)
         if fine_start > 1 and n_theta is None:
             fine = make_lattice(cmap.dt, limits, omega0, speed_steps * fine_start, None, m_max)
-            if fine.n_nodes(n_layers) <= FINE_START_NODES:
+            if fine.n_nodes(cmap.n_locations) <= FINE_START_NODES:
                 starts["fine_lattice"] = plan_optimal(cmap, theta0, omega0, limits, weights, speed_steps * fine_start,
                                                       m_max=m_max, pauses=pauses, refine=False)
         refined = {name: refine_plan(tr, cmap, limits, weights) for name, tr in starts.items()}

@@ -9,7 +9,7 @@ pass); every location keeps a free angle.  Sizes 36-720 angles x 5-400 locations
 dt in {0.05, 0.1, 0.2, 0.25, 0.5} s.  Settings: omega_max 5-90 deg/s, accel_max
 10-300 deg/s^2 (so a table can be fast for its acceleration), k_a 0-30, k_w 0-5,
 c_pause 0-200, c_turn 0 or 0-20 per rad; the start a free cell of location 0, off
-its centre.  ``bench/planner_sweep.py`` runs every planner on them and checks the
+its centre, at rest or (a third) moving at up to 0.8 omega_max.  ``bench/planner_sweep.py`` runs every planner on them and checks the
 invariants (docs/planners.md).
 """
 
@@ -32,6 +32,7 @@ class RandomCell:
     theta0: float
     limits: TableLimits
     weights: CostWeights
+    omega0: float = 0.0
 
 
 def random_cell(seed: int, max_angles: int = 720, max_locations: int = 400) -> RandomCell:
@@ -62,8 +63,10 @@ def random_cell(seed: int, max_angles: int = 720, max_locations: int = 400) -> R
                           c_turn=float(rng.choice([0.0, rng.uniform(0, 20)])))
     free = np.flatnonzero(v[:, 0] > 0)
     theta0 = float(((free[rng.integers(free.size)] + rng.uniform(-0.4, 0.4)) * cmap.d_theta) % math.tau)
+    # a third of the cells start moving (a re-plan mid-scan), at a speed off any grid
+    omega0 = float(rng.uniform(-0.8, 0.8) * limits.omega_max) if rng.uniform() < 1 / 3 else 0.0
     return RandomCell(name=f"cell/{seed}/{na}x{nl}/dt{dt:g}", cmap=cmap, theta0=theta0, limits=limits,
-                      weights=weights)
+                      weights=weights, omega0=omega0)
 
 
 PLANNERS = ("ray_shooting", "ray_shooting+value", "optimum", "policy")
@@ -82,11 +85,11 @@ def check_cell(cell: RandomCell, bound_bins: int = 30) -> dict:
     from scancell.planning.optimal_policy import plan_policy
     from scancell.planning.ray_shooting import VALUE_PARAMS, plan_ray_shooting
 
-    c, th0, lim, w = cell.cmap, cell.theta0, cell.limits, cell.weights
-    calls = {"ray_shooting": lambda: plan_ray_shooting(c, th0, 0.0, lim, w),
-             "ray_shooting+value": lambda: plan_ray_shooting(c, th0, 0.0, lim, w, VALUE_PARAMS),
-             "optimum": lambda: plan_optimal(c, th0, 0.0, lim, w),
-             "policy": lambda: plan_policy(c, th0, 0.0, lim, w)}
+    c, th0, w0, lim, w = cell.cmap, cell.theta0, cell.omega0, cell.limits, cell.weights
+    calls = {"ray_shooting": lambda: plan_ray_shooting(c, th0, w0, lim, w),
+             "ray_shooting+value": lambda: plan_ray_shooting(c, th0, w0, lim, w, VALUE_PARAMS),
+             "optimum": lambda: plan_optimal(c, th0, w0, lim, w),
+             "policy": lambda: plan_policy(c, th0, w0, lim, w)}
     costs, errors, problems, times = {}, {}, [], {}
     tol = 1e-6
     for name in PLANNERS:
@@ -119,7 +122,7 @@ def check_cell(cell: RandomCell, bound_bins: int = 30) -> dict:
             if v < costs["optimum"] * (1 - 1e-9) - 1e-12:
                 problems.append(f"{name} {v:.9g} below the optimum {costs['optimum']:.9g}")
         try:
-            lb = continuous_lower_bound(c, th0, 0.0, lim, w, speed_bins=bound_bins)
+            lb = continuous_lower_bound(c, th0, w0, lim, w, speed_bins=bound_bins)
             costs["lower_bound"] = float(lb)
             if lb > costs["optimum"] * (1 + 1e-9) + 1e-12:
                 problems.append(f"lower bound {lb:.9g} above the optimum {costs['optimum']:.9g}")

@@ -75,9 +75,15 @@ def test_optimum_pauses_where_no_motion_gets_through_and_says_why_when_it_cannot
     traj = plan_ray_shooting(cmap, 0.0, 0.0)
     assert 9 in traj.pauses and cmap.inrange(traj.theta[10], 10)
     assert cmap.inrange(traj.theta, np.arange(30)).all()
-    # started moving at a speed off the lattice's speed grid, no pause edge lands at rest
-    with pytest.raises(ValueError, match="without pauses"):
-        plan_optimal(cmap, 0.0, 0.0123)
+    # started moving at a speed off the lattice's speed grid (no pause edge lands at rest on
+    # its lattice): the optimum leads in onto the rest grid and pauses all the same
+    moving = plan_optimal(cmap, 0.0, 0.0123)
+    assert len(moving.pauses) == 1 and cmap.inrange(moving.theta, np.arange(30)).all()
+    assert moving.omega[0] == 0.0123
+    # where nothing gets through, even with pauses, it says so
+    v[:, 20] = 0.0
+    with pytest.raises(ValueError, match="black at location"):
+        plan_optimal(ConfigurationMap.from_array(v, dt=0.1), 0.0, 0.0123)
 
 
 def test_stepper_rejects_bad_measurements_and_pauses_from_black():

@@ -5,7 +5,7 @@ import pytest
 
 from scancell.planning.configuration_map import ConfigurationMap
 from scancell.planning.cost import path_cost
-from scancell.planning.optimal import dijkstra_optimum, make_lattice, plan_optimal
+from scancell.planning.optimal import _lattice_optimum, dijkstra_optimum, make_lattice, plan_optimal
 from scancell.planning.random_maps import random_map
 from scancell.planning.table_trajectory import (
     CostWeights,
@@ -76,17 +76,27 @@ def test_optimum_equals_scipy_dijkstra_on_small_graphs(seed):
     lat = make_lattice(cmap.dt, SMALL_LIMITS, omega0, speed_steps=4)
     pauses = abs(omega0 / lat.d_omega - round(omega0 / lat.d_omega)) < 1e-9  # rest on the speed grid
     assert pauses == (omega0 == 0.0)
-    try:
-        traj = plan_optimal(cmap, 0.0, omega0, SMALL_LIMITS, weights, speed_steps=4, refine=False)
-    except ValueError:
-        assert not np.isfinite(dijkstra_optimum(cmap, 0.0, lat, weights, pauses=pauses))
-        return
-    assert traj.info["pauses_possible"] == pauses
-    assert lat.n_theta * lat.n_speeds * cmap.n_locations > 1000
     ref = dijkstra_optimum(cmap, 0.0, lat, weights, pauses=pauses)
-    cost = path_cost(traj, cmap, weights).c_path
-    assert cost == pytest.approx(ref, rel=1e-9)
-    assert traj.info["lattice_cost"] == pytest.approx(ref, rel=1e-9)  # the DP's own value, start included
+    # the DP on this lattice (from an off-grid speed: pause-free, no rest node)
+    try:
+        traj, info = _lattice_optimum(cmap, 0.0, omega0, SMALL_LIMITS, weights, lat, True, None)
+    except ValueError:
+        assert not np.isfinite(ref)
+    else:
+        assert info["pauses_possible"] == pauses
+        assert lat.n_theta * lat.n_speeds * cmap.n_locations > 1000
+        assert path_cost(traj, cmap, weights).c_path == pytest.approx(ref, rel=1e-9)
+        assert info["lattice_cost"] == pytest.approx(ref, rel=1e-9)  # the DP's own value, start included
+    # plan_optimal: the same at rest; from a moving start it may also lead in onto the rest grid
+    try:
+        opt = plan_optimal(cmap, 0.0, omega0, SMALL_LIMITS, weights, speed_steps=4, refine=False)
+    except ValueError:
+        assert not np.isfinite(ref)
+        return
+    if pauses:
+        assert opt.info["lattice_cost"] == pytest.approx(ref, rel=1e-9)
+    else:
+        assert opt.info["lattice_cost"] <= ref * (1 + 1e-9)
 
 
 def test_optimum_trajectory_is_exact_and_off_black():
@@ -302,3 +312,39 @@ def test_the_optimum_is_never_above_ray_shooting_whose_plan_it_refines():
     assert path_cost(opt, cmap, weights).c_path <= rs * (1 + 1e-12)
     assert opt.info["refined_from"].startswith("ray_shooting")
     assert max(opt.motion_errors()) < 1e-9 and path_cost(opt, cmap, weights).n_black == 0
+
+
+@pytest.mark.parametrize("omega0_deg", [25.3, -7.77])
+def test_a_moving_start_off_the_speed_grid_still_gets_an_optimum_with_pauses(omega0_deg):
+    # the lattice around an off-grid start speed has no rest node (no pause edge); the optimum
+    # leads in with one continuous step onto a grid that holds rest, or pauses right away
+    from scancell.planning.ray_shooting import plan_ray_shooting
+
+    omega0 = np.deg2rad(omega0_deg)
+    v = np.full((72, 30), 0.6)
+    v[:, 12] = 0.0
+    v[40:43, 12] = 0.7  # a wall 1.1 s ahead, its one gap at 200-210 deg
+    v[:, 22] = 0.0
+    v[4:7, 22] = 0.7  # and another, its gap half a turn away: at least one pause
+    cmap = ConfigurationMap.from_array(v, 0.1)
+    rs = plan_ray_shooting(cmap, 0.0, omega0)
+    opt = plan_optimal(cmap, 0.0, omega0)  # raised "no lattice path ... without pauses" before
+    assert opt.omega[0] == omega0 and opt.theta[0] == 0.0
+    assert len(opt.pauses) >= 1 and path_cost(opt, cmap).n_black == 0
+    assert max(opt.motion_errors()) < 1e-9
+    assert path_cost(opt, cmap).c_path <= path_cost(rs, cmap).c_path * (1 + 1e-9)
+
+
+def test_a_moving_start_into_a_wall_pauses_at_once_and_turns_the_short_way():
+    from scancell.planning.ray_shooting import plan_ray_shooting
+
+    v = np.full((72, 30), 0.6)
+    v[:, 1] = 0.0
+    v[40:43, 1] = 0.7  # location 1: only 200-210 deg free, out of reach in one step
+    cmap = ConfigurationMap.from_array(v, 0.1)
+    weights = CostWeights(c_turn=3.0)
+    opt = plan_optimal(cmap, 0.0, np.deg2rad(25.3), weights=weights)
+    assert opt.pauses[0] == 0 and opt.info["lead_in"] == {"pause": True}
+    assert -160.0 <= np.rad2deg(opt.theta[1]) <= -150.0  # turned back 150-160 deg, not on 200-210
+    rs = plan_ray_shooting(cmap, 0.0, np.deg2rad(25.3), weights=weights)
+    assert path_cost(opt, cmap, weights).c_path <= path_cost(rs, cmap, weights).c_path * (1 + 1e-9)
