@@ -249,98 +249,200 @@ def _pause_sources(D, row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei):
     _l1_transform(E, Ei, turn_cell)
 
 
+# Angle nodes per block of a target row: the forward pass relaxes one block of a row
+# from all its sources, then finishes it (pause, grey cost, decisions), while the block's
+# scratch stays in L1 cache.  Even, so a block's decisions fill whole bytes.
+BLOCK = 512
+
+
+@numba.njit(cache=True)
+def _relax_first(src, c, code, out, cout, n):
+    """out = src + c, cout = code: the first source of a block."""
+    for k in range(n):
+        out[k] = src[k] + c
+        cout[k] = code
+
+
+@numba.njit(cache=True)
+def _relax(src, c, code, best, cbest, out, cout, n):
+    """out = min(best, src + c) and its code (``code`` only where strictly cheaper).  The
+    result goes to other arrays than the ones read: written back in place, LLVM turns the
+    select into masked loads and stores (vmaskmov), ~4x slower here."""
+    for k in range(n):
+        v = src[k] + c
+        b = best[k]
+        lt = v < b
+        out[k] = v if lt else b
+        cout[k] = code if lt else cbest[k]
+
+
+@numba.njit(cache=True)
+def _relax2(src0, c0, code0, src1, c1, code1, best, cbest, out, cout, n):
+    """Two sources in one pass (``_relax`` twice, in that order): half the loads and stores
+    of the block's best values and codes."""
+    for k in range(n):
+        b = best[k]
+        cb = cbest[k]
+        v = src0[k] + c0
+        lt = v < b
+        b = v if lt else b
+        cb = code0 if lt else cb
+        v = src1[k] + c1
+        lt = v < b
+        out[k] = v if lt else b
+        cout[k] = code1 if lt else cb
+
+
+@numba.njit(cache=True)
+def _finish(a, ca, nc, out0, out1, lo_a, lo_b, cb, n):
+    for k in range(n):
+        y = a[k] + nc[k]
+        out0[k] = y
+        out1[k] = y
+    for k in range(n):
+        y = out0[k]
+        lb = lo_a[k]
+        lo_b[k] = y if y < lb else lb
+    for k in range(n):
+        cb[k] = np.uint8(ca[k]) if a[k] < np.inf else np.uint8(0)  # unreached: 0 (never read back)
+
+
+@numba.njit(cache=True)
+def _forward_row(Dcur, qd, t, M, speed_cost, accel_cost, row_min, ncd, off, Es, zero, pause_code, row, dec,
+                 packed, fb, ib, cb):
+    """Target row qd of layer t + 1: row[:N] (twice over in row[N:]) its cost-to-come,
+    dec its decisions (packed or a byte each), block by block; returns min(row[:N]).
+    Es: the pause landing costs in this row's sheared coordinates, or empty (not the
+    rest row).  fb (4, BLOCK) float, ib (2, BLOCK) int32, cb (BLOCK,) uint8: scratch."""
+    S = Dcur.shape[0]
+    N = ncd.shape[0] // 2
+    K = fb.shape[1]
+    rest_row = Es.shape[0] > 0
+    lo_a, lo_b = fb[2], fb[3]  # lanes of the row's running minimum (ping-pong)
+    lo_a[:] = np.inf
+    for p0 in range(0, N, K):
+        n = min(K, N - p0)
+        a, b = fb[0], fb[1]
+        ca, cbb = ib[0], ib[1]
+        first = True
+        pend, pr = -1, 0  # a source waiting for a partner (two sources a pass)
+        pc, pcode = speed_cost[0], np.int32(0)
+        for m in range(-M, M + 1):
+            qs = qd - m
+            if qs < 0 or qs >= S or not row_min[qs] < np.inf:
+                continue
+            c = speed_cost[qs] + accel_cost[m + M]
+            r = (m * (2 * t + 1)) % N + p0
+            code = np.int32(m + M)
+            if first:
+                _relax_first(Dcur[qs, r:r + n], c, code, a, ca, n)
+                first = False
+            elif pend < 0:
+                pend, pr, pc, pcode = qs, r, c, code
+            else:
+                _relax2(Dcur[pend, pr:pr + n], pc, pcode, Dcur[qs, r:r + n], c, code, a, ca, b, cbb, n)
+                a, b = b, a
+                ca, cbb = cbb, ca
+                pend = -1
+        if pend >= 0:
+            _relax(Dcur[pend, pr:pr + n], pc, pcode, a, ca, b, cbb, n)
+            a, b = b, a
+            ca, cbb = cbb, ca
+        if first:  # no source reaches this row
+            a[:n] = np.inf
+            ca[:n] = 0
+        if rest_row:  # pauses land at rest: they win only where strictly cheaper
+            _relax(Es[p0:p0 + n], zero, pause_code, a, ca, b, cbb, n)
+            a, b = b, a
+            ca, cbb = cbb, ca
+        nc = ncd[off + p0:off + p0 + n]
+        out0 = row[p0:p0 + n]
+        out1 = row[N + p0:N + p0 + n]
+        _finish(a, ca, nc, out0, out1, lo_a, lo_b, cb, n)
+        for k in range(n, K):
+            lo_b[k] = lo_a[k]
+        lo_a, lo_b = lo_b, lo_a
+        if packed:
+            pairs = cb[:n - n % 2].view(np.uint16)  # little-endian: node 2i in the low byte
+            d = dec[p0 // 2:p0 // 2 + n // 2]
+            for i in range(n // 2):
+                w = pairs[i]
+                d[i] = np.uint8((w & 15) | ((w >> 4) & 240))
+            if n % 2:
+                dec[(p0 + n) // 2] = cb[n - 1]
+        else:
+            dec[p0:p0 + n] = cb[:n]
+    h = K // 2
+    while h >= 16:  # halve the lanes (vectorized), then a scalar minimum of the last 16
+        for k in range(h):
+            x, y = lo_a[k], lo_a[k + h]
+            lo_b[k] = y if y < x else x
+        lo_a, lo_b = lo_b, lo_a
+        h //= 2
+    lo = np.inf
+    for k in range(2 * h):
+        lo = min(lo, lo_a[k])
+    return lo
+
+
 @numba.njit(cache=True, parallel=True)
 def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_cell, D, arg, psrc):
     """Forward DP over all layers.  D (S, N) holds layer 0's cost-to-come on entry and
-    the last layer's on exit; arg[t] (S, NB) uint8 the decisions into layer t, packed
-    (``_store_row``: code m + M, or the pause code); psrc[t] (N,) the pause source of
-    landing angle u.  rest < 0: no pause edges.
+    the last layer's on exit; arg[t] (S, NB) uint8 the decisions into layer t (code m +
+    M, or the pause code; two 4-bit codes a byte, node 2i in the low nibble, when NB <
+    N); psrc[t] (N,) the pause source of landing angle u (q_index * N + phi; meaningful
+    where the rest node's decision is a pause).  rest < 0: no pause edges.
 
     The target rows of a layer are independent: one numba prange over them per layer
-    (the machine's cores share a layer; the pause sources, which need only the
-    source layer, are found first), reading layer t from one buffer and writing
-    layer t+1 into the other.  Per target row the 2*M+1 sources are read from rows
-    stored twice over (no modulo in the inner loop), branch-free (so it vectorizes),
-    and each node is written once.  Each target's minimum is taken over m in the
-    same order whatever the thread count, so the result does not depend on it."""
+    (the machine's cores share a layer; the pause sources, which need only the source
+    layer, are found first), reading layer t from one buffer and writing layer t+1 into
+    the other (``_forward_row``).  Rows are stored twice over (no modulo in the inner
+    loops), the loops are branch-free (so they vectorize), and each node's minimum is
+    taken over m in the same order (strictly cheaper wins, so the smallest m of a tie,
+    and a pause only when strictly cheaper) whatever the thread count."""
     L, N = node_cost.shape
     S = D.shape[0]
     packed = arg.shape[2] < N
-    pause_code = 15 if packed else 255
+    pause_code = np.int32(15 if packed else 255)
+    zero = np.zeros(1, dtype=D.dtype)[0]
+    K = BLOCK
     Dcur = np.empty((S, 2 * N), dtype=D.dtype)  # layer t, each row twice over
     Dnew = np.empty((S, 2 * N), dtype=D.dtype)  # layer t + 1
-    B = np.empty((S, N), dtype=D.dtype)
-    C = np.empty((S, N), dtype=np.uint8)  # this layer's decisions, one byte each
+    ncd = np.empty(2 * N, dtype=D.dtype)  # node costs of layer t + 1, twice over
     E = np.empty(N, dtype=D.dtype)
     Ei = np.zeros(N, dtype=np.int64)
+    Es = np.empty(N if rest >= 0 else 0, dtype=D.dtype)  # E in the rest row's sheared coordinates
+    no_pause = np.empty(0, dtype=D.dtype)
     row_min = np.empty(S, dtype=D.dtype)  # min of each row of layer t
     new_min = np.empty(S, dtype=D.dtype)
-    lanes = np.empty((S, 16), dtype=D.dtype)  # _row_min's scratch, one per row
+    fb = np.empty((S, 4, K), dtype=D.dtype)  # per-row scratch of _forward_row
+    ib = np.empty((S, 2, K), dtype=np.int32)
+    cb = np.empty((S, K), dtype=np.uint8)
+    lanes = np.empty(16, dtype=D.dtype)
     for qs in range(S):
         Dcur[qs, :N] = D[qs]
         Dcur[qs, N:] = D[qs]
-        row_min[qs] = _row_min(D[qs], lanes[qs])
+        row_min[qs] = _row_min(D[qs], lanes)
     for t in range(L - 1):
         if rest >= 0:
             _pause_sources(Dcur, row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
-        nc = node_cost[t + 1]
-        for qd in numba.prange(S):
-            brow = B[qd]
-            crow = C[qd]
-            brow[:] = np.inf
-            for m in range(-M, M + 1):
-                qs = qd - m
-                if qs < 0 or qs >= S or not row_min[qs] < np.inf:
-                    continue
-                c = speed_cost[qs] + accel_cost[m + M]
-                r = (m * (2 * t + 1)) % N
-                code = np.uint8(m + M)
-                src = Dcur[qs, r:r + N]
-                for ph in range(N):  # branch-free, so it vectorizes
-                    v = src[ph] + c
-                    b = brow[ph]
-                    lt = v < b
-                    brow[ph] = v if lt else b
-                    crow[ph] = code if lt else crow[ph]
-            off = (2 * (q_min + qd) * (t + 1)) % N
-            if qd == rest:  # pauses land at rest
-                for u in range(N):
-                    ph = u - off
-                    if ph < 0:
-                        ph += N
-                    if E[u] < brow[ph]:
-                        brow[ph] = E[u]
-                        crow[ph] = pause_code
-                        psrc[t + 1, u] = Ei[u]
-            row = Dnew[qd]
+            off = (2 * (q_min + rest) * (t + 1)) % N
             for ph in range(N - off):
-                row[ph] = brow[ph] + nc[ph + off]
+                Es[ph] = E[ph + off]
             for ph in range(N - off, N):
-                row[ph] = brow[ph] + nc[ph + off - N]
-            for ph in range(N):
-                row[N + ph] = row[ph]
-            new_min[qd] = _row_min(row[:N], lanes[qd])
-            _store_row(crow, brow, arg[t + 1, qd], packed)
+                Es[ph] = E[ph + off - N]
+            for u in range(N):
+                psrc[t + 1, u] = Ei[u]
+        ncd[:N] = node_cost[t + 1]
+        ncd[N:] = node_cost[t + 1]
+        for qd in numba.prange(S):
+            off = (2 * (q_min + qd) * (t + 1)) % N
+            new_min[qd] = _forward_row(Dcur, qd, t, M, speed_cost, accel_cost, row_min, ncd, off,
+                                       Es if qd == rest else no_pause, zero, pause_code, Dnew[qd], arg[t + 1, qd],
+                                       packed, fb[qd], ib[qd], cb[qd])
         Dcur, Dnew = Dnew, Dcur
         row_min, new_min = new_min, row_min
     D[:, :] = Dcur[:, :N]
-
-
-@numba.njit(cache=True, inline="always")
-def _store_row(crow, brow, out, packed):
-    """Decisions of one target row into ``out``: a node no edge reaches is 0 (never
-    read back); packed = two 4-bit codes a byte (node 2i in the low nibble)."""
-    N = crow.shape[0]
-    if packed:
-        for i in range(N // 2):
-            lo = crow[2 * i] if brow[2 * i] < np.inf else 0
-            hi = crow[2 * i + 1] if brow[2 * i + 1] < np.inf else 0
-            out[i] = lo | (hi << 4)
-        if N % 2:
-            out[N // 2] = crow[N - 1] if brow[N - 1] < np.inf else 0
-    else:
-        for i in range(N):
-            out[i] = crow[i] if brow[i] < np.inf else 0
 
 
 def decision_store(n_layers: int, lat: Lattice) -> np.ndarray:
