@@ -142,17 +142,25 @@ def _node_costs(cmap, theta0: float, lat: Lattice, dtype=np.float64) -> np.ndarr
 
 @numba.njit(cache=True, parallel=True)
 def _node_cost_kernel(values, map_d_theta, theta0, omega0, dt, d_theta, edge, out):
+    """The sides theta -+ edge are looked up only for a node near a half-cell boundary
+    (within ``margin`` cells; 2x faster at 360 x 5000): farther, both sides have theta's
+    nearest cell, so ``map_value`` is > 0 there exactly when it is at theta (that cell
+    weighs more than 1/2 in the interpolation, and such a product of a value > 0 does
+    not round to 0, even for a denormal value)."""
     L, N = out.shape
+    margin = 2.0 * edge / map_d_theta + 1e-6  # cells; rounding of theta / map_d_theta is ~1e-12
     for t in numba.prange(L):
         base = theta0 + omega0 * t * dt
         for u in range(N):
             theta = base + u * d_theta
             f = map_value(values, map_d_theta, theta, t)
-            if (f > 0.0 and map_value(values, map_d_theta, theta - edge, t) > 0.0
-                    and map_value(values, map_d_theta, theta + edge, t) > 0.0):
-                out[t, u] = 1.0 - f
-            else:
-                out[t, u] = np.inf
+            black = not f > 0.0
+            if not black:
+                x = theta / map_d_theta
+                if abs(x - np.rint(x)) > 0.5 - margin:
+                    black = not (map_value(values, map_d_theta, theta - edge, t) > 0.0
+                                 and map_value(values, map_d_theta, theta + edge, t) > 0.0)
+            out[t, u] = np.inf if black else 1.0 - f
 
 
 NODE_EDGE = 1e-7  # rad: see _node_costs

@@ -118,3 +118,29 @@ def test_forward_pass_equals_the_plain_dp_bit_for_bit(seed, n_theta, accel_max, 
             np.testing.assert_array_equal(psrc[paused], psrc_ref[paused])
     finally:
         numba.set_num_threads(before)
+
+
+@pytest.mark.parametrize("seed, n_angles, omega0, tiny", [(1, 36, 0.0, False), (2, 360, 0.05, False),
+                                                          (3, 7, -0.3, False), (4, 36, 0.0, True)])
+def test_node_costs_look_at_both_sides_of_every_node_as_the_plain_rule_does(seed, n_angles, omega0, tiny):
+    """The node-cost kernel skips the side lookups away from half-cell boundaries; the
+    plain rule (black if map_value is 0 at the node or NODE_EDGE either side of it)
+    gives the same table, bit for bit, also on a map with a denormal cell value."""
+    from scancell.planning.configuration_map import ConfigurationMap, map_values
+
+    cmap, theta0 = random_map(seed, n_angles=n_angles, n_locations=30, dt=0.1)
+    if tiny:
+        v = cmap.values.copy()
+        v[v > 0.0] = np.where(np.random.default_rng(seed).random(np.count_nonzero(v > 0.0)) < 0.3, 5e-324,
+                              v[v > 0.0])
+        cmap = ConfigurationMap.from_array(v, cmap.dt)
+    lat = optimal.make_lattice(cmap.dt, TableLimits(), omega0)
+    t = np.arange(cmap.n_locations)[:, None]
+    theta = theta0 + lat.omega0 * t * lat.dt + np.arange(lat.n_theta)[None, :] * lat.d_theta
+    f = map_values(cmap.values, cmap.d_theta, theta, t)
+    black = ((f <= 0.0) | (map_values(cmap.values, cmap.d_theta, theta - optimal.NODE_EDGE, t) <= 0.0)
+             | (map_values(cmap.values, cmap.d_theta, theta + optimal.NODE_EDGE, t) <= 0.0))
+    plain = np.where(black, np.inf, 1.0 - f)
+    assert black.any() and (~black).any()
+    np.testing.assert_array_equal(optimal._node_costs(cmap, theta0, lat), plain)
+    np.testing.assert_array_equal(optimal._node_costs(cmap, theta0, lat, np.float32), plain.astype(np.float32))
