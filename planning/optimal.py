@@ -258,128 +258,143 @@ def _pause_sources(D, row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei):
 
 
 # Angle nodes per block of a target row: the forward pass relaxes one block of a row
-# from all its sources, then finishes it (pause, grey cost, decisions), while the block's
-# scratch stays in L1 cache.  Even, so a block's decisions fill whole bytes.
+# from all its sources, then finishes it (grey cost, row minimum, decisions), while the
+# block's scratch stays in L1 cache.  Even, so a block's decisions fill whole bytes.
 BLOCK = 512
+GROUP = 4  # sources relaxed in one pass over a block (_relax4)
 
 
 @numba.njit(cache=True)
-def _relax_first(src, c, code, out, cout, n):
-    """out = src + c, cout = code: the first source of a block."""
-    for k in range(n):
-        out[k] = src[k] + c
-        cout[k] = code
-
-
-@numba.njit(cache=True)
-def _relax(src, c, code, best, cbest, out, cout, n):
-    """out = min(best, src + c) and its code (``code`` only where strictly cheaper).  The
-    result goes to other arrays than the ones read: written back in place, LLVM turns the
-    select into masked loads and stores (vmaskmov), ~4x slower here."""
-    for k in range(n):
-        v = src[k] + c
-        b = best[k]
-        lt = v < b
-        out[k] = v if lt else b
-        cout[k] = code if lt else cbest[k]
-
-
-@numba.njit(cache=True)
-def _relax2(src0, c0, code0, src1, c1, code1, best, cbest, out, cout, n):
-    """Two sources in one pass (``_relax`` twice, in that order): half the loads and stores
-    of the block's best values and codes."""
+def _relax4(Dx, q, r, p0, c, code, best, cbest, out, cout, n):
+    """out = min(best, the four sources + their costs) and its code, the sources in
+    order, strictly cheaper wins.  Source i is Dx[q[i], r[i] + p0:][:n].  The result
+    goes to other arrays than the ones read (in place, LLVM makes the selects masked
+    loads and stores)."""
+    r0, r1, r2, r3 = r[0] + p0, r[1] + p0, r[2] + p0, r[3] + p0
+    s0, s1, s2, s3 = Dx[q[0], r0:r0 + n], Dx[q[1], r1:r1 + n], Dx[q[2], r2:r2 + n], Dx[q[3], r3:r3 + n]
+    c0, c1, c2, c3 = c[0], c[1], c[2], c[3]
+    k0, k1, k2, k3 = code[0], code[1], code[2], code[3]
     for k in range(n):
         b = best[k]
         cb = cbest[k]
-        v = src0[k] + c0
+        v = s0[k] + c0
         lt = v < b
         b = v if lt else b
-        cb = code0 if lt else cb
-        v = src1[k] + c1
+        cb = k0 if lt else cb
+        v = s1[k] + c1
+        lt = v < b
+        b = v if lt else b
+        cb = k1 if lt else cb
+        v = s2[k] + c2
+        lt = v < b
+        b = v if lt else b
+        cb = k2 if lt else cb
+        v = s3[k] + c3
         lt = v < b
         out[k] = v if lt else b
-        cout[k] = code1 if lt else cb
+        cout[k] = k3 if lt else cb
 
 
 @numba.njit(cache=True)
-def _finish(a, ca, nc, out0, out1, lo_a, lo_b, cb, n):
+def _relax4_finish(Dx, q, r, p0, c, code, best, cbest, nc, out0, out1, lo_in, lo_out, cout, n):
+    """``_relax4``, then the block's finish: out0 = out1 = best + the node costs nc,
+    lo_out = min(lo_in, out0) (lanes of the row minimum), cout the codes (int32; 0 where
+    no edge reaches)."""
+    r0, r1, r2, r3 = r[0] + p0, r[1] + p0, r[2] + p0, r[3] + p0
+    s0, s1, s2, s3 = Dx[q[0], r0:r0 + n], Dx[q[1], r1:r1 + n], Dx[q[2], r2:r2 + n], Dx[q[3], r3:r3 + n]
+    c0, c1, c2, c3 = c[0], c[1], c[2], c[3]
+    k0, k1, k2, k3 = code[0], code[1], code[2], code[3]
     for k in range(n):
-        y = a[k] + nc[k]
+        b = best[k]
+        cb = cbest[k]
+        v = s0[k] + c0
+        lt = v < b
+        b = v if lt else b
+        cb = k0 if lt else cb
+        v = s1[k] + c1
+        lt = v < b
+        b = v if lt else b
+        cb = k1 if lt else cb
+        v = s2[k] + c2
+        lt = v < b
+        b = v if lt else b
+        cb = k2 if lt else cb
+        v = s3[k] + c3
+        lt = v < b
+        b = v if lt else b
+        cb = k3 if lt else cb
+        y = b + nc[k]
         out0[k] = y
         out1[k] = y
-    for k in range(n):
-        y = out0[k]
-        lb = lo_a[k]
-        lo_b[k] = y if y < lb else lb
-    for k in range(n):
-        cb[k] = np.uint8(ca[k]) if a[k] < np.inf else np.uint8(0)  # unreached: 0 (never read back)
+        lo = lo_in[k]
+        lo_out[k] = y if y < lo else lo
+        cout[k] = cb if b < np.inf else 0
 
 
 @numba.njit(cache=True)
-def _forward_row(Dcur, qd, t, M, speed_cost, accel_cost, row_min, ncd, off, Es, zero, pause_code, row, dec,
-                 packed, fb, ib, cb):
+def _pack(codes, dec, n, packed):
+    """The block's int32 codes into its decision bytes: two 4-bit codes a byte (node 2i
+    in the low nibble) or one a byte."""
+    if packed:
+        for i in range(n // 2):
+            dec[i] = np.uint8(codes[2 * i] | (codes[2 * i + 1] << 4))
+        if n % 2:
+            dec[n // 2] = np.uint8(codes[n - 1])
+    else:
+        for i in range(n):
+            dec[i] = np.uint8(codes[i])
+
+
+@numba.njit(cache=True)
+def _forward_row(Dx, qd, t, M, speed_cost, accel_cost, row_min, ncd, off, rest_row, pause_code, row, dec, packed,
+                 fb, ib, sq, sr, sc, sk):
     """Target row qd of layer t + 1: row[:N] (twice over in row[N:]) its cost-to-come,
-    dec its decisions (packed or a byte each), block by block; returns min(row[:N]).
-    Es: the pause landing costs in this row's sheared coordinates, or empty (not the
-    rest row).  fb (4, BLOCK) float, ib (2, BLOCK) int32, cb (BLOCK,) uint8: scratch."""
-    S = Dcur.shape[0]
+    dec its decisions, block by block; returns min(row[:N]).  Dx: layer t's rows (twice
+    over), then one more row: the pause landing costs in the rest row's sheared
+    coordinates, then N infinities (the padding source).  fb (5, BLOCK) float and ib
+    (3, BLOCK) int32 scratch; sq, sr, sc, sk: this row's source list (row, offset,
+    edge cost, code)."""
+    S = Dx.shape[0] - 1
     N = ncd.shape[0] // 2
     K = fb.shape[1]
-    rest_row = Es.shape[0] > 0
+    ns = 0
+    for m in range(-M, M + 1):  # the sources in order of m, then the pause
+        qs = qd - m
+        if qs < 0 or qs >= S or not row_min[qs] < np.inf:
+            continue
+        sq[ns], sr[ns], sc[ns], sk[ns] = qs, (m * (2 * t + 1)) % N, speed_cost[qs] + accel_cost[m + M], m + M
+        ns += 1
+    if rest_row:
+        sq[ns], sr[ns], sc[ns], sk[ns] = S, 0, 0.0, pause_code
+        ns += 1
+    while ns == 0 or ns % GROUP:  # padding: infinity never wins
+        sq[ns], sr[ns], sc[ns], sk[ns] = S, N, 0.0, 0
+        ns += 1
+    inf_row, zero_codes = fb[4], ib[2]  # the best before the first source
     lo_a, lo_b = fb[2], fb[3]  # lanes of the row's running minimum (ping-pong)
     lo_a[:] = np.inf
     for p0 in range(0, N, K):
         n = min(K, N - p0)
         a, b = fb[0], fb[1]
-        ca, cbb = ib[0], ib[1]
-        first = True
-        pend, pr = -1, 0  # a source waiting for a partner (two sources a pass)
-        pc, pcode = speed_cost[0], np.int32(0)
-        for m in range(-M, M + 1):
-            qs = qd - m
-            if qs < 0 or qs >= S or not row_min[qs] < np.inf:
-                continue
-            c = speed_cost[qs] + accel_cost[m + M]
-            r = (m * (2 * t + 1)) % N + p0
-            code = np.int32(m + M)
-            if first:
-                _relax_first(Dcur[qs, r:r + n], c, code, a, ca, n)
-                first = False
-            elif pend < 0:
-                pend, pr, pc, pcode = qs, r, c, code
-            else:
-                _relax2(Dcur[pend, pr:pr + n], pc, pcode, Dcur[qs, r:r + n], c, code, a, ca, b, cbb, n)
+        ca, cb = ib[0], ib[1]
+        best, cbest = inf_row, zero_codes
+        for g in range(0, ns, GROUP):
+            q, r = sq[g:g + GROUP], sr[g:g + GROUP]
+            if g + GROUP < ns:
+                _relax4(Dx, q, r, p0, sc[g:g + GROUP], sk[g:g + GROUP], best, cbest, a, ca, n)
+                best, cbest = a, ca
                 a, b = b, a
-                ca, cbb = cbb, ca
-                pend = -1
-        if pend >= 0:
-            _relax(Dcur[pend, pr:pr + n], pc, pcode, a, ca, b, cbb, n)
-            a, b = b, a
-            ca, cbb = cbb, ca
-        if first:  # no source reaches this row
-            a[:n] = np.inf
-            ca[:n] = 0
-        if rest_row:  # pauses land at rest: they win only where strictly cheaper
-            _relax(Es[p0:p0 + n], zero, pause_code, a, ca, b, cbb, n)
-            a, b = b, a
-            ca, cbb = cbb, ca
-        nc = ncd[off + p0:off + p0 + n]
-        out0 = row[p0:p0 + n]
-        out1 = row[N + p0:N + p0 + n]
-        _finish(a, ca, nc, out0, out1, lo_a, lo_b, cb, n)
+                ca, cb = cb, ca
+            else:
+                _relax4_finish(Dx, q, r, p0, sc[g:g + GROUP], sk[g:g + GROUP], best, cbest, ncd[off + p0:off + p0 + n],
+                               row[p0:p0 + n], row[N + p0:N + p0 + n], lo_a, lo_b, ca, n)
         for k in range(n, K):
             lo_b[k] = lo_a[k]
         lo_a, lo_b = lo_b, lo_a
         if packed:
-            pairs = cb[:n - n % 2].view(np.uint16)  # little-endian: node 2i in the low byte
-            d = dec[p0 // 2:p0 // 2 + n // 2]
-            for i in range(n // 2):
-                w = pairs[i]
-                d[i] = np.uint8((w & 15) | ((w >> 4) & 240))
-            if n % 2:
-                dec[(p0 + n) // 2] = cb[n - 1]
+            _pack(ca, dec[p0 // 2:], n, True)
         else:
-            dec[p0:p0 + n] = cb[:n]
+            _pack(ca, dec[p0:], n, False)
     h = K // 2
     while h >= 16:  # halve the lanes (vectorized), then a scalar minimum of the last 16
         for k in range(h):
@@ -398,8 +413,9 @@ def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_ce
     """Forward DP over all layers.  D (S, N) holds layer 0's cost-to-come on entry and
     the last layer's on exit; arg[t] (S, NB) uint8 the decisions into layer t (code m +
     M, or the pause code; two 4-bit codes a byte, node 2i in the low nibble, when NB <
-    N); psrc[t] (N,) the pause source of landing angle u (q_index * N + phi; meaningful
-    where the rest node's decision is a pause).  rest < 0: no pause edges.
+    N; 0 where no edge reaches); psrc[t] (N,) the pause source of landing angle u
+    (q_index * N + phi; meaningful where the rest node's decision is a pause).  rest <
+    0: no pause edges.
 
     The target rows of a layer are independent: one numba prange over them per layer
     (the machine's cores share a layer; the pause sources, which need only the source
@@ -411,21 +427,26 @@ def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_ce
     L, N = node_cost.shape
     S = D.shape[0]
     packed = arg.shape[2] < N
-    pause_code = np.int32(15 if packed else 255)
-    zero = np.zeros(1, dtype=D.dtype)[0]
+    pause_code = 15 if packed else 255
     K = BLOCK
-    Dcur = np.empty((S, 2 * N), dtype=D.dtype)  # layer t, each row twice over
-    Dnew = np.empty((S, 2 * N), dtype=D.dtype)  # layer t + 1
+    # layer t (each row twice over) and one more row (pause landings, then infinities)
+    Dcur = np.empty((S + 1, 2 * N), dtype=D.dtype)
+    Dnew = np.empty((S + 1, 2 * N), dtype=D.dtype)  # layer t + 1
+    Dcur[S, N:] = np.inf
+    Dnew[S, N:] = np.inf
     ncd = np.empty(2 * N, dtype=D.dtype)  # node costs of layer t + 1, twice over
     E = np.empty(N, dtype=D.dtype)
     Ei = np.zeros(N, dtype=np.int64)
-    Es = np.empty(N if rest >= 0 else 0, dtype=D.dtype)  # E in the rest row's sheared coordinates
-    no_pause = np.empty(0, dtype=D.dtype)
     row_min = np.empty(S, dtype=D.dtype)  # min of each row of layer t
     new_min = np.empty(S, dtype=D.dtype)
-    fb = np.empty((S, 4, K), dtype=D.dtype)  # per-row scratch of _forward_row
-    ib = np.empty((S, 2, K), dtype=np.int32)
-    cb = np.empty((S, K), dtype=np.uint8)
+    fb = np.empty((S, 5, K), dtype=D.dtype)  # per-row scratch of _forward_row
+    fb[:, 4] = np.inf
+    ib = np.zeros((S, 3, K), dtype=np.int32)
+    ns_max = 2 * M + 1 + GROUP
+    sq = np.empty((S, ns_max), dtype=np.int64)
+    sr = np.empty((S, ns_max), dtype=np.int64)
+    sc = np.empty((S, ns_max), dtype=D.dtype)
+    sk = np.empty((S, ns_max), dtype=np.int32)
     lanes = np.empty(16, dtype=D.dtype)
     for qs in range(S):
         Dcur[qs, :N] = D[qs]
@@ -433,24 +454,21 @@ def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_ce
         row_min[qs] = _row_min(D[qs], lanes)
     for t in range(L - 1):
         if rest >= 0:
-            _pause_sources(Dcur, row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
-            off = (2 * (q_min + rest) * (t + 1)) % N
-            for ph in range(N - off):
-                Es[ph] = E[ph + off]
-            for ph in range(N - off, N):
-                Es[ph] = E[ph + off - N]
-            for u in range(N):
-                psrc[t + 1, u] = Ei[u]
+            _pause_sources(Dcur[:S], row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
+            off = (2 * (q_min + rest) * (t + 1)) % N  # E in the rest row's sheared coordinates
+            Dcur[S, :N - off] = E[off:]
+            Dcur[S, N - off:N] = E[:off]
+            psrc[t + 1] = Ei
         ncd[:N] = node_cost[t + 1]
         ncd[N:] = node_cost[t + 1]
         for qd in numba.prange(S):
             off = (2 * (q_min + qd) * (t + 1)) % N
-            new_min[qd] = _forward_row(Dcur, qd, t, M, speed_cost, accel_cost, row_min, ncd, off,
-                                       Es if qd == rest else no_pause, zero, pause_code, Dnew[qd], arg[t + 1, qd],
-                                       packed, fb[qd], ib[qd], cb[qd])
+            new_min[qd] = _forward_row(Dcur, qd, t, M, speed_cost, accel_cost, row_min, ncd, off, qd == rest,
+                                       pause_code, Dnew[qd], arg[t + 1, qd], packed, fb[qd], ib[qd], sq[qd], sr[qd],
+                                       sc[qd], sk[qd])
         Dcur, Dnew = Dnew, Dcur
         row_min, new_min = new_min, row_min
-    D[:, :] = Dcur[:, :N]
+    D[:, :] = Dcur[:S, :N]
 
 
 def decision_store(n_layers: int, lat: Lattice) -> np.ndarray:
