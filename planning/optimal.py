@@ -265,15 +265,17 @@ GROUP = 4  # sources relaxed in one pass over a block (_relax4)
 
 
 @numba.njit(cache=True)
-def _relax4(Dx, q, r, p0, c, code, best, cbest, out, cout, n):
+def _relax4(Dx, q, r, c, code, qd, g, p0, fb, ib, i_in, j_in, i_out, n):
     """out = min(best, the four sources + their costs) and its code, the sources in
     order, strictly cheaper wins.  Source i is Dx[q[i], r[i] + p0:][:n].  The result
     goes to other arrays than the ones read (in place, LLVM makes the selects masked
     loads and stores)."""
-    r0, r1, r2, r3 = r[0] + p0, r[1] + p0, r[2] + p0, r[3] + p0
-    s0, s1, s2, s3 = Dx[q[0], r0:r0 + n], Dx[q[1], r1:r1 + n], Dx[q[2], r2:r2 + n], Dx[q[3], r3:r3 + n]
-    c0, c1, c2, c3 = c[0], c[1], c[2], c[3]
-    k0, k1, k2, k3 = code[0], code[1], code[2], code[3]
+    r0, r1, r2, r3 = r[qd, g] + p0, r[qd, g + 1] + p0, r[qd, g + 2] + p0, r[qd, g + 3] + p0
+    s0, s1 = Dx[q[qd, g], r0:r0 + n], Dx[q[qd, g + 1], r1:r1 + n]
+    s2, s3 = Dx[q[qd, g + 2], r2:r2 + n], Dx[q[qd, g + 3], r3:r3 + n]
+    c0, c1, c2, c3 = c[qd, g], c[qd, g + 1], c[qd, g + 2], c[qd, g + 3]
+    k0, k1, k2, k3 = code[qd, g], code[qd, g + 1], code[qd, g + 2], code[qd, g + 3]
+    best, cbest, out, cout = fb[qd, i_in], ib[qd, j_in], fb[qd, i_out], ib[qd, i_out]
     for k in range(n):
         b = best[k]
         cb = cbest[k]
@@ -296,14 +298,19 @@ def _relax4(Dx, q, r, p0, c, code, best, cbest, out, cout, n):
 
 
 @numba.njit(cache=True)
-def _relax4_finish(Dx, q, r, p0, c, code, best, cbest, nc, out0, out1, lo_in, lo_out, cout, n):
+def _relax4_finish(Dx, q, r, c, code, qd, g, p0, fb, ib, i_in, j_in, i_out, ncd, off, Dn, lo_in, lo_out, n):
     """``_relax4``, then the block's finish: out0 = out1 = best + the node costs nc,
     lo_out = min(lo_in, out0) (lanes of the row minimum), cout the codes (int32; 0 where
     no edge reaches)."""
-    r0, r1, r2, r3 = r[0] + p0, r[1] + p0, r[2] + p0, r[3] + p0
-    s0, s1, s2, s3 = Dx[q[0], r0:r0 + n], Dx[q[1], r1:r1 + n], Dx[q[2], r2:r2 + n], Dx[q[3], r3:r3 + n]
-    c0, c1, c2, c3 = c[0], c[1], c[2], c[3]
-    k0, k1, k2, k3 = code[0], code[1], code[2], code[3]
+    r0, r1, r2, r3 = r[qd, g] + p0, r[qd, g + 1] + p0, r[qd, g + 2] + p0, r[qd, g + 3] + p0
+    s0, s1 = Dx[q[qd, g], r0:r0 + n], Dx[q[qd, g + 1], r1:r1 + n]
+    s2, s3 = Dx[q[qd, g + 2], r2:r2 + n], Dx[q[qd, g + 3], r3:r3 + n]
+    c0, c1, c2, c3 = c[qd, g], c[qd, g + 1], c[qd, g + 2], c[qd, g + 3]
+    k0, k1, k2, k3 = code[qd, g], code[qd, g + 1], code[qd, g + 2], code[qd, g + 3]
+    best, cbest, out, cout = fb[qd, i_in], ib[qd, j_in], fb[qd, i_out], ib[qd, i_out]
+    N = ncd.shape[0] // 2
+    nc, out0, out1 = ncd[off + p0:off + p0 + n], Dn[qd, p0:p0 + n], Dn[qd, N + p0:N + p0 + n]
+    lo_a, lo_b = fb[qd, lo_in], fb[qd, lo_out]
     for k in range(n):
         b = best[k]
         cb = cbest[k]
@@ -326,77 +333,80 @@ def _relax4_finish(Dx, q, r, p0, c, code, best, cbest, nc, out0, out1, lo_in, lo
         y = b + nc[k]
         out0[k] = y
         out1[k] = y
-        lo = lo_in[k]
-        lo_out[k] = y if y < lo else lo
+        lo = lo_a[k]
+        lo_b[k] = y if y < lo else lo
         cout[k] = cb if b < np.inf else 0
 
 
 @numba.njit(cache=True)
-def _pack(codes, dec, n, packed):
+def _pack(ib, qd, i, arg, t, d0, n, packed):
     """The block's int32 codes into its decision bytes: two 4-bit codes a byte (node 2i
     in the low nibble) or one a byte."""
+    codes = ib[qd, i]
+    dec = arg[t, qd]
     if packed:
-        for i in range(n // 2):
-            dec[i] = np.uint8(codes[2 * i] | (codes[2 * i + 1] << 4))
+        for k in range(n // 2):
+            dec[d0 + k] = np.uint8(codes[2 * k] | (codes[2 * k + 1] << 4))
         if n % 2:
-            dec[n // 2] = np.uint8(codes[n - 1])
+            dec[d0 + n // 2] = np.uint8(codes[n - 1])
     else:
-        for i in range(n):
-            dec[i] = np.uint8(codes[i])
+        for k in range(n):
+            dec[d0 + k] = np.uint8(codes[k])
 
 
 @numba.njit(cache=True)
-def _forward_row(Dx, qd, t, M, speed_cost, accel_cost, row_min, ncd, off, rest_row, pause_code, row, dec, packed,
+def _forward_row(Dx, Dn, arg, t, qd, M, speed_cost, accel_cost, row_min, ncd, off, rest_row, pause_code, packed,
                  fb, ib, sq, sr, sc, sk):
-    """Target row qd of layer t + 1: row[:N] (twice over in row[N:]) its cost-to-come,
-    dec its decisions, block by block; returns min(row[:N]).  Dx: layer t's rows (twice
-    over), then one more row: the pause landing costs in the rest row's sheared
-    coordinates, then N infinities (the padding source).  fb (5, BLOCK) float and ib
-    (3, BLOCK) int32 scratch; sq, sr, sc, sk: this row's source list (row, offset,
-    edge cost, code)."""
+    """Target row qd of layer t + 1: Dn[qd, :N] (twice over in Dn[qd, N:]) its
+    cost-to-come, arg[t + 1, qd] its decisions, block by block; returns min(Dn[qd, :N]).
+    Dx: layer t's rows (twice over), then one more row: the pause landing costs in the
+    rest row's sheared coordinates, then N infinities (the padding source).  Scratch,
+    row qd of: fb (S, 5, BLOCK) float, ib (S, 3, BLOCK) int32, and the row's source list
+    sq, sr, sc, sk (S, 2M+1+GROUP): row, offset, edge cost, code.  Whole arrays and
+    indices are passed, not slices: a slice passed on is reference-counted, atomically,
+    on a count the two threads share."""
     S = Dx.shape[0] - 1
     N = ncd.shape[0] // 2
-    K = fb.shape[1]
+    K = fb.shape[2]
     ns = 0
     for m in range(-M, M + 1):  # the sources in order of m, then the pause
         qs = qd - m
         if qs < 0 or qs >= S or not row_min[qs] < np.inf:
             continue
-        sq[ns], sr[ns], sc[ns], sk[ns] = qs, (m * (2 * t + 1)) % N, speed_cost[qs] + accel_cost[m + M], m + M
+        sq[qd, ns], sr[qd, ns], sc[qd, ns], sk[qd, ns] = qs, (m * (2 * t + 1)) % N, speed_cost[qs] + accel_cost[m + M], m + M
         ns += 1
     if rest_row:
-        sq[ns], sr[ns], sc[ns], sk[ns] = S, 0, 0.0, pause_code
+        sq[qd, ns], sr[qd, ns], sc[qd, ns], sk[qd, ns] = S, 0, 0.0, pause_code
         ns += 1
     while ns == 0 or ns % GROUP:  # padding: infinity never wins
-        sq[ns], sr[ns], sc[ns], sk[ns] = S, N, 0.0, 0
+        sq[qd, ns], sr[qd, ns], sc[qd, ns], sk[qd, ns] = S, N, 0.0, 0
         ns += 1
-    inf_row, zero_codes = fb[4], ib[2]  # the best before the first source
-    lo_a, lo_b = fb[2], fb[3]  # lanes of the row's running minimum (ping-pong)
-    lo_a[:] = np.inf
+    lo_in, lo_out = 2, 3  # fb rows: lanes of the row's running minimum (ping-pong)
+    for k in range(K):
+        fb[qd, lo_in, k] = np.inf
     for p0 in range(0, N, K):
         n = min(K, N - p0)
-        a, b = fb[0], fb[1]
-        ca, cb = ib[0], ib[1]
-        best, cbest = inf_row, zero_codes
+        i_in, j_in, i_out = 4, 2, 0  # from the infinities and zero codes into fb[qd, 0], ib[qd, 0]
         for g in range(0, ns, GROUP):
-            q, r = sq[g:g + GROUP], sr[g:g + GROUP]
             if g + GROUP < ns:
-                _relax4(Dx, q, r, p0, sc[g:g + GROUP], sk[g:g + GROUP], best, cbest, a, ca, n)
-                best, cbest = a, ca
-                a, b = b, a
-                ca, cb = cb, ca
+                _relax4(Dx, sq, sr, sc, sk, qd, g, p0, fb, ib, i_in, j_in, i_out, n)
+                i_in, j_in, i_out = i_out, i_out, 1 - i_out
             else:
-                _relax4_finish(Dx, q, r, p0, sc[g:g + GROUP], sk[g:g + GROUP], best, cbest, ncd[off + p0:off + p0 + n],
-                               row[p0:p0 + n], row[N + p0:N + p0 + n], lo_a, lo_b, ca, n)
+                _relax4_finish(Dx, sq, sr, sc, sk, qd, g, p0, fb, ib, i_in, j_in, i_out, ncd, off, Dn, lo_in, lo_out, n)
         for k in range(n, K):
-            lo_b[k] = lo_a[k]
-        lo_a, lo_b = lo_b, lo_a
-        if packed:
-            _pack(ca, dec[p0 // 2:], n, True)
-        else:
-            _pack(ca, dec[p0:], n, False)
-    h = K // 2
-    while h >= 16:  # halve the lanes (vectorized), then a scalar minimum of the last 16
+            fb[qd, lo_out, k] = fb[qd, lo_in, k]
+        lo_in, lo_out = lo_out, lo_in
+        _pack(ib, qd, i_out, arg, t + 1, p0 // 2 if packed else p0, n, packed)
+    return _lanes_min(fb, qd, lo_in, lo_out)
+
+
+@numba.njit(cache=True)
+def _lanes_min(fb, qd, i, j):
+    """min of the lanes fb[qd, i] (fb[qd, j] scratch): halved (vectorized) down to 16,
+    then a scalar minimum."""
+    lo_a, lo_b = fb[qd, i], fb[qd, j]
+    h = lo_a.shape[0] // 2
+    while h >= 16:
         for k in range(h):
             x, y = lo_a[k], lo_a[k + h]
             lo_b[k] = y if y < x else x
@@ -463,9 +473,8 @@ def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_ce
         ncd[N:] = node_cost[t + 1]
         for qd in numba.prange(S):
             off = (2 * (q_min + qd) * (t + 1)) % N
-            new_min[qd] = _forward_row(Dcur, qd, t, M, speed_cost, accel_cost, row_min, ncd, off, qd == rest,
-                                       pause_code, Dnew[qd], arg[t + 1, qd], packed, fb[qd], ib[qd], sq[qd], sr[qd],
-                                       sc[qd], sk[qd])
+            new_min[qd] = _forward_row(Dcur, Dnew, arg, t, qd, M, speed_cost, accel_cost, row_min, ncd, off,
+                                       qd == rest, pause_code, packed, fb, ib, sq, sr, sc, sk)
         Dcur, Dnew = Dnew, Dcur
         row_min, new_min = new_min, row_min
     D[:, :] = Dcur[:S, :N]
