@@ -43,13 +43,15 @@ def limits_text(limits: TableLimits, dt: float) -> str:
 
 
 def _optimum_case(n_angles: int, n_loc: int, dt: float) -> dict:
-    """Run in a child process: the optimum's DP on one map, time and max RSS."""
+    """Run in a child process: the optimum's DP on one map, time and max RSS; the
+    fastest of 3 runs (2 above 1000 locations: one run of the long scan was at the mercy
+    of the shared machine's other jobs)."""
     cmap, theta0 = random_map(1, n_angles=n_angles, n_locations=n_loc, dt=dt)
     warm = random_map(2, n_angles=36, n_locations=10, dt=dt)[0]
     plan_optimal(warm, 0.0, 0.0, refine=False)  # numba cache load
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     times, cpu = [], []
-    for _ in range(3 if n_loc <= 1000 else 1):
+    for _ in range(3 if n_loc <= 1000 else 2):
         t, c = time.perf_counter(), time.process_time()
         traj = plan_optimal(cmap, theta0, 0.0, REAL, refine=False)
         times.append(time.perf_counter() - t)
