@@ -35,10 +35,32 @@ def map_value(values, d_theta, theta, j):
     (with the nearest cell v0 > 0 and weight w <= 1/2, the interpolant is >= v0/2).
     The numba planners call it per sample; ``ConfigurationMap.lookup`` and
     ``inrange`` are it over arrays."""
-    n_ang = values.shape[0]
-    if values[int(np.rint(theta / d_theta)) % n_ang, j] <= 0.0:
+    return map_value_at(values, map_stencil(values.shape[0], d_theta, theta), j)
+
+
+@numba.njit(cache=True, inline="always")
+def map_stencil(n_ang, d_theta, theta):
+    """Where ``map_value`` reads for angle theta, whatever the location: (the nearest
+    cell, the two interpolated cells i0 and i1, the weight w of i1).  A caller that
+    looks up the same angle at many locations computes it once."""
+    u = theta / d_theta
+    fl = np.floor(u)
+    i0 = int(fl) % n_ang
+    return int(np.rint(u)) % n_ang, i0, (i0 + 1) % n_ang, u - fl
+
+
+@numba.njit(cache=True, inline="always")
+def map_value_at(values, stencil, j):
+    """``map_value`` at location j from the angle's ``map_stencil``."""
+    if values[stencil[0], j] <= 0.0:
         return 0.0
-    return map_interpolant(values, d_theta, theta, j)
+    return _interpolate(values, stencil, j)
+
+
+@numba.njit(cache=True, inline="always")
+def _interpolate(values, stencil, j):
+    _, i0, i1, w = stencil
+    return (1.0 - w) * values[i0, j] + w * values[i1, j]
 
 
 @numba.njit(cache=True, inline="always")
@@ -46,12 +68,7 @@ def map_interpolant(values, d_theta, theta, j):
     """The linear interpolation of ``map_value`` alone, without its black-cell rule:
     the value f takes on approaching theta from an in-range cell (a bound at the edge
     of the range needs it there, where ``map_value`` is already 0)."""
-    n_ang = values.shape[0]
-    u = theta / d_theta
-    fl = np.floor(u)
-    w = u - fl
-    i0 = int(fl) % n_ang
-    return (1.0 - w) * values[i0, j] + w * values[(i0 + 1) % n_ang, j]
+    return _interpolate(values, map_stencil(values.shape[0], d_theta, theta), j)
 
 
 @numba.njit(cache=True)

@@ -60,7 +60,7 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 from scancell import limits as lim  # noqa: E402
-from scancell.planning.configuration_map import map_value  # noqa: E402
+from scancell.planning.configuration_map import map_stencil, map_value, map_value_at  # noqa: E402
 from scancell.planning.cost import path_cost, pause_cost, step_costs  # noqa: E402
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start  # noqa: E402
 
@@ -146,9 +146,32 @@ def _node_cost_kernel(values, map_d_theta, theta0, omega0, dt, d_theta, edge, ou
     (within ``margin`` cells; 2x faster at 360 x 5000): farther, both sides have theta's
     nearest cell, so ``map_value`` is > 0 there exactly when it is at theta (that cell
     weighs more than 1/2 in the interpolation, and such a product of a value > 0 does
-    not round to 0, even for a denormal value)."""
+    not round to 0, even for a denormal value).  With omega0 = 0 every layer has the
+    same angles: their ``map_stencil`` is found once, not per layer."""
     L, N = out.shape
+    n_ang = values.shape[0]
     margin = 2.0 * edge / map_d_theta + 1e-6  # cells; rounding of theta / map_d_theta is ~1e-12
+    if omega0 == 0.0:
+        idx = np.empty((3, 3, N), dtype=np.int64)  # stencils of theta, theta - edge, theta + edge
+        wgt = np.empty((3, N))
+        near = np.empty(N, dtype=np.bool_)
+        for u in range(N):
+            theta = (theta0 + omega0 * 0 * dt) + u * d_theta  # the angle of every layer's node u
+            idx[0, 0, u], idx[0, 1, u], idx[0, 2, u], wgt[0, u] = map_stencil(n_ang, map_d_theta, theta)
+            idx[1, 0, u], idx[1, 1, u], idx[1, 2, u], wgt[1, u] = map_stencil(n_ang, map_d_theta, theta - edge)
+            idx[2, 0, u], idx[2, 1, u], idx[2, 2, u], wgt[2, u] = map_stencil(n_ang, map_d_theta, theta + edge)
+            x = theta / map_d_theta
+            near[u] = abs(x - np.rint(x)) > 0.5 - margin
+        for t in numba.prange(L):
+            for u in range(N):
+                f = map_value_at(values, (idx[0, 0, u], idx[0, 1, u], idx[0, 2, u], wgt[0, u]), t)
+                black = not f > 0.0
+                if not black and near[u]:
+                    black = not (map_value_at(values, (idx[1, 0, u], idx[1, 1, u], idx[1, 2, u], wgt[1, u]), t) > 0.0
+                                 and map_value_at(values, (idx[2, 0, u], idx[2, 1, u], idx[2, 2, u], wgt[2, u]),
+                                                  t) > 0.0)
+                out[t, u] = np.inf if black else 1.0 - f
+        return
     for t in numba.prange(L):
         base = theta0 + omega0 * t * dt
         for u in range(N):
