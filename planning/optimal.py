@@ -289,10 +289,11 @@ GROUP = 4  # sources relaxed in one pass over a block (_relax4)
 
 @numba.njit(cache=True)
 def _relax4(Dx, q, r, c, code, qd, g, p0, fb, ib, i_in, j_in, i_out, n):
-    """out = min(best, the four sources + their costs) and its code, the sources in
-    order, strictly cheaper wins.  Source i is Dx[q[i], r[i] + p0:][:n].  The result
-    goes to other arrays than the ones read (in place, LLVM makes the selects masked
-    loads and stores)."""
+    """Block [p0, p0 + n) of row qd: fb[qd, i_out] = min(fb[qd, i_in], the four sources
+    g..g+3 of the row's list + their edge costs), ib[qd, i_out] its codes (from ib[qd,
+    j_in]); the sources in order, strictly cheaper wins.  Source i is Dx[q[qd, i],
+    r[qd, i] + p0:][:n].  The result goes to other arrays than the ones read (in place,
+    LLVM makes the selects masked loads and stores)."""
     r0, r1, r2, r3 = r[qd, g] + p0, r[qd, g + 1] + p0, r[qd, g + 2] + p0, r[qd, g + 3] + p0
     s0, s1 = Dx[q[qd, g], r0:r0 + n], Dx[q[qd, g + 1], r1:r1 + n]
     s2, s3 = Dx[q[qd, g + 2], r2:r2 + n], Dx[q[qd, g + 3], r3:r3 + n]
@@ -322,9 +323,10 @@ def _relax4(Dx, q, r, c, code, qd, g, p0, fb, ib, i_in, j_in, i_out, n):
 
 @numba.njit(cache=True)
 def _relax4_finish(Dx, q, r, c, code, qd, g, p0, fb, ib, i_in, j_in, i_out, ncd, off, Dn, lo_in, lo_out, n):
-    """``_relax4``, then the block's finish: out0 = out1 = best + the node costs nc,
-    lo_out = min(lo_in, out0) (lanes of the row minimum), cout the codes (int32; 0 where
-    no edge reaches)."""
+    """``_relax4``, then the block's finish: Dn[qd, p0:][:n] and its copy Dn[qd, N +
+    p0:][:n] = the best + the node costs ncd[off + p0:], fb[qd, lo_out] = min(fb[qd,
+    lo_in], that) (lanes of the row minimum), ib[qd, i_out] the codes (0 where no edge
+    reaches)."""
     r0, r1, r2, r3 = r[qd, g] + p0, r[qd, g + 1] + p0, r[qd, g + 2] + p0, r[qd, g + 3] + p0
     s0, s1 = Dx[q[qd, g], r0:r0 + n], Dx[q[qd, g + 1], r1:r1 + n]
     s2, s3 = Dx[q[qd, g + 2], r2:r2 + n], Dx[q[qd, g + 3], r3:r3 + n]
@@ -396,7 +398,8 @@ def _forward_row(Dx, Dn, arg, t, qd, M, speed_cost, accel_cost, row_min, ncd, of
         qs = qd - m
         if qs < 0 or qs >= S or not row_min[qs] < np.inf:
             continue
-        sq[qd, ns], sr[qd, ns], sc[qd, ns], sk[qd, ns] = qs, (m * (2 * t + 1)) % N, speed_cost[qs] + accel_cost[m + M], m + M
+        sq[qd, ns], sr[qd, ns] = qs, (m * (2 * t + 1)) % N
+        sc[qd, ns], sk[qd, ns] = speed_cost[qs] + accel_cost[m + M], m + M
         ns += 1
     if rest_row:
         sq[qd, ns], sr[qd, ns], sc[qd, ns], sk[qd, ns] = S, 0, 0.0, pause_code
