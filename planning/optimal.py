@@ -60,7 +60,7 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 from scancell import limits as lim  # noqa: E402
-from scancell.planning.configuration_map import ConfigurationMap, map_value  # noqa: E402
+from scancell.planning.configuration_map import ConfigurationMap, map_stencil, map_value, map_value_at  # noqa: E402
 from scancell.planning.cost import path_cost, pause_cost, step_costs  # noqa: E402
 from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start  # noqa: E402
 
@@ -153,17 +153,48 @@ def _node_costs(cmap, theta0: float, lat: Lattice, dtype=np.float64) -> np.ndarr
 
 @numba.njit(cache=True, parallel=True)
 def _node_cost_kernel(values, map_d_theta, theta0, omega0, dt, d_theta, edge, out):
+    """The sides theta -+ edge are looked up only for a node near a half-cell boundary
+    (within ``margin`` cells; 2x faster at 360 x 5000): farther, both sides have theta's
+    nearest cell, so ``map_value`` is > 0 there exactly when it is at theta (that cell
+    weighs more than 1/2 in the interpolation, and such a product of a value > 0 does
+    not round to 0, even for a denormal value).  With omega0 = 0 every layer has the
+    same angles: their ``map_stencil`` is found once, not per layer."""
     L, N = out.shape
+    n_ang = values.shape[0]
+    margin = 2.0 * edge / map_d_theta + 1e-6  # cells; rounding of theta / map_d_theta is ~1e-12
+    if omega0 == 0.0:
+        idx = np.empty((3, 3, N), dtype=np.int64)  # stencils of theta, theta - edge, theta + edge
+        wgt = np.empty((3, N))
+        near = np.empty(N, dtype=np.bool_)
+        for u in range(N):
+            theta = (theta0 + omega0 * 0 * dt) + u * d_theta  # the angle of every layer's node u
+            idx[0, 0, u], idx[0, 1, u], idx[0, 2, u], wgt[0, u] = map_stencil(n_ang, map_d_theta, theta)
+            idx[1, 0, u], idx[1, 1, u], idx[1, 2, u], wgt[1, u] = map_stencil(n_ang, map_d_theta, theta - edge)
+            idx[2, 0, u], idx[2, 1, u], idx[2, 2, u], wgt[2, u] = map_stencil(n_ang, map_d_theta, theta + edge)
+            x = theta / map_d_theta
+            near[u] = abs(x - np.rint(x)) > 0.5 - margin
+        for t in numba.prange(L):
+            for u in range(N):
+                f = map_value_at(values, (idx[0, 0, u], idx[0, 1, u], idx[0, 2, u], wgt[0, u]), t)
+                black = not f > 0.0
+                if not black and near[u]:
+                    black = not (map_value_at(values, (idx[1, 0, u], idx[1, 1, u], idx[1, 2, u], wgt[1, u]), t) > 0.0
+                                 and map_value_at(values, (idx[2, 0, u], idx[2, 1, u], idx[2, 2, u], wgt[2, u]),
+                                                  t) > 0.0)
+                out[t, u] = np.inf if black else 1.0 - f
+        return
     for t in numba.prange(L):
         base = theta0 + omega0 * t * dt
         for u in range(N):
             theta = base + u * d_theta
             f = map_value(values, map_d_theta, theta, t)
-            if (f > 0.0 and map_value(values, map_d_theta, theta - edge, t) > 0.0
-                    and map_value(values, map_d_theta, theta + edge, t) > 0.0):
-                out[t, u] = 1.0 - f
-            else:
-                out[t, u] = np.inf
+            black = not f > 0.0
+            if not black:
+                x = theta / map_d_theta
+                if abs(x - np.rint(x)) > 0.5 - margin:
+                    black = not (map_value(values, map_d_theta, theta - edge, t) > 0.0
+                                 and map_value(values, map_d_theta, theta + edge, t) > 0.0)
+            out[t, u] = np.inf if black else 1.0 - f
 
 
 NODE_EDGE = 1e-7  # rad: see _node_costs
@@ -263,98 +294,230 @@ def _pause_sources(D, row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei):
     _l1_transform(E, Ei, turn_cell)
 
 
+# Angle nodes per block of a target row: the forward pass relaxes one block of a row
+# from all its sources, then finishes it (grey cost, row minimum, decisions), while the
+# block's scratch stays in L1 cache.  Even, so a block's decisions fill whole bytes.
+BLOCK = 512
+GROUP = 4  # sources relaxed in one pass over a block (_relax4)
+
+
+@numba.njit(cache=True)
+def _relax4(Dx, q, r, c, code, qd, g, p0, fb, ib, i_in, j_in, i_out, n):
+    """Block [p0, p0 + n) of row qd: fb[qd, i_out] = min(fb[qd, i_in], the four sources
+    g..g+3 of the row's list + their edge costs), ib[qd, i_out] its codes (from ib[qd,
+    j_in]); the sources in order, strictly cheaper wins.  Source i is Dx[q[qd, i],
+    r[qd, i] + p0:][:n].  The result goes to other arrays than the ones read (in place,
+    LLVM makes the selects masked loads and stores)."""
+    r0, r1, r2, r3 = r[qd, g] + p0, r[qd, g + 1] + p0, r[qd, g + 2] + p0, r[qd, g + 3] + p0
+    s0, s1 = Dx[q[qd, g], r0:r0 + n], Dx[q[qd, g + 1], r1:r1 + n]
+    s2, s3 = Dx[q[qd, g + 2], r2:r2 + n], Dx[q[qd, g + 3], r3:r3 + n]
+    c0, c1, c2, c3 = c[qd, g], c[qd, g + 1], c[qd, g + 2], c[qd, g + 3]
+    k0, k1, k2, k3 = code[qd, g], code[qd, g + 1], code[qd, g + 2], code[qd, g + 3]
+    best, cbest, out, cout = fb[qd, i_in], ib[qd, j_in], fb[qd, i_out], ib[qd, i_out]
+    for k in range(n):
+        b = best[k]
+        cb = cbest[k]
+        v = s0[k] + c0
+        lt = v < b
+        b = v if lt else b
+        cb = k0 if lt else cb
+        v = s1[k] + c1
+        lt = v < b
+        b = v if lt else b
+        cb = k1 if lt else cb
+        v = s2[k] + c2
+        lt = v < b
+        b = v if lt else b
+        cb = k2 if lt else cb
+        v = s3[k] + c3
+        lt = v < b
+        out[k] = v if lt else b
+        cout[k] = k3 if lt else cb
+
+
+@numba.njit(cache=True)
+def _relax4_finish(Dx, q, r, c, code, qd, g, p0, fb, ib, i_in, j_in, i_out, ncd, off, Dn, lo_in, lo_out, n):
+    """``_relax4``, then the block's finish: Dn[qd, p0:][:n] and its copy Dn[qd, N +
+    p0:][:n] = the best + the node costs ncd[off + p0:], fb[qd, lo_out] = min(fb[qd,
+    lo_in], that) (lanes of the row minimum), ib[qd, i_out] the codes (0 where no edge
+    reaches)."""
+    r0, r1, r2, r3 = r[qd, g] + p0, r[qd, g + 1] + p0, r[qd, g + 2] + p0, r[qd, g + 3] + p0
+    s0, s1 = Dx[q[qd, g], r0:r0 + n], Dx[q[qd, g + 1], r1:r1 + n]
+    s2, s3 = Dx[q[qd, g + 2], r2:r2 + n], Dx[q[qd, g + 3], r3:r3 + n]
+    c0, c1, c2, c3 = c[qd, g], c[qd, g + 1], c[qd, g + 2], c[qd, g + 3]
+    k0, k1, k2, k3 = code[qd, g], code[qd, g + 1], code[qd, g + 2], code[qd, g + 3]
+    best, cbest, out, cout = fb[qd, i_in], ib[qd, j_in], fb[qd, i_out], ib[qd, i_out]
+    N = ncd.shape[0] // 2
+    nc, out0, out1 = ncd[off + p0:off + p0 + n], Dn[qd, p0:p0 + n], Dn[qd, N + p0:N + p0 + n]
+    lo_a, lo_b = fb[qd, lo_in], fb[qd, lo_out]
+    for k in range(n):
+        b = best[k]
+        cb = cbest[k]
+        v = s0[k] + c0
+        lt = v < b
+        b = v if lt else b
+        cb = k0 if lt else cb
+        v = s1[k] + c1
+        lt = v < b
+        b = v if lt else b
+        cb = k1 if lt else cb
+        v = s2[k] + c2
+        lt = v < b
+        b = v if lt else b
+        cb = k2 if lt else cb
+        v = s3[k] + c3
+        lt = v < b
+        b = v if lt else b
+        cb = k3 if lt else cb
+        y = b + nc[k]
+        out0[k] = y
+        out1[k] = y
+        lo = lo_a[k]
+        lo_b[k] = y if y < lo else lo
+        cout[k] = cb if b < np.inf else 0
+
+
+@numba.njit(cache=True)
+def _pack(ib, qd, i, arg, t, d0, n, packed):
+    """The block's int32 codes into its decision bytes: two 4-bit codes a byte (node 2i
+    in the low nibble) or one a byte."""
+    codes = ib[qd, i]
+    dec = arg[t, qd]
+    if packed:
+        for k in range(n // 2):
+            dec[d0 + k] = np.uint8(codes[2 * k] | (codes[2 * k + 1] << 4))
+        if n % 2:
+            dec[d0 + n // 2] = np.uint8(codes[n - 1])
+    else:
+        for k in range(n):
+            dec[d0 + k] = np.uint8(codes[k])
+
+
+@numba.njit(cache=True)
+def _forward_row(Dx, Dn, arg, t, qd, M, speed_cost, accel_cost, row_min, ncd, off, rest_row, pause_code, packed,
+                 fb, ib, sq, sr, sc, sk):
+    """Target row qd of layer t + 1: Dn[qd, :N] (twice over in Dn[qd, N:]) its
+    cost-to-come, arg[t + 1, qd] its decisions, block by block; returns min(Dn[qd, :N]).
+    Dx: layer t's rows (twice over), then one more row: the pause landing costs in the
+    rest row's sheared coordinates, then N infinities (the padding source).  Scratch,
+    row qd of: fb (S, 5, BLOCK) float, ib (S, 3, BLOCK) int32, and the row's source list
+    sq, sr, sc, sk (S, 2M+1+GROUP): row, offset, edge cost, code.  Whole arrays and
+    indices are passed, not slices: a slice passed on is reference-counted, atomically,
+    on a count the two threads share."""
+    S = Dx.shape[0] - 1
+    N = ncd.shape[0] // 2
+    K = fb.shape[2]
+    ns = 0
+    for m in range(-M, M + 1):  # the sources in order of m, then the pause
+        qs = qd - m
+        if qs < 0 or qs >= S or not row_min[qs] < np.inf:
+            continue
+        sq[qd, ns], sr[qd, ns] = qs, (m * (2 * t + 1)) % N
+        sc[qd, ns], sk[qd, ns] = speed_cost[qs] + accel_cost[m + M], m + M
+        ns += 1
+    if rest_row:
+        sq[qd, ns], sr[qd, ns], sc[qd, ns], sk[qd, ns] = S, 0, 0.0, pause_code
+        ns += 1
+    while ns == 0 or ns % GROUP:  # padding: infinity never wins
+        sq[qd, ns], sr[qd, ns], sc[qd, ns], sk[qd, ns] = S, N, 0.0, 0
+        ns += 1
+    lo_in, lo_out = 2, 3  # fb rows: lanes of the row's running minimum (ping-pong)
+    for k in range(K):
+        fb[qd, lo_in, k] = np.inf
+    for p0 in range(0, N, K):
+        n = min(K, N - p0)
+        i_in, j_in, i_out = 4, 2, 0  # from the infinities and zero codes into fb[qd, 0], ib[qd, 0]
+        for g in range(0, ns, GROUP):
+            if g + GROUP < ns:
+                _relax4(Dx, sq, sr, sc, sk, qd, g, p0, fb, ib, i_in, j_in, i_out, n)
+                i_in, j_in, i_out = i_out, i_out, 1 - i_out
+            else:
+                _relax4_finish(Dx, sq, sr, sc, sk, qd, g, p0, fb, ib, i_in, j_in, i_out, ncd, off, Dn, lo_in, lo_out, n)
+        for k in range(n, K):
+            fb[qd, lo_out, k] = fb[qd, lo_in, k]
+        lo_in, lo_out = lo_out, lo_in
+        _pack(ib, qd, i_out, arg, t + 1, p0 // 2 if packed else p0, n, packed)
+    return _lanes_min(fb, qd, lo_in, lo_out)
+
+
+@numba.njit(cache=True)
+def _lanes_min(fb, qd, i, j):
+    """min of the lanes fb[qd, i] (fb[qd, j] scratch): halved (vectorized) down to 16,
+    then a scalar minimum."""
+    lo_a, lo_b = fb[qd, i], fb[qd, j]
+    h = lo_a.shape[0] // 2
+    while h >= 16:
+        for k in range(h):
+            x, y = lo_a[k], lo_a[k + h]
+            lo_b[k] = y if y < x else x
+        lo_a, lo_b = lo_b, lo_a
+        h //= 2
+    lo = np.inf
+    for k in range(2 * h):
+        lo = min(lo, lo_a[k])
+    return lo
+
+
 @numba.njit(cache=True, parallel=True)
 def _forward(node_cost, speed_cost, accel_cost, q_min, M, rest, c_pause, turn_cell, D, arg, psrc):
     """Forward DP over all layers.  D (S, N) holds layer 0's cost-to-come on entry and
-    the last layer's on exit; arg[t] (S, NB) uint8 the decisions into layer t, packed
-    (``_store_row``: code m + M, or the pause code); psrc[t] (N,) the pause source of
-    landing angle u.  rest < 0: no pause edges.
+    the last layer's on exit; arg[t] (S, NB) uint8 the decisions into layer t (code m +
+    M, or the pause code; two 4-bit codes a byte, node 2i in the low nibble, when NB <
+    N; 0 where no edge reaches); psrc[t] (N,) the pause source of landing angle u
+    (q_index * N + phi; meaningful where the rest node's decision is a pause).  rest <
+    0: no pause edges.
 
     The target rows of a layer are independent: one numba prange over them per layer
-    (the machine's cores share a layer; the pause sources, which need only the
-    source layer, are found first), reading layer t from one buffer and writing
-    layer t+1 into the other.  Per target row the 2*M+1 sources are read from rows
-    stored twice over (no modulo in the inner loop), branch-free (so it vectorizes),
-    and each node is written once.  Each target's minimum is taken over m in the
-    same order whatever the thread count, so the result does not depend on it."""
+    (the machine's cores share a layer; the pause sources, which need only the source
+    layer, are found first), reading layer t from one buffer and writing layer t+1 into
+    the other (``_forward_row``).  Rows are stored twice over (no modulo in the inner
+    loops), the loops are branch-free (so they vectorize), and each node's minimum is
+    taken over m in the same order (strictly cheaper wins, so the smallest m of a tie,
+    and a pause only when strictly cheaper) whatever the thread count."""
     L, N = node_cost.shape
     S = D.shape[0]
     packed = arg.shape[2] < N
     pause_code = 15 if packed else 255
-    Dcur = np.empty((S, 2 * N), dtype=D.dtype)  # layer t, each row twice over
-    Dnew = np.empty((S, 2 * N), dtype=D.dtype)  # layer t + 1
-    B = np.empty((S, N), dtype=D.dtype)
-    C = np.empty((S, N), dtype=np.uint8)  # this layer's decisions, one byte each
+    K = BLOCK
+    # layer t (each row twice over) and one more row (pause landings, then infinities)
+    Dcur = np.empty((S + 1, 2 * N), dtype=D.dtype)
+    Dnew = np.empty((S + 1, 2 * N), dtype=D.dtype)  # layer t + 1
+    Dcur[S, N:] = np.inf
+    Dnew[S, N:] = np.inf
+    ncd = np.empty(2 * N, dtype=D.dtype)  # node costs of layer t + 1, twice over
     E = np.empty(N, dtype=D.dtype)
     Ei = np.zeros(N, dtype=np.int64)
     row_min = np.empty(S, dtype=D.dtype)  # min of each row of layer t
     new_min = np.empty(S, dtype=D.dtype)
-    lanes = np.empty((S, 16), dtype=D.dtype)  # _row_min's scratch, one per row
+    fb = np.empty((S, 5, K), dtype=D.dtype)  # per-row scratch of _forward_row
+    fb[:, 4] = np.inf
+    ib = np.zeros((S, 3, K), dtype=np.int32)
+    ns_max = 2 * M + 1 + GROUP
+    sq = np.empty((S, ns_max), dtype=np.int64)
+    sr = np.empty((S, ns_max), dtype=np.int64)
+    sc = np.empty((S, ns_max), dtype=D.dtype)
+    sk = np.empty((S, ns_max), dtype=np.int32)
+    lanes = np.empty(16, dtype=D.dtype)
     for qs in range(S):
         Dcur[qs, :N] = D[qs]
         Dcur[qs, N:] = D[qs]
-        row_min[qs] = _row_min(D[qs], lanes[qs])
+        row_min[qs] = _row_min(D[qs], lanes)
     for t in range(L - 1):
         if rest >= 0:
-            _pause_sources(Dcur, row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
-        nc = node_cost[t + 1]
+            _pause_sources(Dcur[:S], row_min, speed_cost, q_min, t, c_pause, turn_cell, E, Ei)
+            off = (2 * (q_min + rest) * (t + 1)) % N  # E in the rest row's sheared coordinates
+            Dcur[S, :N - off] = E[off:]
+            Dcur[S, N - off:N] = E[:off]
+            psrc[t + 1] = Ei
+        ncd[:N] = node_cost[t + 1]
+        ncd[N:] = node_cost[t + 1]
         for qd in numba.prange(S):
-            brow = B[qd]
-            crow = C[qd]
-            brow[:] = np.inf
-            for m in range(-M, M + 1):
-                qs = qd - m
-                if qs < 0 or qs >= S or not row_min[qs] < np.inf:
-                    continue
-                c = speed_cost[qs] + accel_cost[m + M]
-                r = (m * (2 * t + 1)) % N
-                code = np.uint8(m + M)
-                src = Dcur[qs, r:r + N]
-                for ph in range(N):  # branch-free, so it vectorizes
-                    v = src[ph] + c
-                    b = brow[ph]
-                    lt = v < b
-                    brow[ph] = v if lt else b
-                    crow[ph] = code if lt else crow[ph]
             off = (2 * (q_min + qd) * (t + 1)) % N
-            if qd == rest:  # pauses land at rest
-                for u in range(N):
-                    ph = u - off
-                    if ph < 0:
-                        ph += N
-                    if E[u] < brow[ph]:
-                        brow[ph] = E[u]
-                        crow[ph] = pause_code
-                        psrc[t + 1, u] = Ei[u]
-            row = Dnew[qd]
-            for ph in range(N - off):
-                row[ph] = brow[ph] + nc[ph + off]
-            for ph in range(N - off, N):
-                row[ph] = brow[ph] + nc[ph + off - N]
-            for ph in range(N):
-                row[N + ph] = row[ph]
-            new_min[qd] = _row_min(row[:N], lanes[qd])
-            _store_row(crow, brow, arg[t + 1, qd], packed)
+            new_min[qd] = _forward_row(Dcur, Dnew, arg, t, qd, M, speed_cost, accel_cost, row_min, ncd, off,
+                                       qd == rest, pause_code, packed, fb, ib, sq, sr, sc, sk)
         Dcur, Dnew = Dnew, Dcur
         row_min, new_min = new_min, row_min
-    D[:, :] = Dcur[:, :N]
-
-
-@numba.njit(cache=True, inline="always")
-def _store_row(crow, brow, out, packed):
-    """Decisions of one target row into ``out``: a node no edge reaches is 0 (never
-    read back); packed = two 4-bit codes a byte (node 2i in the low nibble)."""
-    N = crow.shape[0]
-    if packed:
-        for i in range(N // 2):
-            lo = crow[2 * i] if brow[2 * i] < np.inf else 0
-            hi = crow[2 * i + 1] if brow[2 * i + 1] < np.inf else 0
-            out[i] = lo | (hi << 4)
-        if N % 2:
-            out[N // 2] = crow[N - 1] if brow[N - 1] < np.inf else 0
-    else:
-        for i in range(N):
-            out[i] = crow[i] if brow[i] < np.inf else 0
+    D[:, :] = Dcur[:S, :N]
 
 
 def decision_store(n_layers: int, lat: Lattice) -> np.ndarray:
