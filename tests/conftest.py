@@ -104,7 +104,8 @@ WALLCLOCK_FILES = ("test_table_drivers.py", "test_lcm_bridge_security.py", "test
 # ~60-120 s, test_scan_passes ~50-110 s, ...); the rest follow in collection order.  Only the order of hand-out: a file missing here still runs.
 HEAVY_FILES = ("test_scan_passes.py", "test_layout.py", "test_planners_policy.py", "test_install.py",
                "test_outputs.py", "test_scan_probe.py", "test_planners_properties.py", "test_diagram.py",
-               "test_table_conformance.py", "test_diagram_planners.py", "test_lower_bound_corridor.py")
+               "test_table_conformance.py", "test_diagram_planners.py", "test_lower_bound_corridor.py",
+               "test_planners_core.py", "test_random_cells.py")
 
 
 def _work_unit(path: str) -> str:
