@@ -101,14 +101,17 @@ class Lattice:
 
 
 def make_lattice(dt: float, limits: TableLimits, omega0: float = 0.0, speed_steps: int = 15,
-                 n_theta: int | None = None, m_max: int | None = None) -> Lattice:
+                 n_theta: int | None = None, m_max: int | None = None, min_angles: int = 0) -> Lattice:
     """The lattice with about ``speed_steps`` speed cells from 0 to omega_max (d_omega
     rounded down so n_theta is whole), or with ``n_theta`` angle nodes if given.
     ``m_max`` defaults to the most acceleration steps within accel_max.  A speed step
     larger than accel_max*dt would leave the lattice no acceleration at all (a table
     fast for its acceleration, or a short dt), so ``speed_steps`` is raised to the
     smallest count whose speed step fits (an explicit ``n_theta`` is kept, and such a
-    lattice is refused)."""
+    lattice is refused).  ``min_angles``: likewise raised until the lattice has at least
+    that many angle nodes (``plan_optimal`` asks for the map's angle count, so that
+    every free map cell holds a node: a fast table's coarse angle step could miss a
+    narrow gap that a continuous plan passes)."""
     eps = 1e-9
     if n_theta is None:
         if speed_steps < 1:
@@ -118,7 +121,7 @@ def make_lattice(dt: float, limits: TableLimits, omega0: float = 0.0, speed_step
         ss = max(int(speed_steps), math.floor(limits.omega_max / (limits.accel_max * dt)))
         while True:
             n_theta = math.ceil(2.0 * math.tau / (limits.omega_max / ss * dt) - 1e-9)
-            if math.floor(limits.accel_max * dt / (2.0 * (math.tau / n_theta) / dt) + eps) >= 1:
+            if math.floor(limits.accel_max * dt / (2.0 * (math.tau / n_theta) / dt) + eps) >= 1 and n_theta >= min_angles:
                 break
             ss += 1
     d_omega = 2.0 * (math.tau / n_theta) / dt
@@ -695,12 +698,12 @@ def _lead_in_optimum(cmap, theta0: float, omega0: float, limits: TableLimits, we
     dt = float(cmap.dt)
     found = []  # (cost, trajectory, info)
     try:
-        lat = make_lattice(dt, limits, omega0, speed_steps, None, m_max)
+        lat = make_lattice(dt, limits, omega0, speed_steps, None, m_max, cmap.n_angles)
         tr, inf = _lattice_optimum(cmap, theta0, omega0, limits, weights, lat, False, single)
         found.append((path_cost(tr, cmap, weights).c_path, tr, inf))
     except ValueError:  # no pause-free lattice path
         pass
-    d_omega = make_lattice(dt, limits, 0.0, speed_steps, None, m_max).d_omega
+    d_omega = make_lattice(dt, limits, 0.0, speed_steps, None, m_max, cmap.n_angles).d_omega
     sub = ConfigurationMap.from_array(cmap.values[:, 1:], dt, meta=dict(cmap.meta))
     reach = limits.accel_max * dt
     for q in range(math.ceil((omega0 - reach) / d_omega - 1e-9), math.floor((omega0 + reach) / d_omega + 1e-9) + 1):
@@ -710,7 +713,7 @@ def _lead_in_optimum(cmap, theta0: float, omega0: float, limits: TableLimits, we
         a0 = (omega1 - omega0) / dt
         theta1 = float(theta0 + omega0 * dt + 0.5 * a0 * dt * dt)
         try:
-            lat = make_lattice(dt, limits, omega1, speed_steps, None, m_max)
+            lat = make_lattice(dt, limits, omega1, speed_steps, None, m_max, cmap.n_angles)
             tr, inf = _lattice_optimum(sub, theta1, omega1, limits, weights, lat, True, single)
         except ValueError:  # location 1 black there, or no lattice path from it
             continue
@@ -721,7 +724,7 @@ def _lead_in_optimum(cmap, theta0: float, omega0: float, limits: TableLimits, we
         inf["lattice_trajectory"] = full
         found.append((inf["lattice_cost"], full, inf))
     # a pause right away: the table stops and turns to any angle of location 1, the scan resumes at rest
-    lat = make_lattice(dt, limits, 0.0, speed_steps, None, m_max)
+    lat = make_lattice(dt, limits, 0.0, speed_steps, None, m_max, cmap.n_angles)
     turn = np.minimum(np.arange(lat.n_theta), lat.n_theta - np.arange(lat.n_theta)) * lat.d_theta
     land = weights.k_w * omega0 ** 2 + pause_cost(turn, weights)
     try:
@@ -772,7 +775,7 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     theta0, omega0 = float(theta0), float(omega0)
     check_start(cmap, theta0, omega0, limits)
     t_start = time.perf_counter()
-    lat = make_lattice(cmap.dt, limits, omega0, speed_steps, n_theta, m_max)
+    lat = make_lattice(cmap.dt, limits, omega0, speed_steps, n_theta, m_max, cmap.n_angles)
     if pauses and _rest_index(lat) < 0 and n_theta is None and cmap.n_locations > 2:
         traj, info = _lead_in_optimum(cmap, theta0, omega0, limits, weights, speed_steps, m_max, single)
     else:
@@ -794,7 +797,7 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
             except ValueError as err:
                 info["policy_start_skipped"] = str(err)
         if fine_start > 1 and n_theta is None:
-            fine = make_lattice(cmap.dt, limits, omega0, speed_steps * fine_start, None, m_max)
+            fine = make_lattice(cmap.dt, limits, omega0, speed_steps * fine_start, None, m_max, cmap.n_angles)
             if fine.n_nodes(cmap.n_locations) <= FINE_START_NODES:
                 starts["fine_lattice"] = plan_optimal(cmap, theta0, omega0, limits, weights, speed_steps * fine_start,
                                                       m_max=m_max, pauses=pauses, refine=False)

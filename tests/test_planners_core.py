@@ -348,3 +348,20 @@ def test_a_moving_start_into_a_wall_pauses_at_once_and_turns_the_short_way():
     assert -160.0 <= np.rad2deg(opt.theta[1]) <= -150.0  # turned back 150-160 deg, not on 200-210
     rs = plan_ray_shooting(cmap, 0.0, np.deg2rad(25.3), weights=weights)
     assert path_cost(opt, cmap, weights).c_path <= path_cost(rs, cmap, weights).c_path * (1 + 1e-9)
+
+
+def test_a_coarse_angle_step_does_not_miss_a_one_cell_gap():
+    # 85 deg/s at dt 0.25 s: 15 speed steps give 0.71 deg angle nodes, wider than this map's
+    # 0.5 deg cells, so no node lay in a one-cell gap and the optimum refused the map (Ray
+    # Shooting, continuous, passed); the lattice now has at least the map's angle count
+    limits = TableLimits(omega_max=np.deg2rad(85.0), accel_max=np.deg2rad(160.0))
+    lat = make_lattice(0.25, limits, 0.0, speed_steps=15)
+    assert lat.n_theta < 720
+    assert make_lattice(0.25, limits, 0.0, speed_steps=15, min_angles=720).n_theta >= 720
+    v = np.full((720, 16), 0.6)
+    v[:, 8] = 0.0
+    v[301, 8] = 0.9
+    cmap = ConfigurationMap.from_array(v, 0.25)
+    opt = plan_optimal(cmap, 0.0, 0.0, limits)
+    assert path_cost(opt, cmap).n_black == 0
+    assert abs(np.rad2deg(opt.theta[8]) % 360 - 150.5) <= 0.25
