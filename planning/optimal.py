@@ -873,7 +873,7 @@ def cost_to_go(cmap, limits: TableLimits | None = None, weights: CostWeights | N
     limits = limits or TableLimits()
     weights = weights or CostWeights()
     t0 = time.perf_counter()
-    lat = make_lattice(cmap.dt, limits, 0.0, speed_steps, n_theta, m_max)
+    lat = make_lattice(cmap.dt, limits, 0.0, speed_steps, n_theta, m_max, cmap.n_angles)
     node_cost = _node_costs(cmap, 0.0, lat)
     speed_cost = step_costs(0.0, lat.speeds, weights)
     accel_cost = step_costs(lat.accels, 0.0, weights)
@@ -960,7 +960,9 @@ class PauseLandings:
     def __init__(self, tables: CostToGo, weights: CostWeights, no_path: float = 1e7):
         self.tables, self.weights = tables, weights
         rest = -tables.lattice.q_min
-        self.landing = np.minimum(tables.node_cost + tables.V[:, rest, :], no_path).astype(np.float64)  # (L, N)
+        # no path from a node: a large finite cost (V is clipped); a node on black: inf, never a landing
+        self.landing = (tables.node_cost.astype(np.float64)
+                        + np.minimum(tables.V[:, rest, :], no_path).astype(np.float64))  # (L, N)
         self.best = np.argmin(self.landing, axis=1)
         self._nodes = np.arange(tables.lattice.n_theta) * tables.lattice.d_theta
 
@@ -969,7 +971,8 @@ class PauseLandings:
         return int(self.landing.nbytes + self.best.nbytes)
 
     def option(self, k: int, theta: float, omega: float) -> tuple[float, float]:
-        """(cost to the end, landing angle) of pausing after location k."""
+        """(cost to the end, landing angle) of pausing after location k; inf when no
+        lattice node of location k + 1 is in range."""
         w = self.weights
         land = self.landing[k + 1]
         if w.c_turn > 0.0:

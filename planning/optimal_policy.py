@@ -258,7 +258,7 @@ class OptimalPolicyStepper:
         need, last_n = np.inf, None
         while ss >= 2:
             try:
-                lat = make_lattice(cmap.dt, self.limits, 0.0, ss)
+                lat = make_lattice(cmap.dt, self.limits, 0.0, ss, min_angles=cmap.n_angles)
             except ValueError:  # too coarse for the limits
                 break
             if lat.n_theta == last_n:  # make_lattice's floor for the acceleration limit: no coarser lattice
@@ -365,6 +365,10 @@ class OptimalPolicyStepper:
                 if r_cost < p_cost:
                     p_cost, target = r_cost, land
             if p_cost < best_cost or best < 0:
+                if not np.isfinite(p_cost):  # no lattice landing in range: Algorithm 1's angle
+                    from scancell.planning.ray_shooting import fallback_angle
+
+                    target = fallback_angle(self.cmap, theta, k + 1)
                 return RayStep(0.0, target, 0.0, True, best, costs)
         elif best < 0:
             from scancell.planning.ray_shooting import fallback_angle

@@ -28,3 +28,22 @@ def test_the_generator_is_seeded_and_covers_fast_tables():
     assert len(fast) >= 3
     for c in cells:
         assert c.cmap.values[:, 0][int(round(c.theta0 / c.cmap.d_theta)) % c.cmap.n_angles] > 0
+
+
+def test_a_pause_landing_is_never_a_black_node():
+    # the landing costs clipped a black node's inf to the no-path cost, so where no node had a
+    # path every node tied and a pause could land on black (Ray Shooting + value and the
+    # policy did, 165 locations, on a random cell whose tables' lattice was coarser than its map)
+    from scancell.planning.configuration_map import ConfigurationMap
+    from scancell.planning.optimal import CostToGo, PauseLandings, cost_to_go
+    from scancell.planning.table_trajectory import CostWeights
+
+    v = np.full((36, 12), 0.5)
+    v[:, 6] = 0.0
+    v[20, 6] = 0.5
+    cmap = ConfigurationMap.from_array(v, 0.1)
+    tables = cost_to_go(cmap)
+    no_path = CostToGo(lattice=tables.lattice, V=np.full_like(tables.V, 1e9), node_cost=tables.node_cost, time=0.0)
+    for t in (tables, no_path):
+        cost, target = PauseLandings(t, CostWeights()).option(5, 0.0, 0.0)
+        assert np.isfinite(cost) and cmap.inrange(target, 6)
