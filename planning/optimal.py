@@ -62,7 +62,7 @@ import numpy as np  # noqa: E402
 from scancell import limits as lim  # noqa: E402
 from scancell.planning.configuration_map import ConfigurationMap, map_stencil, map_value, map_value_at  # noqa: E402
 from scancell.planning.cost import path_cost, pause_cost, step_costs  # noqa: E402
-from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start  # noqa: E402
+from scancell.planning.table_trajectory import CostWeights, TableLimits, TableTrajectory, check_start, step  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -688,18 +688,25 @@ def _lattice_optimum(cmap, theta0: float, omega0: float, limits: TableLimits, we
 
 
 def _lead_in_optimum(cmap, theta0: float, omega0: float, limits: TableLimits, weights: CostWeights,
-                     speed_steps: int, m_max: int | None, single: bool | None):
+                     lat0: Lattice, speed_steps: int, m_max: int | None, single: bool | None):
     """The optimum from a moving start whose speed is off the rest lattice's grid (so
     a lattice around it has no rest node and no pause edge): the best of that
     pause-free lattice optimum and, for every grid speed one step can reach, that
     step (its acceleration continuous) followed by the lattice optimum with pauses
-    from the state it reaches, on the map from location 1."""
+    from the state it reaches, on the map from location 1, and a pause right away.
+    ``lat0``: the lattice around omega0."""
     t_start = time.perf_counter()
     dt = float(cmap.dt)
     found = []  # (cost, trajectory, info)
+
+    def keep(accel, landings, inf, lead_in):  # the whole plan from (theta0, omega0), priced on the whole map
+        full = TableTrajectory.integrate(theta0, omega0, accel, dt, landings)
+        full.planner = "optimum_lattice"
+        cost = path_cost(full, cmap, weights).c_path
+        found.append((cost, full, dict(inf, lattice_cost=cost, lead_in=lead_in, lattice_trajectory=full)))
+
     try:
-        lat = make_lattice(dt, limits, omega0, speed_steps, None, m_max, cmap.n_angles)
-        tr, inf = _lattice_optimum(cmap, theta0, omega0, limits, weights, lat, False, single)
+        tr, inf = _lattice_optimum(cmap, theta0, omega0, limits, weights, lat0, False, single)
         found.append((path_cost(tr, cmap, weights).c_path, tr, inf))
     except ValueError:  # no pause-free lattice path
         pass
@@ -711,34 +718,26 @@ def _lead_in_optimum(cmap, theta0: float, omega0: float, limits: TableLimits, we
         if abs(omega1) > limits.omega_max * (1 + 1e-12):
             continue
         a0 = (omega1 - omega0) / dt
-        theta1 = float(theta0 + omega0 * dt + 0.5 * a0 * dt * dt)
+        theta1 = float(step(theta0, omega0, a0, dt)[0])
         try:
             lat = make_lattice(dt, limits, omega1, speed_steps, None, m_max, cmap.n_angles)
             tr, inf = _lattice_optimum(sub, theta1, omega1, limits, weights, lat, True, single)
         except ValueError:  # location 1 black there, or no lattice path from it
             continue
-        accel = np.r_[a0, tr.accel]
-        full = TableTrajectory.integrate(theta0, omega0, accel, dt, {k + 1: float(tr.theta[k + 1]) for k in tr.pauses})
-        full.planner = "optimum_lattice"
-        inf = dict(inf, lattice_cost=path_cost(full, cmap, weights).c_path, lead_in=dict(accel=a0, omega1=omega1))
-        inf["lattice_trajectory"] = full
-        found.append((inf["lattice_cost"], full, inf))
+        keep(np.r_[a0, tr.accel], {k + 1: float(tr.theta[k + 1]) for k in tr.pauses}, inf,
+             dict(accel=a0, omega1=omega1))
     # a pause right away: the table stops and turns to any angle of location 1, the scan resumes at rest
     lat = make_lattice(dt, limits, 0.0, speed_steps, None, m_max, cmap.n_angles)
     turn = np.minimum(np.arange(lat.n_theta), lat.n_theta - np.arange(lat.n_theta)) * lat.d_theta
     land = weights.k_w * omega0 ** 2 + pause_cost(turn, weights)
     try:
         tr, inf = _lattice_optimum(sub, theta0, 0.0, limits, weights, lat, True, single, rest_start=land)
-        land1 = theta0 + (tr.theta[0] - theta0 + math.pi) % math.tau - math.pi  # the short way round
-        shift = land1 - tr.theta[0]
-        full = TableTrajectory.integrate(theta0, omega0, np.r_[0.0, tr.accel], dt,
-                                         {0: float(land1)} | {k + 1: float(tr.theta[k + 1] + shift) for k in tr.pauses})
-        full.planner = "optimum_lattice"
-        inf = dict(inf, lattice_cost=path_cost(full, cmap, weights).c_path, lead_in=dict(pause=True))
-        inf["lattice_trajectory"] = full
-        found.append((inf["lattice_cost"], full, inf))
     except ValueError:
-        pass
+        tr = None
+    if tr is not None:
+        shift = theta0 + _short_turn(tr.theta[0], theta0) - tr.theta[0]  # land the short way round
+        keep(np.r_[0.0, tr.accel], {0: float(tr.theta[0] + shift)} | {k + 1: float(tr.theta[k + 1] + shift)
+                                                                      for k in tr.pauses}, inf, dict(pause=True))
     if not found:
         raise ValueError("no lattice path crosses the map from this moving start, with or without pauses: "
                          "the table cannot avoid black within its limits")
@@ -777,7 +776,7 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     t_start = time.perf_counter()
     lat = make_lattice(cmap.dt, limits, omega0, speed_steps, n_theta, m_max, cmap.n_angles)
     if pauses and _rest_index(lat) < 0 and n_theta is None and cmap.n_locations > 2:
-        traj, info = _lead_in_optimum(cmap, theta0, omega0, limits, weights, speed_steps, m_max, single)
+        traj, info = _lead_in_optimum(cmap, theta0, omega0, limits, weights, lat, speed_steps, m_max, single)
     else:
         traj, info = _lattice_optimum(cmap, theta0, omega0, limits, weights, lat, pauses, single)
     refined_cost = path_cost(traj, cmap, weights).c_path
@@ -832,6 +831,11 @@ def plan_optimal(cmap, theta0: float = 0.0, omega0: float = 0.0, limits: TableLi
     return traj
 
 
+def _short_turn(target, theta):
+    """The turn from ``theta`` to angle ``target`` the short way round (at most pi)."""
+    return (target - theta + math.pi) % math.tau - math.pi
+
+
 def _integrate_with_landings(theta0, omega0, accel, dt, lat: Lattice, landing: dict) -> TableTrajectory:
     """Eq. 3-4 with pauses that land on lattice angle nodes; each landing angle is the
     representative nearest the angle the pause starts from (the shortest turn)."""
@@ -840,8 +844,7 @@ def _integrate_with_landings(theta0, omega0, accel, dt, lat: Lattice, landing: d
     for k in sorted(landing):
         t = k + 1
         node = theta0 + lat.omega0 * t * lat.dt + landing[k] * lat.d_theta
-        delta = (node - traj.theta[k] + math.pi) % math.tau - math.pi
-        pause_thetas[k] = float(traj.theta[k] + delta)
+        pause_thetas[k] = float(traj.theta[k] + _short_turn(node, traj.theta[k]))
         traj = TableTrajectory.integrate(theta0, omega0, accel, dt, pause_thetas)
     return traj
 
@@ -976,13 +979,13 @@ class PauseLandings:
         w = self.weights
         land = self.landing[k + 1]
         if w.c_turn > 0.0:
-            turn = (self._nodes - theta + math.pi) % math.tau - math.pi
+            turn = _short_turn(self._nodes, theta)
             total = land + pause_cost(turn, w)
             u = int(np.argmin(total))
             c = float(total[u])
         else:
             u = int(self.best[k + 1])
             c = float(land[u] + pause_cost(0.0, w))
-        target = theta + ((self._nodes[u] - theta + math.pi) % math.tau - math.pi)
+        target = theta + _short_turn(self._nodes[u], theta)
         return c + w.k_w * omega * omega, target
 
