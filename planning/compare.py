@@ -32,8 +32,6 @@ from scancell.planning.smoothing import smooth
 from scancell.planning.table_trajectory import CostWeights, TableLimits
 from scancell.units import deg_to_rad, rad_to_deg
 
-# The real-time option that lowers Ray Shooting's gap most (measured, docs/planners.md): one definition.
-RS_VALUE = VALUE_PARAMS
 # The paper's evalpath rule for a ray that hits black: a constant C_big.
 RS_PAPER_PENALTY = RayShootingParams(growing_penalty=False)
 PLANNER_NAMES = ("optimum_refined", "optimum_lattice", "policy", "ray_shooting", "ray_shooting+value",
@@ -86,7 +84,7 @@ def run_planners(cmap, theta0, limits, weights, record_rays=()):
     calls = (("optimum_refined", plan_optimal, {}),
              ("policy", plan_policy, {}),
              ("ray_shooting", plan_ray_shooting, dict(record_rays=record_rays)),
-             ("ray_shooting+value", plan_ray_shooting, dict(params=RS_VALUE)),
+             ("ray_shooting+value", plan_ray_shooting, dict(params=VALUE_PARAMS)),
              ("ray_shooting_paper_penalty", plan_ray_shooting, dict(params=RS_PAPER_PENALTY)),
              ("local_maxima", plan_local_maxima, {}),
              ("still", plan_still, {}))
