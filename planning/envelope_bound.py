@@ -161,32 +161,33 @@ def grey_envelope(cmap, j: int, lo: float, hi: float):
     return _lower_hull(xs, 1.0 - f)
 
 
-def deviation_bound(cmap, last: dict, pauses=()) -> float:
-    """A lower bound on every continuous plan cheaper than the corridor's incumbent
-    whose pause steps are not exactly ``pauses`` (module docstring, step 2): a
-    forward pass of the last level's relaxation that follows ``pauses``, and at each
-    step the edge that leaves it (a pause where it has none, a motion where it has
-    one) into the level's backward values.  inf when every such path is pruned."""
+def _follow(cmap, last: dict, pause_set, t_from: int, F, limit: float):
+    """The forward pass of the last level's relaxation that follows the pause steps
+    ``pause_set`` from location ``t_from`` (``F``: the cost-to-come there, grey
+    included; None at the start).  At each step the edge that leaves the pattern (a
+    pause where it has none, a motion where it has one) is priced into the level's
+    backward values: a bound on every plan that follows the pattern up to that step
+    and leaves it there.  Returns [(t, bound, arrival)] for the steps whose bound is
+    below ``limit``, arrival = the leaving edge's cost-to-come at t + 1 (grey not yet
+    added): the start of the pass that follows the pattern with step t flipped."""
     L, N, S = cmap.n_locations, last["N"], last["S"]
     s_arc, n_arc, offs, base, Bs = last["s_arc"], last["n_arc"], last["offs"], last["base"], last["Bs"]
     lo_w, hi_w, rest, grey, mu, cst = last["lo_w"], last["hi_w"], last["rest"], last["grey"], last["mu"], last["cst"]
     allowed, o_lo, o_hi, A, C = last["allowed"], last["o_lo"], last["o_hi"], last["A"], last["C"]
-    low_F, low_G, limit = last["low_F"], last["low_G"], last["limit"]
+    low_F, low_G, lim = last["low_F"], last["low_G"], last["limit"]
     pause_add, land_add, turn_bin = last["pause_add"], last["land_add"], last["turn_bin"]
-    pause_set = set(int(k) for k in pauses)
-    if not last["pauses"] and not pause_set:
-        return np.inf  # no pause edges at all: every plan follows the (empty) pattern
     all_rows = np.ones(S, dtype=bool)
     E = np.empty(N)
-    F = np.repeat(1.0 - last["f0"] + mu[0] * last["omega0"] + cst[0], n_arc[0])
-    best = np.inf
-    for t in range(L - 1):
+    if F is None:
+        t_from, F = 0, np.repeat(1.0 - last["f0"] + mu[0] * last["omega0"] + cst[0], n_arc[0])
+    out = []
+    for t in range(t_from, L - 1):
         G = Bs[base[t + 1]:base[t + 2]].astype(np.float64)
         _add_grey(G, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
         moved = np.empty(int(n_arc[t + 1].sum()))
         _relax_rows(F, offs[t], s_arc[t], n_arc[t], moved, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N,
                     allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t],
-                    low_G[t + 1], limit, False)
+                    low_G[t + 1], lim, False)
         paused = np.full(moved.size, np.inf)
         if last["pauses"]:
             _pause_in(F, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
@@ -194,12 +195,71 @@ def deviation_bound(cmap, last: dict, pauses=()) -> float:
             _pause_out(paused, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
         follow, leave = (paused, moved) if t in pause_set else (moved, paused)
         if leave.size:
-            best = min(best, float((leave + G).min()))
+            v = float((leave + G).min())
+            if v < limit:
+                out.append((t, v, leave))
         _add_grey(follow, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
         F = follow
-        if not np.isfinite(F).any():
-            break
-    return best
+        if not (F.size and float((F + Bs[base[t + 1]:base[t + 2]]).min()) < limit):
+            break  # every plan that follows the pattern to here costs limit or more, whatever it does next
+    return out
+
+
+def _count_bounds(cmap, last: dict, M: int, limit: float) -> np.ndarray:
+    """c[m] = a lower bound on every plan with at least m pauses (m = 0..M), by the last
+    level's forward relaxation with the pauses counted (a layer per count, the last
+    one for M or more); a layer whose every cell's cost-to-come + cost-to-go reaches
+    ``limit`` is dropped (its plans cost limit or more)."""
+    L, N, S = cmap.n_locations, last["N"], last["S"]
+    s_arc, n_arc, offs, base, Bs = last["s_arc"], last["n_arc"], last["offs"], last["base"], last["Bs"]
+    lo_w, hi_w, rest, grey, mu, cst = last["lo_w"], last["hi_w"], last["rest"], last["grey"], last["mu"], last["cst"]
+    allowed, o_lo, o_hi, A, C = last["allowed"], last["o_lo"], last["o_hi"], last["A"], last["C"]
+    low_F, low_G, lim = last["low_F"], last["low_G"], last["limit"]
+    pause_add, land_add, turn_bin = last["pause_add"], last["land_add"], last["turn_bin"]
+    all_rows = np.ones(S, dtype=bool)
+    E = np.empty(N)
+    F = [np.repeat(1.0 - last["f0"] + mu[0] * last["omega0"] + cst[0], n_arc[0])]
+    F += [None] * M  # None: no plan with that count below the limit
+    for t in range(L - 1):
+        n_next = int(n_arc[t + 1].sum())
+        new = [None] * (M + 1)
+        for m in range(M + 1):
+            if F[m] is None:
+                continue
+            moved = np.empty(n_next)
+            _relax_rows(F[m], offs[t], s_arc[t], n_arc[t], moved, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N,
+                        allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t],
+                        low_G[t + 1], lim, False)
+            new[m] = moved if new[m] is None else np.minimum(new[m], moved)
+            if last["pauses"]:
+                paused = np.full(n_next, np.inf)
+                _pause_in(F[m], offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
+                _turn_transform(E, turn_bin)
+                _pause_out(paused, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
+                k = min(m + 1, M)
+                new[k] = paused if new[k] is None else np.minimum(new[k], paused)
+        B = Bs[base[t + 1]:base[t + 2]]
+        for m in range(M + 1):
+            if new[m] is not None:
+                _add_grey(new[m], offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
+                if not (new[m].size and float((new[m] + B).min()) < limit):
+                    new[m] = None
+        F = new
+    end = np.repeat(last["end_add"], n_arc[L - 1])
+    exact = np.array([np.inf if f is None else float((f + end).min()) for f in F])
+    return np.minimum.accumulate(exact[::-1])[::-1]
+
+
+def deviation_bound(cmap, last: dict, pauses=()) -> float:
+    """A lower bound on every continuous plan cheaper than the corridor's incumbent
+    whose pause steps are not exactly ``pauses`` (module docstring, step 2): a
+    forward pass of the last level's relaxation that follows ``pauses``, and at each
+    step the edge that leaves it (a pause where it has none, a motion where it has
+    one) into the level's backward values.  inf when every such path is pruned."""
+    pause_set = set(int(k) for k in pauses)
+    if not last["pauses"] and not pause_set:
+        return np.inf  # no pause edges at all: every plan follows the (empty) pattern
+    return min((v for _, v, _ in _follow(cmap, last, pause_set, 0, None, np.inf)), default=np.inf)
 
 
 def _build_qp(cmap, iv, pauses, limits, weights):
@@ -335,15 +395,15 @@ def _plan_from(x, qp, theta0, omega0, dt, pauses, planner):
 
 
 def envelope_qp(cmap, theta0: float, omega0: float, last: dict, plan, limits: TableLimits, weights: CostWeights,
-                improve: bool = True) -> dict:
+                improve: bool = True, pauses=None) -> dict:
     """The root envelope QP on a corridor level's survivors with ``plan``'s pause
-    steps: qp (None when the corridor holds no plan with those pauses), primal (the
-    solver's figure), certified (the dual function's, a bound), x, ok; with
-    ``improve``, its solution refined (``refine_plan``) as plan / plan_cost (inf when
-    it is not a valid plan)."""
+    steps (or ``pauses``, if given): qp (None when the corridor holds no plan with
+    those pauses), primal (the solver's figure), certified (the dual function's, a
+    bound), x, ok; with ``improve``, its solution refined (``refine_plan``) as plan /
+    plan_cost (inf when it is not a valid plan)."""
     from scancell.planning.cost import path_cost
 
-    pauses = tuple(int(k) for k in plan.pauses)
+    pauses = tuple(sorted(int(k) for k in (plan.pauses if pauses is None else pauses)))
     dt = float(cmap.dt)
     out = dict(qp=None, primal=np.nan, certified=np.inf, x=None, ok=False, y=None, plan=None, plan_cost=np.inf)
     iv = live_intervals(last, theta0, dt, pauses)
@@ -382,71 +442,103 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
     incumbent, and its cost the new U.  Returns value = min(U, certified QP value,
     deviation bound) and its parts (``qp_primal``: the solver's figure, no certificate)."""
     import heapq
+    import itertools
     import time as _time
-
-    from scancell.planning.cost import path_cost
 
     limits = limits or TableLimits()
     weights = weights or CostWeights()
     t_start = _time.perf_counter()
     last = corridor.last
-    U = corridor.upper
-    out = dict(value=-np.inf, upper=U, qp_primal=np.nan, qp_dual=np.nan, deviation=np.nan, plan=None, nodes=0)
+    out = dict(value=-np.inf, upper=corridor.upper, qp_primal=np.nan, qp_dual=np.nan, deviation=np.nan, plan=None,
+               nodes=0, patterns=0)
     if last is None:
         return out
-    pauses = tuple(int(k) for k in plan.pauses)
-    const = weights.c_pause * len(pauses)
-    root = envelope_qp(cmap, theta0, omega0, last, plan, limits, weights, improve=improve)
-    qp, x, ok = root["qp"], root["x"], root["ok"]
-    if qp is None:
-        qp_val = np.inf  # no plan with these pauses is cheaper than U
-    else:
-        out["qp_primal"] = root["primal"]
-        out["widths_deg"] = np.rad2deg(qp["th_hi"] - qp["th_lo"])
-        qp_val = root["certified"]
-        out["qp_dual"] = qp_val
-        if root["plan_cost"] < U:
-            out["plan"], U = root["plan"], root["plan_cost"]
-            out["upper"] = U
-        # spatial branch-and-bound over the boxes
-        heap = [(qp_val, 0, qp, x)] if ok else []
-        count = 1
-        while heap and heap[0][0] < U and _time.perf_counter() - t_start < time_budget:
-            val, _, node, xs = heapq.heappop(heap)
-            n = node["n"]
-            th = xs[:n]
-            g = 1.0 - cmap.lookup(th, np.arange(n))
-            env = np.array([np.interp(th[j], hx, hy) for j, (hx, hy) in enumerate(node["hulls"])])
-            j = int(np.argmax(g - env))
-            for side in (0, 1):
-                child = dict(node, th_lo=node["th_lo"].copy(), th_hi=node["th_hi"].copy(), hulls=list(node["hulls"]))
-                if side == 0:
-                    child["th_hi"][j] = th[j]
-                else:
-                    child["th_lo"][j] = th[j]
-                hull = grey_envelope(cmap, j, child["th_lo"][j], child["th_hi"][j])
-                if hull is None:
-                    continue  # no angle of this half is in range: no plan in it
-                child["hulls"][j] = hull
-                child["th_lo"][j], child["th_hi"][j] = hull[0][0], hull[0][-1]
-                p2, y2, x2, ok2 = solve_envelope_qp(child, weights)
-                # a failed solve certifies nothing: the child keeps its parent's value (its box is inside)
-                v2 = max(val, _certified(child, y2, weights, const)) if ok2 else val
-                heapq.heappush(heap, (v2, count, child, x2 if ok2 else xs))
-                count += 1
-            out["nodes"] += 1
-        if heap:
-            qp_val = max(qp_val, min(U, heap[0][0]))
-        elif ok:
-            qp_val = max(qp_val, U)  # every box certified above the incumbent
-        out["qp_bound"] = qp_val
-    dev = pause_row_bound(last) if not pauses else -np.inf
-    if dev < min(U, qp_val):
-        dev = deviation_bound(cmap, last, pauses)
-    out["deviation"] = dev
-    out["value"] = float(min(U, qp_val, dev))
+    s_arc, n_arc, offs, N = last["s_arc"], last["n_arc"], last["offs"], last["N"]
+    floor = float(last["bound"])  # the level's relaxed optimum: below every plan cheaper than U
+    heap, order = [], itertools.count()
+    qps = {}
+
+    def push(val, kind, payload):
+        heapq.heappush(heap, (float(val), next(order), kind, payload))
+
+    def pattern_qp(pauses):
+        # the root box of the envelope QP of the plans with exactly these pause steps (once per pattern)
+        if pauses not in qps:
+            root = qps[pauses] = envelope_qp(cmap, theta0, omega0, last, plan, limits, weights, improve=improve,
+                                             pauses=pauses)
+            out["patterns"] += 1
+            if root["plan_cost"] < out["upper"]:
+                out["plan"], out["upper"] = root["plan"], root["plan_cost"]
+        return qps[pauses]
+
+    def split(val, pauses, node, xs):
+        n = node["n"]
+        const = weights.c_pause * len(pauses)
+        th = xs[:n]
+        g = 1.0 - cmap.lookup(th, np.arange(n))
+        env = np.array([np.interp(th[j], hx, hy) for j, (hx, hy) in enumerate(node["hulls"])])
+        j = int(np.argmax(g - env))
+        for side in (0, 1):
+            child = dict(node, th_lo=node["th_lo"].copy(), th_hi=node["th_hi"].copy(), hulls=list(node["hulls"]))
+            if side == 0:
+                child["th_hi"][j] = th[j]
+            else:
+                child["th_lo"][j] = th[j]
+            hull = grey_envelope(cmap, j, child["th_lo"][j], child["th_hi"][j])
+            if hull is None:
+                continue  # no angle of this half is in range: no plan in it
+            child["hulls"][j] = hull
+            child["th_lo"][j], child["th_hi"][j] = hull[0][0], hull[0][-1]
+            p2, y2, x2, ok2 = solve_envelope_qp(child, weights)
+            # a failed solve certifies nothing: the child keeps its parent's value (its box is inside)
+            v2 = max(val, _certified(child, y2, weights, const)) if ok2 else val
+            push(v2, "box", (pauses, child, x2 if ok2 else xs))
+        out["nodes"] += 1
+
+    def expand(val, pauses, s, F):
+        # the plans whose pause steps before s are exactly `pauses`: those with no pause from s on
+        # (the pattern's QP) and, per step t >= s, those whose next pause is at t
+        root = pattern_qp(pauses)
+        if root["qp"] is not None:  # else the corridor holds no plan with exactly these pauses
+            if root["ok"]:
+                push(max(val, root["certified"]), "box", (pauses, root["qp"], root["x"]))
+            else:
+                push(val, "stuck", None)  # a failed solve certifies nothing, and a split needs a solution
+        if more_pauses[min(len(pauses) + 1, M)] < out["upper"]:
+            for t, v, arrival in _follow(cmap, last, set(pauses), s, F, out["upper"]):
+                push(max(val, v), "next_pause", (pauses, t, arrival))
+
+    pattern = tuple(sorted(int(k) for k in plan.pauses))
+    root = pattern_qp(pattern)
+    if root["qp"] is not None:
+        out["qp_primal"], out["qp_dual"] = root["primal"], root["certified"]
+        out["widths_deg"] = np.rad2deg(root["qp"]["th_hi"] - root["qp"]["th_lo"])
+    # plans by their number of pauses: which counts can be below U at all
+    M = len(pattern) + 2
+    more_pauses = np.full(M + 1, np.inf)
+    more_pauses[0] = floor
+    if last["pauses"] and pause_row_bound(last) < out["upper"]:
+        more_pauses = np.maximum(_count_bounds(cmap, last, M, out["upper"]), floor)
+    out["deviation"] = float(more_pauses[1])
+    # the tree over pause patterns, by their steps in order, and the boxes of each pattern's QP
+    expand(floor, (), 0, None)
+    while heap and heap[0][0] < out["upper"] and _time.perf_counter() - t_start < time_budget:
+        val, _, kind, payload = heapq.heappop(heap)
+        if kind == "stuck":
+            push(val, kind, payload)
+            break  # the lowest set cannot be raised
+        if kind == "box":
+            split(val, *payload)
+        else:
+            pauses, t, arrival = payload
+            F = arrival.copy()
+            _add_grey(F, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, last["grey"][t + 1])
+            expand(val, tuple(sorted(pauses + (t,))), t + 1, F)
+    U = out["upper"]
+    out["value"] = float(min(U, heap[0][0])) if heap else float(U)  # every set priced at U or above
     out["time"] = _time.perf_counter() - t_start
     if log:
         log(f"    envelope: QP {out['qp_primal']:.4f} (certified {out['qp_dual']:.4f}), {out['nodes']} boxes split, "
-            f"deviation {dev:.4f}, bound {out['value']:.4f} ({out['time']:.1f} s)")
+            f"{out['patterns']} pause patterns, deviation {out['deviation']:.4f}, bound {out['value']:.4f} "
+            f"({out['time']:.1f} s)")
     return out

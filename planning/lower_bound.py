@@ -551,6 +551,9 @@ class CorridorBound:
     plan: object = None
 
 
+LEVEL_CELL_GROWTH = 1.5  # predicted time per cell of the next level / this level's
+
+
 def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limits: TableLimits | None = None,
                          weights: CostWeights | None = None, speed_bins: int = 30, max_levels: int = 5,
                          max_cells: float = 6e7, time_budget: float = np.inf, potential=None, tol: float = 1e-9,
@@ -730,8 +733,9 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         # the next level: each live arc's cells split in two, in angle and in speed
         s_arc = np.repeat(2 * new_s, 2, axis=1)
         n_arc = np.repeat(2 * new_n, 2, axis=1)
-        # its time, predicted from this level's per cell (twice the rows each cell reads)
-        predicted = 2.0 * levels[-1]["time"] * n_arc.sum() / max(levels[-1]["cells"], 1)
+        # its time, predicted from this level's per cell (a finer level's cell reads more rows:
+        # 1.0-1.5x the time per cell on the tuning maps)
+        predicted = LEVEL_CELL_GROWTH * levels[-1]["time"] * n_arc.sum() / max(levels[-1]["cells"], 1)
         if _time.perf_counter() - t_start + predicted > time_budget:
             break
         low_F = np.repeat(row_F, 2, axis=1)
@@ -745,7 +749,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
 
 def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimits | None = None,
                      weights: CostWeights | None = None, plain_speed_bins: int = 120, envelope: bool = True,
-                     envelope_share: float = 0.1, improve: bool = True, **kw) -> CorridorBound:
+                     envelope_share: float = 0.3, improve: bool = True, **kw) -> CorridorBound:
     """The certified lower bound the comparison reports: ``corridor_lower_bound`` with
     ``plan`` (a feasible plan, e.g. the refined optimum) as the incumbent (its cost
     by ``path_cost`` prunes) and the source of the speed potential, then (``envelope``)
@@ -765,9 +769,12 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     from scancell.planning.cost import path_cost
 
     weights = weights or CostWeights()
-    opts = dict(speed_bins=30, max_levels=4, max_cells=2e8, potential_from=2,
+    opts = dict(speed_bins=30, max_levels=6, max_cells=4e8, potential_from=2,
                 time_budget=BOUND_SECONDS * cmap.n_locations)
     opts.update(kw)
+    budget = opts["time_budget"]
+    if envelope:  # the corridor's share of the budget; the envelope gets the rest (and what the corridor left)
+        opts["time_budget"] = (1.0 - envelope_share) * budget
     upper = path_cost(plan, cmap, weights).c_path
     found = dict(plan=None)
 
@@ -795,11 +802,13 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
         from scancell.planning.envelope_bound import envelope_bound
 
         env = envelope_bound(cmap, theta0, omega0, res, plan, limits, weights,
-                             time_budget=envelope_share * opts["time_budget"], improve=improve,
+                             time_budget=max(envelope_share * budget, budget - (_time.perf_counter() - t0)),
+                             improve=improve,
                              log=opts.get("log"))
         res.last = None
         res.levels.append(dict(envelope=True, bound=env["value"], qp_primal=env["qp_primal"],
                                qp_certified=env["qp_dual"], deviation=env["deviation"], boxes_split=env["nodes"],
+                               pause_patterns=env["patterns"],
                                time=env.get("time", 0.0)))
         res.value = max(res.value, env["value"])
         if env["plan"] is not None:

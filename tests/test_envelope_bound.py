@@ -168,3 +168,39 @@ def test_corridor_kernel_windows_match_a_plain_evaluation():
                             if pos < src_n[b]:
                                 want = min(want, src[src_off[b] + pos] + c)
                     assert dst[dst_off[b2] + k2] == want, (trial, backward, b2, k2)
+
+
+def test_pause_counts_and_the_pattern_tree_bound_plans_with_other_pauses():
+    """The counted relaxation bounds the plans with at least m pauses; the tree over
+    pause patterns stays below the optimum when the incumbent pauses elsewhere, and is
+    at least the corridor's own bound."""
+    from scancell.planning.envelope_bound import _count_bounds
+    from scancell.planning.table_trajectory import TableTrajectory
+
+    cmap = _walls((180,), (10,))
+    limits, weights = TableLimits(), CostWeights()
+    opt = plan_optimal(cmap, 0.0, 0.0)
+    cost = path_cost(opt, cmap, weights).c_path
+    assert len(opt.pauses) == 1
+    # the same plan with a second pause after the wall, at rest and landing where it is: + c_pause
+    k2 = 40
+    assert abs(opt.omega[k2]) < 1e-12 and abs(opt.omega[k2 + 1]) < 1e-12
+    lands = {int(k): float(opt.theta[k + 1]) for k in opt.pauses}
+    lands[k2] = float(opt.theta[k2 + 1])
+    two = TableTrajectory.integrate(opt.theta[0], opt.omega[0], opt.accel, cmap.dt, lands)
+    c_two = path_cost(two, cmap, weights)
+    assert c_two.n_black == 0 and abs(c_two.c_path - (cost + weights.c_pause)) < 1e-6
+    res = _corridor(cmap, 0.0, opt, weights, upper=c_two.c_path + 1.0, speed_bins=10)
+    c = _count_bounds(cmap, res.last, 3, np.inf)
+    assert np.all(np.diff(c) >= 0)  # at least m + 1 pauses is a subset of at least m
+    assert c[0] == c[1] <= cost + 1e-9  # every plan pauses at the wall
+    assert weights.c_pause <= c[1] and c[2] <= c_two.c_path + 1e-9
+    # an incumbent whose pause is elsewhere (three steps early): the tree still bounds the optimum
+    early = {int(k) - 3: float(opt.theta[k + 1]) for k in opt.pauses}
+    inc = TableTrajectory.integrate(opt.theta[0], opt.omega[0], opt.accel, cmap.dt, early)
+    c_inc = path_cost(inc, cmap, weights)
+    assert c_inc.n_black == 0 and c_inc.c_path >= cost - 1e-9 and tuple(inc.pauses) != tuple(opt.pauses)
+    res = _corridor(cmap, 0.0, inc, weights, speed_bins=10)
+    e = envelope_bound(cmap, 0.0, 0.0, res, inc, limits, weights, time_budget=2.0, improve=False)
+    assert res.levels[-1]["bound"] - 1e-9 <= e["value"] <= cost + 1e-9
+    assert e["patterns"] >= 2  # the incumbent's pattern and at least one other
