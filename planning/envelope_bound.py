@@ -205,11 +205,13 @@ def _follow(cmap, last: dict, pause_set, t_from: int, F, limit: float):
     return out
 
 
-def _count_bounds(cmap, last: dict, M: int, limit: float) -> np.ndarray:
-    """c[m] = a lower bound on every plan with at least m pauses (m = 0..M), by the last
-    level's forward relaxation with the pauses counted (a layer per count, the last
-    one for M or more); a layer whose every cell's cost-to-come + cost-to-go reaches
-    ``limit`` is dropped (its plans cost limit or more)."""
+def _count_bounds(cmap, last: dict, M: int, limit: float):
+    """(c, first): c[m] = a lower bound on every plan with at least m pauses (m =
+    0..M; inf where it is ``limit`` or more), by the last level's forward relaxation
+    with the pauses counted (a layer per count, the last one for M or more; a layer
+    whose every cell's cost-to-come + cost-to-go reaches ``limit`` is dropped), and
+    ``first``: what ``_follow`` returns for the pause-free pattern (the plans whose
+    first pause is at t, below ``limit``), which is the count-0 layer's pause edges."""
     L, N, S = cmap.n_locations, last["N"], last["S"]
     s_arc, n_arc, offs, base, Bs = last["s_arc"], last["n_arc"], last["offs"], last["base"], last["Bs"]
     lo_w, hi_w, rest, grey, mu, cst = last["lo_w"], last["hi_w"], last["rest"], last["grey"], last["mu"], last["cst"]
@@ -220,9 +222,13 @@ def _count_bounds(cmap, last: dict, M: int, limit: float) -> np.ndarray:
     E = np.empty(N)
     F = [np.repeat(1.0 - last["f0"] + mu[0] * last["omega0"] + cst[0], n_arc[0])]
     F += [None] * M  # None: no plan with that count below the limit
+    first = []
     for t in range(L - 1):
         n_next = int(n_arc[t + 1].sum())
         new = [None] * (M + 1)
+        if F[0] is not None and last["pauses"]:
+            grey_B = Bs[base[t + 1]:base[t + 2]].astype(np.float64)
+            _add_grey(grey_B, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
         for m in range(M + 1):
             if F[m] is None:
                 continue
@@ -236,6 +242,10 @@ def _count_bounds(cmap, last: dict, M: int, limit: float) -> np.ndarray:
                 _pause_in(F[m], offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
                 _turn_transform(E, turn_bin)
                 _pause_out(paused, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
+                if m == 0:
+                    v = float((paused + grey_B).min()) if n_next else np.inf
+                    if v < limit:
+                        first.append((t, v, paused.copy()))
                 k = min(m + 1, M)
                 new[k] = paused if new[k] is None else np.minimum(new[k], paused)
         B = Bs[base[t + 1]:base[t + 2]]
@@ -247,7 +257,7 @@ def _count_bounds(cmap, last: dict, M: int, limit: float) -> np.ndarray:
         F = new
     end = np.repeat(last["end_add"], n_arc[L - 1])
     exact = np.array([np.inf if f is None else float((f + end).min()) for f in F])
-    return np.minimum.accumulate(exact[::-1])[::-1]
+    return np.minimum.accumulate(exact[::-1])[::-1], first
 
 
 def deviation_bound(cmap, last: dict, pauses=()) -> float:
@@ -467,6 +477,9 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
             root = qps[pauses] = envelope_qp(cmap, theta0, omega0, last, plan, limits, weights, improve=improve,
                                              pauses=pauses)
             out["patterns"] += 1
+            if log:
+                log(f"      pauses {pauses}: QP certified {root['certified']:.4f} "
+                    f"({_time.perf_counter() - t_start:.1f} s)")
             if root["plan_cost"] < out["upper"]:
                 out["plan"], out["upper"] = root["plan"], root["plan_cost"]
         return qps[pauses]
@@ -495,7 +508,7 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
             push(v2, "box", (pauses, child, x2 if ok2 else xs))
         out["nodes"] += 1
 
-    def expand(val, pauses, s, F):
+    def expand(val, pauses, s, F, found=None):
         # the plans whose pause steps before s are exactly `pauses`: those with no pause from s on
         # (the pattern's QP) and, per step t >= s, those whose next pause is at t
         root = pattern_qp(pauses)
@@ -505,8 +518,11 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
             else:
                 push(val, "stuck", None)  # a failed solve certifies nothing, and a split needs a solution
         if more_pauses[min(len(pauses) + 1, M)] < out["upper"]:
-            for t, v, arrival in _follow(cmap, last, set(pauses), s, F, out["upper"]):
-                push(max(val, v), "next_pause", (pauses, t, arrival))
+            if found is None:
+                found = _follow(cmap, last, set(pauses), s, F, out["upper"])
+            for t, v, arrival in found:
+                if v < out["upper"]:
+                    push(max(val, v), "next_pause", (pauses, t, arrival))
 
     pattern = tuple(sorted(int(k) for k in plan.pauses))
     root = pattern_qp(pattern)
@@ -514,14 +530,18 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
         out["qp_primal"], out["qp_dual"] = root["primal"], root["certified"]
         out["widths_deg"] = np.rad2deg(root["qp"]["th_hi"] - root["qp"]["th_lo"])
     # plans by their number of pauses: which counts can be below U at all
-    M = len(pattern) + 2
+    M = len(pattern) + 1
     more_pauses = np.full(M + 1, np.inf)
     more_pauses[0] = floor
+    first = None
     if last["pauses"] and pause_row_bound(last) < out["upper"]:
-        more_pauses = np.maximum(_count_bounds(cmap, last, M, out["upper"]), floor)
+        counted, first = _count_bounds(cmap, last, M, out["upper"])
+        more_pauses = np.maximum(counted, floor)
+        if log:
+            log(f"      plans with >= 0..{M} pauses: {np.round(more_pauses, 4)} ({_time.perf_counter() - t_start:.1f} s)")
     out["deviation"] = float(more_pauses[1])
     # the tree over pause patterns, by their steps in order, and the boxes of each pattern's QP
-    expand(floor, (), 0, None)
+    expand(floor, (), 0, None, first)
     while heap and heap[0][0] < out["upper"] and _time.perf_counter() - t_start < time_budget:
         val, _, kind, payload = heapq.heappop(heap)
         if kind == "stuck":

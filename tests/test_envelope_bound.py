@@ -174,7 +174,7 @@ def test_pause_counts_and_the_pattern_tree_bound_plans_with_other_pauses():
     """The counted relaxation bounds the plans with at least m pauses; the tree over
     pause patterns stays below the optimum when the incumbent pauses elsewhere, and is
     at least the corridor's own bound."""
-    from scancell.planning.envelope_bound import _count_bounds
+    from scancell.planning.envelope_bound import _count_bounds, _follow
     from scancell.planning.table_trajectory import TableTrajectory
 
     cmap = _walls((180,), (10,))
@@ -191,10 +191,15 @@ def test_pause_counts_and_the_pattern_tree_bound_plans_with_other_pauses():
     c_two = path_cost(two, cmap, weights)
     assert c_two.n_black == 0 and abs(c_two.c_path - (cost + weights.c_pause)) < 1e-6
     res = _corridor(cmap, 0.0, opt, weights, upper=c_two.c_path + 1.0, speed_bins=10)
-    c = _count_bounds(cmap, res.last, 3, np.inf)
+    c, first = _count_bounds(cmap, res.last, 3, np.inf)
     assert np.all(np.diff(c) >= 0)  # at least m + 1 pauses is a subset of at least m
     assert c[0] == c[1] <= cost + 1e-9  # every plan pauses at the wall
     assert weights.c_pause <= c[1] and c[2] <= c_two.c_path + 1e-9
+    # its first-pause sets are those of the pause-free pattern's pass, and cover the optimum's pause
+    follow = _follow(cmap, res.last, set(), 0, None, np.inf)
+    assert [(t, v) for t, v, _ in first] == [(t, v) for t, v, _ in follow]
+    at = {t: v for t, v, _ in first}
+    assert at[int(opt.pauses[0])] <= cost + 1e-9
     # an incumbent whose pause is elsewhere (three steps early): the tree still bounds the optimum
     early = {int(k) - 3: float(opt.theta[k + 1]) for k in opt.pauses}
     inc = TableTrajectory.integrate(opt.theta[0], opt.omega[0], opt.accel, cmap.dt, early)
