@@ -9,11 +9,16 @@ hold the grey term, which is not convex.  Here the two are combined:
 1. The corridor branch-and-bound (``corridor_lower_bound``) with the incumbent's cost
    U: every continuous plan cheaper than U lies in the live cells of its last level
    (the survivors: forward + backward relaxed value <= U).
-2. Fix the incumbent's pause steps P.  A plan whose pause steps are *not* P first
-   differs from P at some step k; the relaxed cost of such plans is bounded by one
-   extra forward pass that follows P (motion where P has none, a pause where it has
-   one) and, at each step, the deviating edge plus the level's backward value
-   (``deviation_bound``).
+2. Split the plans by their pause steps, in order (a tree): the set "pause steps
+   before s are exactly Q" is the plans with no pause from s on (pattern Q, step 3)
+   and, for each t >= s, the set "pause steps before t + 1 are exactly Q + {t}".
+   One forward pass of the last level's relaxation that follows Q from s prices each
+   of those sets (its cost-to-come with a pause at t, plus the level's backward
+   value: ``_follow``), so only the sets priced below U are opened.  A counted
+   relaxation (``_count_bounds``: a layer per number of pauses) says first which
+   numbers of pauses can be below U at all; where one more pause cannot, a pattern's
+   set is its QP alone.  (``deviation_bound``, the first form: one pass that follows
+   the incumbent's pauses P and prices every plan that leaves them.)
 3. Plans with exactly the pauses P in the corridor: per location the live cells give
    an angle interval (unwrapped along the plan, one interval per location: the hull
    of the live bins reachable from the previous interval) and a speed interval.  On
@@ -30,8 +35,9 @@ hold the grey term, which is not convex.  Here the two are combined:
    an interval; the envelope plus a linear term, minimized at a hull vertex), and by
    weak duality it is <= the QP's optimum for *any* y (``dual_value``).
 
-So min(U, the dual value, the deviation bound) is a lower bound on the continuous
-optimum; ``plan_lower_bound`` reports the largest of its bounds.
+So the lowest open set (a QP box or a set of patterns not yet opened), or U when
+every set is priced at U or above, is a lower bound on the continuous optimum;
+``plan_lower_bound`` reports the largest of its bounds.
 """
 
 from __future__ import annotations
@@ -441,16 +447,19 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
                    weights: CostWeights | None = None, time_budget: float = 0.0, improve: bool = True,
                    log=None) -> dict:
     """The combined bound (module docstring) from a ``corridor_lower_bound`` result run
-    with ``keep_last=True`` and its incumbent ``plan`` (whose pause steps are the
-    pattern).  Then, for up to ``time_budget`` seconds, a spatial branch-and-bound on
-    the envelope QP: the open box with the lowest certified value is split at the
-    location where its solution's grey term is furthest above the envelope, at the
-    solution's angle (the two halves cover the box; each child's envelope is taken
-    over its own half, so it is at least as high).  ``improve``: the root QP's
-    solution is a feasible motion (Eq. 3-4, the limits) and often a good one; refined
-    by ``refine_plan`` it becomes ``plan`` in the result when cheaper than the
-    incumbent, and its cost the new U.  Returns value = min(U, certified QP value,
-    deviation bound) and its parts (``qp_primal``: the solver's figure, no certificate)."""
+    with ``keep_last=True`` and its incumbent ``plan``.  One heap holds the open sets,
+    lowest value first: sets of pause patterns (opened by ``_follow``) and the boxes of
+    each pattern's envelope QP.  A box is split at the location where its solution's
+    grey term is furthest above the envelope, at the solution's angle (the two halves
+    cover the box; each child's envelope is taken over its own half, so it is at least
+    as high).  Each set's value is at least its parent's and the level's own bound.
+    The root (every plan) is opened whatever the time; the rest for up to
+    ``time_budget`` seconds.  ``improve``: each pattern's root QP solution is a motion
+    (Eq. 3-4, the limits) and often a good one; refined by ``refine_plan`` it becomes
+    ``plan`` in the result when cheaper than the incumbent, and its cost the new U.
+    Returns value (the lowest open set, or U), qp_primal / qp_dual (the incumbent's
+    pattern's root QP: the solver's figure, no certificate, and the dual's), deviation
+    (the bound on plans with at least one pause), nodes (boxes split), patterns."""
     import heapq
     import itertools
     import time as _time

@@ -749,17 +749,19 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
 
 def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimits | None = None,
                      weights: CostWeights | None = None, plain_speed_bins: int = 120, envelope: bool = True,
-                     envelope_share: float = 0.3, improve: bool = True, **kw) -> CorridorBound:
+                     envelope_share: float = 0.25, improve: bool = True, **kw) -> CorridorBound:
     """The certified lower bound the comparison reports: ``corridor_lower_bound`` with
     ``plan`` (a feasible plan, e.g. the refined optimum) as the incumbent (its cost
     by ``path_cost`` prunes) and the source of the speed potential, then (``envelope``)
     the convex QP with the grey term's convex envelope over the corridor's last level
-    (``envelope_bound.envelope_bound``, its box splitting given ``envelope_share`` of
-    the time budget), and never below the plain ``continuous_lower_bound``
+    (``envelope_bound.envelope_bound``: the tree over pause patterns and the QP's
+    boxes, given ``envelope_share`` of the time budget on top, or what the corridor
+    left of it if more), and never below the plain ``continuous_lower_bound``
     (``plain_speed_bins``); all are bounds, so is the largest.  The corridor's
-    defaults (30 speed bins on level 0, four levels up to 240 speed bins, the
-    potential from level 2 (120 bins) on, where it helps: measured in
-    docs/planners.md; a time budget of ``BOUND_SECONDS`` per location) can be
+    defaults (30 speed bins on level 0, up to six levels (960 speed bins) and 4e8 live
+    cells, the potential from level 2 (120 bins) on, where it helps: measured in
+    docs/planners.md; a time budget of ``BOUND_SECONDS`` per location for the plain
+    bound and the corridor) can be
     overridden by keyword.  ``levels`` gets an entry for the envelope and a last one
     for the plain bound.  ``improve``: the envelope QP's solution, refined, replaces
     the incumbent when cheaper; the result's ``plan`` is then that plan (else None)
@@ -773,8 +775,6 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
                 time_budget=BOUND_SECONDS * cmap.n_locations)
     opts.update(kw)
     budget = opts["time_budget"]
-    if envelope:  # the corridor's share of the budget; the envelope gets the rest (and what the corridor left)
-        opts["time_budget"] = (1.0 - envelope_share) * budget
     upper = path_cost(plan, cmap, weights).c_path
     found = dict(plan=None)
 
@@ -802,7 +802,7 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
         from scancell.planning.envelope_bound import envelope_bound
 
         env = envelope_bound(cmap, theta0, omega0, res, plan, limits, weights,
-                             time_budget=max(envelope_share * budget, budget - (_time.perf_counter() - t0)),
+                             time_budget=max(envelope_share * budget, budget - (_time.perf_counter() - t0)),  # on top
                              improve=improve,
                              log=opts.get("log"))
         res.last = None
