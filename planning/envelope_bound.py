@@ -167,6 +167,39 @@ def grey_envelope(cmap, j: int, lo: float, hi: float):
     return _lower_hull(xs, 1.0 - f)
 
 
+def _level_start(last: dict):
+    """The last level's cost-to-come at location 0 (its start cells)."""
+    return np.repeat(1.0 - last["f0"] + last["mu"][0] * last["omega0"] + last["cst"][0], last["n_arc"][0])
+
+
+def _level_step(last: dict, t: int, F, E):
+    """One step of the last level's forward relaxation from the cost-to-come F at
+    location t: (moved, paused), the cost-to-come at t + 1 by a motion and by a pause
+    (inf where none; no grey added).  E: scratch, one float per angle bin."""
+    N, S = last["N"], last["S"]
+    s_arc, n_arc, offs = last["s_arc"], last["n_arc"], last["offs"]
+    mu, cst = last["mu"], last["cst"]
+    moved = np.empty(int(n_arc[t + 1].sum()))
+    _relax_rows(F, offs[t], s_arc[t], n_arc[t], moved, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N,
+                last["allowed"], last["o_lo"], last["o_hi"], last["lo_w"], last["hi_w"], last["A"], last["C"],
+                mu[t], mu[t + 1], cst[t], cst[t + 1], last["low_F"][t], last["low_G"][t + 1], last["limit"], False)
+    paused = np.full(moved.size, np.inf)
+    if last["pauses"]:
+        _pause_in(F, offs[t], s_arc[t], n_arc[t], N, last["pause_add"][t], np.ones(S, dtype=bool), E)
+        _turn_transform(E, last["turn_bin"])
+        _pause_out(paused, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, last["land_add"][t + 1], last["rest"], E)
+    return moved, paused
+
+
+def _to_go(last: dict, t: int, grey: bool):
+    """The last level's cost-to-go at location t (float64), with the grey of t if ``grey``."""
+    base, n_arc = last["base"], last["n_arc"]
+    G = last["Bs"][base[t]:base[t + 1]].astype(np.float64)
+    if grey:
+        _add_grey(G, last["offs"][t], last["s_arc"][t], n_arc[t], last["N"], last["grey"][t])
+    return G
+
+
 def _follow(cmap, last: dict, pause_set, t_from: int, F, limit: float):
     """The forward pass of the last level's relaxation that follows the pause steps
     ``pause_set`` from location ``t_from`` (``F``: the cost-to-come there, grey
@@ -176,37 +209,21 @@ def _follow(cmap, last: dict, pause_set, t_from: int, F, limit: float):
     and leaves it there.  Returns [(t, bound, arrival)] for the steps whose bound is
     below ``limit``, arrival = the leaving edge's cost-to-come at t + 1 (grey not yet
     added): the start of the pass that follows the pattern with step t flipped."""
-    L, N, S = cmap.n_locations, last["N"], last["S"]
-    s_arc, n_arc, offs, base, Bs = last["s_arc"], last["n_arc"], last["offs"], last["base"], last["Bs"]
-    lo_w, hi_w, rest, grey, mu, cst = last["lo_w"], last["hi_w"], last["rest"], last["grey"], last["mu"], last["cst"]
-    allowed, o_lo, o_hi, A, C = last["allowed"], last["o_lo"], last["o_hi"], last["A"], last["C"]
-    low_F, low_G, lim = last["low_F"], last["low_G"], last["limit"]
-    pause_add, land_add, turn_bin = last["pause_add"], last["land_add"], last["turn_bin"]
-    all_rows = np.ones(S, dtype=bool)
-    E = np.empty(N)
+    E = np.empty(last["N"])
     if F is None:
-        t_from, F = 0, np.repeat(1.0 - last["f0"] + mu[0] * last["omega0"] + cst[0], n_arc[0])
+        t_from, F = 0, _level_start(last)
     out = []
-    for t in range(t_from, L - 1):
-        G = Bs[base[t + 1]:base[t + 2]].astype(np.float64)
-        _add_grey(G, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
-        moved = np.empty(int(n_arc[t + 1].sum()))
-        _relax_rows(F, offs[t], s_arc[t], n_arc[t], moved, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N,
-                    allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t],
-                    low_G[t + 1], lim, False)
-        paused = np.full(moved.size, np.inf)
-        if last["pauses"]:
-            _pause_in(F, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
-            _turn_transform(E, turn_bin)
-            _pause_out(paused, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
+    for t in range(t_from, cmap.n_locations - 1):
+        moved, paused = _level_step(last, t, F, E)
         follow, leave = (paused, moved) if t in pause_set else (moved, paused)
         if leave.size:
-            v = float((leave + G).min())
+            v = float((leave + _to_go(last, t + 1, True)).min())
             if v < limit:
                 out.append((t, v, leave))
-        _add_grey(follow, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
+        _add_grey(follow, last["offs"][t + 1], last["s_arc"][t + 1], last["n_arc"][t + 1], last["N"],
+                  last["grey"][t + 1])
         F = follow
-        if not (F.size and float((F + Bs[base[t + 1]:base[t + 2]]).min()) < limit):
+        if not (F.size and float((F + _to_go(last, t + 1, False)).min()) < limit):
             break  # every plan that follows the pattern to here costs limit or more, whatever it does next
     return out
 
@@ -218,50 +235,34 @@ def _count_bounds(cmap, last: dict, M: int, limit: float):
     whose every cell's cost-to-come + cost-to-go reaches ``limit`` is dropped), and
     ``first``: what ``_follow`` returns for the pause-free pattern (the plans whose
     first pause is at t, below ``limit``), which is the count-0 layer's pause edges."""
-    L, N, S = cmap.n_locations, last["N"], last["S"]
-    s_arc, n_arc, offs, base, Bs = last["s_arc"], last["n_arc"], last["offs"], last["base"], last["Bs"]
-    lo_w, hi_w, rest, grey, mu, cst = last["lo_w"], last["hi_w"], last["rest"], last["grey"], last["mu"], last["cst"]
-    allowed, o_lo, o_hi, A, C = last["allowed"], last["o_lo"], last["o_hi"], last["A"], last["C"]
-    low_F, low_G, lim = last["low_F"], last["low_G"], last["limit"]
-    pause_add, land_add, turn_bin = last["pause_add"], last["land_add"], last["turn_bin"]
-    all_rows = np.ones(S, dtype=bool)
+    L, N = cmap.n_locations, last["N"]
     E = np.empty(N)
-    F = [np.repeat(1.0 - last["f0"] + mu[0] * last["omega0"] + cst[0], n_arc[0])]
-    F += [None] * M  # None: no plan with that count below the limit
+    F = [_level_start(last)] + [None] * M  # None: no plan with that count below the limit
     first = []
     for t in range(L - 1):
-        n_next = int(n_arc[t + 1].sum())
         new = [None] * (M + 1)
-        if F[0] is not None and last["pauses"]:
-            grey_B = Bs[base[t + 1]:base[t + 2]].astype(np.float64)
-            _add_grey(grey_B, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
         for m in range(M + 1):
             if F[m] is None:
                 continue
-            moved = np.empty(n_next)
-            _relax_rows(F[m], offs[t], s_arc[t], n_arc[t], moved, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N,
-                        allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t],
-                        low_G[t + 1], lim, False)
+            moved, paused = _level_step(last, t, F[m], E)
             new[m] = moved if new[m] is None else np.minimum(new[m], moved)
-            if last["pauses"]:
-                paused = np.full(n_next, np.inf)
-                _pause_in(F[m], offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
-                _turn_transform(E, turn_bin)
-                _pause_out(paused, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
-                if m == 0:
-                    v = float((paused + grey_B).min()) if n_next else np.inf
-                    if v < limit:
-                        first.append((t, v, paused.copy()))
-                k = min(m + 1, M)
-                new[k] = paused if new[k] is None else np.minimum(new[k], paused)
-        B = Bs[base[t + 1]:base[t + 2]]
+            if not last["pauses"]:
+                continue
+            if m == 0:
+                v = float((paused + _to_go(last, t + 1, True)).min()) if paused.size else np.inf
+                if v < limit:
+                    first.append((t, v, paused.copy()))
+            k = min(m + 1, M)
+            new[k] = paused if new[k] is None else np.minimum(new[k], paused)
+        B = _to_go(last, t + 1, False)
         for m in range(M + 1):
             if new[m] is not None:
-                _add_grey(new[m], offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
+                _add_grey(new[m], last["offs"][t + 1], last["s_arc"][t + 1], last["n_arc"][t + 1], N,
+                          last["grey"][t + 1])
                 if not (new[m].size and float((new[m] + B).min()) < limit):
                     new[m] = None
         F = new
-    end = np.repeat(last["end_add"], n_arc[L - 1])
+    end = np.repeat(last["end_add"], last["n_arc"][L - 1])
     exact = np.array([np.inf if f is None else float((f + end).min()) for f in F])
     return np.minimum.accumulate(exact[::-1])[::-1], first
 
