@@ -53,6 +53,7 @@ from scancell.planning.configuration_map import map_values
 from scancell.planning.table_trajectory import CostWeights, TableLimits
 
 _SAFETY = 1e-9  # relative allowance for floating-point rounding taken off every certified figure
+ARRIVAL_BYTES = 1.5e9  # the most the open pattern sets keep of their start values (beyond: not opened)
 
 
 @numba.njit(cache=True)
@@ -200,7 +201,7 @@ def _to_go(last: dict, t: int, grey: bool):
     return G
 
 
-def _follow(cmap, last: dict, pause_set, t_from: int, F, limit: float):
+def _follow(cmap, last: dict, pause_set, t_from: int, F, limit: float, room=None):
     """The forward pass of the last level's relaxation that follows the pause steps
     ``pause_set`` from location ``t_from`` (``F``: the cost-to-come there, grey
     included; None at the start).  At each step the edge that leaves the pattern (a
@@ -208,7 +209,9 @@ def _follow(cmap, last: dict, pause_set, t_from: int, F, limit: float):
     backward values: a bound on every plan that follows the pattern up to that step
     and leaves it there.  Returns [(t, bound, arrival)] for the steps whose bound is
     below ``limit``, arrival = the leaving edge's cost-to-come at t + 1 (grey not yet
-    added): the start of the pass that follows the pattern with step t flipped."""
+    added): the start of the pass that follows the pattern with step t flipped.
+    ``room``: [bytes] that the kept arrivals may still take (None: no limit); an
+    arrival beyond it is None (its set is priced but cannot be opened)."""
     E = np.empty(last["N"])
     if F is None:
         t_from, F = 0, _level_start(last)
@@ -219,7 +222,7 @@ def _follow(cmap, last: dict, pause_set, t_from: int, F, limit: float):
         if leave.size:
             v = float((leave + _to_go(last, t + 1, True)).min())
             if v < limit:
-                out.append((t, v, leave))
+                out.append((t, v, _keep(leave, room)))
         _add_grey(follow, last["offs"][t + 1], last["s_arc"][t + 1], last["n_arc"][t + 1], last["N"],
                   last["grey"][t + 1])
         F = follow
@@ -228,13 +231,24 @@ def _follow(cmap, last: dict, pause_set, t_from: int, F, limit: float):
     return out
 
 
-def _count_bounds(cmap, last: dict, M: int, limit: float):
+def _keep(arrival, room):
+    """arrival, or None when it does not fit in room[0] bytes (which it then takes)."""
+    if room is None:
+        return arrival
+    if arrival.nbytes > room[0]:
+        return None
+    room[0] -= arrival.nbytes
+    return arrival
+
+
+def _count_bounds(cmap, last: dict, M: int, limit: float, room=None):
     """(c, first): c[m] = a lower bound on every plan with at least m pauses (m =
     0..M; inf where it is ``limit`` or more), by the last level's forward relaxation
     with the pauses counted (a layer per count, the last one for M or more; a layer
     whose every cell's cost-to-come + cost-to-go reaches ``limit`` is dropped), and
     ``first``: what ``_follow`` returns for the pause-free pattern (the plans whose
-    first pause is at t, below ``limit``), which is the count-0 layer's pause edges."""
+    first pause is at t, below ``limit``), which is the count-0 layer's pause edges
+    (``room`` as there)."""
     L, N = cmap.n_locations, last["N"]
     E = np.empty(N)
     F = [_level_start(last)] + [None] * M  # None: no plan with that count below the limit
@@ -251,7 +265,7 @@ def _count_bounds(cmap, last: dict, M: int, limit: float):
             if m == 0:
                 v = float((paused + _to_go(last, t + 1, True)).min()) if paused.size else np.inf
                 if v < limit:
-                    first.append((t, v, paused.copy()))
+                    first.append((t, v, _keep(paused.copy(), room)))
             k = min(m + 1, M)
             new[k] = paused if new[k] is None else np.minimum(new[k], paused)
         B = _to_go(last, t + 1, False)
@@ -477,6 +491,7 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
     floor = float(last["bound"])  # the level's relaxed optimum: below every plan cheaper than U
     heap, order = [], itertools.count()
     qps = {}
+    room = [ARRIVAL_BYTES]
 
     def push(val, kind, payload):
         heapq.heappush(heap, (float(val), next(order), kind, payload))
@@ -529,10 +544,10 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
                 push(val, "stuck", None)  # a failed solve certifies nothing, and a split needs a solution
         if more_pauses[min(len(pauses) + 1, M)] < out["upper"]:
             if found is None:
-                found = _follow(cmap, last, set(pauses), s, F, out["upper"])
+                found = _follow(cmap, last, set(pauses), s, F, out["upper"], room)
             for t, v, arrival in found:
                 if v < out["upper"]:
-                    push(max(val, v), "next_pause", (pauses, t, arrival))
+                    push(max(val, v), "next_pause" if arrival is not None else "stuck", (pauses, t, arrival))
 
     pattern = tuple(sorted(int(k) for k in plan.pauses))
     root = pattern_qp(pattern)
@@ -545,7 +560,7 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
     more_pauses[0] = floor
     first = None
     if last["pauses"] and pause_row_bound(last) < out["upper"]:
-        counted, first = _count_bounds(cmap, last, M, out["upper"])
+        counted, first = _count_bounds(cmap, last, M, out["upper"], room)
         more_pauses = np.maximum(counted, floor)
         if log:
             log(f"      plans with >= 0..{M} pauses: {np.round(more_pauses, 4)} ({_time.perf_counter() - t_start:.1f} s)")
@@ -560,8 +575,8 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
         if kind == "box":
             split(val, *payload)
         else:
-            pauses, t, arrival = payload
-            F = arrival.copy()
+            pauses, t, F = payload
+            room[0] += F.nbytes  # it is the child's pass's start now, and no set keeps it
             _add_grey(F, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, last["grey"][t + 1])
             expand(val, tuple(sorted(pauses + (t,))), t + 1, F)
     U = out["upper"]

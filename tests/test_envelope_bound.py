@@ -209,3 +209,20 @@ def test_pause_counts_and_the_pattern_tree_bound_plans_with_other_pauses():
     e = envelope_bound(cmap, 0.0, 0.0, res, inc, limits, weights, time_budget=2.0, improve=False)
     assert res.levels[-1]["bound"] - 1e-9 <= e["value"] <= cost + 1e-9
     assert e["patterns"] >= 2  # the incumbent's pattern and at least one other
+
+
+def test_pattern_sets_beyond_the_memory_room_are_priced_not_opened(monkeypatch):
+    """With no room for the pattern sets' start values, nothing is opened but the
+    bound stays a bound (and the corridor's, at least)."""
+    import scancell.planning.envelope_bound as eb
+
+    cmap = _walls((180,), (10,))
+    weights = CostWeights()
+    opt = plan_optimal(cmap, 0.0, 0.0)
+    cost = path_cost(opt, cmap, weights).c_path
+    res = _corridor(cmap, 0.0, opt, weights, speed_bins=10)
+    full = envelope_bound(cmap, 0.0, 0.0, res, opt, time_budget=2.0, improve=False)
+    monkeypatch.setattr(eb, "ARRIVAL_BYTES", 0.0)
+    none = envelope_bound(cmap, 0.0, 0.0, res, opt, time_budget=2.0, improve=False)
+    assert none["patterns"] == 2 < full["patterns"]  # the incumbent's pattern and the pause-free root only
+    assert res.levels[-1]["bound"] - 1e-9 <= none["value"] <= full["value"] <= cost + 1e-9
