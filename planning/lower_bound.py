@@ -551,14 +551,18 @@ class CorridorBound:
     plan: object = None
 
 
-LEVEL_CELL_GROWTH = 1.5  # predicted time per cell of the next level / this level's
+# predicted time per cell of the next level / this level's, by how the next level splits the
+# cells: in angle and speed, or in speed only (each target row then reads twice the source rows;
+# 1.5-1.7x measured on the tuning maps)
+LEVEL_CELL_GROWTH = {"both": 1.5, "speed": 2.0}
 
 
 def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limits: TableLimits | None = None,
                          weights: CostWeights | None = None, speed_bins: int = 30, max_levels: int = 5,
                          max_cells: float = 6e7, time_budget: float = np.inf, potential=None, tol: float = 1e-9,
                          potential_from: int = 0, log=None, keep_last: bool = False,
-                         on_level=None, floor: float = -np.inf) -> CorridorBound:
+                         on_level=None, floor: float = -np.inf, angle_bin_ratio: float = 2.0,
+                         speed_only_fallback: bool = True) -> CorridorBound:
     """A certified lower bound by branch-and-bound over corridors (docs/planners.md).
 
     ``upper`` is the cost of any plan (or any number: the result is a bound whatever
@@ -575,10 +579,16 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     bound on every plan through it).  The next level halves the bins inside the live
     cells only (each child inside its parent).  Any plan cheaper than ``upper`` lies
     in the live cells of every level, so min(upper, the best level's relaxed
-    optimum) is below the continuous optimum.  Stops after ``max_levels`` levels,
-    when a level would hold more than ``max_cells`` cells, when the next level's
-    predicted time (this level's per cell, doubled) would overrun ``time_budget`` (s),
-    or when the bound reaches ``upper``.  ``keep_last``: the result's ``last`` holds
+    optimum) is below the continuous optimum.  Level 0's angle bins are
+    ``angle_bin_ratio`` times the speed bin's motion in one step (h_theta = ratio *
+    h_omega * dt, and at least two per map cell): the bound gains more from finer speed
+    bins than from finer angle bins in the same time (docs/planners.md), so the angle
+    bins start coarser (ratio 1 before).  Stops after ``max_levels`` levels, when the
+    bound reaches ``upper``, or when the next level would hold more than ``max_cells``
+    cells or its predicted time (this level's per cell, times ``LEVEL_CELL_GROWTH``)
+    would overrun ``time_budget`` (s); with ``speed_only_fallback``, a level that does
+    not fit split both ways is split in speed only (about half the cells) if that fits.
+    ``keep_last``: the result's ``last`` holds
     the last level's bins, live arcs, backward values and survivors.  ``on_level``:
     called after each level but the last with that level's record (as ``last``); it may
     return the cost of a cheaper plan found meanwhile, which becomes the incumbent
@@ -599,7 +609,9 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     if mu_j.shape != (L,) or not np.isfinite(mu_j).all():
         raise ValueError(f"potential must be {L} finite numbers (one slope per location), got shape {mu_j.shape}")
     h_w0 = 2.0 * limits.omega_max / S
-    N = int(max(2 * cmap.n_angles, math.ceil(math.tau / (h_w0 * dt) - 1e-9)))
+    if not (np.isfinite(angle_bin_ratio) and angle_bin_ratio > 0):
+        raise ValueError(f"angle_bin_ratio must be a positive number, got {angle_bin_ratio}")
+    N = int(max(2 * cmap.n_angles, math.ceil(math.tau / (angle_bin_ratio * h_w0 * dt) - 1e-9)))
     s_arc = np.zeros((L, S), dtype=np.int64)
     n_arc = np.full((L, S), N, dtype=np.int64)
     levels = []
@@ -730,20 +742,25 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
                 limit = upper + tol * max(1.0, abs(upper))
                 if best >= upper:
                     break
-        # the next level: each live arc's cells split in two, in angle and in speed
-        s_arc = np.repeat(2 * new_s, 2, axis=1)
-        n_arc = np.repeat(2 * new_n, 2, axis=1)
-        # its time, predicted from this level's per cell (a finer level's cell reads more rows:
-        # 1.0-1.5x the time per cell on the tuning maps)
-        predicted = LEVEL_CELL_GROWTH * levels[-1]["time"] * n_arc.sum() / max(levels[-1]["cells"], 1)
-        if _time.perf_counter() - t_start + predicted > time_budget:
+        # the next level: each live arc's cells split in two, in angle and in speed (or in speed
+        # only, when that is all that fits); its time predicted from this level's per cell
+        split = None
+        for how in ("both", "speed") if speed_only_fallback else ("both",):
+            fa = 2 if how == "both" else 1
+            n_next = np.repeat(fa * new_n, 2, axis=1)
+            predicted = LEVEL_CELL_GROWTH[how] * levels[-1]["time"] * n_next.sum() / max(levels[-1]["cells"], 1)
+            if _time.perf_counter() - t_start + predicted <= time_budget and n_next.sum() <= max_cells:
+                split = how
+                break
+        if split is None:
             break
+        levels[-1]["next_split"] = split
+        s_arc = np.repeat(fa * new_s, 2, axis=1)
+        n_arc = n_next
         low_F = np.repeat(row_F, 2, axis=1)
         low_G = np.repeat(row_G, 2, axis=1)
-        S, N = 2 * S, 2 * N
+        S, N = 2 * S, fa * N
         level += 1
-        if n_arc.sum() > max_cells:
-            break
     return CorridorBound(value=float(min(upper, best)), upper=float(upper), levels=levels, last=last)
 
 
@@ -771,7 +788,7 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     from scancell.planning.cost import path_cost
 
     weights = weights or CostWeights()
-    opts = dict(speed_bins=30, max_levels=6, max_cells=4e8, potential_from=2,
+    opts = dict(speed_bins=30, max_levels=8, max_cells=4e8, potential_from=2,
                 time_budget=BOUND_SECONDS * cmap.n_locations)
     opts.update(kw)
     budget = opts["time_budget"]

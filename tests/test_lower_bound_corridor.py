@@ -49,8 +49,10 @@ def test_corridor_bound_is_below_every_plan_whatever_the_incumbent_and_potential
     for kw in cases:
         res = corridor_lower_bound(cmap, theta0, 0.0, limits=limits, weights=weights, speed_bins=16, max_levels=3,
                                    **kw)
-        assert 0 < res.value <= best + 1e-9, kw
+        assert np.isfinite(res.value) and res.value <= best + 1e-9, kw
         assert len(res.levels) >= 2
+        if "potential_from" not in kw:  # a random potential may take the bound below 0; a plan's may not
+            assert res.value > 0
     # the comparison's bound: the refined optimum as incumbent and potential source
     assert plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights, plain_speed_bins=32, speed_bins=16,
                             max_levels=3).value <= best + 1e-9
@@ -82,6 +84,27 @@ def test_corridor_level_zero_is_the_cell_relaxation_at_least_and_pauses_count():
     lb = plan_lower_bound(walls, 0.0, 0.0, opt, plain_speed_bins=20, speed_bins=10, max_levels=3)
     assert 3 * 50.0 <= lb.value <= path_cost(opt, walls).c_path + 1e-9
     assert lb.value >= lb.levels[-1]["bound"]  # never below the plain relaxation
+
+
+def test_a_level_that_does_not_fit_split_both_ways_is_split_in_speed_only():
+    cmap, theta0 = random_map(7, n_angles=36, n_locations=40, dt=0.2)
+    opt = plan_optimal(cmap, theta0, 0.0, policy_start=False)
+    best = path_cost(opt, cmap).c_path
+    free = corridor_lower_bound(cmap, theta0, 0.0, upper=best, speed_bins=16, max_levels=2)
+    both = free.levels[1]["cells"]  # level 0's survivors split in angle and speed
+    assert free.levels[0]["next_split"] == "both"
+    assert free.levels[1]["angle_bins"] == 2 * free.levels[0]["angle_bins"]
+    # room for half of those cells: the next level is split in speed only (half the cells)
+    tight = corridor_lower_bound(cmap, theta0, 0.0, upper=best, speed_bins=16, max_levels=3, max_cells=0.75 * both)
+    assert tight.levels[0]["next_split"] == "speed"
+    assert tight.levels[1]["speed_bins"] == 32 and tight.levels[1]["angle_bins"] == tight.levels[0]["angle_bins"]
+    assert tight.levels[1]["cells"] == pytest.approx(both / 2, rel=0.01)  # (the start cells are set anew)
+    assert tight.levels[0]["bound"] <= tight.levels[1]["bound"] <= best + 1e-9
+    # without the fallback it stops there
+    assert len(corridor_lower_bound(cmap, theta0, 0.0, upper=best, speed_bins=16, max_levels=3,
+                                    max_cells=0.75 * both, speed_only_fallback=False).levels) == 1
+    with pytest.raises(ValueError, match="angle_bin_ratio must be a positive number"):
+        corridor_lower_bound(cmap, theta0, 0.0, upper=best, angle_bin_ratio=float("nan"))
 
 
 def test_corridor_bound_rejects_a_bad_potential():
