@@ -36,7 +36,9 @@ h_omega^-3, so a 1 % bound this way is out of reach at scan sizes.
 ``corridor_lower_bound`` (``plan_lower_bound`` with a plan as incumbent: what the
 comparison reports) tightens it where it matters: a branch-and-bound over corridors
 (cells whose forward + backward relaxed values exceed the incumbent's cost are
-dropped, the bins halved inside the rest, level by level) with the speed cost
+dropped, the bins halved inside the rest, level by level: in angle and speed, or
+in speed only when that is what fits the budget; level 0's angle bins are twice the
+speed bin's step motion, as the bound gains more from speed bins) with the speed cost
 minimized jointly over each pair of bins and a telescoping speed potential from the
 incumbent, which removes the relaxation's first-order loss near it (docs/planners.md).
 ``plan_lower_bound`` then runs ``envelope_bound`` on the last level: a convex QP with
@@ -775,7 +777,7 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     boxes, given ``envelope_share`` of the time budget on top, or what the corridor
     left of it if more), and never below the plain ``continuous_lower_bound``
     (``plain_speed_bins``); all are bounds, so is the largest.  The corridor's
-    defaults (30 speed bins on level 0, up to six levels (960 speed bins) and 4e8 live
+    defaults (30 speed bins on level 0, up to eight levels (3840 speed bins) and 4e8 live
     cells, the potential from level 2 (120 bins) on, where it helps: measured in
     docs/planners.md; a time budget of ``BOUND_SECONDS`` per location for the plain
     bound and the corridor) can be
