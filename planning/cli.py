@@ -169,6 +169,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "tighter bound)")
     p.add_argument("--no-robustness", action="store_true",
                    help="skip the closed-loop policy runs from a disturbed start with speed noise")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="plan the maps in N processes at once (default 1).  The bound's budget is wall-clock "
+                        "time, so its figures depend on the load; docs/planners.md's were measured with 2 on 2 cores")
     p.add_argument("--figures", metavar="DIR", default=None,
                    help="also draw the paper's Fig. 4, 5, 7, 8 into DIR (e.g. docs/figures)")
     p.set_defaults(func=_compare)
@@ -184,7 +187,7 @@ def _compare(args) -> int:
     run_compare(args.out, suite=args.suite, n_maps=args.maps, seed=args.seed, patterns=not args.no_patterns,
                 n_angles=args.angles, n_plots=args.plots, per_size=args.per_size,
                 lower_bound=not args.no_lower_bound, robustness=not args.no_robustness,
-                bound_seconds=args.bound_seconds)
+                bound_seconds=args.bound_seconds, jobs=args.jobs)
     if args.figures:
         from scancell.planning.plots import paper_figures
 

@@ -119,15 +119,28 @@ def score(traj, cmap, limits, weights) -> dict:
 
 
 def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, lower_bound: bool = True, log=print,
-            optima: dict | None = None, bound_seconds: float = BOUND_SECONDS):
+            optima: dict | None = None, bound_seconds: float = BOUND_SECONDS, jobs: int = 1, plot_names=None):
     """Every planner on every map of ``suite`` (rows for ``summarize``); ``optima``,
     if given, is filled with the optimum plan of each map (by name); ``bound_seconds``:
-    the lower bound's time budget per map location (deeper levels, tighter bound)."""
+    the lower bound's time budget per map location (deeper levels, tighter bound);
+    ``jobs``: the maps split over that many processes (round robin), the rows in the
+    suite's order whatever finishes first.  The bound's budget is wall-clock time, so
+    its figures depend on the load: on 2 cores, 2 jobs take about half the time and
+    give each map about half the CPU.  The first ``n_plots`` maps are drawn (or those
+    named in ``plot_names``)."""
     limits, weights = limits or TableLimits(), weights or CostWeights()
+    if not (isinstance(jobs, (int, np.integer)) and jobs >= 1):
+        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
+    if plot_names is None:
+        plot_names = {name for name, *_ in suite[:n_plots]}
+    if jobs > 1 and len(suite) > 1:
+        return _compare_in_processes(suite, int(jobs), optima, dict(
+            limits=limits, weights=weights, plot_dir=plot_dir, lower_bound=lower_bound, log=print if log else None,
+            bound_seconds=bound_seconds, plot_names=set(plot_names)))
     rows = []
     for i, (name, cmap, theta0) in enumerate(suite):
         n = cmap.n_locations
-        want_plot = plot_dir is not None and i < n_plots
+        want_plot = plot_dir is not None and name in plot_names
         rays_at = [n // 5, n // 2, (4 * n) // 5] if want_plot else ()
         trajs = run_planners(cmap, theta0, limits, weights, record_rays=rays_at)
         opt = trajs["optimum_refined"]
@@ -177,6 +190,29 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
         if want_plot:
             _plots(plot_dir, name, cmap, trajs)
     return rows
+
+
+def _compare_chunk(chunk, want_optima, kw):
+    """One process's share of ``compare`` (a module-level function, so it pickles)."""
+    optima = {} if want_optima else None
+    return compare(chunk, optima=optima, **kw), optima
+
+
+def _compare_in_processes(suite, jobs, optima, kw):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    chunks = [suite[k::jobs] for k in range(min(jobs, len(suite)))]
+    # spawn, not fork: numba's worker threads may already run in this process
+    with ProcessPoolExecutor(len(chunks), mp_context=multiprocessing.get_context("spawn")) as pool:
+        done = list(pool.map(_compare_chunk, chunks, [optima is not None] * len(chunks), [kw] * len(chunks)))
+    by_map = {}
+    for rows, got in done:
+        for r in rows:
+            by_map.setdefault(r["map"], []).append(r)
+        if optima is not None:
+            optima.update(got)
+    return [r for name, *_ in suite for r in by_map.get(name, [])]
 
 
 def _plots(out, name, cmap, trajs):
@@ -330,7 +366,7 @@ def policy_robustness(suite, limits=None, weights=None, noise_deg_s: float = 0.5
 
 def run_compare(out, suite: str = "unseen", n_maps: int = 20, seed: int = 0, patterns: bool = True,
                 n_angles: int = 120, n_plots: int = 3, per_size: int = 12, lower_bound: bool = True,
-                robustness: bool = True, log=print, bound_seconds: float = BOUND_SECONDS) -> dict:
+                robustness: bool = True, log=print, bound_seconds: float = BOUND_SECONDS, jobs: int = 1) -> dict:
     """The whole ``scancell compare``: build the suite, run every planner, write
     compare.txt, compare.json and the PNG figures into ``out`` (a fresh run folder,
     swapped in whole); returns the findings."""
@@ -338,6 +374,8 @@ def run_compare(out, suite: str = "unseen", n_maps: int = 20, seed: int = 0, pat
 
     if not (np.isfinite(bound_seconds) and bound_seconds > 0):
         raise ValueError(f"the lower bound's time per location must be a positive number of seconds, got {bound_seconds!r}")
+    if not (isinstance(jobs, (int, np.integer)) and jobs >= 1):
+        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
     if n_maps < 0 or n_angles < 2 or per_size < 1:
         raise ValueError(f"the number of random maps must be >= 0 (got {n_maps}), of angles >= 2 (got {n_angles}) "
                          f"and of maps per size >= 1 (got {per_size})")
@@ -350,7 +388,7 @@ def run_compare(out, suite: str = "unseen", n_maps: int = 20, seed: int = 0, pat
         log(f"planning on {len(maps)} maps ...")
         optima = {}
         rows = compare(maps, plot_dir=run.staging, n_plots=n_pattern + n_plots, lower_bound=lower_bound, log=log,
-                       optima=optima, bound_seconds=bound_seconds)
+                       optima=optima, bound_seconds=bound_seconds, jobs=jobs)
         table, findings = summarize(rows)
         robust = []
         if robustness:

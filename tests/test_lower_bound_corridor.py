@@ -124,3 +124,21 @@ def test_compare_reports_the_corridor_bound_below_every_planner():
     assert lb["levels"] and lb["levels"][-1].get("plain")
     costs = [r["c_path"] for r in rows if r["planner"] != "lower_bound" and "c_path" in r]
     assert len(costs) >= 6 and 0 < lb["c_path"] <= min(costs) + 1e-9
+
+
+def test_compare_in_two_processes_gives_the_rows_of_one():
+    from scancell.planning.compare import compare
+
+    suite = [(f"m{k}", *random_map(20 + k, n_angles=36, n_locations=30, dt=0.2)) for k in range(3)]
+    one, two = {}, {}
+    rows1 = compare(suite, log=None, lower_bound=False, optima=one)
+    rows2 = compare(suite, log=None, lower_bound=False, optima=two, jobs=2)
+    assert [(r["map"], r["planner"]) for r in rows1] == [(r["map"], r["planner"]) for r in rows2]
+    for a, b in zip(rows1, rows2):
+        assert ("error" in a) == ("error" in b)
+        if "c_path" in a:
+            assert b["c_path"] == pytest.approx(a["c_path"], rel=1e-12), (a["map"], a["planner"])
+    assert sorted(one) == sorted(two) == ["m0", "m1", "m2"]
+    assert np.array_equal(one["m1"].theta, two["m1"].theta)
+    with pytest.raises(ValueError, match="jobs must be a whole number >= 1"):
+        compare(suite, log=None, jobs=0)

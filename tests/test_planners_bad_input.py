@@ -112,3 +112,12 @@ def test_compare_refuses_a_lower_bound_budget_that_is_not_a_positive_time(tmp_pa
     with pytest.raises(ValueError, match="lower bound's time per location"):
         run_compare(tmp_path / "cmp", bound_seconds=seconds, log=lambda *a: None)
     assert not (tmp_path / "cmp").exists()  # refused before anything is written
+
+
+@pytest.mark.parametrize("jobs", [0, -2, 1.5])
+def test_compare_refuses_a_number_of_jobs_that_is_not_a_whole_positive_number(tmp_path, jobs):
+    from scancell.planning.compare import run_compare
+
+    with pytest.raises(ValueError, match="jobs must be a whole number >= 1"):
+        run_compare(tmp_path / "cmp", jobs=jobs, log=lambda *a: None)
+    assert not (tmp_path / "cmp").exists()
