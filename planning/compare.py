@@ -118,6 +118,11 @@ def score(traj, cmap, limits, weights) -> dict:
                 time=elapsed, time_per_step=elapsed / max(traj.n - 1, 1))
 
 
+def _check_jobs(jobs):
+    if not (isinstance(jobs, (int, np.integer)) and jobs >= 1):
+        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
+
+
 def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, lower_bound: bool = True, log=print,
             optima: dict | None = None, bound_seconds: float = BOUND_SECONDS, jobs: int = 1, plot_names=None):
     """Every planner on every map of ``suite`` (rows for ``summarize``); ``optima``,
@@ -126,11 +131,11 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
     ``jobs``: the maps split over that many processes (round robin), the rows in the
     suite's order whatever finishes first.  The bound's budget is wall-clock time, so
     its figures depend on the load: on 2 cores, 2 jobs take about half the time and
-    give each map about half the CPU.  The first ``n_plots`` maps are drawn (or those
+    give each map about half the CPU; the processes log with ``print`` (or not at all
+    when ``log`` is None).  The first ``n_plots`` maps are drawn (or those
     named in ``plot_names``)."""
     limits, weights = limits or TableLimits(), weights or CostWeights()
-    if not (isinstance(jobs, (int, np.integer)) and jobs >= 1):
-        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
+    _check_jobs(jobs)
     if plot_names is None:
         plot_names = {name for name, *_ in suite[:n_plots]}
     if jobs > 1 and len(suite) > 1:
@@ -374,8 +379,7 @@ def run_compare(out, suite: str = "unseen", n_maps: int = 20, seed: int = 0, pat
 
     if not (np.isfinite(bound_seconds) and bound_seconds > 0):
         raise ValueError(f"the lower bound's time per location must be a positive number of seconds, got {bound_seconds!r}")
-    if not (isinstance(jobs, (int, np.integer)) and jobs >= 1):
-        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
+    _check_jobs(jobs)
     if n_maps < 0 or n_angles < 2 or per_size < 1:
         raise ValueError(f"the number of random maps must be >= 0 (got {n_maps}), of angles >= 2 (got {n_angles}) "
                          f"and of maps per size >= 1 (got {per_size})")
