@@ -509,6 +509,17 @@ def _bin_quad_min(lo, hi, C, q):
     return ends
 
 
+def _band_weight(lo_w, hi_w, speed, band, omega_max, grid_bins):
+    """(L, S) weight of the potential's slope per location and speed bin: 1 at the
+    incumbent's speed, falling linearly to 0 at ``band`` from it, taken at the centre of
+    the ``grid_bins`` bin holding each bin (constant on every finer bin inside it, so the
+    levels keep the same costs)."""
+    h = 2.0 * omega_max / grid_bins
+    k = np.clip(np.floor((0.5 * (lo_w + hi_w) + omega_max) / h), 0, grid_bins - 1)
+    centre = -omega_max + (k + 0.5) * h
+    return np.clip(1.0 - np.abs(centre[None, :] - np.asarray(speed, dtype=float)[:, None]) / band, 0.0, 1.0)
+
+
 def _profile_potential(omega, dt, weights, motion=None):
     """mu_j from a speed profile (see ``speed_potential``)."""
     n = omega.size
@@ -553,6 +564,10 @@ class CorridorBound:
     plan: object = None
 
 
+# the speed potential's slope fades linearly to 0 at this fraction of omega_max from the
+# incumbent's speed (``corridor_lower_bound``'s ``potential_band``; measured in docs/planners.md)
+POTENTIAL_BAND = 0.25
+
 # predicted time per cell of the next level / this level's, by how the next level splits the
 # cells: in angle and speed, or in speed only (each target row then reads twice the source rows;
 # 1.5-1.7x measured on the tuning maps)
@@ -564,7 +579,8 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
                          max_cells: float = 6e7, time_budget: float = np.inf, potential=None, tol: float = 1e-9,
                          potential_from: int = 0, log=None, keep_last: bool = False,
                          on_level=None, floor: float = -np.inf, angle_bin_ratio: float = 2.0,
-                         speed_only_fallback: bool = True) -> CorridorBound:
+                         speed_only_fallback: bool = True, potential_speed=None,
+                         potential_band: float = np.inf) -> CorridorBound:
     """A certified lower bound by branch-and-bound over corridors (docs/planners.md).
 
     ``upper`` is the cost of any plan (or any number: the result is a bound whatever
@@ -594,7 +610,12 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     the last level's bins, live arcs, backward values and survivors.  ``on_level``:
     called after each level but the last with that level's record (as ``last``); it may
     return the cost of a cheaper plan found meanwhile, which becomes the incumbent
-    (later levels prune with it; the potential stays).  A level with the potential
+    (later levels prune with it; the potential stays).  ``potential_speed`` (the
+    incumbent's speed per location) and ``potential_band`` (rad/s): the slope mu_j is
+    weighted, per speed bin, by 1 - |bin centre - potential_speed_j| / band (0 beyond),
+    the centre taken on the potential's first level's bins so every level has the same
+    costs: the incumbent's slopes are its own accelerations' and mislead the relaxation at
+    speeds far from it.  A level with the potential
     whose bound is below the levels before it or below ``floor`` (what the same level
     reaches without the potential, e.g. the plain relaxation at its bins) is run again
     without it, and the potential is dropped from then on."""
@@ -610,6 +631,13 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     mu_j = np.zeros(L) if potential is None else np.asarray(potential, dtype=float)
     if mu_j.shape != (L,) or not np.isfinite(mu_j).all():
         raise ValueError(f"potential must be {L} finite numbers (one slope per location), got shape {mu_j.shape}")
+    if potential_speed is not None:
+        potential_speed = np.asarray(potential_speed, dtype=float)
+        if potential_speed.shape != (L,) or not np.isfinite(potential_speed).all():
+            raise ValueError(f"potential_speed must be {L} finite speeds (the incumbent's, one per location), "
+                             f"got shape {potential_speed.shape}")
+    if not potential_band > 0:
+        raise ValueError(f"potential_band must be a positive speed (rad/s) or inf, got {potential_band}")
     h_w0 = 2.0 * limits.omega_max / S
     if not (np.isfinite(angle_bin_ratio) and angle_bin_ratio > 0):
         raise ValueError(f"angle_bin_ratio must be a positive number, got {angle_bin_ratio}")
@@ -641,6 +669,9 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         # Phi_t(omega) = mu[t, bin]*omega + cst[t, bin] (the kernels take per-bin slopes and offsets;
         # here one slope per location, the same on every level, so the levels nest)
         mu = np.repeat((mu_j if pot_on else 0.0 * mu_j)[:, None], S, axis=1)
+        if pot_on and potential_speed is not None and np.isfinite(potential_band):
+            mu = mu * _band_weight(lo_w, hi_w, potential_speed, potential_band, limits.omega_max,
+                                   speed_bins * 2 ** potential_from)
         if pot_on != prev_pot and level > 0:  # other costs than the last level's: its minima do not bound these
             low_F = np.full((L, S), -np.inf)
             low_G = np.full((L, S), -np.inf)
@@ -791,7 +822,8 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
 
     weights = weights or CostWeights()
     opts = dict(speed_bins=30, max_levels=8, max_cells=4e8, potential_from=2,
-                time_budget=BOUND_SECONDS * cmap.n_locations)
+                time_budget=BOUND_SECONDS * cmap.n_locations, potential_speed=np.asarray(plan.omega, dtype=float),
+                potential_band=POTENTIAL_BAND * (limits or TableLimits()).omega_max)
     opts.update(kw)
     budget = opts["time_budget"]
     upper = path_cost(plan, cmap, weights).c_path

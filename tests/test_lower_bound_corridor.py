@@ -45,7 +45,12 @@ def test_corridor_bound_is_below_every_plan_whatever_the_incumbent_and_potential
     # the refined optimum as incumbent; then a loose incumbent (prunes little), a
     # potential from another plan and a random one: every result is below every plan
     cases = [dict(upper=2 * best, potential=speed_potential(rs, weights)),
-             dict(upper=1.2 * best, potential=rng.normal(0.0, 30.0, cmap.n_locations), potential_from=0)]
+             dict(upper=1.2 * best, potential=rng.normal(0.0, 30.0, cmap.n_locations), potential_from=0),
+             # the slope faded away from a speed profile (the incumbent's or a random one)
+             dict(upper=best, potential=speed_potential(opt, weights), potential_speed=opt.omega,
+                  potential_band=0.1),
+             dict(upper=1.5 * best, potential=rng.normal(0.0, 30.0, cmap.n_locations), potential_from=1,
+                  potential_speed=rng.uniform(-0.5, 0.5, cmap.n_locations), potential_band=0.05)]
     for kw in cases:
         res = corridor_lower_bound(cmap, theta0, 0.0, limits=limits, weights=weights, speed_bins=16, max_levels=3,
                                    **kw)
@@ -113,6 +118,11 @@ def test_corridor_bound_rejects_a_bad_potential():
         corridor_lower_bound(cmap, theta0, 0.0, upper=10.0, potential=np.zeros(39))
     with pytest.raises(ValueError, match="speed_bins must be >= 1"):
         corridor_lower_bound(cmap, theta0, 0.0, upper=10.0, speed_bins=0)
+    with pytest.raises(ValueError, match="potential_speed must be 40 finite speeds"):
+        corridor_lower_bound(cmap, theta0, 0.0, upper=10.0, potential_speed=np.full(40, np.nan))
+    for band in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="potential_band must be a positive speed"):
+            corridor_lower_bound(cmap, theta0, 0.0, upper=10.0, potential_band=band)
 
 
 def test_compare_reports_the_corridor_bound_below_every_planner():
@@ -142,3 +152,26 @@ def test_compare_in_two_processes_gives_the_rows_of_one():
     assert np.array_equal(one["m1"].theta, two["m1"].theta)
     with pytest.raises(ValueError, match="jobs must be a whole number >= 1"):
         compare(suite, log=None, jobs=0)
+
+
+def test_the_potential_band_fades_the_slope_between_none_and_the_whole_potential():
+    cmap, theta0 = random_map(102, n_angles=36, n_locations=40, dt=0.2)
+    limits, weights = TableLimits(), CostWeights()
+    opt = plan_optimal(cmap, theta0, 0.0, limits, weights, policy_start=False)
+    best = path_cost(opt, cmap, weights).c_path
+    pot, speed = speed_potential(opt, weights), opt.omega + 1e-3  # off every bin centre
+    kw = dict(upper=best, limits=limits, weights=weights, speed_bins=16, max_levels=3, potential_from=1)
+
+    def bounds(**more):
+        return [lv["bound"] for lv in corridor_lower_bound(cmap, theta0, 0.0, **kw, **more).levels]
+
+    plain, whole = bounds(), bounds(potential=pot)
+    assert whole != plain  # the potential changes the relaxation here
+    # a band narrower than any bin centre's distance: no slope anywhere, the plain corridor
+    assert bounds(potential=pot, potential_speed=speed, potential_band=1e-6) == pytest.approx(plain, rel=1e-12)
+    # a band far wider than every speed gap: weights within 1e-6 of 1, the whole potential
+    wide = bounds(potential=pot, potential_speed=speed, potential_band=1e6)
+    assert wide == pytest.approx(whole, rel=1e-4)
+    mid = bounds(potential=pot, potential_speed=speed, potential_band=0.1)
+    assert mid != pytest.approx(plain, rel=1e-9) and mid != pytest.approx(whole, rel=1e-9)
+    assert max(mid) <= best + 1e-9
