@@ -40,7 +40,8 @@ dropped, the bins halved inside the rest, level by level: in angle and speed, or
 in speed only when that is what fits the budget; level 0's angle bins are twice the
 speed bin's step motion, as the bound gains more from speed bins) with the speed cost
 minimized jointly over each pair of bins and a telescoping speed potential from the
-incumbent, which removes the relaxation's first-order loss near it (docs/planners.md).
+incumbent, which removes the relaxation's first-order loss near it, its slope fading to 0
+away from the incumbent's speed (docs/planners.md).
 ``plan_lower_bound`` then runs ``envelope_bound`` on the last level: a convex QP with
 the grey term's convex envelope over the corridor's live angle intervals, exact on
 the acceleration, certified by its Lagrangian dual (and its solution, refined, is
@@ -809,7 +810,8 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     left of it if more), and never below the plain ``continuous_lower_bound``
     (``plain_speed_bins``); all are bounds, so is the largest.  The corridor's
     defaults (30 speed bins on level 0, up to eight levels (3840 speed bins) and 4e8 live
-    cells, the potential from level 2 (120 bins) on, where it helps: measured in
+    cells, the potential from level 2 (120 bins) on, where it helps, its slope fading to 0 at
+    ``POTENTIAL_BAND`` * omega_max from the plan's speed: measured in
     docs/planners.md; a time budget of ``BOUND_SECONDS`` per location for the plain
     bound and the corridor) can be
     overridden by keyword.  ``levels`` gets an entry for the envelope and a last one
