@@ -598,7 +598,8 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     bound on every plan through it).  The next level halves the bins inside the live
     cells only (each child inside its parent).  Any plan cheaper than ``upper`` lies
     in the live cells of every level, so min(upper, the best level's relaxed
-    optimum) is below the continuous optimum.  Level 0's angle bins are
+    optimum) is below the continuous optimum.  The last level's record says why the
+    search ended (``stop``: "upper", "levels", "cells" or "time").  Level 0's angle bins are
     ``angle_bin_ratio`` times the speed bin's motion in one step (h_theta = ratio *
     h_omega * dt, and at least two per map cell): the bound gains more from finer speed
     bins than from finer angle bins in the same time (docs/planners.md), so the angle
@@ -765,6 +766,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
             continue
         redo, prev_pot = False, pot_on
         if best >= upper or level + 1 >= max_levels or _time.perf_counter() - t_start > time_budget:
+            levels[-1]["stop"] = ("upper" if best >= upper else "levels" if level + 1 >= max_levels else "time")
             break
         if on_level is not None:
             rec = last if keep_last else dict(S=S, N=N, h=h, lo_w=lo_w, hi_w=hi_w, surv_s=new_s, surv_n=new_n,
@@ -775,18 +777,22 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
                 upper = float(cheaper)
                 limit = upper + tol * max(1.0, abs(upper))
                 if best >= upper:
+                    levels[-1]["stop"] = "upper"
                     break
         # the next level: each live arc's cells split in two, in angle and in speed (or in speed
         # only, when that is all that fits); its time predicted from this level's per cell
-        split = None
+        split, too_many = None, True
         for how in ("both", "speed") if speed_only_fallback else ("both",):
             fa = 2 if how == "both" else 1
             n_next = np.repeat(fa * new_n, 2, axis=1)
             predicted = LEVEL_CELL_GROWTH[how] * levels[-1]["time"] * n_next.sum() / max(levels[-1]["cells"], 1)
+            too_many &= n_next.sum() > max_cells
             if _time.perf_counter() - t_start + predicted <= time_budget and n_next.sum() <= max_cells:
                 split = how
                 break
         if split is None:
+            # why the search ends here: every split over the cell limit, else the predicted time
+            levels[-1]["stop"] = "cells" if too_many else "time"
             break
         levels[-1]["next_split"] = split
         s_arc = np.repeat(fa * new_s, 2, axis=1)

@@ -106,8 +106,13 @@ def test_a_level_that_does_not_fit_split_both_ways_is_split_in_speed_only():
     assert tight.levels[1]["cells"] == pytest.approx(both / 2, rel=0.01)  # (the start cells are set anew)
     assert tight.levels[0]["bound"] <= tight.levels[1]["bound"] <= best + 1e-9
     # without the fallback it stops there
-    assert len(corridor_lower_bound(cmap, theta0, 0.0, upper=best, speed_bins=16, max_levels=3,
-                                    max_cells=0.75 * both, speed_only_fallback=False).levels) == 1
+    stopped = corridor_lower_bound(cmap, theta0, 0.0, upper=best, speed_bins=16, max_levels=3,
+                                   max_cells=0.75 * both, speed_only_fallback=False)
+    assert len(stopped.levels) == 1 and stopped.levels[-1]["stop"] == "cells"
+    assert tight.levels[-1]["stop"] == free.levels[-1]["stop"] == "levels"
+    # no time for a level: it says so
+    assert corridor_lower_bound(cmap, theta0, 0.0, upper=best, speed_bins=16, max_levels=3,
+                                time_budget=0.0).levels[-1]["stop"] == "time"
     with pytest.raises(ValueError, match="angle_bin_ratio must be a positive number"):
         corridor_lower_bound(cmap, theta0, 0.0, upper=best, angle_bin_ratio=float("nan"))
 
