@@ -296,8 +296,11 @@ def summarize(rows) -> tuple[str, dict]:
             s = findings["ratio"][p]
             lines.append(f"  {p} / optimum: median {s['median']:.3f}, p90 {s['p90']:.3f}, worst {s['worst']:.3f}")
     g, gl = findings["refined_over_lower_bound"], findings["lattice_over_lower_bound"]
-    lines.append(f"  gap to the certified lower bound: refined optimum median {g['median']:.4f}, worst {g['worst']:.4f};"
-                 f" lattice optimum median {gl['median']:.4f}, worst {gl['worst']:.4f}")
+    if np.isfinite(g["median"]):
+        lines.append(f"  gap to the certified lower bound: refined optimum median {g['median']:.4f}, worst "
+                     f"{g['worst']:.4f}; lattice optimum median {gl['median']:.4f}, worst {gl['worst']:.4f}")
+    else:
+        lines.append("  gap to the certified lower bound: not computed (no bound in these rows: --no-lower-bound)")
     lines.append(f"  no optimum on: {findings['optimum_infeasible'] or 'none'}; raised where Ray Shooting planned: "
                  f"{findings['optimum_raised_where_ray_shooting_planned'] or 'never'}")
     lines.append(f"  optimum <= every other planner: {'yes' if not findings['optimum_beaten'] else 'NO'}; "

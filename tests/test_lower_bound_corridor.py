@@ -131,7 +131,7 @@ def test_corridor_bound_rejects_a_bad_potential():
 
 
 def test_compare_reports_the_corridor_bound_below_every_planner():
-    from scancell.planning.compare import compare
+    from scancell.planning.compare import compare, summarize
 
     cmap, theta0 = random_map(3, n_angles=72, n_locations=50)
     rows = compare([("small", cmap, theta0)], log=None, lower_bound=True)
@@ -139,10 +139,12 @@ def test_compare_reports_the_corridor_bound_below_every_planner():
     assert lb["levels"] and lb["levels"][-1].get("plain")
     costs = [r["c_path"] for r in rows if r["planner"] != "lower_bound" and "c_path" in r]
     assert len(costs) >= 6 and 0 < lb["c_path"] <= min(costs) + 1e-9
+    text, _ = summarize(rows)
+    assert "gap to the certified lower bound: refined optimum median 1." in text
 
 
 def test_compare_in_two_processes_gives_the_rows_of_one():
-    from scancell.planning.compare import compare
+    from scancell.planning.compare import compare, summarize
 
     suite = [(f"m{k}", *random_map(20 + k, n_angles=36, n_locations=30, dt=0.2)) for k in range(3)]
     one, two = {}, {}
@@ -154,6 +156,9 @@ def test_compare_in_two_processes_gives_the_rows_of_one():
         if "c_path" in a:
             assert b["c_path"] == pytest.approx(a["c_path"], rel=1e-12), (a["map"], a["planner"])
     assert sorted(one) == sorted(two) == ["m0", "m1", "m2"]
+    # no bound asked: the summary says so (it printed "median nan")
+    text, _ = summarize(rows2)
+    assert "gap to the certified lower bound: not computed" in text and "nan" not in text.split("gap to")[1][:80]
     assert np.array_equal(one["m1"].theta, two["m1"].theta)
     with pytest.raises(ValueError, match="jobs must be a whole number >= 1"):
         compare(suite, log=None, jobs=0)
