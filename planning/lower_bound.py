@@ -669,7 +669,8 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         allowed, gap, o_lo, o_hi = _angle_windows(lo_w, hi_w, dt, h, limits.accel_max)
         rest = (lo_w <= 0.0) & (0.0 <= hi_w)
         # Phi_t(omega) = mu[t, bin]*omega + cst[t, bin] (the kernels take per-bin slopes and offsets;
-        # here one slope per location, the same on every level, so the levels nest)
+        # here one slope per location, faded per bin by a weight fixed on the potential's first
+        # level's bins, so every level has the same costs and the levels nest)
         mu = np.repeat((mu_j if pot_on else 0.0 * mu_j)[:, None], S, axis=1)
         if pot_on and potential_speed is not None and np.isfinite(potential_band):
             mu = mu * _band_weight(lo_w, hi_w, potential_speed, potential_band, limits.omega_max,
