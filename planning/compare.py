@@ -300,7 +300,8 @@ def summarize(rows) -> tuple[str, dict]:
         lines.append(f"  gap to the certified lower bound: refined optimum median {g['median']:.4f}, worst "
                      f"{g['worst']:.4f}; lattice optimum median {gl['median']:.4f}, worst {gl['worst']:.4f}")
     else:
-        lines.append("  gap to the certified lower bound: not computed (no bound in these rows: --no-lower-bound)")
+        lines.append("  gap to the certified lower bound: not computed (no map with both a refined optimum and a "
+                     "bound, e.g. --no-lower-bound)")
     lines.append(f"  no optimum on: {findings['optimum_infeasible'] or 'none'}; raised where Ray Shooting planned: "
                  f"{findings['optimum_raised_where_ray_shooting_planned'] or 'never'}")
     lines.append(f"  optimum <= every other planner: {'yes' if not findings['optimum_beaten'] else 'NO'}; "
