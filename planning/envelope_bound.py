@@ -35,6 +35,8 @@ hold the grey term, which is not convex.  Here the two are combined:
    an interval; the envelope plus a linear term, minimized at a hull vertex), and by
    weak duality it is <= the QP's optimum for *any* y (``dual_value``).
 
+(Where the corridor pruned at a target T below U, every plan cheaper than T lies in
+its survivors, and T takes U's place in what follows.)
 So the lowest open set (a QP box or a set of patterns not yet opened), or U when
 every set is priced at U or above, is a lower bound on the continuous optimum;
 ``plan_lower_bound`` reports the largest of its bounds.
@@ -490,6 +492,10 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
     s_arc, n_arc, offs, N = last["s_arc"], last["n_arc"], last["offs"], last["N"]
     floor = float(last["bound"])  # the level's relaxed optimum: below every plan cheaper than U
     heap, order = [], itertools.count()
+
+    def prune():
+        # no plan below this is outside the corridor: the incumbent's cost, or the corridor's target
+        return min(out["upper"], corridor.cap)
     qps = {}
     room = [ARRIVAL_BYTES]
 
@@ -542,11 +548,11 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
                 push(max(val, root["certified"]), "box", (pauses, root["qp"], root["x"]))
             else:
                 push(val, "stuck", None)  # a failed solve certifies nothing, and a split needs a solution
-        if more_pauses[min(len(pauses) + 1, M)] < out["upper"]:
+        if more_pauses[min(len(pauses) + 1, M)] < prune():
             if found is None:
-                found = _follow(cmap, last, set(pauses), s, F, out["upper"], room)
+                found = _follow(cmap, last, set(pauses), s, F, prune(), room)
             for t, v, arrival in found:
-                if v < out["upper"]:
+                if v < prune():
                     push(max(val, v), "next_pause" if arrival is not None else "stuck", (pauses, t, arrival))
 
     pattern = tuple(sorted(int(k) for k in plan.pauses))
@@ -559,15 +565,15 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
     more_pauses = np.full(M + 1, np.inf)
     more_pauses[0] = floor
     first = None
-    if last["pauses"] and pause_row_bound(last) < out["upper"]:
-        counted, first = _count_bounds(cmap, last, M, out["upper"], room)
+    if last["pauses"] and pause_row_bound(last) < prune():
+        counted, first = _count_bounds(cmap, last, M, prune(), room)
         more_pauses = np.maximum(counted, floor)
         if log:
             log(f"      plans with >= 0..{M} pauses: {np.round(more_pauses, 4)} ({_time.perf_counter() - t_start:.1f} s)")
     out["deviation"] = float(more_pauses[1])
     # the tree over pause patterns, by their steps in order, and the boxes of each pattern's QP
     expand(floor, (), 0, None, first)
-    while heap and heap[0][0] < out["upper"] and _time.perf_counter() - t_start < time_budget:
+    while heap and heap[0][0] < prune() and _time.perf_counter() - t_start < time_budget:
         val, _, kind, payload = heapq.heappop(heap)
         if kind == "stuck":
             push(val, kind, payload)
@@ -579,7 +585,7 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
             room[0] += F.nbytes  # it is the child's pass's start now, and no set keeps it
             _add_grey(F, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, last["grey"][t + 1])
             expand(val, tuple(sorted(pauses + (t,))), t + 1, F)
-    U = out["upper"]
+    U = prune()
     out["value"] = float(min(U, heap[0][0])) if heap else float(U)  # every set priced at U or above
     out["time"] = _time.perf_counter() - t_start
     if log:

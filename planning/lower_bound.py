@@ -37,8 +37,10 @@ h_omega^-3, so a 1 % bound this way is out of reach at scan sizes.
 comparison reports) tightens it where it matters: a branch-and-bound over corridors
 (cells whose forward + backward relaxed values exceed the incumbent's cost are
 dropped, the bins halved inside the rest, level by level: in angle and speed, or
-in speed only when that is what fits the budget; level 0's angle bins are twice the
-speed bin's step motion, as the bound gains more from speed bins) with the speed cost
+in speed only when that is what fits the budget, or pruned at a target below the
+incumbent's cost when nothing else fits, the bound then capped at that target; level 0's
+angle bins are twice the speed bin's step motion, as the bound gains more from speed
+bins) with the speed cost
 minimized jointly over each pair of bins and a telescoping speed potential from the
 incumbent, which removes the relaxation's first-order loss near it, its slope fading to 0
 away from the incumbent's speed (docs/planners.md).
@@ -563,11 +565,18 @@ class CorridorBound:
     last: dict | None = None
     # a plan cheaper than the incumbent found on the way (``plan_lower_bound``), else None
     plan: object = None
+    # what the bound cannot exceed: ``upper``, or the target the cells were pruned at
+    cap: float = np.inf
 
 
 # the speed potential's slope fades linearly to 0 at this fraction of omega_max from the
 # incumbent's speed (``corridor_lower_bound``'s ``potential_band``; measured in docs/planners.md)
 POTENTIAL_BAND = 0.25
+
+# where a level that does not fit at the incumbent's cost may prune instead: these fractions of the
+# way from the level's bound to it (``corridor_lower_bound``'s ``prune_targets``; measured in
+# docs/planners.md)
+PRUNE_TARGETS = (0.25, 0.5, 0.75)
 
 # predicted time per cell of the next level / this level's, by how the next level splits the
 # cells: in angle and speed, or in speed only (each target row then reads twice the source rows;
@@ -581,7 +590,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
                          potential_from: int = 0, log=None, keep_last: bool = False,
                          on_level=None, floor: float = -np.inf, angle_bin_ratio: float = 2.0,
                          speed_only_fallback: bool = True, potential_speed=None,
-                         potential_band: float = np.inf) -> CorridorBound:
+                         potential_band: float = np.inf, prune_targets=()) -> CorridorBound:
     """A certified lower bound by branch-and-bound over corridors (docs/planners.md).
 
     ``upper`` is the cost of any plan (or any number: the result is a bound whatever
@@ -599,7 +608,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     cells only (each child inside its parent).  Any plan cheaper than ``upper`` lies
     in the live cells of every level, so min(upper, the best level's relaxed
     optimum) is below the continuous optimum.  The last level's record says why the
-    search ended (``stop``: "upper", "levels", "cells" or "time").  Level 0's angle bins are
+    search ended (``stop``: "upper", "target", "levels", "cells" or "time").  Level 0's angle bins are
     ``angle_bin_ratio`` times the speed bin's motion in one step (h_theta = ratio *
     h_omega * dt, and at least two per map cell): the bound gains more from finer speed
     bins than from finer angle bins in the same time (docs/planners.md), so the angle
@@ -608,7 +617,12 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     cells or its predicted time (this level's per cell, times ``LEVEL_CELL_GROWTH``)
     would overrun ``time_budget`` (s); with ``speed_only_fallback``, a level that does
     not fit split both ways is split in speed only (about half the cells) if that fits.
-    ``keep_last``: the result's ``last`` holds
+    ``prune_targets`` (fractions r in (0, 1)): when neither split fits at the limit, the
+    level's survivors at the target T = bound + r * (limit - bound) are split instead, the
+    highest T that fits (its record gets ``target``): every plan cheaper than T lies in
+    them, so the bound becomes min(T, what follows), ``cap`` in the result (else the
+    incumbent's cost): fewer cells for a bound that can no longer pass T; later levels
+    prune at T (and may take a lower target).  ``keep_last``: the result's ``last`` holds
     the last level's bins, live arcs, backward values and survivors.  ``on_level``:
     called after each level but the last with that level's record (as ``last``); it may
     return the cost of a cheaper plan found meanwhile, which becomes the incumbent
@@ -650,12 +664,30 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
     best = -np.inf
     f0 = float(cmap.lookup(theta0, 0))
     limit = upper + tol * max(1.0, abs(upper))
+    cap = upper  # the bound is at most this: the incumbent's cost, or a target pruned at (below it)
+    targets = sorted(float(r) for r in prune_targets)
+    if not all(0.0 < r < 1.0 for r in targets):
+        raise ValueError(f"prune_targets must be fractions strictly between 0 and 1, got {tuple(prune_targets)}")
     low_F = np.full((L, S), -np.inf)  # no pair skipped on level 0
     low_G = np.full((L, S), -np.inf)
     A, C = weights.k_a / dt ** 2, weights.k_w
     pauses = weights.c_pause < np.inf
     last = None
     use_pot, prev_pot, redo, level = True, False, False, 0
+    branch, proven = None, -np.inf  # the level last pruned at a target; a bound a target proved
+
+    def choose(surv_n, qs, predict):
+        # (q, how, next level's arcs) for the first of the survivors qs whose split fits the cells
+        # and the time left, splits tried both ways then in speed only; else why none does
+        too_many = True
+        for q in qs:
+            for how in ("both", "speed") if speed_only_fallback else ("both",):
+                n_next = np.repeat((2 if how == "both" else 1) * surv_n[q], 2, axis=1)
+                too_many &= n_next.sum() > max_cells
+                if (n_next.sum() <= max_cells
+                        and _time.perf_counter() - t_start + predict(how, n_next.sum()) <= time_budget):
+                    return q, how, n_next
+        return "cells" if too_many else "time"
     while level < max_levels:
         t_level = _time.perf_counter()
         last = None  # freed before this level allocates its own
@@ -703,33 +735,45 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         Bs[base[L - 1]:base[L]] = _round_down32(nxt)
         E = np.empty(N)
         aT, loT, hiT = allowed.T.copy(), (-o_hi).T.copy(), (-o_lo).T.copy()
+        rm = np.empty(S)
         for t in range(L - 2, -1, -1):
             _add_grey(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
             cur = np.empty(int(cells[t]))
+            _row_minima(nxt, offs[t + 1], n_arc[t + 1], rm)  # this level's own: tighter than the last level's
             _relax_rows(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], cur, offs[t], s_arc[t], n_arc[t], N,
-                        aT, loT, hiT, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t], low_G[t + 1],
-                        limit, True)
+                        aT, loT, hiT, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t],
+                        np.maximum(low_G[t + 1], rm), limit, True)
             if pauses:
                 _pause_in(nxt, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, land_add[t + 1], rest, E)
                 _turn_transform(E, turn_bin)
                 _pause_out(cur, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
             Bs[base[t]:base[t + 1]] = _round_down32(cur)
             nxt = cur
-        # forward: F_{t+1} = min over steps of F_t + cost, + grey_{t+1}; survivors
-        new_s = np.zeros((L, S), dtype=np.int64)
-        new_n = np.zeros((L, S), dtype=np.int64)
+        # forward: F_{t+1} = min over steps of F_t + cost, + grey_{t+1}; survivors, at the pruning
+        # limit and at each target between this level's bound (F + B at the start) and the limit
+        F = np.repeat(1.0 - f0 + mu[0] * omega0 + cst[0], n_arc[0])
+        pre = max(best, float((F + Bs[base[0]:base[1]].astype(np.float64)).min()) if F.size else np.inf)
+        cuts = [pre + r * (limit - pre) for r in targets if pre < limit] + [limit]
+        new_s = np.zeros((len(cuts), L, S), dtype=np.int64)
+        new_n = np.zeros((len(cuts), L, S), dtype=np.int64)
         row_F = np.full((L, S), np.inf)  # this level's row minima: lower bounds for the next level's rows
         row_G = np.full((L, S), np.inf)
         row_G[0] = -np.inf
-        F = np.repeat(1.0 - f0 + mu[0] * omega0 + cst[0], n_arc[0])
-        _survivor_arcs(F, Bs[base[0]:base[1]].astype(np.float64), offs[0], s_arc[0], n_arc[0], N, limit,
-                       new_s[0], new_n[0])
+        for q, cut in enumerate(cuts):
+            _survivor_arcs(F, Bs[base[0]:base[1]].astype(np.float64), offs[0], s_arc[0], n_arc[0], N, cut,
+                           new_s[q, 0], new_n[q, 0])
         _row_minima(F, offs[0], n_arc[0], row_F[0])
         for t in range(L - 1):
             nF = np.empty(int(cells[t + 1]))
+            G_raw = Bs[base[t + 1]:base[t + 2]].astype(np.float64)
+            G = G_raw.copy()
+            _add_grey(G, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
+            _row_minima(G, offs[t + 1], n_arc[t + 1], row_G[t + 1])
+            # pairs of rows skipped by this level's own row minima (cost-to-come on the start row,
+            # grey + cost-to-go on the end row): tighter than the last level's
             _relax_rows(F, offs[t], s_arc[t], n_arc[t], nF, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N,
-                        allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1], low_F[t],
-                        low_G[t + 1], limit, False)
+                        allowed, o_lo, o_hi, lo_w, hi_w, A, C, mu[t], mu[t + 1], cst[t], cst[t + 1],
+                        np.maximum(low_F[t], row_F[t]), np.maximum(low_G[t + 1], row_G[t + 1]), limit, False)
             if pauses:
                 _pause_in(F, offs[t], s_arc[t], n_arc[t], N, pause_add[t], all_rows, E)
                 _turn_transform(E, turn_bin)
@@ -737,25 +781,23 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
             _add_grey(nF, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
             F = nF
             _row_minima(F, offs[t + 1], n_arc[t + 1], row_F[t + 1])
-            G = Bs[base[t + 1]:base[t + 2]].astype(np.float64)
-            _add_grey(G, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, grey[t + 1])
-            _row_minima(G, offs[t + 1], n_arc[t + 1], row_G[t + 1])
-            _survivor_arcs(F, Bs[base[t + 1]:base[t + 2]].astype(np.float64), offs[t + 1], s_arc[t + 1],
-                           n_arc[t + 1], N, limit, new_s[t + 1], new_n[t + 1])
+            for q, cut in enumerate(cuts):
+                _survivor_arcs(F, G_raw, offs[t + 1], s_arc[t + 1], n_arc[t + 1], N, cut, new_s[q, t + 1],
+                               new_n[q, t + 1])
         value = float((F + np.repeat(end_add, n_arc[L - 1])).min()) if F.size else np.inf
         best = max(best, value)
         levels.append(dict(speed_bins=S, angle_bins=N, bound=value, cells=int(base[-1]),
                            time=_time.perf_counter() - t_level))
         if keep_last:
             last = dict(upper=upper, S=S, N=N, h=h, lo_w=lo_w, hi_w=hi_w, rest=rest, s_arc=s_arc, n_arc=n_arc, offs=offs,
-                        base=base, Bs=Bs, surv_s=new_s, surv_n=new_n, low_F=low_F, low_G=low_G, mu=mu, cst=cst,
+                        base=base, Bs=Bs, surv_s=new_s[-1], surv_n=new_n[-1], low_F=low_F, low_G=low_G, mu=mu, cst=cst,
                         pause_add=pause_add, land_add=land_add, end_add=end_add, allowed=allowed, o_lo=o_lo,
                         o_hi=o_hi, grey=grey, A=A, C=C, turn_bin=turn_bin, limit=limit, f0=f0, omega0=omega0,
                         pauses=pauses, bound=value, row_F=row_F, row_G=row_G)
         if log:
             log(f"    level {level}: {S} speed x {N} angle bins, {base[-1] / 1e6:.1f} M live cells, "
                 f"bound {value:.4f} ({levels[-1]['time']:.1f} s)")
-        if (pot_on and value < max(saved[4], floor) and not best >= upper
+        if (pot_on and value < max(saved[4], floor) and not best >= cap
                 and _time.perf_counter() - t_start + levels[-1]["time"] <= time_budget):
             # the potential lowered this level below what it reaches without it (the levels before, or
             # ``floor``): the same cells again without it, and no potential from here on
@@ -766,43 +808,68 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
                 log(f"    level {level}: the potential lowered the bound; again without it")
             continue
         redo, prev_pot = False, pot_on
-        if best >= upper or level + 1 >= max_levels or _time.perf_counter() - t_start > time_budget:
-            levels[-1]["stop"] = ("upper" if best >= upper else "levels" if level + 1 >= max_levels else "time")
-            break
-        if on_level is not None:
-            rec = last if keep_last else dict(S=S, N=N, h=h, lo_w=lo_w, hi_w=hi_w, surv_s=new_s, surv_n=new_n,
-                                               omega0=omega0, upper=upper)
-            rec["upper"] = upper
-            cheaper = on_level(rec)
-            if cheaper is not None and cheaper < upper:
-                upper = float(cheaper)
-                limit = upper + tol * max(1.0, abs(upper))
-                if best >= upper:
-                    levels[-1]["stop"] = "upper"
-                    break
-        # the next level: each live arc's cells split in two, in angle and in speed (or in speed
-        # only, when that is all that fits); its time predicted from this level's per cell
-        split, too_many = None, True
-        for how in ("both", "speed") if speed_only_fallback else ("both",):
-            fa = 2 if how == "both" else 1
-            n_next = np.repeat(fa * new_n, 2, axis=1)
-            predicted = LEVEL_CELL_GROWTH[how] * levels[-1]["time"] * n_next.sum() / max(levels[-1]["cells"], 1)
-            too_many &= n_next.sum() > max_cells
-            if _time.perf_counter() - t_start + predicted <= time_budget and n_next.sum() <= max_cells:
-                split = how
+        if best >= cap or level + 1 >= max_levels or _time.perf_counter() - t_start > time_budget:
+            levels[-1]["stop"] = ("target" if cap < upper and best >= cap else "upper" if best >= cap
+                                  else "levels" if level + 1 >= max_levels else "time")
+            if not (levels[-1]["stop"] == "target" and branch is not None):
                 break
-        if split is None:
-            # why the search ends here: every split over the cell limit, else the predicted time
-            levels[-1]["stop"] = "cells" if too_many else "time"
-            break
-        levels[-1]["next_split"] = split
-        s_arc = np.repeat(fa * new_s, 2, axis=1)
+            # every plan costs cap or more (proven); when time is left, the branch level's survivors at
+            # a higher target, the time per cell predicted from the level that just ran on the lower one
+            proven = max(proven, cap)
+            per_cell = levels[-1]["time"] / max(levels[-1]["cells"], 1)
+            got = choose(branch["new_n"], range(len(branch["cuts"]) - 1, branch["q"], -1),
+                         lambda how, cells: 1.5 * per_cell * cells)
+            if not isinstance(got, tuple):
+                break
+            q, how, n_next = got
+            (new_s, cuts, row_F, row_G, S, N) = (branch[k] for k in ("new_s", "cuts", "row_F", "row_G", "S", "N"))
+            best, prev_pot = branch["best"], branch["pot"]  # (the costs' last minima are the branch level's)
+            branch["q"] = q
+            limit = cuts[q]
+            cap = branch["cap"] if q == len(cuts) - 1 else limit  # the top cut: the limit the branch had
+            levels[-1]["retry_target"] = cap
+            level = branch["level"]
+        else:
+            if on_level is not None:
+                rec = last if keep_last else dict(S=S, N=N, h=h, lo_w=lo_w, hi_w=hi_w, surv_s=new_s[-1],
+                                                   surv_n=new_n[-1], omega0=omega0, upper=upper)
+                rec["upper"] = upper
+                cheaper = on_level(rec)
+                if cheaper is not None and cheaper < upper:
+                    upper = float(cheaper)
+                    if upper < cap:
+                        cap, limit = upper, upper + tol * max(1.0, abs(upper))
+                    if best >= cap:
+                        levels[-1]["stop"] = "target" if cap < upper else "upper"
+                        break
+            # the next level: each live arc's cells split in two, in angle and in speed (or in speed
+            # only, when that is all that fits); its time predicted from this level's per cell.  When
+            # neither fits at the limit, the survivors at the highest target that fits (``prune_targets``)
+            per_cell = levels[-1]["time"] / max(levels[-1]["cells"], 1)
+            got = choose(new_n, range(len(cuts) - 1, -1, -1),
+                         lambda how, cells: LEVEL_CELL_GROWTH[how] * per_cell * cells)
+            if not isinstance(got, tuple):
+                # why the search ends here: every split over the cell limit, else the predicted time
+                levels[-1]["stop"] = got
+                break
+            q, how, n_next = got
+            if q < len(cuts) - 1:
+                # every plan cheaper than cuts[q] lies in its survivors: the bound is min(cuts[q], what
+                # follows); the other targets' survivors are kept for a retry if it reaches cuts[q] early
+                branch = dict(level=level, new_s=new_s, new_n=new_n, cuts=cuts, q=q, row_F=row_F, row_G=row_G,
+                              S=S, N=N, best=best, pot=pot_on, cap=cap)
+                cap = limit = cuts[q]
+                levels[-1]["target"] = cap
+            levels[-1]["next_split"] = how
+        fa = 2 if how == "both" else 1
+        s_arc = np.repeat(fa * new_s[q], 2, axis=1)
         n_arc = n_next
         low_F = np.repeat(row_F, 2, axis=1)
         low_G = np.repeat(row_G, 2, axis=1)
         S, N = 2 * S, fa * N
         level += 1
-    return CorridorBound(value=float(min(upper, best)), upper=float(upper), levels=levels, last=last)
+    return CorridorBound(value=float(max(proven, min(cap, best))), upper=float(upper), levels=levels, last=last,
+                         cap=float(cap))
 
 
 def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimits | None = None,
@@ -816,8 +883,8 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     boxes, given ``envelope_share`` of the time budget on top, or what the corridor
     left of it if more), and never below the plain ``continuous_lower_bound``
     (``plain_speed_bins``); all are bounds, so is the largest.  The corridor's
-    defaults (30 speed bins on level 0, up to eight levels (3840 speed bins) and 4e8 live
-    cells, the potential from level 2 (120 bins) on, where it helps, its slope fading to 0 at
+    defaults (30 speed bins on level 0, up to twelve levels and 4e8 live cells, pruning at
+    ``PRUNE_TARGETS`` when a level does not fit at the incumbent's cost, the potential from level 2 (120 bins) on, where it helps, its slope fading to 0 at
     ``POTENTIAL_BAND`` * omega_max from the plan's speed: measured in
     docs/planners.md; a time budget of ``BOUND_SECONDS`` per location for the plain
     bound and the corridor) can be
@@ -830,7 +897,7 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     from scancell.planning.cost import path_cost
 
     weights = weights or CostWeights()
-    opts = dict(speed_bins=30, max_levels=8, max_cells=4e8, potential_from=2,
+    opts = dict(speed_bins=30, max_levels=12, max_cells=4e8, potential_from=2, prune_targets=PRUNE_TARGETS,
                 time_budget=BOUND_SECONDS * cmap.n_locations, potential_speed=np.asarray(plan.omega, dtype=float),
                 potential_band=POTENTIAL_BAND * (limits or TableLimits()).omega_max)
     opts.update(kw)

@@ -185,3 +185,73 @@ def test_the_potential_band_fades_the_slope_between_none_and_the_whole_potential
     mid = bounds(potential=pot, potential_speed=speed, potential_band=0.1)
     assert mid != pytest.approx(plain, rel=1e-9) and mid != pytest.approx(whole, rel=1e-9)
     assert max(mid) <= best + 1e-9
+
+
+def test_a_level_that_fits_only_below_the_incumbent_is_pruned_at_a_target_and_stays_a_bound():
+    cmap, theta0 = random_map(103, n_angles=36, n_locations=40, dt=0.2)
+    limits, weights = TableLimits(), CostWeights(c_pause=5.0)
+    opt = plan_optimal(cmap, theta0, 0.0, limits, weights, policy_start=False)
+    rng = np.random.default_rng(103)
+    plans = [opt, opt.info["lattice_trajectory"]] + _perturbed_plans(opt, cmap, limits, rng)
+    best = min(path_cost(p, cmap, weights).c_path for p in plans)
+    kw = dict(upper=best, limits=limits, weights=weights, speed_bins=16, max_levels=6, speed_only_fallback=False)
+    free = corridor_lower_bound(cmap, theta0, 0.0, **kw)
+    # room for 80 % of level 2's cells: without targets the search stops after level 1
+    room = 0.8 * free.levels[2]["cells"]
+    stopped = corridor_lower_bound(cmap, theta0, 0.0, max_cells=room, **kw)
+    assert len(stopped.levels) == 2 and stopped.levels[-1]["stop"] == "cells"
+    assert stopped.cap == best
+    # with targets the cells at the highest target whose split fits go on: fewer cells, a bound
+    # capped at the target, never below the search that stopped, never above any plan
+    cut = corridor_lower_bound(cmap, theta0, 0.0, max_cells=room, prune_targets=(0.25, 0.5, 0.75), **kw)
+    hit = [lv for lv in cut.levels if "target" in lv]
+    assert hit and len(cut.levels) > 2
+    assert all(lv["cells"] <= room for lv in cut.levels[2:])
+    assert cut.levels[1]["bound"] < hit[0]["target"] < best
+    assert stopped.value <= cut.value <= cut.cap == min(lv["target"] for lv in hit) <= best
+    assert cut.value <= best + 1e-9
+    assert cut.levels[-1]["stop"] == "target"  # here the last level reached it: the bound is the target
+    assert cut.value == cut.cap <= cut.levels[-1]["bound"]
+    # the comparison's bound with the envelope on top respects the target too
+    lb = plan_lower_bound(cmap, theta0, 0.0, opt, limits, weights, plain_speed_bins=32, speed_bins=16,
+                          max_levels=6, max_cells=room, speed_only_fallback=False, prune_targets=(0.5,))
+    env = next(lv for lv in lb.levels if lv.get("envelope"))
+    assert any("target" in lv for lv in lb.levels)
+    assert env["bound"] <= min(lv["target"] for lv in lb.levels if "target" in lv) + 1e-9
+    assert lb.value <= best + 1e-9
+    for bad in ((0.0,), (1.0,), (float("nan"),), (-0.5, 0.5)):
+        with pytest.raises(ValueError, match="prune_targets must be fractions strictly between 0 and 1"):
+            corridor_lower_bound(cmap, theta0, 0.0, upper=best, prune_targets=bad)
+
+
+def test_a_target_reached_early_is_retried_higher_and_every_result_stays_a_bound(monkeypatch):
+    # a clock that ticks once per reading makes the time budget's decisions the same on every
+    # machine (a level takes one tick), and a pessimistic growth per level makes the first
+    # choice take a low target, which the next level then reaches: the retry's case
+    import itertools
+    import time
+
+    from scancell.planning import lower_bound
+
+    cmap, theta0 = random_map(103, n_angles=36, n_locations=40, dt=0.2)
+    limits, weights = TableLimits(), CostWeights(c_pause=5.0)
+    opt = plan_optimal(cmap, theta0, 0.0, limits, weights, policy_start=False)
+    best = path_cost(opt, cmap, weights).c_path
+    ticks = itertools.count()
+    monkeypatch.setattr(time, "perf_counter", lambda: float(next(ticks)))
+    monkeypatch.setitem(lower_bound.LEVEL_CELL_GROWTH, "both", 30.0)
+    monkeypatch.setitem(lower_bound.LEVEL_CELL_GROWTH, "speed", 60.0)
+    # a loose incumbent: a wrong cap (the incumbent's cost where a target was in force) would
+    # show as a bound above the optimum's cost
+    kw = dict(upper=1.3 * best, limits=limits, weights=weights, speed_bins=16, max_levels=8)
+    retried, gained = 0, 0
+    for budget in range(10, 90, 5):
+        plain = corridor_lower_bound(cmap, theta0, 0.0, time_budget=budget, **kw)
+        cut = corridor_lower_bound(cmap, theta0, 0.0, time_budget=budget, prune_targets=(0.25, 0.5, 0.75), **kw)
+        assert plain.value - 1e-9 <= cut.value <= min(cut.cap, best + 1e-9), budget
+        gained += cut.value > plain.value + 1e-6
+        for lv in cut.levels:
+            if "retry_target" in lv:  # the level reached its target; the retry prunes higher
+                retried += 1
+                assert lv["stop"] == "target"
+    assert retried > 0 and gained > 0
