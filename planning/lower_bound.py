@@ -582,6 +582,9 @@ PRUNE_TARGETS = (0.25, 0.5, 0.75)
 # cells: in angle and speed, or in speed only (each target row then reads twice the source rows;
 # 1.5-1.7x measured on the tuning maps)
 LEVEL_CELL_GROWTH = {"both": 1.5, "speed": 2.0}
+# a retry's predicted time per cell / that of the level that just reached its target (the same
+# bins, more cells live at the higher target)
+RETRY_CELL_GROWTH = 1.5
 
 
 def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limits: TableLimits | None = None,
@@ -752,7 +755,8 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         # forward: F_{t+1} = min over steps of F_t + cost, + grey_{t+1}; survivors, at the pruning
         # limit and at each target between this level's bound (F + B at the start) and the limit
         F = np.repeat(1.0 - f0 + mu[0] * omega0 + cst[0], n_arc[0])
-        pre = max(best, float((F + Bs[base[0]:base[1]].astype(np.float64)).min()) if F.size else np.inf)
+        B0 = Bs[base[0]:base[1]].astype(np.float64)
+        pre = max(best, float((F + B0).min()) if F.size else np.inf)
         cuts = [pre + r * (limit - pre) for r in targets if pre < limit] + [limit]
         new_s = np.zeros((len(cuts), L, S), dtype=np.int64)
         new_n = np.zeros((len(cuts), L, S), dtype=np.int64)
@@ -760,8 +764,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
         row_G = np.full((L, S), np.inf)
         row_G[0] = -np.inf
         for q, cut in enumerate(cuts):
-            _survivor_arcs(F, Bs[base[0]:base[1]].astype(np.float64), offs[0], s_arc[0], n_arc[0], N, cut,
-                           new_s[q, 0], new_n[q, 0])
+            _survivor_arcs(F, B0, offs[0], s_arc[0], n_arc[0], N, cut, new_s[q, 0], new_n[q, 0])
         _row_minima(F, offs[0], n_arc[0], row_F[0])
         for t in range(L - 1):
             nF = np.empty(int(cells[t + 1]))
@@ -818,7 +821,7 @@ def corridor_lower_bound(cmap, theta0: float, omega0: float, upper: float, limit
             proven = max(proven, cap)
             per_cell = levels[-1]["time"] / max(levels[-1]["cells"], 1)
             got = choose(branch["new_n"], range(len(branch["cuts"]) - 1, branch["q"], -1),
-                         lambda how, cells: 1.5 * per_cell * cells)
+                         lambda how, cells: RETRY_CELL_GROWTH * per_cell * cells)
             if not isinstance(got, tuple):
                 break
             q, how, n_next = got
@@ -884,7 +887,8 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     left of it if more), and never below the plain ``continuous_lower_bound``
     (``plain_speed_bins``); all are bounds, so is the largest.  The corridor's
     defaults (30 speed bins on level 0, up to twelve levels and 4e8 live cells, pruning at
-    ``PRUNE_TARGETS`` when a level does not fit at the incumbent's cost, the potential from level 2 (120 bins) on, where it helps, its slope fading to 0 at
+    ``PRUNE_TARGETS`` when a level does not fit at the incumbent's cost, the potential from
+    level 2 (120 bins) on, where it helps, its slope fading to 0 at
     ``POTENTIAL_BAND`` * omega_max from the plan's speed: measured in
     docs/planners.md; a time budget of ``BOUND_SECONDS`` per location for the plain
     bound and the corridor) can be
