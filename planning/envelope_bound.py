@@ -471,7 +471,7 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
     cover the box; each child's envelope is taken over its own half, so it is at least
     as high).  Each set's value is at least its parent's and the level's own bound.
     The root (every plan) is opened whatever the time; the rest for up to
-    ``time_budget`` seconds.  ``improve``: each pattern's root QP solution is a motion
+    ``time_budget`` seconds from then.  ``improve``: each pattern's root QP solution is a motion
     (Eq. 3-4, the limits) and often a good one; refined by ``refine_plan`` it becomes
     ``plan`` in the result when cheaper than the incumbent, and its cost the new U.
     Returns value (the lowest open set, or U), qp_primal / qp_dual (the incumbent's
@@ -573,8 +573,15 @@ def envelope_bound(cmap, theta0: float, omega0: float, corridor, plan, limits: T
     out["deviation"] = float(more_pauses[1])
     # the tree over pause patterns, by their steps in order, and the boxes of each pattern's QP
     expand(floor, (), 0, None, first)
-    while heap and heap[0][0] < prune() and _time.perf_counter() - t_start < time_budget:
+    # the tree's time starts here: the root's work (the incumbent's pattern QP, the pause counts) can
+    # take the whole budget on a large last level, and the first sets opened after it are often the
+    # ones that lift the bound (a pause map: 0.4 s after 41 s of root work, measured in docs/planners.md)
+    t_tree, rose = _time.perf_counter(), -np.inf
+    while heap and heap[0][0] < prune() and _time.perf_counter() - t_tree < time_budget:
         val, _, kind, payload = heapq.heappop(heap)
+        if log and val > rose + 1e-4 * abs(val):
+            rose = val
+            log(f"      envelope: every open set at {val:.4f} or above ({_time.perf_counter() - t_start:.1f} s)")
         if kind == "stuck":
             push(val, kind, payload)
             break  # the lowest set cannot be raised

@@ -226,3 +226,43 @@ def test_pattern_sets_beyond_the_memory_room_are_priced_not_opened(monkeypatch):
     none = envelope_bound(cmap, 0.0, 0.0, res, opt, time_budget=2.0, improve=False)
     assert none["patterns"] == 2 < full["patterns"]  # the incumbent's pattern and the pause-free root only
     assert res.levels[-1]["bound"] - 1e-9 <= none["value"] <= full["value"] <= cost + 1e-9
+
+
+def test_the_tree_gets_its_time_after_the_roots_work(monkeypatch):
+    """The tree's time budget starts after the root's work (the incumbent's pattern QP
+    and the pause counts): on a large last level that work can take the whole budget,
+    and the sets opened just after it often lift the bound.  Under a clock that ticks
+    once per reading, a pause count that takes 128 s changes nothing."""
+    import time
+
+    import scancell.planning.envelope_bound as eb
+    from scancell.planning.table_trajectory import TableTrajectory
+
+    cmap = _walls((180,), (10,))
+    limits, weights = TableLimits(), CostWeights()
+    opt = plan_optimal(cmap, 0.0, 0.0)
+    cost = path_cost(opt, cmap, weights).c_path
+    # an incumbent whose pause is three steps early: the tree must open other patterns
+    early = {int(k) - 3: float(opt.theta[k + 1]) for k in opt.pauses}
+    inc = TableTrajectory.integrate(opt.theta[0], opt.omega[0], opt.accel, cmap.dt, early)
+    res = _corridor(cmap, 0.0, inc, weights, speed_bins=10)
+    clock = [0.0]
+
+    def tick():  # binary fractions: exact sums, so both runs read the same intervals
+        clock[0] += 2.0 ** -10
+        return clock[0]
+
+    monkeypatch.setattr(time, "perf_counter", tick)
+    counts = eb._count_bounds
+    runs = []
+    for delay in (0.0, 128.0):
+        def slow_counts(*a, delay=delay, **kw):
+            clock[0] += delay
+            return counts(*a, **kw)
+
+        monkeypatch.setattr(eb, "_count_bounds", slow_counts)
+        runs.append(envelope_bound(cmap, 0.0, 0.0, res, inc, limits, weights, time_budget=0.125, improve=False))
+    quick, slow = runs
+    assert quick["patterns"] > 2  # the tree opened patterns beyond the incumbent's and the pause-free one
+    assert (slow["value"], slow["patterns"], slow["nodes"]) == (quick["value"], quick["patterns"], quick["nodes"])
+    assert res.levels[-1]["bound"] - 1e-9 <= slow["value"] <= cost + 1e-9
