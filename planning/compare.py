@@ -15,6 +15,7 @@ the one place the real map builder is plugged in, plus seeded ``random_maps``).
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -197,8 +198,13 @@ def compare(suite, limits=None, weights=None, plot_dir=None, n_plots: int = 3, l
     return rows
 
 
-def _compare_chunk(chunk, want_optima, kw):
-    """One process's share of ``compare`` (a module-level function, so it pickles)."""
+def _compare_chunk(chunk, want_optima, kw, threads=None):
+    """One process's share of ``compare`` (a module-level function, so it pickles), its
+    numba kernels on ``threads`` threads (None: numba's default, one per core)."""
+    if threads is not None:
+        import numba
+
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
     optima = {} if want_optima else None
     return compare(chunk, optima=optima, **kw), optima
 
@@ -208,9 +214,13 @@ def _compare_in_processes(suite, jobs, optima, kw):
     from concurrent.futures import ProcessPoolExecutor
 
     chunks = [suite[k::jobs] for k in range(min(jobs, len(suite)))]
+    # the cores shared out: each process's parallel kernels on its share, not one thread per core
+    # each (2 x 2 threads on 2 cores: 1-14 % slower per level than 2 x 1, measured in docs/planners.md)
+    threads = max(1, (os.cpu_count() or 1) // len(chunks))
     # spawn, not fork: numba's worker threads may already run in this process
     with ProcessPoolExecutor(len(chunks), mp_context=multiprocessing.get_context("spawn")) as pool:
-        done = list(pool.map(_compare_chunk, chunks, [optima is not None] * len(chunks), [kw] * len(chunks)))
+        done = list(pool.map(_compare_chunk, chunks, [optima is not None] * len(chunks), [kw] * len(chunks),
+                             [threads] * len(chunks)))
     by_map = {}
     for rows, got in done:
         for r in rows:
