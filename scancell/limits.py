@@ -77,10 +77,11 @@ def check_size(what: str, n: float, name: str, unit: str = "") -> None:
         raise ValueError(f"{what}: {n:,.0f}{u} is more than the limit of {cap:,.0f}{u} ({how_to_raise(name)})")
 
 # The certified lower bound's time budget per map location (s) in ``scancell compare``
-# (its branch-and-bound stops before a level that would overrun it; the envelope QP's box
-# splitting gets another 10 %): about an hour for the 36-map suite on 2 busy cores.  More
-# time reaches finer levels, a tighter bound.
-BOUND_SECONDS = 0.3
+# (its branch-and-bound stops before a level that would overrun it; the envelope's tree gets
+# another 25 % after its root's work): about 1.5 h for the 36-map suite with 2 jobs on 2
+# cores.  More time reaches finer levels, a tighter bound (0.3 until a map stopped on the
+# time left a few seconds short of a level that closed its gap: docs/planners.md).
+BOUND_SECONDS = 0.4
 
 # -- required clearances (m, fixed) -------------------------------------------------------------
 # What the scan plans keep and the trajectory check of every simulated run (and of an
