@@ -165,7 +165,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-lower-bound", action="store_true", help="skip the certified lower bound per map")
     p.add_argument("--bound-seconds", type=float, default=BOUND_SECONDS, metavar="S",
                    help=f"the lower bound's time budget per map location (default {BOUND_SECONDS:g} s, plus 25 %% "
-                        "for the envelope's tree: about 1.5 h for the 36-map suite with --jobs 2 on 2 cores; more "
+                        "for the envelope's tree: 96 min for the 36-map suite measured with --jobs 2 on 2 cores; more "
                         "time reaches finer corridor levels, a tighter bound)")
     p.add_argument("--no-robustness", action="store_true",
                    help="skip the closed-loop policy runs from a disturbed start with speed noise")

@@ -215,7 +215,8 @@ def _compare_in_processes(suite, jobs, optima, kw):
 
     chunks = [suite[k::jobs] for k in range(min(jobs, len(suite)))]
     # the cores shared out: each process's parallel kernels on its share, not one thread per core
-    # each (2 x 2 threads on 2 cores: 1-14 % slower per level than 2 x 1, measured in docs/planners.md)
+    # each.  Faster on a fixed corridor run, but the full comparison's levels ran median 1.24x as
+    # long as with one thread per core (docs/planners.md): to go before the next comparison
     threads = max(1, (os.cpu_count() or 1) // len(chunks))
     # spawn, not fork: numba's worker threads may already run in this process
     with ProcessPoolExecutor(len(chunks), mp_context=multiprocessing.get_context("spawn")) as pool:

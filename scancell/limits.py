@@ -78,7 +78,7 @@ def check_size(what: str, n: float, name: str, unit: str = "") -> None:
 
 # The certified lower bound's time budget per map location (s) in ``scancell compare``
 # (its branch-and-bound stops before a level that would overrun it; the envelope's tree gets
-# another 25 % after its root's work): about 1.5 h for the 36-map suite with 2 jobs on 2
+# another 25 % after its root's work): 96 min for the 36-map suite with 2 jobs on 2
 # cores.  More time reaches finer levels, a tighter bound (0.3 until a map stopped on the
 # time left a few seconds short of a level that closed its gap: docs/planners.md).
 BOUND_SECONDS = 0.4
