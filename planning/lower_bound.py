@@ -885,8 +885,9 @@ def plan_lower_bound(cmap, theta0: float, omega0: float, plan, limits: TableLimi
     (``envelope_bound.envelope_bound``: the tree over pause patterns and the QP's
     boxes, given ``envelope_share`` of the time budget on top, or what the corridor
     left of it if more, for its tree: its root's work is done whatever the time), and
-    never below the plain ``continuous_lower_bound`` (``plain_speed_bins``); all are bounds, so is the largest.  The corridor's
-    defaults (30 speed bins on level 0, up to twelve levels and 4e8 live cells, pruning at
+    never below the plain ``continuous_lower_bound`` (``plain_speed_bins``); all are
+    bounds, so is the largest.  The corridor's defaults (30 speed bins on level 0, up to
+    twelve levels and 4e8 live cells, pruning at
     ``PRUNE_TARGETS`` when a level does not fit at the incumbent's cost, the potential from
     level 2 (120 bins) on, where it helps, its slope fading to 0 at
     ``POTENTIAL_BAND`` * omega_max from the plan's speed: measured in
